@@ -1,0 +1,398 @@
+"""Compiled inner loops (Numba). Pure functions on arrays; the typed API lives in the modules that
+call them. Every kernel here has a plain NumPy reference in ``tests/`` that it must equal.
+
+Units inside kernels are grid cells: a position p_m in metres is p_m / resolution_m, and cell (i, j)
+has its centre at (i + 0.5, j + 0.5).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Column moments accumulated per robot, in this order (cell units).
+MASS, MASS_X, MASS_Y, COST, AREA, AREA_X, AREA_Y = range(7)
+N_MOMENTS = 7
+
+
+@njit(cache=True, nogil=True)
+def column_prefix_sums(values: np.ndarray, s0: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> None:
+    width, height = values.shape
+    for i in range(width):
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        s0[i, 0] = 0.0
+        s1[i, 0] = 0.0
+        s2[i, 0] = 0.0
+        for j in range(height):
+            v = values[i, j]
+            y = j + 0.5
+            a0 += v
+            a1 += v * y
+            a2 += v * y * y
+            s0[i, j + 1] = a0
+            s1[i, j + 1] = a1
+            s2[i, j + 1] = a2
+
+
+@njit(cache=True, nogil=True)
+def _ndtr(z: float) -> float:
+    return 0.5 * math.erfc(-z * 0.7071067811865476)
+
+
+@njit(cache=True, nogil=True)
+def rasterize_gaussians(
+    means: np.ndarray,
+    sigmas: np.ndarray,
+    scales: np.ndarray,
+    resolution: float,
+    truncation: float,
+    out: np.ndarray,
+) -> None:
+    """out[i, j] += scale_k * P_k(cell) where the cell midpoint is within truncation*sigma_k."""
+    width, height = out.shape
+    r = resolution
+    for k in range(len(sigmas)):
+        mx = means[k, 0]
+        my = means[k, 1]
+        sigma = sigmas[k]
+        reach = truncation * sigma
+        i0 = max(0, int(math.floor((mx - reach) / r - 0.5)))
+        i1 = min(width, int(math.ceil((mx + reach) / r - 0.5)) + 1)
+        j0 = max(0, int(math.floor((my - reach) / r - 0.5)))
+        j1 = min(height, int(math.ceil((my + reach) / r - 0.5)) + 1)
+        if i0 >= i1 or j0 >= j1 or scales[k] == 0.0:
+            continue
+        ex = np.empty(i1 - i0)
+        ey = np.empty(j1 - j0)
+        prev = _ndtr((i0 * r - mx) / sigma)
+        for i in range(i0, i1):
+            cur = _ndtr(((i + 1) * r - mx) / sigma)
+            ex[i - i0] = scales[k] * (cur - prev)
+            prev = cur
+        prev = _ndtr((j0 * r - my) / sigma)
+        for j in range(j0, j1):
+            cur = _ndtr(((j + 1) * r - my) / sigma)
+            ey[j - j0] = cur - prev
+            prev = cur
+        reach2 = reach * reach
+        for i in range(i0, i1):
+            dx = (i + 0.5) * r - mx
+            dx2 = dx * dx
+            for j in range(j0, j1):
+                dy = (j + 0.5) * r - my
+                if dx2 + dy * dy <= reach2:
+                    out[i, j] += ex[i - i0] * ey[j - j0]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _row_of(y: float, height: int) -> int:
+    """First row whose centre j + 0.5 is >= y, clipped to [0, height]."""
+    if y == -np.inf:
+        return 0
+    if y == np.inf:
+        return height
+    j = math.ceil(y - 0.5)
+    if j < 0:
+        return 0
+    if j > height:
+        return height
+    return int(j)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _accumulate(
+    out: np.ndarray,
+    k: int,
+    xc: float,
+    px: float,
+    py: float,
+    col: int,
+    j0: int,
+    j1: int,
+    s0: np.ndarray,
+    s1: np.ndarray,
+    s2: np.ndarray,
+) -> None:
+    m = s0[col, j1] - s0[col, j0]
+    m1 = s1[col, j1] - s1[col, j0]
+    m2 = s2[col, j1] - s2[col, j0]
+    dx = xc - px
+    out[k, MASS] += m
+    out[k, MASS_X] += xc * m
+    out[k, MASS_Y] += m1
+    out[k, COST] += dx * dx * m + (m2 - 2.0 * py * m1 + py * py * m)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _accumulate_masked(
+    out: np.ndarray,
+    k: int,
+    xc: float,
+    px: float,
+    py: float,
+    col: int,
+    j0: int,
+    j1: int,
+    s0: np.ndarray,
+    s1: np.ndarray,
+    s2: np.ndarray,
+    runs: np.ndarray,
+    count: int,
+    start: int,
+) -> int:
+    """Accumulate rows [j0, j1) of column `col` that lie in the sorted runs; returns the index of
+    the first run that may still overlap rows >= j1 (runs before it end at or before j0)."""
+    q = start
+    while q < count and runs[q, 1] <= j0:
+        q += 1
+    first = q
+    while q < count and runs[q, 0] < j1:
+        a = max(runs[q, 0], j0)
+        b = min(runs[q, 1], j1)
+        if b > a:
+            _accumulate(out, k, xc, px, py, col, a, b, s0, s1, s2)
+        q += 1
+    return first
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _accumulate_area(out: np.ndarray, k: int, xc: float, j0: int, j1: int) -> None:
+    n = j1 - j0
+    out[k, AREA] += n
+    out[k, AREA_X] += xc * n
+    out[k, AREA_Y] += 0.5 * n * (j0 + j1)
+
+
+@njit(cache=True, nogil=True)
+def voronoi_moments(
+    px: np.ndarray,
+    py: np.ndarray,
+    order: np.ndarray,
+    s0: np.ndarray,
+    s1: np.ndarray,
+    s2: np.ndarray,
+    runs: np.ndarray,
+    counts: np.ndarray,
+    masked: bool,
+    out: np.ndarray,
+) -> None:
+    """Moments of every robot's discrete Voronoi cell (cells owned by their nearest site).
+
+    Column by column, the owner of the cell centre (xc, y) minimises (y - py_k)^2 + (xc - px_k)^2,
+    i.e. the line -2 py_k y + b_k with b_k = py_k^2 + (xc - px_k)^2: the lower envelope of N lines,
+    built in one pass over the sites sorted by py (``order``). Consecutive owners share their
+    breakpoint, so the columns are partitioned exactly. Ties go to the lower robot index among
+    equal py, and to the upper interval at a breakpoint. ``masked`` restricts the weighted moments
+    to the cells in ``runs[col, :counts[col]]`` (sorted, disjoint [start, end) row runs); the area
+    moments are always of the whole cell. ``out`` (N, N_MOMENTS) is overwritten.
+    """
+    n = len(px)
+    width = s0.shape[0]
+    height = s0.shape[1] - 1
+    out[:] = 0.0
+    stack = np.empty(n, dtype=np.int64)
+    b = np.empty(n, dtype=np.float64)
+    for col in range(width):
+        xc = col + 0.5
+        for k in range(n):
+            d = xc - px[k]
+            b[k] = py[k] * py[k] + d * d
+        top = 0
+        for t in range(n):
+            k = order[t]
+            if top > 0 and py[stack[top - 1]] == py[k]:
+                if b[k] < b[stack[top - 1]]:
+                    top -= 1
+                else:
+                    continue
+            while top >= 2:
+                a = stack[top - 2]
+                c = stack[top - 1]
+                y_ak = (b[k] - b[a]) / (2.0 * (py[k] - py[a]))
+                y_ac = (b[c] - b[a]) / (2.0 * (py[c] - py[a]))
+                if y_ak <= y_ac:
+                    top -= 1
+                else:
+                    break
+            stack[top] = k
+            top += 1
+        ptr = 0
+        count = counts[col] if masked else 0
+        lower = -np.inf
+        for s in range(top):
+            k = stack[s]
+            if s + 1 < top:
+                nxt = stack[s + 1]
+                upper = (b[nxt] - b[k]) / (2.0 * (py[nxt] - py[k]))
+            else:
+                upper = np.inf
+            j0 = _row_of(lower, height)
+            j1 = _row_of(upper, height)
+            lower = upper
+            if j1 <= j0:
+                continue
+            _accumulate_area(out, k, xc, j0, j1)
+            if masked:
+                ptr = _accumulate_masked(
+                    out, k, xc, px[k], py[k], col, j0, j1, s0, s1, s2, runs[col], count, ptr
+                )
+            else:
+                _accumulate(out, k, xc, px[k], py[k], col, j0, j1, s0, s1, s2)
+
+
+@njit(cache=True, nogil=True)
+def local_voronoi_moments(
+    px: np.ndarray,
+    py: np.ndarray,
+    nbr_ptr: np.ndarray,
+    nbr_idx: np.ndarray,
+    half_window: int,
+    s0: np.ndarray,
+    s1: np.ndarray,
+    s2: np.ndarray,
+    runs: np.ndarray,
+    counts: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Moments of each robot's own Voronoi cell among itself and its neighbours (CSR lists),
+    clipped to its local window of columns/rows [round(p) - half_window, round(p) + half_window)
+    and weighted by the cells in its own runs ``runs[k]`` / ``counts[k]``.
+
+    In column xc the cell of k is the set of y with (y - py_k)^2 + (xc - px_k)^2 <= the same for
+    every neighbour j: one linear inequality in y per neighbour. Neighbours at k's own position
+    impose nothing (they share the cell). ``out`` (N, N_MOMENTS) is overwritten.
+    """
+    n = len(px)
+    width = s0.shape[0]
+    height = s0.shape[1] - 1
+    out[:] = 0.0
+    for k in range(n):
+        rx = int(math.floor(px[k] + 0.5))
+        ry = int(math.floor(py[k] + 0.5))
+        wx0 = max(0, rx - half_window)
+        wx1 = min(width, rx + half_window)
+        wy0 = max(0, ry - half_window)
+        wy1 = min(height, ry + half_window)
+        for col in range(wx0, wx1):
+            xc = col + 0.5
+            lo = -np.inf
+            hi = np.inf
+            empty = False
+            dk = xc - px[k]
+            for e in range(nbr_ptr[k], nbr_ptr[k + 1]):
+                j = nbr_idx[e]
+                dj = xc - px[j]
+                dy = py[j] - py[k]
+                rhs = py[j] * py[j] - py[k] * py[k] + dj * dj - dk * dk
+                if dy > 0.0:
+                    hi = min(hi, rhs / (2.0 * dy))
+                elif dy < 0.0:
+                    lo = max(lo, rhs / (2.0 * dy))
+                elif rhs < 0.0:
+                    empty = True
+                    break
+            if empty:
+                continue
+            j0 = max(wy0, _row_of(lo, height))
+            j1 = min(wy1, _row_of(hi, height))
+            if j1 <= j0:
+                continue
+            _accumulate_area(out, k, xc, j0, j1)
+            _accumulate_masked(
+                out, k, xc, px[k], py[k], col, j0, j1, s0, s1, s2, runs[k, col], counts[k, col], 0
+            )
+
+
+@njit(cache=True, nogil=True)
+def insert_runs(
+    runs: np.ndarray,
+    counts: np.ndarray,
+    masks: np.ndarray,
+    cols: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    added: np.ndarray,
+    start: int,
+) -> int:
+    """Union the row intervals [lo[e], hi[e]) into column cols[e] of mask masks[e], for e >= start.
+
+    ``runs`` (M, W, R, 2) holds each column's sorted, disjoint, non-touching [start, end) runs and
+    ``counts`` (M, W) how many are used. ``added[m]`` grows by the cells newly covered. Returns
+    len(cols) when done, or the index of the first entry that needs more than R runs (nothing of
+    it applied), so the caller can grow R and resume from there.
+    """
+    capacity = runs.shape[2]
+    for e in range(start, len(cols)):
+        a = lo[e]
+        b = hi[e]
+        if b <= a:
+            continue
+        m = masks[e]
+        c = cols[e]
+        r = runs[m, c]
+        cnt = counts[m, c]
+        s = 0
+        while s < cnt and r[s, 1] < a:
+            s += 1
+        t = s
+        held = 0
+        while t < cnt and r[t, 0] <= b:
+            held += r[t, 1] - r[t, 0]
+            t += 1
+        if t == s:
+            if cnt == capacity:
+                return e
+            for q in range(cnt, s, -1):
+                r[q, 0] = r[q - 1, 0]
+                r[q, 1] = r[q - 1, 1]
+            r[s, 0] = a
+            r[s, 1] = b
+            counts[m, c] = cnt + 1
+            added[m] += b - a
+            continue
+        new_a = min(a, r[s, 0])
+        new_b = max(b, r[t - 1, 1])
+        added[m] += (new_b - new_a) - held
+        r[s, 0] = new_a
+        r[s, 1] = new_b
+        gone = t - s - 1
+        if gone > 0:
+            for q in range(t, cnt):
+                r[q - gone, 0] = r[q, 0]
+                r[q - gone, 1] = r[q, 1]
+            counts[m, c] = cnt - gone
+    return len(cols)
+
+
+@njit(cache=True, nogil=True)
+def neighbours_within(px: np.ndarray, py: np.ndarray, radius: float) -> tuple:
+    """CSR adjacency (ptr (N+1,), idx) of the undirected graph |p_i - p_j| <= radius, i != j."""
+    n = len(px)
+    r2 = radius * radius
+    deg = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = px[i] - px[j]
+            dy = py[i] - py[j]
+            if dx * dx + dy * dy <= r2:
+                deg[i] += 1
+                deg[j] += 1
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        ptr[i + 1] = ptr[i] + deg[i]
+    idx = np.empty(ptr[n], dtype=np.int64)
+    fill = ptr[:-1].copy()
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = px[i] - px[j]
+            dy = py[i] - py[j]
+            if dx * dx + dy * dy <= r2:
+                idx[fill[i]] = j
+                fill[i] += 1
+                idx[fill[j]] = i
+                fill[j] += 1
+    return ptr, idx

@@ -1,0 +1,1 @@
+"""Voronoi cells on the grid, the coverage cost and the CVT controllers."""

@@ -1,0 +1,113 @@
+"""Gaussian importance features and their exact rasterisation onto the grid (the paper's IDF).
+
+A feature k is an isotropic 2-D normal density N(mu_k, sigma_k^2 I) scaled by alpha_k. The value of a
+cell is sum_k alpha_k * P_k(cell), where P_k(cell) is the exact probability mass of the cell (a product
+of two 1-D normal CDF differences), counted only where the cell midpoint lies within
+``truncation_sigmas * sigma_k`` of mu_k. The map is then scaled so that its maximum cell is 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import ndtr
+
+
+@dataclass(frozen=True)
+class GaussianFeatures:
+    """M Gaussian features: ``means_m`` (M, 2) in metres, ``sigmas_m`` (M,), ``scales`` (M,)."""
+
+    means_m: np.ndarray
+    sigmas_m: np.ndarray
+    scales: np.ndarray
+
+    def __post_init__(self) -> None:
+        means = np.asarray(self.means_m, dtype=np.float64).reshape(-1, 2)
+        sigmas = np.asarray(self.sigmas_m, dtype=np.float64).reshape(-1)
+        scales = np.asarray(self.scales, dtype=np.float64).reshape(-1)
+        if not (len(means) == len(sigmas) == len(scales)):
+            raise ValueError(
+                f"features need one mean, sigma and scale each; got {len(means)} means, "
+                f"{len(sigmas)} sigmas, {len(scales)} scales"
+            )
+        for name, arr in (("mean", means), ("sigma", sigmas), ("scale", scales)):
+            if not np.all(np.isfinite(arr)):
+                k = int(np.argmin(np.isfinite(arr).reshape(len(arr), -1).all(axis=1)))
+                raise ValueError(f"feature {k}: {name} is not finite")
+        if np.any(sigmas <= 0):
+            k = int(np.argmin(sigmas > 0))
+            raise ValueError(f"feature {k}: sigma must be > 0, got {sigmas[k]:g}")
+        if np.any(scales < 0):
+            k = int(np.argmin(scales >= 0))
+            raise ValueError(f"feature {k}: scale must be >= 0, got {scales[k]:g}")
+        object.__setattr__(self, "means_m", means)
+        object.__setattr__(self, "sigmas_m", sigmas)
+        object.__setattr__(self, "scales", scales)
+
+    def __len__(self) -> int:
+        return len(self.sigmas_m)
+
+
+def random_features(
+    rng: np.random.Generator,
+    count: int,
+    size_m: tuple[float, float],
+    sigma_range_m: tuple[float, float],
+    scale_range: tuple[float, float],
+) -> GaussianFeatures:
+    """The paper's random world: means uniform in the world, sigma and scale uniform in ranges."""
+    means = rng.uniform((0.0, 0.0), size_m, size=(count, 2))
+    return features_at(rng, means, sigma_range_m, scale_range)
+
+
+def features_at(
+    rng: np.random.Generator,
+    means_m: np.ndarray,
+    sigma_range_m: tuple[float, float],
+    scale_range: tuple[float, float],
+) -> GaussianFeatures:
+    """Features at given points, sigma and scale sampled uniformly (the paper's real-world data)."""
+    means = np.asarray(means_m, dtype=np.float64).reshape(-1, 2)
+    sigmas = rng.uniform(*sigma_range_m, size=len(means))
+    scales = rng.uniform(*scale_range, size=len(means))
+    return GaussianFeatures(means, sigmas, scales)
+
+
+def rasterize(
+    features: GaussianFeatures,
+    shape: tuple[int, int],
+    resolution_m: float,
+    truncation_sigmas: float = 2.0,
+    normalize: bool = True,
+) -> np.ndarray:
+    """Exact per-cell integrals of the truncated, scaled Gaussians; (W, H) float64.
+
+    With ``normalize`` the result is divided by its maximum (an all-zero map stays zero).
+    Cost: one outer product over each feature's (2 t sigma / resolution)^2 bounding box.
+    """
+    width, height = shape
+    r = float(resolution_m)
+    out = np.zeros((width, height), dtype=np.float64)
+    for (mx, my), sigma, scale in zip(
+        features.means_m, features.sigmas_m, features.scales, strict=True
+    ):
+        reach = truncation_sigmas * sigma
+        # cells whose midpoint (i + 0.5) r can lie within `reach` of the mean
+        i0 = max(0, int(np.floor((mx - reach) / r - 0.5)))
+        i1 = min(width, int(np.ceil((mx + reach) / r - 0.5)) + 1)
+        j0 = max(0, int(np.floor((my - reach) / r - 0.5)))
+        j1 = min(height, int(np.ceil((my + reach) / r - 0.5)) + 1)
+        if i0 >= i1 or j0 >= j1 or scale == 0:
+            continue
+        ex = np.diff(ndtr((np.arange(i0, i1 + 1) * r - mx) / sigma))
+        ey = np.diff(ndtr((np.arange(j0, j1 + 1) * r - my) / sigma))
+        dx = (np.arange(i0, i1) + 0.5) * r - mx
+        dy = (np.arange(j0, j1) + 0.5) * r - my
+        inside = dx[:, None] ** 2 + dy[None, :] ** 2 <= reach * reach
+        out[i0:i1, j0:j1] += np.where(inside, (scale * ex)[:, None] * ey[None, :], 0.0)
+    if normalize:
+        peak = out.max()
+        if peak > 0:
+            out /= peak
+    return out
