@@ -18,24 +18,25 @@ N_MOMENTS = 7
 
 
 @njit(cache=True, nogil=True)
-def column_prefix_sums(values: np.ndarray, s0: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> None:
+def column_prefix_sums(values: np.ndarray, prefix: np.ndarray) -> None:
+    """prefix[i, j] = sum over rows j' < j of Phi[i, j'] * (1, y, y^2), y = j' + 0.5."""
     width, height = values.shape
     for i in range(width):
         a0 = 0.0
         a1 = 0.0
         a2 = 0.0
-        s0[i, 0] = 0.0
-        s1[i, 0] = 0.0
-        s2[i, 0] = 0.0
+        prefix[i, 0, 0] = 0.0
+        prefix[i, 0, 1] = 0.0
+        prefix[i, 0, 2] = 0.0
         for j in range(height):
             v = values[i, j]
             y = j + 0.5
             a0 += v
             a1 += v * y
             a2 += v * y * y
-            s0[i, j + 1] = a0
-            s1[i, j + 1] = a1
-            s2[i, j + 1] = a2
+            prefix[i, j + 1, 0] = a0
+            prefix[i, j + 1, 1] = a1
+            prefix[i, j + 1, 2] = a2
 
 
 @njit(cache=True, nogil=True)
@@ -113,13 +114,11 @@ def _accumulate(
     col: int,
     j0: int,
     j1: int,
-    s0: np.ndarray,
-    s1: np.ndarray,
-    s2: np.ndarray,
+    prefix: np.ndarray,
 ) -> None:
-    m = s0[col, j1] - s0[col, j0]
-    m1 = s1[col, j1] - s1[col, j0]
-    m2 = s2[col, j1] - s2[col, j0]
+    m = prefix[col, j1, 0] - prefix[col, j0, 0]
+    m1 = prefix[col, j1, 1] - prefix[col, j0, 1]
+    m2 = prefix[col, j1, 2] - prefix[col, j0, 2]
     dx = xc - px
     out[k, MASS] += m
     out[k, MASS_X] += xc * m
@@ -137,9 +136,7 @@ def _accumulate_masked(
     col: int,
     j0: int,
     j1: int,
-    s0: np.ndarray,
-    s1: np.ndarray,
-    s2: np.ndarray,
+    prefix: np.ndarray,
     runs: np.ndarray,
     count: int,
     start: int,
@@ -154,7 +151,7 @@ def _accumulate_masked(
         a = max(runs[q, 0], j0)
         b = min(runs[q, 1], j1)
         if b > a:
-            _accumulate(out, k, xc, px, py, col, a, b, s0, s1, s2)
+            _accumulate(out, k, xc, px, py, col, a, b, prefix)
         q += 1
     return first
 
@@ -167,81 +164,119 @@ def _accumulate_area(out: np.ndarray, k: int, xc: float, j0: int, j1: int) -> No
     out[k, AREA_Y] += 0.5 * n * (j0 + j1)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _lower_envelope(xc: float, xs: np.ndarray, ys: np.ndarray, b: np.ndarray, stack: np.ndarray) -> int:
+    """Nearest-site intervals along the column line x = xc; sites sorted by y (xs, ys).
+
+    The owner of (xc, y) minimises (y - ys_t)^2 + (xc - xs_t)^2, i.e. the line -2 ys_t y + b_t with
+    b_t = ys_t^2 + (xc - xs_t)^2. Fills ``stack[:top]`` with the envelope's sites bottom to top
+    (and ``b``); returns ``top``. Among equal ys the first in order wins ties.
+    """
+    n = len(xs)
+    for t in range(n):
+        d = xc - xs[t]
+        b[t] = ys[t] * ys[t] + d * d
+    top = 0
+    for t in range(n):
+        if top > 0 and ys[stack[top - 1]] == ys[t]:
+            if b[t] < b[stack[top - 1]]:
+                top -= 1
+            else:
+                continue
+        while top >= 2:
+            a = stack[top - 2]
+            c = stack[top - 1]
+            # pop c when line t overtakes a no later than c does (slopes strictly ordered)
+            if (b[t] - b[a]) * (ys[c] - ys[a]) <= (b[c] - b[a]) * (ys[t] - ys[a]):
+                top -= 1
+            else:
+                break
+        stack[top] = t
+        top += 1
+    return top
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _breakpoint_row(s: int, top: int, stack: np.ndarray, b: np.ndarray, ys: np.ndarray, height: int) -> int:
+    """First row above envelope segment s (its rows are [previous, this))."""
+    if s + 1 >= top:
+        return height
+    t = stack[s]
+    u = stack[s + 1]
+    return _row_of((b[u] - b[t]) / (2.0 * (ys[u] - ys[t])), height)
+
+
 @njit(cache=True, nogil=True)
 def voronoi_moments(
-    px: np.ndarray,
-    py: np.ndarray,
-    order: np.ndarray,
-    s0: np.ndarray,
-    s1: np.ndarray,
-    s2: np.ndarray,
-    runs: np.ndarray,
-    counts: np.ndarray,
-    masked: bool,
-    out: np.ndarray,
+    px: np.ndarray, py: np.ndarray, order: np.ndarray, prefix: np.ndarray, out: np.ndarray
 ) -> None:
-    """Moments of every robot's discrete Voronoi cell (cells owned by their nearest site).
+    """Moments of every robot's discrete Voronoi cell (grid cells owned by their nearest site).
 
-    Column by column, the owner of the cell centre (xc, y) minimises (y - py_k)^2 + (xc - px_k)^2,
-    i.e. the line -2 py_k y + b_k with b_k = py_k^2 + (xc - px_k)^2: the lower envelope of N lines,
-    built in one pass over the sites sorted by py (``order``). Consecutive owners share their
-    breakpoint, so the columns are partitioned exactly. Ties go to the lower robot index among
-    equal py, and to the upper interval at a breakpoint. ``masked`` restricts the weighted moments
-    to the cells in ``runs[col, :counts[col]]`` (sorted, disjoint [start, end) row runs); the area
-    moments are always of the whole cell. ``out`` (N, N_MOMENTS) is overwritten.
+    Column by column, the lower envelope of the sites (``_lower_envelope``) partitions the column
+    into owner intervals that share their breakpoints, so every cell is counted exactly once. A
+    cell centre on a breakpoint goes to the upper interval. ``order`` sorts the sites by py
+    (stable). ``out`` (N, N_MOMENTS) is overwritten.
     """
     n = len(px)
-    width = s0.shape[0]
-    height = s0.shape[1] - 1
+    width = prefix.shape[0]
+    height = prefix.shape[1] - 1
     out[:] = 0.0
+    xs = px[order]
+    ys = py[order]
     stack = np.empty(n, dtype=np.int64)
     b = np.empty(n, dtype=np.float64)
     for col in range(width):
         xc = col + 0.5
-        for k in range(n):
-            d = xc - px[k]
-            b[k] = py[k] * py[k] + d * d
-        top = 0
-        for t in range(n):
-            k = order[t]
-            if top > 0 and py[stack[top - 1]] == py[k]:
-                if b[k] < b[stack[top - 1]]:
-                    top -= 1
-                else:
-                    continue
-            while top >= 2:
-                a = stack[top - 2]
-                c = stack[top - 1]
-                y_ak = (b[k] - b[a]) / (2.0 * (py[k] - py[a]))
-                y_ac = (b[c] - b[a]) / (2.0 * (py[c] - py[a]))
-                if y_ak <= y_ac:
-                    top -= 1
-                else:
-                    break
-            stack[top] = k
-            top += 1
-        ptr = 0
-        count = counts[col] if masked else 0
-        lower = -np.inf
+        top = _lower_envelope(xc, xs, ys, b, stack)
+        j0 = 0
         for s in range(top):
-            k = stack[s]
-            if s + 1 < top:
-                nxt = stack[s + 1]
-                upper = (b[nxt] - b[k]) / (2.0 * (py[nxt] - py[k]))
-            else:
-                upper = np.inf
-            j0 = _row_of(lower, height)
-            j1 = _row_of(upper, height)
-            lower = upper
-            if j1 <= j0:
-                continue
-            _accumulate_area(out, k, xc, j0, j1)
-            if masked:
-                ptr = _accumulate_masked(
-                    out, k, xc, px[k], py[k], col, j0, j1, s0, s1, s2, runs[col], count, ptr
-                )
-            else:
-                _accumulate(out, k, xc, px[k], py[k], col, j0, j1, s0, s1, s2)
+            j1 = _breakpoint_row(s, top, stack, b, ys, height)
+            if j1 > j0:
+                t = stack[s]
+                k = order[t]
+                _accumulate_area(out, k, xc, j0, j1)
+                _accumulate(out, k, xc, xs[t], ys[t], col, j0, j1, prefix)
+                j0 = j1
+
+
+@njit(cache=True, nogil=True)
+def voronoi_moments_masked(
+    px: np.ndarray,
+    py: np.ndarray,
+    order: np.ndarray,
+    prefix: np.ndarray,
+    runs: np.ndarray,
+    counts: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """``voronoi_moments`` with the weighted moments restricted to the cells of one mask:
+    ``runs[col, :counts[col]]`` are sorted, disjoint [start, end) row runs. The area moments stay
+    those of the whole cell."""
+    n = len(px)
+    width = prefix.shape[0]
+    height = prefix.shape[1] - 1
+    out[:] = 0.0
+    xs = px[order]
+    ys = py[order]
+    stack = np.empty(n, dtype=np.int64)
+    b = np.empty(n, dtype=np.float64)
+    for col in range(width):
+        xc = col + 0.5
+        top = _lower_envelope(xc, xs, ys, b, stack)
+        j0 = 0
+        ptr = 0
+        count = counts[col]
+        for s in range(top):
+            j1 = _breakpoint_row(s, top, stack, b, ys, height)
+            if j1 > j0:
+                t = stack[s]
+                k = order[t]
+                _accumulate_area(out, k, xc, j0, j1)
+                if count > 0:
+                    ptr = _accumulate_masked(
+                        out, k, xc, xs[t], ys[t], col, j0, j1, prefix, runs[col], count, ptr
+                    )
+                j0 = j1
 
 
 @njit(cache=True, nogil=True)
@@ -251,9 +286,7 @@ def local_voronoi_moments(
     nbr_ptr: np.ndarray,
     nbr_idx: np.ndarray,
     half_window: int,
-    s0: np.ndarray,
-    s1: np.ndarray,
-    s2: np.ndarray,
+    prefix: np.ndarray,
     runs: np.ndarray,
     counts: np.ndarray,
     out: np.ndarray,
@@ -267,8 +300,8 @@ def local_voronoi_moments(
     impose nothing (they share the cell). ``out`` (N, N_MOMENTS) is overwritten.
     """
     n = len(px)
-    width = s0.shape[0]
-    height = s0.shape[1] - 1
+    width = prefix.shape[0]
+    height = prefix.shape[1] - 1
     out[:] = 0.0
     for k in range(n):
         rx = int(math.floor(px[k] + 0.5))
@@ -303,7 +336,7 @@ def local_voronoi_moments(
                 continue
             _accumulate_area(out, k, xc, j0, j1)
             _accumulate_masked(
-                out, k, xc, px[k], py[k], col, j0, j1, s0, s1, s2, runs[k, col], counts[k, col], 0
+                out, k, xc, px[k], py[k], col, j0, j1, prefix, runs[k, col], counts[k, col], 0
             )
 
 

@@ -77,10 +77,6 @@ def _sites(field: ImportanceField, positions_m: np.ndarray) -> np.ndarray:
     return field.check_positions(positions_m) / field.resolution_m
 
 
-_NO_RUNS = np.zeros((1, 1, 2), dtype=np.int32)
-_NO_COUNTS = np.zeros(1, dtype=np.int32)
-
-
 def voronoi_cells(
     field: ImportanceField,
     positions_m: np.ndarray,
@@ -99,14 +95,13 @@ def voronoi_cells(
     out = np.empty((len(px), K.N_MOMENTS))
     m = field.moments
     if observed is None:
-        K.voronoi_moments(px, py, order, m.mass, m.first, m.second, _NO_RUNS, _NO_COUNTS, False, out)
+        K.voronoi_moments(px, py, order, m.prefix, out)
     else:
         if observed.shape != field.shape:
             raise ValueError(f"mask shape {observed.shape} != field shape {field.shape}")
-        K.voronoi_moments(
-            px, py, order, m.mass, m.first, m.second,
-            observed.runs[mask_index], observed.counts[mask_index], True, out,
-        )  # fmt: skip
+        K.voronoi_moments_masked(
+            px, py, order, m.prefix, observed.runs[mask_index], observed.counts[mask_index], out
+        )
     return VoronoiCells.from_moments(out, sites, field.resolution_m)
 
 
@@ -130,7 +125,7 @@ def local_voronoi_cells(
     m = field.moments
     K.local_voronoi_moments(
         np.ascontiguousarray(sites[:, 0]), np.ascontiguousarray(sites[:, 1]),
-        graph.ptr, graph.idx, half, m.mass, m.first, m.second,
+        graph.ptr, graph.idx, half, m.prefix,
         observed.runs, observed.counts, out,
     )  # fmt: skip
     return VoronoiCells.from_moments(out, sites, field.resolution_m)

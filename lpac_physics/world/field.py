@@ -11,35 +11,32 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lpac_physics import _kernels
+
 
 @dataclass(frozen=True)
 class ColumnMoments:
-    """Per-column prefix sums of Phi, Phi*y and Phi*y^2 (y in cell units, cell centres).
+    """Per-column prefix sums of Phi * (1, y, y^2), y the cell-centre row coordinate in cells.
 
-    ``mass[i, j] = sum_{j' < j} Phi[i, j']``; likewise ``first[i, j]`` with weight (j' + 0.5) and
-    ``second[i, j]`` with weight (j' + 0.5)^2. Shape (W, H + 1), float64. The mass, first and second
-    moments of any run of rows ``[a, b)`` in column ``i`` are differences of two entries, so a
-    convex region is summed in time proportional to its width, not its area.
+    ``prefix[i, j, :] = sum over j' < j of Phi[i, j'] * (1, y, y^2)`` with y = j' + 0.5; shape
+    (W, H + 1, 3), float64, the three moments side by side so one read fetches all of them. The
+    moments of any run of rows [a, b) in column i are ``prefix[i, b] - prefix[i, a]``, so a convex
+    region is summed in time proportional to its width, not its area.
     """
 
-    mass: np.ndarray
-    first: np.ndarray
-    second: np.ndarray
+    prefix: np.ndarray
 
     @classmethod
     def of(cls, values: np.ndarray) -> ColumnMoments:
         width, height = values.shape
-        y = np.arange(height, dtype=np.float64) + 0.5
-        out = []
-        for weight in (None, y, y * y):
-            prefix = np.zeros((width, height + 1), dtype=np.float64)
-            np.cumsum(values if weight is None else values * weight, axis=1, out=prefix[:, 1:])
-            out.append(prefix)
-        return cls(*out)
+        prefix = np.empty((width, height + 1, 3), dtype=np.float64)
+        _kernels.column_prefix_sums(values, prefix)
+        prefix.setflags(write=False)
+        return cls(prefix)
 
     @property
     def nbytes(self) -> int:
-        return self.mass.nbytes + self.first.nbytes + self.second.nbytes
+        return self.prefix.nbytes
 
 
 @dataclass(frozen=True)
@@ -92,7 +89,7 @@ class ImportanceField:
 
     @property
     def total_mass(self) -> float:
-        return float(self.moments.mass[:, -1].sum())
+        return float(self.moments.prefix[:, -1, 0].sum())
 
     def cell_centres_m(self) -> tuple[np.ndarray, np.ndarray]:
         """Cell-centre coordinates along x (W,) and y (H,) in metres."""

@@ -11,7 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtr
+
+from lpac_physics import _kernels
 
 
 @dataclass(frozen=True)
@@ -86,26 +87,11 @@ def rasterize(
     With ``normalize`` the result is divided by its maximum (an all-zero map stays zero).
     Cost: one outer product over each feature's (2 t sigma / resolution)^2 bounding box.
     """
-    width, height = shape
-    r = float(resolution_m)
-    out = np.zeros((width, height), dtype=np.float64)
-    for (mx, my), sigma, scale in zip(
-        features.means_m, features.sigmas_m, features.scales, strict=True
-    ):
-        reach = truncation_sigmas * sigma
-        # cells whose midpoint (i + 0.5) r can lie within `reach` of the mean
-        i0 = max(0, int(np.floor((mx - reach) / r - 0.5)))
-        i1 = min(width, int(np.ceil((mx + reach) / r - 0.5)) + 1)
-        j0 = max(0, int(np.floor((my - reach) / r - 0.5)))
-        j1 = min(height, int(np.ceil((my + reach) / r - 0.5)) + 1)
-        if i0 >= i1 or j0 >= j1 or scale == 0:
-            continue
-        ex = np.diff(ndtr((np.arange(i0, i1 + 1) * r - mx) / sigma))
-        ey = np.diff(ndtr((np.arange(j0, j1 + 1) * r - my) / sigma))
-        dx = (np.arange(i0, i1) + 0.5) * r - mx
-        dy = (np.arange(j0, j1) + 0.5) * r - my
-        inside = dx[:, None] ** 2 + dy[None, :] ** 2 <= reach * reach
-        out[i0:i1, j0:j1] += np.where(inside, (scale * ex)[:, None] * ey[None, :], 0.0)
+    out = np.zeros(shape, dtype=np.float64)
+    _kernels.rasterize_gaussians(
+        features.means_m, features.sigmas_m, features.scales,
+        float(resolution_m), float(truncation_sigmas), out,
+    )  # fmt: skip
     if normalize:
         peak = out.max()
         if peak > 0:
