@@ -1,0 +1,415 @@
+"""Scenario configuration: TOML -> frozen dataclasses, with the paper's defaults defined once.
+
+Every field carries its unit, bounds and a one-line description in its metadata; the loader rejects
+unknown keys (suggesting the closest valid one), wrong types and out-of-range values with a message
+that names the key, the bad value and what is allowed. ``Scenario()`` is the paper's main setting.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+CONTROLLER_NAMES = ("clairvoyant", "centralized-cvt", "decentralized-cvt")
+
+
+class ConfigError(ValueError):
+    """A scenario that cannot be used; the message says which key and how to fix it."""
+
+
+def _spec(
+    default: Any,
+    doc: str,
+    *,
+    unit: str = "",
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    choices: tuple[str, ...] | None = None,
+) -> Any:
+    meta = {"doc": doc, "unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices}
+    if isinstance(default, list | tuple):
+        return field(default=tuple(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The importance field: generated as in the paper, or loaded from a file."""
+
+    size_m: float = _spec(1024.0, "side of the square world", unit="m", lo=1.0, hi=1e6)
+    resolution_m: float = _spec(
+        1.0, "side of one grid cell", unit="m", lo=0.0, lo_open=True, hi=1e4
+    )
+    num_features: int = _spec(32, "random Gaussian features (ignored with a file)", lo=0, hi=100000)
+    sigma_range_m: tuple[float, float] = _spec(
+        (40.0, 60.0), "feature standard deviation ~ U[lo, hi]", unit="m", lo=0.0, lo_open=True
+    )
+    scale_range: tuple[float, float] = _spec((6.0, 10.0), "feature scale ~ U[lo, hi]", lo=0.0)
+    truncation_sigmas: float = _spec(
+        2.0, "a feature is zero where the cell midpoint is beyond this many sigmas", lo=0.0,
+        lo_open=True, hi=100.0,
+    )  # fmt: skip
+    idf_file: str = _spec("", "grid file (.npy/.npz, [x, y] indexing); its shape sets the world")
+    features_file: str = _spec("", "JSON list of {mean: [x, y], sigma, scale} in metres")
+    points_file: str = _spec(
+        "", "feature locations: CSV of x,y in metres or GeoJSON points (lon, lat)"
+    )
+    geo_origin_lat_lon: tuple[float, ...] = _spec(
+        (), "GeoJSON: (lat, lon) of the world corner; empty = centre the points in the world",
+        unit="deg",
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RobotsConfig:
+    count: int = _spec(32, "number of robots", lo=1, hi=100000)
+    positions_file: str = _spec(
+        "", "initial positions, one 'x,y' or 'x y' per line in metres; empty = uniform random"
+    )
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    fov_m: float = _spec(64.0, "side of the square field of view", unit="m", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class CommConfig:
+    range_m: float = _spec(128.0, "communication range (edge when distance <= range)", unit="m",
+                           lo=0.0)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    dt_s: float = _spec(0.2, "control period", unit="s", lo=0.0, lo_open=True, hi=10.0)
+    max_speed_mps: float = _spec(5.0, "robot speed limit", unit="m/s", lo=0.0, lo_open=True)
+    local_window_m: float = _spec(
+        256.0, "D-CVT: side of each robot's local map window", unit="m", lo=0.0, lo_open=True
+    )
+    freeze_oscillating: bool = _spec(
+        True, "stop a robot for good once it revisits its position (the reference's check)"
+    )
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    steps: int = _spec(900, "control steps per controller", lo=0, hi=10_000_000)
+    controllers: tuple[str, ...] = _spec(
+        CONTROLLER_NAMES, "controllers to run, in order", choices=CONTROLLER_NAMES
+    )
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete experiment. ``Scenario()`` is the paper's main setting."""
+
+    name: str = _spec("paper", "label written to the outputs")
+    seed: int = _spec(0, "seed of every random choice in the run", lo=0, hi=2**63 - 1)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    robots: RobotsConfig = field(default_factory=RobotsConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    comm: CommConfig = field(default_factory=CommConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def __post_init__(self) -> None:
+        _check_scenario(self)
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with top-level or dotted-path changes, e.g. ``replace(**{"run.steps": 10})``."""
+        data = to_dict(self)
+        for key, value in changes.items():
+            section = data
+            *parents, leaf = key.split(".")
+            for p in parents:
+                section = section[p]
+            section[leaf] = value
+        return from_dict(data)
+
+
+def _check_scenario(s: Scenario) -> None:
+    w = s.world
+    for key in ("sigma_range_m", "scale_range"):
+        lo, hi = getattr(w, key)
+        if lo > hi:
+            raise ConfigError(f"world.{key} = [{lo:g}, {hi:g}]: lower bound exceeds upper bound")
+    files = [k for k in ("idf_file", "features_file", "points_file") if getattr(w, k)]
+    if len(files) > 1:
+        raise ConfigError(
+            f"world: {' and '.join(files)} are both set; give at most one source of the field"
+        )
+    if w.geo_origin_lat_lon and len(w.geo_origin_lat_lon) != 2:
+        raise ConfigError(
+            f"world.geo_origin_lat_lon = {list(w.geo_origin_lat_lon)}: give [lat, lon] or []"
+        )
+    if w.geo_origin_lat_lon:
+        lat, lon = w.geo_origin_lat_lon
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            raise ConfigError(
+                f"world.geo_origin_lat_lon = [{lat:g}, {lon:g}]: need lat in [-90, 90], "
+                "lon in [-180, 180]"
+            )
+    if w.size_m / w.resolution_m > 65536:
+        raise ConfigError(
+            f"world.size_m / world.resolution_m = {w.size_m / w.resolution_m:g} cells per side; "
+            "at most 65536 (coarsen the resolution)"
+        )
+    if not w.idf_file and abs(round(w.size_m / w.resolution_m) - w.size_m / w.resolution_m) > 1e-9:
+        raise ConfigError(
+            f"world.size_m = {w.size_m:g} is not a whole number of cells of "
+            f"world.resolution_m = {w.resolution_m:g}"
+        )
+    if s.sensor.fov_m < s.world.resolution_m:
+        raise ConfigError(
+            f"sensor.fov_m = {s.sensor.fov_m:g} is smaller than one cell "
+            f"(world.resolution_m = {s.world.resolution_m:g})"
+        )
+    if not s.run.controllers:
+        raise ConfigError("run.controllers is empty; name at least one of " + ", ".join(
+            CONTROLLER_NAMES))  # fmt: skip
+    if len(set(s.run.controllers)) != len(s.run.controllers):
+        raise ConfigError(f"run.controllers = {list(s.run.controllers)} lists one twice")
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """The scenario in a TOML file (relative file paths resolved against its folder), or the
+    paper's default when ``path`` is None."""
+    if path is None:
+        return Scenario()
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"scenario file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text: {err}") from None
+    try:
+        scenario = from_dict(data)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None
+    return resolve_paths(scenario, path.parent)
+
+
+def resolve_paths(scenario: Scenario, base: Path) -> Scenario:
+    """Make relative file paths in the scenario absolute against ``base``."""
+    changes = {}
+    for key in ("world.idf_file", "world.features_file", "world.points_file",
+                "robots.positions_file"):  # fmt: skip
+        section, leaf = key.split(".")
+        value = getattr(getattr(scenario, section), leaf)
+        if value and not Path(value).is_absolute():
+            changes[key] = str((base / value).resolve())
+    return scenario.replace(**changes) if changes else scenario
+
+
+def from_dict(data: dict[str, Any]) -> Scenario:
+    """Build a Scenario from plain data (parsed TOML), validating every key."""
+    scenario = _build(Scenario, data, "")
+    _check_no_effect(data.get("world", {}), scenario.world)
+    return scenario
+
+
+# keys that a file source of the field makes meaningless: setting both is an error, not a no-op
+_UNUSED_WITH = {
+    "idf_file": ("size_m", "num_features", "sigma_range_m", "scale_range", "truncation_sigmas"),
+    "features_file": ("num_features", "sigma_range_m", "scale_range"),
+    "points_file": ("num_features",),
+}
+
+
+def _check_no_effect(given: dict[str, Any], world: WorldConfig) -> None:
+    for source, unused in _UNUSED_WITH.items():
+        if getattr(world, source):
+            clash = [k for k in unused if k in given]
+            if clash:
+                raise ConfigError(
+                    f"world.{clash[0]} has no effect when world.{source} is set; remove it"
+                    + (" (the grid's shape and world.resolution_m give the size)"
+                       if clash[0] == "size_m" else "")
+                )  # fmt: skip
+    if given.get("geo_origin_lat_lon") and not world.points_file:
+        raise ConfigError("world.geo_origin_lat_lon needs world.points_file (a GeoJSON file)")
+
+
+def _build(cls: type, data: Any, prefix: str) -> Any:
+    where = prefix.rstrip(".") or "scenario"
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} must be a table, got {type(data).__name__} {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = [k for k in data if k not in fields]
+    if unknown:
+        key = unknown[0]
+        close = difflib.get_close_matches(key, list(fields), n=1, cutoff=0.5)
+        hint = f"; did you mean '{prefix}{close[0]}'?" if close else ""
+        raise ConfigError(
+            f"unknown key '{prefix}{key}'{hint} (valid keys in {where}: {', '.join(fields)})"
+        )
+    kwargs = {}
+    for name, value in data.items():
+        kind = hints[name]
+        if dataclasses.is_dataclass(kind):
+            kwargs[name] = _build(kind, value, f"{prefix}{name}.")
+        else:
+            kwargs[name] = _coerce(f"{prefix}{name}", value, kind, fields[name].metadata)
+    return cls(**kwargs)
+
+
+def _describe(kind: Any) -> str:
+    if kind is float:
+        return "a number"
+    if kind is int:
+        return "an integer"
+    if kind is bool:
+        return "true or false"
+    if kind is str:
+        return "a string"
+    args = typing.get_args(kind)
+    if len(args) == 2 and args[1] is Ellipsis:
+        return f"a list of {_describe(args[0]).split(' ', 1)[1]}s"
+    return f"a list of {len(args)} {_describe(args[0]).split(' ', 1)[1]}s"
+
+
+def _coerce(key: str, value: Any, kind: Any, meta: Any) -> Any:
+    def bad(allowed: str) -> ConfigError:
+        return ConfigError(f"{key} = {value!r}: expected {allowed}")
+
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise bad(_describe(kind))
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad(_describe(kind))
+        _check_range(key, value, meta)
+        return value
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise bad(_describe(kind))
+        value = float(value)
+        if not math.isfinite(value):
+            raise bad("a finite number")
+        _check_range(key, value, meta)
+        return value
+    if kind is str:
+        if not isinstance(value, str):
+            raise bad(_describe(kind))
+        choices = meta.get("choices")
+        if choices and value not in choices:
+            close = difflib.get_close_matches(value, choices, n=1, cutoff=0.5)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise ConfigError(f"{key} = {value!r} is not known; {hint}allowed: {', '.join(choices)}")
+        return value
+    origin = typing.get_origin(kind)
+    if origin is tuple:
+        args = typing.get_args(kind)
+        if not isinstance(value, list | tuple):
+            raise bad(_describe(kind))
+        item = args[0]
+        if args[-1] is not Ellipsis and len(value) != len(args):
+            raise bad(_describe(kind))
+        out = []
+        for n, v in enumerate(value):
+            out.append(_coerce(f"{key}[{n}]", v, item, meta))
+        return tuple(out)
+    raise TypeError(f"unsupported config type for {key}: {kind}")
+
+
+def _check_range(key: str, value: float, meta: Any) -> None:
+    lo, hi, lo_open = meta.get("lo"), meta.get("hi"), meta.get("lo_open")
+    below = lo is not None and (value <= lo if lo_open else value < lo)
+    above = hi is not None and value > hi
+    if below or above:
+        left = "(" if lo_open else "["
+        lo_s = "-inf" if lo is None else f"{lo:g}"
+        hi_s = "inf" if hi is None else f"{hi:g}"
+        raise ConfigError(f"{key} = {value!r} is out of range; allowed {left}{lo_s}, {hi_s}]")
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def to_dict(obj: Any) -> dict[str, Any]:
+    """Plain nested data (tuples as lists) of a config dataclass."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out[f.name] = to_dict(value)
+        elif isinstance(value, tuple):
+            out[f.name] = list(value)
+        else:
+            out[f.name] = value
+    return out
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+def to_toml(scenario: Scenario) -> str:
+    """The fully resolved scenario as TOML (every key, defaults included); loads back equal."""
+    data = to_dict(scenario)
+    head = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    parts = ["\n".join(head)]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            body = "\n".join(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items())
+            parts.append(f"[{k}]\n{body}")
+    return "\n\n".join(parts) + "\n"
+
+
+def schema_rows() -> list[tuple[str, str, str, str, str]]:
+    """(key, type, default, unit/range, description) for every scenario key, for the docs."""
+    rows = []
+
+    def walk(cls: type, prefix: str) -> None:
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            kind = hints[f.name]
+            if dataclasses.is_dataclass(kind):
+                walk(kind, f"{prefix}{f.name}.")
+                continue
+            meta = f.metadata
+            default = f.default
+            bounds = ""
+            if meta.get("lo") is not None or meta.get("hi") is not None:
+                left = "(" if meta.get("lo_open") else "["
+                lo = "-inf" if meta.get("lo") is None else f"{meta['lo']:g}"
+                hi = "inf" if meta.get("hi") is None else f"{meta['hi']:g}"
+                bounds = f"{left}{lo}, {hi}]"
+            if meta.get("choices"):
+                bounds = " | ".join(meta["choices"])
+            unit = " ".join(x for x in (meta.get("unit", ""), bounds) if x)
+            rows.append(
+                (prefix + f.name, _describe(kind), _toml_value(_plain(default)), unit, meta["doc"])
+            )
+
+    walk(Scenario, "")
+    return rows
+
+
+def _plain(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value

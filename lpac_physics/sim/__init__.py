@@ -1,0 +1,1 @@
+"""Controllers' protocol, the kinematic backend and the run loop."""

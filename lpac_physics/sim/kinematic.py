@@ -1,0 +1,73 @@
+"""The paper's kinematic world: single integrators at the control rate, clamped to the world."""
+
+from __future__ import annotations
+
+import numpy as np
+
+# The reference keeps robots this far inside the world's edges.
+EDGE_MARGIN_M = 1e-4
+
+
+class KinematicSwarm:
+    """N point robots, p <- p + v dt with |v| <= max speed, kept inside [0, W] x [0, H].
+
+    Positions are measured exactly. ``step`` rejects non-finite or wrongly shaped commands
+    (nothing moves in that case).
+    """
+
+    def __init__(
+        self,
+        positions_m: np.ndarray,
+        world_size_m: tuple[float, float],
+        dt_s: float,
+        max_speed_mps: float,
+    ) -> None:
+        self.world_size_m = (float(world_size_m[0]), float(world_size_m[1]))
+        self.dt_s = float(dt_s)
+        self.max_speed_mps = float(max_speed_mps)
+        self._positions = self._clamp(np.array(positions_m, dtype=np.float64))
+        self.time_s = 0.0
+        self.steps = 0
+
+    def __repr__(self) -> str:
+        return (
+            f"KinematicSwarm(num_robots={self.num_robots}, world_size_m={self.world_size_m}, "
+            f"dt_s={self.dt_s}, max_speed_mps={self.max_speed_mps})"
+        )
+
+    @property
+    def num_robots(self) -> int:
+        return len(self._positions)
+
+    @property
+    def true_positions_m(self) -> np.ndarray:
+        return self._positions.copy()
+
+    @property
+    def measured_positions_m(self) -> np.ndarray:
+        return self._positions.copy()
+
+    def _clamp(self, p: np.ndarray) -> np.ndarray:
+        sx, sy = self.world_size_m
+        lo = EDGE_MARGIN_M
+        np.clip(p[:, 0], lo, sx - lo, out=p[:, 0])
+        np.clip(p[:, 1], lo, sy - lo, out=p[:, 1])
+        return p
+
+    def step(self, velocities_mps: np.ndarray) -> None:
+        v = np.asarray(velocities_mps, dtype=np.float64)
+        if v.shape != self._positions.shape:
+            raise ValueError(
+                f"velocity commands must have shape {self._positions.shape}, got {v.shape}"
+            )
+        if not np.isfinite(v).all():
+            k = int(np.argmin(np.isfinite(v).all(axis=1)))
+            raise ValueError(f"velocity command for robot {k} is not finite: {v[k].tolist()}")
+        speed = np.linalg.norm(v, axis=1)
+        over = speed > self.max_speed_mps
+        if over.any():
+            v = v.copy()
+            v[over] *= (self.max_speed_mps / speed[over])[:, None]
+        self._positions = self._clamp(self._positions + v * self.dt_s)
+        self.time_s += self.dt_s
+        self.steps += 1

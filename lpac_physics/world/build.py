@@ -1,0 +1,58 @@
+"""Build a scenario's field and initial positions (generated or loaded)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lpac_physics.config import Scenario
+from lpac_physics.world import loaders
+from lpac_physics.world.field import ImportanceField
+from lpac_physics.world.gaussian import GaussianFeatures, random_features, rasterize
+
+
+def scenario_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """Independent streams for the world and the robots, so changing one leaves the other."""
+    world_seq, robots_seq = np.random.SeedSequence(seed).spawn(2)
+    return np.random.default_rng(world_seq), np.random.default_rng(robots_seq)
+
+
+def scenario_features(scenario: Scenario, rng: np.random.Generator) -> GaussianFeatures | None:
+    """The Gaussian features of the scenario, or None when the field comes from a grid file."""
+    w = scenario.world
+    size = (w.size_m, w.size_m)
+    if w.idf_file:
+        return None
+    if w.features_file:
+        return loaders.load_features_json(w.features_file)
+    if w.points_file:
+        origin = tuple(w.geo_origin_lat_lon) if w.geo_origin_lat_lon else None
+        points = loaders.load_points(w.points_file, geo_origin_lat_lon=origin, world_size_m=size)
+        return loaders.features_from_points(rng, points, w.sigma_range_m, w.scale_range)
+    return random_features(rng, w.num_features, size, w.sigma_range_m, w.scale_range)
+
+
+def build_field(scenario: Scenario, rng: np.random.Generator) -> ImportanceField:
+    w = scenario.world
+    if w.idf_file:
+        return ImportanceField(loaders.load_grid(w.idf_file), w.resolution_m)
+    features = scenario_features(scenario, rng)
+    assert features is not None
+    cells = round(w.size_m / w.resolution_m)
+    values = rasterize(features, (cells, cells), w.resolution_m, w.truncation_sigmas)
+    return ImportanceField(values, w.resolution_m)
+
+
+def initial_positions(
+    scenario: Scenario, field: ImportanceField, rng: np.random.Generator
+) -> np.ndarray:
+    """From ``robots.positions_file`` (its count must equal ``robots.count``) or uniform."""
+    r = scenario.robots
+    if r.positions_file:
+        p = loaders.load_positions(r.positions_file, world_size_m=field.size_m)
+        if len(p) != r.count:
+            raise ValueError(
+                f"{r.positions_file}: has {len(p)} positions but robots.count = {r.count}; "
+                f"set robots.count = {len(p)}"
+            )
+        return p
+    return rng.uniform((0.0, 0.0), field.size_m, size=(r.count, 2))
