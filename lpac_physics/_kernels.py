@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 # Column moments accumulated per robot, in this order (cell units).
 MASS, MASS_X, MASS_Y, COST, AREA, AREA_X, AREA_Y = range(7)
@@ -165,7 +165,9 @@ def _accumulate_area(out: np.ndarray, k: int, xc: float, j0: int, j1: int) -> No
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _lower_envelope(xc: float, xs: np.ndarray, ys: np.ndarray, b: np.ndarray, stack: np.ndarray) -> int:
+def _lower_envelope(
+    xc: float, xs: np.ndarray, ys: np.ndarray, b: np.ndarray, stack: np.ndarray
+) -> int:
     """Nearest-site intervals along the column line x = xc; sites sorted by y (xs, ys).
 
     The owner of (xc, y) minimises (y - ys_t)^2 + (xc - xs_t)^2, i.e. the line -2 ys_t y + b_t with
@@ -197,7 +199,9 @@ def _lower_envelope(xc: float, xs: np.ndarray, ys: np.ndarray, b: np.ndarray, st
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _breakpoint_row(s: int, top: int, stack: np.ndarray, b: np.ndarray, ys: np.ndarray, height: int) -> int:
+def _breakpoint_row(
+    s: int, top: int, stack: np.ndarray, b: np.ndarray, ys: np.ndarray, height: int
+) -> int:
     """First row above envelope segment s (its rows are [previous, this))."""
     if s + 1 >= top:
         return height
@@ -206,77 +210,82 @@ def _breakpoint_row(s: int, top: int, stack: np.ndarray, b: np.ndarray, ys: np.n
     return _row_of((b[u] - b[t]) / (2.0 * (ys[u] - ys[t])), height)
 
 
-@njit(cache=True, nogil=True)
-def voronoi_moments(
-    px: np.ndarray, py: np.ndarray, order: np.ndarray, prefix: np.ndarray, out: np.ndarray
-) -> None:
-    """Moments of every robot's discrete Voronoi cell (grid cells owned by their nearest site).
+# Columns are split into this many chunks summed in a fixed order, so results do not depend on
+# the number of threads.
+COLUMN_CHUNKS = 8
 
-    Column by column, the lower envelope of the sites (``_lower_envelope``) partitions the column
-    into owner intervals that share their breakpoints, so every cell is counted exactly once. A
-    cell centre on a breakpoint goes to the upper interval. ``order`` sorts the sites by py
-    (stable). ``out`` (N, N_MOMENTS) is overwritten.
-    """
-    n = len(px)
-    width = prefix.shape[0]
+
+@njit(cache=True, nogil=True)
+def _voronoi_columns(
+    col0: int,
+    col1: int,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    order: np.ndarray,
+    prefix: np.ndarray,
+    runs: np.ndarray,
+    counts: np.ndarray,
+    masked: bool,
+    out: np.ndarray,
+) -> None:
+    n = len(xs)
     height = prefix.shape[1] - 1
-    out[:] = 0.0
-    xs = px[order]
-    ys = py[order]
     stack = np.empty(n, dtype=np.int64)
     b = np.empty(n, dtype=np.float64)
-    for col in range(width):
+    for col in range(col0, col1):
         xc = col + 0.5
         top = _lower_envelope(xc, xs, ys, b, stack)
         j0 = 0
+        ptr = 0
+        count = counts[col] if masked else 0
         for s in range(top):
             j1 = _breakpoint_row(s, top, stack, b, ys, height)
             if j1 > j0:
                 t = stack[s]
                 k = order[t]
                 _accumulate_area(out, k, xc, j0, j1)
-                _accumulate(out, k, xc, xs[t], ys[t], col, j0, j1, prefix)
+                if not masked:
+                    _accumulate(out, k, xc, xs[t], ys[t], col, j0, j1, prefix)
+                elif count > 0:
+                    ptr = _accumulate_masked(
+                        out, k, xc, xs[t], ys[t], col, j0, j1, prefix, runs[col], count, ptr
+                    )
                 j0 = j1
 
 
-@njit(cache=True, nogil=True)
-def voronoi_moments_masked(
+@njit(cache=True, nogil=True, parallel=True)
+def voronoi_moments(
     px: np.ndarray,
     py: np.ndarray,
     order: np.ndarray,
     prefix: np.ndarray,
     runs: np.ndarray,
     counts: np.ndarray,
+    masked: bool,
     out: np.ndarray,
 ) -> None:
-    """``voronoi_moments`` with the weighted moments restricted to the cells of one mask:
-    ``runs[col, :counts[col]]`` are sorted, disjoint [start, end) row runs. The area moments stay
-    those of the whole cell."""
+    """Moments of every robot's discrete Voronoi cell (grid cells owned by their nearest site).
+
+    Column by column, the lower envelope of the sites (``_lower_envelope``) partitions the column
+    into owner intervals that share their breakpoints, so every cell is counted exactly once. A
+    cell centre on a breakpoint goes to the upper interval. ``order`` sorts the sites by py
+    (stable). With ``masked`` the weighted moments count only the cells in
+    ``runs[col, :counts[col]]`` (sorted, disjoint [start, end) row runs); the area moments are
+    always those of the whole cell. ``out`` (N, N_MOMENTS) is overwritten.
+    """
     n = len(px)
     width = prefix.shape[0]
-    height = prefix.shape[1] - 1
-    out[:] = 0.0
     xs = px[order]
     ys = py[order]
-    stack = np.empty(n, dtype=np.int64)
-    b = np.empty(n, dtype=np.float64)
-    for col in range(width):
-        xc = col + 0.5
-        top = _lower_envelope(xc, xs, ys, b, stack)
-        j0 = 0
-        ptr = 0
-        count = counts[col]
-        for s in range(top):
-            j1 = _breakpoint_row(s, top, stack, b, ys, height)
-            if j1 > j0:
-                t = stack[s]
-                k = order[t]
-                _accumulate_area(out, k, xc, j0, j1)
-                if count > 0:
-                    ptr = _accumulate_masked(
-                        out, k, xc, xs[t], ys[t], col, j0, j1, prefix, runs[col], count, ptr
-                    )
-                j0 = j1
+    parts = np.zeros((COLUMN_CHUNKS, n, N_MOMENTS))
+    for c in prange(COLUMN_CHUNKS):
+        _voronoi_columns(
+            c * width // COLUMN_CHUNKS, (c + 1) * width // COLUMN_CHUNKS,
+            xs, ys, order, prefix, runs, counts, masked, parts[c],
+        )  # fmt: skip
+    out[:] = 0.0
+    for c in range(COLUMN_CHUNKS):
+        out += parts[c]
 
 
 @njit(cache=True, nogil=True)
@@ -349,23 +358,26 @@ def insert_runs(
     lo: np.ndarray,
     hi: np.ndarray,
     added: np.ndarray,
+    height: int,
     start: int,
 ) -> int:
-    """Union the row intervals [lo[e], hi[e]) into column cols[e] of mask masks[e], for e >= start.
+    """Union the row intervals [lo[e], hi[e]) into column cols[e] of mask masks[e], for e >= start,
+    clipped to rows [0, height) and columns [0, W) (entries outside are skipped).
 
     ``runs`` (M, W, R, 2) holds each column's sorted, disjoint, non-touching [start, end) runs and
     ``counts`` (M, W) how many are used. ``added[m]`` grows by the cells newly covered. Returns
     len(cols) when done, or the index of the first entry that needs more than R runs (nothing of
     it applied), so the caller can grow R and resume from there.
     """
+    width = runs.shape[1]
     capacity = runs.shape[2]
     for e in range(start, len(cols)):
-        a = lo[e]
-        b = hi[e]
-        if b <= a:
+        c = cols[e]
+        a = max(lo[e], 0)
+        b = min(hi[e], height)
+        if b <= a or c < 0 or c >= width:
             continue
         m = masks[e]
-        c = cols[e]
         r = runs[m, c]
         cnt = counts[m, c]
         s = 0

@@ -130,8 +130,10 @@ class Scenario:
             *parents, leaf = key.split(".")
             for p in parents:
                 section = section[p]
+            if leaf not in section:
+                raise ConfigError(f"unknown key '{key}'")
             section[leaf] = value
-        return from_dict(data)
+        return _build(Scenario, data, "")
 
 
 def _check_scenario(s: Scenario) -> None:
@@ -310,7 +312,9 @@ def _coerce(key: str, value: Any, kind: Any, meta: Any) -> Any:
         if choices and value not in choices:
             close = difflib.get_close_matches(value, choices, n=1, cutoff=0.5)
             hint = f"did you mean {close[0]!r}? " if close else ""
-            raise ConfigError(f"{key} = {value!r} is not known; {hint}allowed: {', '.join(choices)}")
+            raise ConfigError(
+                f"{key} = {value!r} is not known; {hint}allowed: {', '.join(choices)}"
+            )
         return value
     origin = typing.get_origin(kind)
     if origin is tuple:

@@ -73,6 +73,10 @@ class VoronoiCells:
         )
 
 
+_NO_RUNS = np.zeros((1, 1, 2), dtype=np.int32)
+_NO_COUNTS = np.zeros(1, dtype=np.int32)
+
+
 def _sites(field: ImportanceField, positions_m: np.ndarray) -> np.ndarray:
     return field.check_positions(positions_m) / field.resolution_m
 
@@ -95,13 +99,12 @@ def voronoi_cells(
     out = np.empty((len(px), K.N_MOMENTS))
     m = field.moments
     if observed is None:
-        K.voronoi_moments(px, py, order, m.prefix, out)
+        K.voronoi_moments(px, py, order, m.prefix, _NO_RUNS, _NO_COUNTS, False, out)
     else:
         if observed.shape != field.shape:
             raise ValueError(f"mask shape {observed.shape} != field shape {field.shape}")
-        K.voronoi_moments_masked(
-            px, py, order, m.prefix, observed.runs[mask_index], observed.counts[mask_index], out
-        )
+        runs, counts = observed.runs[mask_index], observed.counts[mask_index]
+        K.voronoi_moments(px, py, order, m.prefix, runs, counts, True, out)
     return VoronoiCells.from_moments(out, sites, field.resolution_m)
 
 

@@ -1,7 +1,7 @@
 """Sets of grid cells stored as sorted row runs per column (run-length masks).
 
-A sensed map is the importance field restricted to a set of cells; because sensing is exact, the set
-is all we store. Per column we keep sorted, disjoint [start, end) runs of rows. A sensor footprint is
+A sensed map is the importance field restricted to a set of cells; because sensing is exact, the
+set is all we store. Per column we keep sorted, disjoint [start, end) runs of rows. A sensor footprint is
 convex, so it adds one interval per column it spans, and any convex query region (a Voronoi cell)
 sums over a sensed set with two prefix-sum reads per run: no per-cell work anywhere.
 
@@ -48,20 +48,20 @@ class RunMasks:
 
         Intervals are clipped to the grid; empty ones are ignored.
         """
-        height = self.shape[1]
-        masks = np.asarray(masks, dtype=np.int64).ravel()
-        cols = np.asarray(cols, dtype=np.int64).ravel()
-        lo = np.clip(np.asarray(lo, dtype=np.int64).ravel(), 0, height)
-        hi = np.clip(np.asarray(hi, dtype=np.int64).ravel(), 0, height)
-        keep = (cols >= 0) & (cols < self.shape[0]) & (hi > lo)
-        if not keep.all():
-            masks, cols, lo, hi = masks[keep], cols[keep], lo[keep], hi[keep]
+        masks = np.ascontiguousarray(masks, dtype=np.int64).ravel()
+        cols = np.ascontiguousarray(cols, dtype=np.int64).ravel()
+        lo = np.ascontiguousarray(lo, dtype=np.int64).ravel()
+        hi = np.ascontiguousarray(hi, dtype=np.int64).ravel()
+        if not (len(masks) == len(cols) == len(lo) == len(hi)):
+            raise ValueError("masks, cols, lo and hi must have the same length")
         if len(masks) and (masks.min() < 0 or masks.max() >= self.count):
             raise IndexError(f"mask index out of range [0, {self.count})")
         added = np.zeros(self.count, dtype=np.int64)
         start = 0
         while True:
-            start = _kernels.insert_runs(self.runs, self.counts, masks, cols, lo, hi, added, start)
+            start = _kernels.insert_runs(
+                self.runs, self.counts, masks, cols, lo, hi, added, self.shape[1], start
+            )
             if start == len(cols):
                 break
             self._grow()

@@ -100,7 +100,7 @@ class ImportanceField:
         )
 
     def check_positions(self, positions_m: np.ndarray, what: str = "positions") -> np.ndarray:
-        """Return ``positions_m`` as an (N, 2) float64 array, or raise if any is outside the world."""
+        """``positions_m`` as (N, 2) float64; raises if any is non-finite or outside the world."""
         p = np.asarray(positions_m, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 1:
             raise ValueError(f"{what} must have shape (N, 2) with N >= 1, got {p.shape}")

@@ -1,8 +1,8 @@
 """Gaussian importance features and their exact rasterisation onto the grid (the paper's IDF).
 
-A feature k is an isotropic 2-D normal density N(mu_k, sigma_k^2 I) scaled by alpha_k. The value of a
-cell is sum_k alpha_k * P_k(cell), where P_k(cell) is the exact probability mass of the cell (a product
-of two 1-D normal CDF differences), counted only where the cell midpoint lies within
+A feature k is an isotropic 2-D normal density N(mu_k, sigma_k^2 I) scaled by alpha_k. The value
+of a cell is sum_k alpha_k * P_k(cell), where P_k(cell) is the exact probability mass of the cell
+(a product of two 1-D normal CDF differences), counted only where the cell midpoint lies within
 ``truncation_sigmas * sigma_k`` of mu_k. The map is then scaled so that its maximum cell is 1.
 """
 

@@ -1,4 +1,4 @@
-"""Readers for world files: importance grids, Gaussian features, points of interest, robot positions.
+"""Readers for world files: importance grids, Gaussian features, points of interest, robots.
 
 Every reader checks its input before returning and raises :class:`WorldFileError` (a ``ValueError``)
 whose message starts with the file path, says what is wrong and how to fix it. All coordinates
@@ -9,9 +9,10 @@ Formats:
              (W, H) cells indexed ``[x, y]``, finite and non-negative.
   features   JSON: a list of ``{"mean": [x, y], "sigma": s, "scale": a}`` (metres), or an object
              whose ``"features"`` key holds such a list (other keys of the object are ignored).
-  points     ``.csv``/``.txt``: one ``x,y`` / ``x y`` / ``x;y`` line per point in metres, an optional
-             single header line, ``#`` comments and blank lines ignored; or ``.geojson``/``.json``
-             (RFC 7946, lon/lat degrees) Point and MultiPoint geometries, projected to metres.
+  points     ``.csv``/``.txt``: one ``x,y`` / ``x y`` / ``x;y`` line per point in metres, an
+             optional single header line, ``#`` comments and blank lines ignored; or
+             ``.geojson``/``.json`` (RFC 7946, lon/lat degrees) Point and MultiPoint geometries,
+             projected to metres.
   positions  the same text format as points, one robot per line (any file extension).
 """
 
@@ -144,7 +145,7 @@ def _check_inside(
     what: str,
     fix: str,
 ) -> None:
-    """Raise if any of ``points`` (M, 2) lies outside [0, W] x [0, H]; ``labels[k]`` locates point k."""
+    """Raise if a point of ``points`` (M, 2) is outside [0, W] x [0, H]; ``labels`` locate them."""
     if world_size_m is None or len(points) == 0:
         return
     width, height = world_size_m
@@ -191,7 +192,8 @@ def _read_array(path: Path, suffix: str) -> np.ndarray:
             return np.asarray(_grid_from_npz(path, archive))
     except WorldFileError:
         raise
-    except Exception as exc:  # numpy raises many types (ValueError, OSError, BadZipFile, zlib.error)
+    # numpy raises many types here: ValueError, OSError, EOFError, BadZipFile, zlib.error, ...
+    except Exception as exc:
         raise WorldFileError(
             path, f"cannot read as a {suffix} array file ({type(exc).__name__}: {exc})"
         ) from exc

@@ -1,0 +1,118 @@
+"""Timings of the core at the paper's setting, and how a control step scales.
+
+``lpac-physics bench [--json]`` and ``lpac-physics bench --scaling``; figures go to BENCHMARKS.md.
+A "step" is one control step of the run loop without the cost metric: the controller's actions
+for all robots, the kinematic move, the sensors' update and the communication graph.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from lpac_physics.comm.graph import disk_graph
+from lpac_physics.config import Scenario
+from lpac_physics.coverage.voronoi import coverage_cost
+from lpac_physics.sensing.sensed import SensedMaps
+from lpac_physics.sim.kinematic import KinematicSwarm
+from lpac_physics.sim.observation import Observation
+from lpac_physics.sim.registry import make_controller
+from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+from lpac_physics.world.field import ImportanceField
+
+STEP_KEYS = {
+    "clairvoyant": "ms_step_clairvoyant",
+    "centralized-cvt": "ms_step_centralized",
+    "decentralized-cvt": "ms_step_decentralized",
+}
+
+
+def _median_ms(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(times))
+
+
+def step_ms(
+    name: str, scenario: Scenario, field: ImportanceField, starts: np.ndarray, steps: int
+) -> tuple[float, SensedMaps]:
+    """Mean wall time of one control step over the first ``steps`` steps from ``starts``."""
+    c = scenario.control
+    controller = make_controller(name, scenario, field)
+    swarm = KinematicSwarm(starts, field.size_m, c.dt_s, c.max_speed_mps)
+    sensed = SensedMaps(field, swarm.num_robots)
+    sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
+    p = swarm.measured_positions_m
+    obs = Observation(0, p, sensed, disk_graph(p, scenario.comm.range_m))
+    controller.reset(obs)
+    controller.actions(obs)  # compile / warm caches
+    start = time.perf_counter()
+    for t in range(steps):
+        swarm.step(controller.actions(obs))
+        sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
+        p = swarm.measured_positions_m
+        obs = Observation(t + 1, p, sensed, disk_graph(p, scenario.comm.range_m))
+    return 1e3 * (time.perf_counter() - start) / steps, sensed
+
+
+def paper_setting(repeats: int = 200, scenario: Scenario | None = None) -> dict[str, float]:
+    """The figures of ``lpac-physics bench --json`` (milliseconds)."""
+    scenario = scenario or Scenario()
+    world_rng, robots_rng = scenario_rngs(scenario.seed)
+    field = build_field(scenario, world_rng)
+    starts = initial_positions(scenario, field, robots_rng)
+    figures = {
+        "ms_world_build": _median_ms(
+            lambda: build_field(scenario, scenario_rngs(scenario.seed)[0]), max(5, repeats // 20)
+        ),
+        "ms_cost": _median_ms(lambda: coverage_cost(field, starts), repeats),
+    }
+    for name, key in STEP_KEYS.items():
+        figures[key] = step_ms(name, scenario, field, starts, repeats)[0]
+    return figures
+
+
+def _sized(robots: int, side: int) -> Scenario:
+    features = max(1, round(32 * (side / 1024) ** 2))  # the paper's feature density
+    return Scenario().replace(
+        **{"robots.count": robots, "world.size_m": float(side), "world.num_features": features}
+    )
+
+
+def scaling(repeats: int = 50) -> list[dict[str, float]]:
+    """Step and cost times against robots (side 1024) and world side (32 robots)."""
+    cases = [(n, 1024) for n in (32, 128, 512, 1024)] + [(32, s) for s in (2048, 4096)]
+    cases += [(1024, 4096)]
+    rows = []
+    for robots, side in cases:
+        scenario = _sized(robots, side)
+        world_rng, robots_rng = scenario_rngs(scenario.seed)
+        t = time.perf_counter()
+        field = build_field(scenario, world_rng)
+        build_ms = 1e3 * (time.perf_counter() - t)
+        starts = initial_positions(scenario, field, robots_rng)
+        row = {"robots": robots, "side": side, "ms_world_build": build_ms}
+        row["ms_cost"] = _median_ms(lambda f=field, p=starts: coverage_cost(f, p), repeats)
+        sensed = None
+        for name, key in STEP_KEYS.items():
+            row[key], sensed = step_ms(name, scenario, field, starts, repeats)
+        assert sensed is not None
+        row["field_mib"] = (field.values.nbytes + field.moments.nbytes) / 2**20
+        row["sensed_mib"] = sensed.nbytes / 2**20
+        rows.append(row)
+    return rows
+
+
+def scaling_markdown(rows: list[dict[str, float]]) -> str:
+    cols = ["robots", "side", "ms_world_build", "ms_cost", *STEP_KEYS.values(),
+            "field_mib", "sensed_mib"]  # fmt: skip
+    out = ["| " + " | ".join(cols) + " |", "|" + " --- |" * len(cols)]
+    for r in rows:
+        out.append("| " + " | ".join(f"{r[c]:.3g}" if isinstance(r[c], float) else str(r[c])
+                                     for c in cols) + " |")  # fmt: skip
+    return "\n".join(out)

@@ -1,0 +1,68 @@
+"""Run outputs: summary.json, cost.csv, cost.png and the resolved scenario, written atomically."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from lpac_physics.config import Scenario, to_toml
+from lpac_physics.sim.runner import ControllerResult
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_run(
+    out_dir: Path, scenario: Scenario, results: Sequence[ControllerResult], **extra: object
+) -> None:
+    """Write every output of a ``run`` into ``out_dir`` (created if needed)."""
+    from lpac_physics.viz.figures import plot_curves
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out_dir / "scenario.toml", to_toml(scenario))
+    summary = {
+        "scenario": scenario.name,
+        "seed": scenario.seed,
+        "steps": scenario.run.steps,
+        "dt_s": scenario.control.dt_s,
+        **extra,
+        "controllers": {r.name: r.to_json() for r in results},
+    }
+    write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=1) + "\n")
+    names = [r.name for r in results]
+    table = np.column_stack(
+        [np.arange(scenario.run.steps + 1)] + [r.normalized_cost for r in results]
+    )
+    lines = ["step," + ",".join(names)]
+    lines += [f"{int(row[0])}," + ",".join(f"{v:.10g}" for v in row[1:]) for row in table]
+    write_text_atomic(out_dir / "cost.csv", "\n".join(lines) + "\n")
+    plot_curves(
+        {r.name: r.normalized_cost for r in results},
+        out_dir / "cost.png",
+        dt_s=scenario.control.dt_s,
+        title=f"{scenario.name} (seed {scenario.seed})",
+    )
+
+
+def summary_table(results: Sequence[ControllerResult]) -> str:
+    """Plain-text table: controller, final cost, ratio to clairvoyant, observed, wall time."""
+    base = next((r for r in results if r.name == "clairvoyant"), None)
+    head = f"{'controller':<20}{'final cost':>12}{'/ clairvoyant':>15}{'observed':>10}{'wall s':>9}"
+    rows = [head, "-" * len(head)]
+    for r in results:
+        final = float(r.normalized_cost[-1])
+        ratio = "-"
+        if base is not None and base.normalized_cost[-1] > 0:
+            ratio = f"{final / base.normalized_cost[-1]:.3f}"
+        rows.append(
+            f"{r.name:<20}{final:>12.4f}{ratio:>15}{r.observed_fraction[-1]:>10.3f}"
+            f"{r.wall_time_s:>9.2f}"
+        )
+    return "\n".join(rows)

@@ -1,0 +1,1 @@
+"""Figures (matplotlib); the Meshcat viewer comes later."""
