@@ -1,9 +1,9 @@
 """Sets of grid cells stored as sorted row runs per column (run-length masks).
 
 A sensed map is the importance field restricted to a set of cells; because sensing is exact, the
-set is all we store. Per column we keep sorted, disjoint [start, end) runs of rows. A sensor footprint is
-convex, so it adds one interval per column it spans, and any convex query region (a Voronoi cell)
-sums over a sensed set with two prefix-sum reads per run: no per-cell work anywhere.
+set is all we store. Per column we keep sorted, disjoint [start, end) runs of rows. A sensor
+footprint is convex, so it adds one interval per column it spans, and any convex query region (a
+Voronoi cell) sums over a sensed set with two prefix-sum reads per run: no per-cell work anywhere.
 
 Memory: M masks x W columns x R runs x 8 bytes (R grows on demand, starting at 4). 32 robots on a
 1024 x 1024 world with R = 4 take 1 MiB, against 32 MiB for 32 dense boolean maps.
