@@ -3,7 +3,7 @@
 Tolerances (chosen, not guessed): the kernels sum column prefix sums and expand
 |c - p|^2 = dx^2 + (y^2 - 2 p y + p^2), the reference sums cell by cell, so they differ by
 rounding only. On these grids (side <= 100 cells, values <= 1) the observed differences are below
-1e-13 relative to the field's total mass / cost; we allow ``REL = 1e-10`` of the relevant total
+1e-15 relative to the field's total mass / cost; we allow ``REL = 1e-10`` of the relevant total
 (mass, cost, world side) as an absolute tolerance, which any real error (one cell mis-assigned
 moves mass by >= min(Phi) ~ 1e-4 of the total here) exceeds by orders of magnitude. Areas are
 integer cell counts times res^2 (res a power of two), so they must match exactly.
@@ -16,8 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from reference_impl import Moments, dense_intervals, dense_local_moments, dense_moments
-from reference_impl import rectangle_intervals
+from reference_impl import (
+    Moments,
+    dense_intervals,
+    dense_local_moments,
+    dense_moments,
+    rectangle_intervals,
+)
 
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.coverage.voronoi import coverage_cost, local_voronoi_cells, voronoi_cells
