@@ -91,17 +91,23 @@ def rasterize_gaussians(
 
 @njit(cache=True, nogil=True, inline="always")
 def _row_of(y: float, height: int) -> int:
-    """First row whose centre j + 0.5 is >= y, clipped to [0, height]."""
-    if y == -np.inf:
+    """First row whose centre j + 0.5 is >= y, clipped to [0, height] (in floats first, so far
+    breakpoints and infinities never overflow the integer conversion)."""
+    if y <= 0.5:
         return 0
-    if y == np.inf:
+    if y > height - 0.5:
         return height
-    j = math.ceil(y - 0.5)
-    if j < 0:
+    return int(math.ceil(y - 0.5))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _row_after(y: float, height: int) -> int:
+    """First row whose centre j + 0.5 is > y, clipped to [0, height]."""
+    if y < 0.5:
         return 0
-    if j > height:
+    if y >= height - 0.5:
         return height
-    return int(j)
+    return int(math.floor(y - 0.5)) + 1
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -340,7 +346,7 @@ def local_voronoi_moments(
             if empty:
                 continue
             j0 = max(wy0, _row_of(lo, height))
-            j1 = min(wy1, _row_of(hi, height))
+            j1 = min(wy1, _row_after(hi, height))  # ties on either side are shared
             if j1 <= j0:
                 continue
             _accumulate_area(out, k, xc, j0, j1)

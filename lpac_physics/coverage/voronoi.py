@@ -123,7 +123,7 @@ def local_voronoi_cells(
         raise ValueError(f"need one mask per robot: {observed.count} masks, {len(sites)} robots")
     if graph.num_nodes != len(sites):
         raise ValueError(f"graph has {graph.num_nodes} nodes for {len(sites)} robots")
-    half = round(window_m / field.resolution_m) // 2
+    half = int(np.floor(window_m / field.resolution_m + 0.5)) // 2
     out = np.empty((len(sites), K.N_MOMENTS))
     m = field.moments
     K.local_voronoi_moments(
