@@ -88,6 +88,7 @@ def scaling(repeats: int = 50) -> list[dict[str, float]]:
     """Step and cost times against robots (side 1024) and world side (32 robots)."""
     cases = [(n, 1024) for n in (32, 128, 512, 1024)] + [(32, s) for s in (2048, 4096)]
     cases += [(1024, 4096)]
+    paper_setting(repeats=2, scenario=_sized(8, 128))  # compile every kernel before timing
     rows = []
     for robots, side in cases:
         scenario = _sized(robots, side)

@@ -7,7 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from lpac_physics.config import CONTROLLER_NAMES, ConfigError, Scenario, load_scenario
+from lpac_physics.config import (
+    CONTROLLER_NAMES,
+    ConfigError,
+    Scenario,
+    load_scenario,
+    use_field_file,
+)
 
 
 def _scenario_with_overrides(args: argparse.Namespace) -> Scenario:
@@ -24,8 +30,7 @@ def _scenario_with_overrides(args: argparse.Namespace) -> Scenario:
     if args.idf is not None:
         path = Path(args.idf).resolve()
         loaders.load_grid(path)  # fail now, with the file's own message
-        changes.update({"world.idf_file": str(path), "world.features_file": "",
-                        "world.points_file": ""})  # fmt: skip
+        scenario = use_field_file(scenario, "idf_file", str(path))
     if args.positions is not None:
         path = Path(args.positions).resolve()
         count = len(loaders.load_positions(path))

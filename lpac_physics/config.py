@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 import math
 import tomllib
 import typing
@@ -47,7 +48,9 @@ class WorldConfig:
     resolution_m: float = _spec(
         1.0, "side of one grid cell", unit="m", lo=0.0, lo_open=True, hi=1e4
     )
-    num_features: int = _spec(32, "random Gaussian features (ignored with a file)", lo=0, hi=100000)
+    num_features: int = _spec(
+        32, "random Gaussian features (when no field file is given)", lo=0, hi=100000
+    )
     sigma_range_m: tuple[float, float] = _spec(
         (40.0, 60.0), "feature standard deviation ~ U[lo, hi]", unit="m", lo=0.0, lo_open=True
     )
@@ -126,12 +129,28 @@ class Scenario:
         """A copy with top-level or dotted-path changes, e.g. ``replace(**{"run.steps": 10})``."""
         data = to_dict(self)
         for key, value in changes.items():
-            section = data
+            section: Any = data
             *parents, leaf = key.split(".")
-            for p in parents:
-                section = section[p]
-            if leaf not in section:
-                raise ConfigError(f"unknown key '{key}'")
+            for depth, part in enumerate([*parents, leaf]):
+                where = ".".join([*parents, leaf][:depth])
+                if not isinstance(section, dict) or part not in section:
+                    valid = list(section) if isinstance(section, dict) else []
+                    close = difflib.get_close_matches(part, valid, n=1, cutoff=0.5)
+                    hint = (
+                        f"; did you mean '{'.'.join([*parents[:depth], close[0]])}'?"
+                        if close
+                        else ""
+                    )
+                    raise ConfigError(
+                        f"unknown key '{key}'{hint}"
+                        + (
+                            f" (valid keys in {where or 'scenario'}: {', '.join(valid)})"
+                            if valid
+                            else ""
+                        )
+                    )
+                if part != leaf or depth < len(parents):
+                    section = section[part]
             section[leaf] = value
         return _build(Scenario, data, "")
 
@@ -147,6 +166,14 @@ def _check_scenario(s: Scenario) -> None:
         raise ConfigError(
             f"world: {' and '.join(files)} are both set; give at most one source of the field"
         )
+    defaults = WorldConfig()
+    for source, unused in _UNUSED_WITH.items():
+        if getattr(w, source):
+            for key in unused:
+                if getattr(w, key) != getattr(defaults, key):
+                    raise ConfigError(
+                        f"world.{key} has no effect when world.{source} is set; remove it"
+                    )
     if w.geo_origin_lat_lon and len(w.geo_origin_lat_lon) != 2:
         raise ConfigError(
             f"world.geo_origin_lat_lon = {list(w.geo_origin_lat_lon)}: give [lat, lon] or []"
@@ -229,6 +256,21 @@ _UNUSED_WITH = {
     "features_file": ("num_features", "sigma_range_m", "scale_range"),
     "points_file": ("num_features",),
 }
+
+
+def use_field_file(scenario: Scenario, source: str, path: str) -> Scenario:
+    """``scenario`` with its field taken from ``path`` (source: idf_file, features_file or
+    points_file): the other sources are cleared and keys the file makes meaningless reset."""
+    if source not in _UNUSED_WITH:
+        raise ValueError(f"source must be one of {', '.join(_UNUSED_WITH)}, got {source!r}")
+    defaults = WorldConfig()
+    changes: dict[str, Any] = {f"world.{k}": "" for k in _UNUSED_WITH}
+    changes[f"world.{source}"] = path
+    for key in _UNUSED_WITH[source]:
+        changes[f"world.{key}"] = getattr(defaults, key)
+    if source != "points_file":
+        changes["world.geo_origin_lat_lon"] = ()
+    return scenario.replace(**changes)
 
 
 def _check_no_effect(given: dict[str, Any], world: WorldConfig) -> None:
@@ -367,7 +409,8 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, float):
         return repr(value)
     if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        # JSON's escapes are valid TOML basic-string escapes; TOML also forbids a raw DEL
+        return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007F")
     if isinstance(value, list):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     raise TypeError(f"cannot write {type(value).__name__} to TOML")
@@ -376,6 +419,10 @@ def _toml_value(value: Any) -> str:
 def to_toml(scenario: Scenario) -> str:
     """The fully resolved scenario as TOML (every key, defaults included); loads back equal."""
     data = to_dict(scenario)
+    for source, unused in _UNUSED_WITH.items():
+        if data["world"][source]:
+            for key in unused:
+                data["world"].pop(key, None)
     head = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
     parts = ["\n".join(head)]
     for k, v in data.items():

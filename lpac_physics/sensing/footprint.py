@@ -17,8 +17,8 @@ def square_footprints(
     """Square fields of view centred on each robot: (robot, column, row_lo, row_hi) per column.
 
     The footprint of a robot at p covers cells [c - s // 2, c - s // 2 + s) in x and in y, with
-    c = round(p / resolution) and s = round(side / resolution) cells (halves up). Columns and rows outside the
-    grid are left for the caller (RunMasks.add_intervals) to clip.
+    c = round(p / resolution) and s = round(side / resolution) cells (halves up). Columns and rows
+    outside the grid are left for the caller (RunMasks.add_intervals) to clip.
     """
     side = int(np.floor(side_m / resolution_m + 0.5))
     corner = nearest_cell(positions_m, resolution_m) - side // 2
