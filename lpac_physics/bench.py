@@ -41,7 +41,8 @@ def _median_ms(fn, repeats: int) -> float:
 def step_ms(
     name: str, scenario: Scenario, field: ImportanceField, starts: np.ndarray, steps: int
 ) -> tuple[float, SensedMaps]:
-    """Mean wall time of one control step over the first ``steps`` steps from ``starts``."""
+    """Median wall time of one control step over the first ``steps`` steps from ``starts``
+    (the median, because this machine is shared and noisy)."""
     c = scenario.control
     controller = make_controller(name, scenario, field)
     swarm = KinematicSwarm(starts, field.size_m, c.dt_s, c.max_speed_mps)
@@ -51,13 +52,15 @@ def step_ms(
     obs = Observation(0, p, sensed, disk_graph(p, scenario.comm.range_m))
     controller.reset(obs)
     controller.actions(obs)  # compile / warm caches
-    start = time.perf_counter()
+    times = np.empty(steps)
     for t in range(steps):
+        start = time.perf_counter()
         swarm.step(controller.actions(obs))
         sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
         p = swarm.measured_positions_m
         obs = Observation(t + 1, p, sensed, disk_graph(p, scenario.comm.range_m))
-    return 1e3 * (time.perf_counter() - start) / steps, sensed
+        times[t] = time.perf_counter() - start
+    return 1e3 * float(np.median(times)), sensed
 
 
 def paper_setting(repeats: int = 200, scenario: Scenario | None = None) -> dict[str, float]:
