@@ -13,6 +13,7 @@ import json
 import math
 import tomllib
 import typing
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -129,28 +130,15 @@ class Scenario:
         """A copy with top-level or dotted-path changes, e.g. ``replace(**{"run.steps": 10})``."""
         data = to_dict(self)
         for key, value in changes.items():
-            section: Any = data
             *parents, leaf = key.split(".")
-            for depth, part in enumerate([*parents, leaf]):
-                where = ".".join([*parents, leaf][:depth])
-                if not isinstance(section, dict) or part not in section:
-                    valid = list(section) if isinstance(section, dict) else []
-                    close = difflib.get_close_matches(part, valid, n=1, cutoff=0.5)
-                    hint = (
-                        f"; did you mean '{'.'.join([*parents[:depth], close[0]])}'?"
-                        if close
-                        else ""
-                    )
-                    raise ConfigError(
-                        f"unknown key '{key}'{hint}"
-                        + (
-                            f" (valid keys in {where or 'scenario'}: {', '.join(valid)})"
-                            if valid
-                            else ""
-                        )
-                    )
-                if part != leaf or depth < len(parents):
-                    section = section[part]
+            section = data
+            for depth, part in enumerate(parents):
+                child = section.get(part)
+                if not isinstance(child, dict):
+                    raise _unknown_key(".".join(parents[: depth + 1]), section)
+                section = child
+            if leaf not in section or isinstance(section[leaf], dict):
+                raise _unknown_key(key, section)
             section[leaf] = value
         return _build(Scenario, data, "")
 
@@ -295,12 +283,7 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = [k for k in data if k not in fields]
     if unknown:
-        key = unknown[0]
-        close = difflib.get_close_matches(key, list(fields), n=1, cutoff=0.5)
-        hint = f"; did you mean '{prefix}{close[0]}'?" if close else ""
-        raise ConfigError(
-            f"unknown key '{prefix}{key}'{hint} (valid keys in {where}: {', '.join(fields)})"
-        )
+        raise _unknown_key(f"{prefix}{unknown[0]}", fields)
     kwargs = {}
     for name, value in data.items():
         kind = hints[name]
@@ -309,6 +292,16 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
         else:
             kwargs[name] = _coerce(f"{prefix}{name}", value, kind, fields[name].metadata)
     return cls(**kwargs)
+
+
+def _unknown_key(dotted: str, valid: Iterable[str]) -> ConfigError:
+    """'unknown key' error naming the closest valid key and all valid keys of that section."""
+    valid = list(valid)
+    section, _, key = dotted.rpartition(".")
+    close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
+    hint = f"; did you mean '{section + '.' if section else ''}{close[0]}'?" if close else ""
+    where = section or "scenario"
+    return ConfigError(f"unknown key '{dotted}'{hint} (valid keys in {where}: {', '.join(valid)})")
 
 
 def _describe(kind: Any) -> str:
