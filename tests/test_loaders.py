@@ -13,11 +13,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from lpac_physics.world.gaussian import GaussianFeatures
+from lpac_physics.world.gaussian import GaussianFeatures, features_at
 from lpac_physics.world.loaders import (
     EARTH_RADIUS_M,
     WorldFileError,
-    features_from_points,
     load_features_json,
     load_grid,
     load_points,
@@ -500,24 +499,24 @@ def test_geojson_bad_origin_argument(tmp_path: Path) -> None:
 
 
 # --------------------------------------------------------------------------------------------------
-# features_from_points
+# features_at (gaussian.py): the points of a points file become features
 
 
 def test_features_from_points_samples_in_ranges() -> None:
     points = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
-    got = features_from_points(np.random.default_rng(7), points, (2.0, 5.0), (0.5, 1.5))
+    got = features_at(np.random.default_rng(7), points, (2.0, 5.0), (0.5, 1.5))
     np.testing.assert_array_equal(got.means_m, points)
     assert np.all((got.sigmas_m >= 2.0) & (got.sigmas_m <= 5.0))
     assert np.all((got.scales >= 0.5) & (got.scales <= 1.5))
-    again = features_from_points(np.random.default_rng(7), points, (2.0, 5.0), (0.5, 1.5))
+    again = features_at(np.random.default_rng(7), points, (2.0, 5.0), (0.5, 1.5))
     np.testing.assert_array_equal(got.sigmas_m, again.sigmas_m)
 
 
 def test_features_from_points_rejects_bad_input() -> None:
     rng = np.random.default_rng(0)
     with pytest.raises(ValueError, match=r"shape \(M, 2\)"):
-        features_from_points(rng, np.zeros((3, 3)), (1, 2), (1, 2))
+        features_at(rng, np.zeros((3, 3)), (1, 2), (1, 2))
     with pytest.raises(ValueError, match="sigma_range_m"):
-        features_from_points(rng, np.zeros((3, 2)), (0, 2), (1, 2))
+        features_at(rng, np.zeros((3, 2)), (0, 2), (1, 2))
     with pytest.raises(ValueError, match="scale_range"):
-        features_from_points(rng, np.zeros((3, 2)), (1, 2), (2, 1))
+        features_at(rng, np.zeros((3, 2)), (1, 2), (2, 1))

@@ -7,7 +7,12 @@ import numpy as np
 from lpac_physics.config import Scenario
 from lpac_physics.world import loaders
 from lpac_physics.world.field import ImportanceField
-from lpac_physics.world.gaussian import GaussianFeatures, random_features, rasterize
+from lpac_physics.world.gaussian import (
+    GaussianFeatures,
+    features_at,
+    random_features,
+    rasterize,
+)
 
 
 def scenario_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
@@ -27,7 +32,7 @@ def scenario_features(scenario: Scenario, rng: np.random.Generator) -> GaussianF
     if w.points_file:
         origin = tuple(w.geo_origin_lat_lon) if w.geo_origin_lat_lon else None
         points = loaders.load_points(w.points_file, geo_origin_lat_lon=origin, world_size_m=size)
-        return loaders.features_from_points(rng, points, w.sigma_range_m, w.scale_range)
+        return features_at(rng, points, w.sigma_range_m, w.scale_range)
     return random_features(rng, w.num_features, size, w.sigma_range_m, w.scale_range)
 
 

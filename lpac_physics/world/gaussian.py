@@ -68,8 +68,17 @@ def features_at(
     sigma_range_m: tuple[float, float],
     scale_range: tuple[float, float],
 ) -> GaussianFeatures:
-    """Features at given points, sigma and scale sampled uniformly (the paper's real-world data)."""
-    means = np.asarray(means_m, dtype=np.float64).reshape(-1, 2)
+    """One Gaussian per point (M, 2) in metres, sigma ~ U[sigma_range_m] and scale ~
+    U[scale_range]: the paper's real-world (traffic-light) worlds."""
+    means = np.asarray(means_m, dtype=np.float64)
+    if means.ndim != 2 or means.shape[1] != 2:
+        raise ValueError(f"points_m must have shape (M, 2), got {means.shape}")
+    low, high = sigma_range_m
+    if not 0 < low <= high:
+        raise ValueError(f"sigma_range_m must satisfy 0 < low <= high, got {sigma_range_m!r}")
+    low, high = scale_range
+    if not 0 <= low <= high:
+        raise ValueError(f"scale_range must satisfy 0 <= low <= high, got {scale_range!r}")
     sigmas = rng.uniform(*sigma_range_m, size=len(means))
     scales = rng.uniform(*scale_range, size=len(means))
     return GaussianFeatures(means, sigmas, scales)

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from lpac_physics.world.gaussian import GaussianFeatures, features_at
+from lpac_physics.world.gaussian import GaussianFeatures
 
 PathLike = str | os.PathLike[str]
 
@@ -556,25 +556,3 @@ def load_positions(path: PathLike, world_size_m: tuple[float, float] | None = No
         p, positions, labels, size, "positions", "move the robots inside or enlarge the world"
     )
     return positions
-
-
-def features_from_points(
-    rng: np.random.Generator,
-    points_m: np.ndarray,
-    sigma_range_m: tuple[float, float],
-    scale_range: tuple[float, float],
-) -> GaussianFeatures:
-    """One Gaussian per point (metres), sigma ~ U[sigma_range_m] and scale ~ U[scale_range].
-
-    The paper's real-world (traffic-light) worlds; see ``gaussian.features_at``.
-    """
-    points = np.asarray(points_m, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 2:
-        raise ValueError(f"points_m must have shape (M, 2), got {points.shape}")
-    low, high = sigma_range_m
-    if not 0 < low <= high:
-        raise ValueError(f"sigma_range_m must satisfy 0 < low <= high, got {sigma_range_m!r}")
-    low, high = scale_range
-    if not 0 <= low <= high:
-        raise ValueError(f"scale_range must satisfy 0 <= low <= high, got {scale_range!r}")
-    return features_at(rng, points, sigma_range_m, scale_range)
