@@ -155,13 +155,10 @@ def _check_scenario(s: Scenario) -> None:
             f"world: {' and '.join(files)} are both set; give at most one source of the field"
         )
     defaults = WorldConfig()
-    for source, unused in _UNUSED_WITH.items():
-        if getattr(w, source):
-            for key in unused:
-                if getattr(w, key) != getattr(defaults, key):
-                    raise ConfigError(
-                        f"world.{key} has no effect when world.{source} is set; remove it"
-                    )
+    changed = [
+        f.name for f in dataclasses.fields(w) if getattr(w, f.name) != getattr(defaults, f.name)
+    ]
+    _check_no_effect(changed, w)
     if w.geo_origin_lat_lon and len(w.geo_origin_lat_lon) != 2:
         raise ConfigError(
             f"world.geo_origin_lat_lon = {list(w.geo_origin_lat_lon)}: give [lat, lon] or []"
@@ -234,7 +231,7 @@ def resolve_paths(scenario: Scenario, base: Path) -> Scenario:
 def from_dict(data: dict[str, Any]) -> Scenario:
     """Build a Scenario from plain data (parsed TOML), validating every key."""
     scenario = _build(Scenario, data, "")
-    _check_no_effect(data.get("world", {}), scenario.world)
+    _check_no_effect(list(data.get("world", {})), scenario.world)  # also keys set to defaults
     return scenario
 
 
@@ -261,17 +258,18 @@ def use_field_file(scenario: Scenario, source: str, path: str) -> Scenario:
     return scenario.replace(**changes)
 
 
-def _check_no_effect(given: dict[str, Any], world: WorldConfig) -> None:
+def _check_no_effect(set_keys: list[str], world: WorldConfig) -> None:
+    """Reject world keys in ``set_keys`` that the world's field source makes meaningless."""
     for source, unused in _UNUSED_WITH.items():
         if getattr(world, source):
-            clash = [k for k in unused if k in given]
+            clash = [k for k in unused if k in set_keys]
             if clash:
                 raise ConfigError(
                     f"world.{clash[0]} has no effect when world.{source} is set; remove it"
                     + (" (the grid's shape and world.resolution_m give the size)"
                        if clash[0] == "size_m" else "")
                 )  # fmt: skip
-    if given.get("geo_origin_lat_lon") and not world.points_file:
+    if "geo_origin_lat_lon" in set_keys and world.geo_origin_lat_lon and not world.points_file:
         raise ConfigError("world.geo_origin_lat_lon needs world.points_file (a GeoJSON file)")
 
 
