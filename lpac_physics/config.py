@@ -18,7 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-CONTROLLER_NAMES = ("clairvoyant", "centralized-cvt", "decentralized-cvt")
+BASELINE_NAMES = ("clairvoyant", "centralized-cvt", "decentralized-cvt")
+CONTROLLER_NAMES = (*BASELINE_NAMES, "lpac")
+# "lpac:PATH" names a policy file other than the shipped one.
+POLICY_PREFIX = "lpac:"
 
 
 class ConfigError(ValueError):
@@ -106,7 +109,8 @@ class ControlConfig:
 class RunConfig:
     steps: int = _spec(900, "control steps per controller", lo=0, hi=10_000_000)
     controllers: tuple[str, ...] = _spec(
-        CONTROLLER_NAMES, "controllers to run, in order", choices=CONTROLLER_NAMES
+        BASELINE_NAMES, "controllers to run, in order ('lpac:PATH' = another policy file)",
+        choices=CONTROLLER_NAMES,
     )
 
 
@@ -342,7 +346,7 @@ def _coerce(key: str, value: Any, kind: Any, meta: Any) -> Any:
         if not isinstance(value, str):
             raise bad(_describe(kind))
         choices = meta.get("choices")
-        if choices and value not in choices:
+        if choices and value not in choices and not _is_policy_choice(value, choices):
             close = difflib.get_close_matches(value, choices, n=1, cutoff=0.5)
             hint = f"did you mean {close[0]!r}? " if close else ""
             raise ConfigError(
@@ -362,6 +366,10 @@ def _coerce(key: str, value: Any, kind: Any, meta: Any) -> Any:
             out.append(_coerce(f"{key}[{n}]", v, item, meta))
         return tuple(out)
     raise TypeError(f"unsupported config type for {key}: {kind}")
+
+
+def _is_policy_choice(value: str, choices: tuple[str, ...]) -> bool:
+    return "lpac" in choices and value.startswith(POLICY_PREFIX) and len(value) > len(POLICY_PREFIX)
 
 
 def _check_range(key: str, value: float, meta: Any) -> None:

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
-from lpac_physics.config import CONTROLLER_NAMES, Scenario
+from lpac_physics.config import CONTROLLER_NAMES, POLICY_PREFIX, Scenario
 from lpac_physics.coverage.control_law import GoalSeekingLaw
 from lpac_physics.coverage.cvt import CentralizedCVT, ClairvoyantCVT, DecentralizedCVT
 from lpac_physics.sim.controller import Controller
 from lpac_physics.world.field import ImportanceField
+
+# The shipped policy (see controllers/lpac-k3/README.md).
+SHIPPED_POLICY = Path(__file__).resolve().parents[2] / "controllers" / "lpac-k3" / "policy.pt"
 
 
 def _law(s: Scenario) -> GoalSeekingLaw:
@@ -16,20 +20,42 @@ def _law(s: Scenario) -> GoalSeekingLaw:
     return GoalSeekingLaw(c.max_speed_mps, c.dt_s, c.freeze_oscillating)
 
 
+def lpac_controller(path: str | Path, scenario: Scenario, name: str = "lpac") -> Controller:
+    """An LPAC controller from a policy file (torch is imported only here)."""
+    from lpac_physics.policy.controller import LPACController
+    from lpac_physics.policy.policy_file import load_policy
+
+    path = Path(path)
+    if not path.is_file():
+        hint = (
+            " (the shipped policy is missing from this checkout; train one with "
+            "`lpac-physics train` and pass --controller lpac:PATH)"
+            if path == SHIPPED_POLICY
+            else ""
+        )
+        raise FileNotFoundError(f"policy file not found: {path}{hint}")
+    policy = load_policy(path)
+    return LPACController(policy, scenario.comm.range_m, scenario.control.max_speed_mps, name)
+
+
 _FACTORIES: dict[str, Callable[[Scenario, ImportanceField], Controller]] = {
     "clairvoyant": lambda s, f: ClairvoyantCVT(f, _law(s)),
     "centralized-cvt": lambda s, f: CentralizedCVT(_law(s)),
     "decentralized-cvt": lambda s, f: DecentralizedCVT(_law(s), s.control.local_window_m),
+    "lpac": lambda s, f: lpac_controller(SHIPPED_POLICY, s),
 }
 assert tuple(_FACTORIES) == CONTROLLER_NAMES
 
 
 def make_controller(name: str, scenario: Scenario, field: ImportanceField) -> Controller:
-    """A fresh controller by name (see ``CONTROLLER_NAMES``)."""
+    """A fresh controller by name (see ``CONTROLLER_NAMES``), or ``lpac:PATH``."""
+    if name.startswith(POLICY_PREFIX) and len(name) > len(POLICY_PREFIX):
+        return lpac_controller(name[len(POLICY_PREFIX) :], scenario, name)
     try:
         factory = _FACTORIES[name]
     except KeyError:
         raise ValueError(
-            f"unknown controller {name!r}; choose from {', '.join(CONTROLLER_NAMES)}"
+            f"unknown controller {name!r}; choose from {', '.join(CONTROLLER_NAMES)} "
+            f"or {POLICY_PREFIX}PATH"
         ) from None
     return factory(scenario, field)

@@ -21,6 +21,14 @@ def scenario_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
     return np.random.default_rng(world_seq), np.random.default_rng(robots_seq)
 
 
+def world_seed(base_seed: int, index: int) -> int:
+    """The scenario seed of world ``index`` of a family of random worlds (datasets, evaluations):
+    independent streams for different (base_seed, index) pairs."""
+    if base_seed < 0 or index < 0:
+        raise ValueError(f"seeds and world indices must be >= 0, got {base_seed}, {index}")
+    return int(np.random.SeedSequence([base_seed, index]).generate_state(1, np.uint32)[0])
+
+
 def scenario_features(scenario: Scenario, rng: np.random.Generator) -> GaussianFeatures | None:
     """The Gaussian features of the scenario, or None when the field comes from a grid file."""
     w = scenario.world

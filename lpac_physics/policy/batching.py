@@ -1,0 +1,82 @@
+"""Samples -> network inputs: collation of many graphs into one, and the square's symmetries."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from lpac_physics.policy.dataset import ExpertData
+from lpac_physics.policy.graph_filter import shift_operator
+from lpac_physics.policy.maps import NEIGHBOUR_X, NEIGHBOUR_Y
+
+
+def edge_index_of(pairs: np.ndarray) -> torch.Tensor:
+    """(2, E) (source j, destination i) from directed (i, j) pairs."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    return torch.from_numpy(np.ascontiguousarray(pairs[:, ::-1].T))
+
+
+@dataclass
+class Batch:
+    maps: torch.Tensor  # (B N, 4, P, P) float32
+    positions: torch.Tensor  # (B N, 2) normalised by the world's side
+    edge_index: torch.Tensor  # (2, E)
+    edge_weight: torch.Tensor  # (E,)
+    targets: torch.Tensor  # (B N, 2) normalised actions
+
+
+def collate(
+    data: ExpertData,
+    samples: np.ndarray,
+    action_mean: np.ndarray,
+    action_std: float,
+    symmetries: np.ndarray | None = None,
+) -> Batch:
+    """Stacks ``samples`` as one disconnected graph; applies ``symmetries[b]`` (0..7) if given."""
+    n = data.num_robots
+    maps = torch.from_numpy(data.maps[samples].astype(np.float32))
+    pos = torch.from_numpy(data.positions[samples] / data.world_size[samples, None, None])
+    act = torch.from_numpy(data.actions[samples])
+    if symmetries is not None:
+        for b, g in enumerate(symmetries):
+            maps[b], pos[b], act[b] = apply_symmetry(int(g), maps[b], pos[b], act[b])
+    pairs = [data.sample_edges(s) + b * n for b, s in enumerate(samples)]
+    edge_index = edge_index_of(np.concatenate(pairs) if pairs else np.zeros((0, 2)))
+    b = len(samples)
+    targets = (act.reshape(b * n, 2) - torch.as_tensor(action_mean, dtype=torch.float32)) / float(
+        action_std
+    )
+    return Batch(
+        maps=maps.reshape(b * n, *maps.shape[2:]),
+        positions=pos.reshape(b * n, 2).float(),
+        edge_index=edge_index,
+        edge_weight=shift_operator(edge_index, b * n),
+        targets=targets.float(),
+    )
+
+
+def apply_symmetry(
+    g: int, maps: torch.Tensor, positions: torch.Tensor, actions: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One of the 8 symmetries of the square world applied to a whole sample (all robots).
+
+    ``g`` bits: 1 = transpose (swap x and y), 2 = flip x, 4 = flip y (applied in that order).
+    Coverage is invariant under them, so they multiply the data eightfold. Maps (N, 4, P, P) are
+    indexed [x, y]; positions are normalised to [0, 1]; actions are velocities.
+    """
+    if not 0 <= g < 8:
+        raise ValueError(f"symmetry index must be in 0..7, got {g}")
+    maps, positions, actions = maps.clone(), positions.clone(), actions.clone()
+    if g & 1:
+        maps = maps.transpose(2, 3)[:, [0, 1, NEIGHBOUR_Y, NEIGHBOUR_X]]
+        positions = positions[:, [1, 0]]
+        actions = actions[:, [1, 0]]
+    for axis, bit in ((0, 2), (1, 4)):
+        if g & bit:
+            maps = maps.flip(2 + axis)
+            maps[:, NEIGHBOUR_X + axis] = -maps[:, NEIGHBOUR_X + axis]
+            positions[:, axis] = 1.0 - positions[:, axis]
+            actions[:, axis] = -actions[:, axis]
+    return maps.contiguous(), positions, actions

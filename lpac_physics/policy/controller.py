@@ -1,0 +1,77 @@
+"""LPAC as a controller: maps from what the robots sensed, one network pass, velocity commands."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from lpac_physics.comm.graph import Graph
+from lpac_physics.policy.graph_filter import shift_operator
+from lpac_physics.policy.maps import MapBuilder, MapSpec
+from lpac_physics.policy.policy_file import Policy
+from lpac_physics.sim.observation import Observation
+
+
+def graph_tensors(graph: Graph) -> tuple[torch.Tensor, torch.Tensor]:
+    """(2, E) edge_index (src, dst) and the (E,) shift-operator weights of a Graph."""
+    e = graph.edges()
+    edge_index = torch.from_numpy(np.ascontiguousarray(e[:, ::-1].T)).long()
+    return edge_index, shift_operator(edge_index, graph.num_nodes)
+
+
+class LPACController:
+    """Runs a trained ``Policy`` centrally on the team's observation (equal, to float rounding,
+    to every robot running it on its own maps and its neighbours' messages: see
+    ``policy.distributed``).
+
+    Args:
+      policy: the trained network and its normalisation.
+      comm_range_m: communication range (scales the neighbour maps).
+      max_speed_mps: commands are saturated to this speed.
+      name: how the controller is reported.
+    """
+
+    def __init__(
+        self, policy: Policy, comm_range_m: float, max_speed_mps: float, name: str = "lpac"
+    ) -> None:
+        self.policy = policy
+        self.policy.model.eval()
+        self.comm_range_m = float(comm_range_m)
+        self.max_speed_mps = float(max_speed_mps)
+        self.name = name
+        self._builder: MapBuilder | None = None
+        self._world_size = 1.0
+        self._converged = False
+
+    def reset(self, observation: Observation) -> None:
+        field = observation.sensed.field
+        spec = MapSpec(self.policy.window_cells, self.policy.model.config.map_size_px,
+                       self.comm_range_m)  # fmt: skip
+        self._builder = MapBuilder(spec, field.shape, field.resolution_m)
+        self._world_size = float(max(field.size_m))
+        self._converged = False
+
+    @property
+    def converged(self) -> bool:
+        return self._converged
+
+    def actions(self, observation: Observation) -> np.ndarray:
+        if self._builder is None:
+            self.reset(observation)
+        assert self._builder is not None
+        p = observation.positions_m
+        maps = self._builder.build(observation.sensed, p, observation.graph)
+        edge_index, edge_weight = graph_tensors(observation.graph)
+        with torch.inference_mode():
+            out = self.policy.model(
+                torch.from_numpy(maps),
+                torch.from_numpy((p / self._world_size).astype(np.float32)),
+                edge_index,
+                edge_weight,
+            )
+            u = self.policy.to_velocity(out).double().numpy()
+        speed = np.linalg.norm(u, axis=1)
+        over = speed > self.max_speed_mps
+        u[over] *= (self.max_speed_mps / speed[over])[:, None]
+        self._converged = bool(np.all(speed < 1e-6))
+        return u

@@ -1,0 +1,309 @@
+"""Expert data: the Clairvoyant CVT drives random worlds; every few steps the robots' CNN maps,
+positions, communication graph and the expert's velocities are stored.
+
+On disk (``DIR``): ``manifest.json`` (the settings; a resumed run must match them) and one
+``world-NNNNNN.npz`` chunk per world, written to a temporary name and renamed, so a chunk is
+either complete or absent. An interrupted generation resumes by generating the missing worlds.
+Arrays of a chunk (S samples, N robots):
+  maps       (S, N, 4, P, P) float16   CNN input maps (``policy.maps``)
+  positions  (S, N, 2) float32         measured positions, metres
+  actions    (S, N, 2) float32         expert velocities, m/s
+  edge_ptr   (S + 1,) int64            sample s owns edges[edge_ptr[s]:edge_ptr[s + 1]]
+  edges      (E, 2) int32              directed (i, j) pairs, both directions
+  steps      (S,) int32                control step of each sample (converged samples repeat)
+  world_size (scalar) float64          side of the world in metres
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+import zipfile
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lpac_physics.comm.graph import disk_graph
+from lpac_physics.config import Scenario, from_dict, to_dict
+from lpac_physics.coverage.control_law import GoalSeekingLaw
+from lpac_physics.coverage.cvt import ClairvoyantCVT
+from lpac_physics.parallel import ParallelMap, SerialMap
+from lpac_physics.policy.maps import MapBuilder, MapSpec
+from lpac_physics.progress import Progress
+from lpac_physics.sensing.sensed import SensedMaps
+from lpac_physics.sim.kinematic import KinematicSwarm
+from lpac_physics.sim.observation import Observation
+from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed
+
+MANIFEST = "manifest.json"
+FORMAT = "lpac-physics/expert-data"
+
+
+class DatasetError(ValueError):
+    """A dataset folder that cannot be used as asked; the message says why and what to do."""
+
+
+@dataclass(frozen=True)
+class GenerationSpec:
+    """What to generate.
+
+    Attributes:
+      worlds: number of random worlds (one chunk each).
+      seed: base seed; world w uses ``world_seed(seed, w)`` as its scenario seed.
+      every: store a sample every this many control steps (paper: 5).
+      converged_samples: extra copies of the final state once the expert has converged (or the
+        extra steps ran out), so the policy learns to stop (reference: about 2 % of samples).
+      max_extra_steps: how long past ``run.steps`` to wait for convergence.
+      window_cells, map_px: CNN map geometry (paper: 256 -> 32).
+    """
+
+    worlds: int
+    seed: int = 0
+    every: int = 5
+    converged_samples: int = 4
+    max_extra_steps: int = 600
+    window_cells: int = 256
+    map_px: int = 32
+
+    def __post_init__(self) -> None:
+        if self.worlds < 1:
+            raise ValueError(f"worlds must be >= 1, got {self.worlds}")
+        if self.every < 1:
+            raise ValueError(f"every must be >= 1, got {self.every}")
+        if self.seed < 0 or self.converged_samples < 0 or self.max_extra_steps < 0:
+            raise ValueError("seed, converged_samples and max_extra_steps must be >= 0")
+
+
+@dataclass(frozen=True)
+class WorldTask:
+    index: int
+    scenario: dict
+    spec: GenerationSpec
+    path: str
+
+
+def chunk_path(root: Path, index: int) -> Path:
+    return root / f"world-{index:06d}.npz"
+
+
+def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.ndarray]:
+    """Runs the Clairvoyant expert on the scenario's world; returns one chunk's arrays."""
+    world_rng, robots_rng = scenario_rngs(scenario.seed)
+    field = build_field(scenario, world_rng)
+    starts = initial_positions(scenario, field, robots_rng)
+    c = scenario.control
+    swarm = KinematicSwarm(starts, field.size_m, c.dt_s, c.max_speed_mps)
+    sensed = SensedMaps(field, swarm.num_robots)
+    expert = ClairvoyantCVT(field, GoalSeekingLaw(c.max_speed_mps, c.dt_s, c.freeze_oscillating))
+    builder = MapBuilder(
+        MapSpec(spec.window_cells, spec.map_px, scenario.comm.range_m), field.shape,
+        field.resolution_m,
+    )  # fmt: skip
+    records: dict[str, list] = {"maps": [], "positions": [], "actions": [], "edges": [],
+                                "steps": []}  # fmt: skip
+
+    def record(step: int, obs: Observation, actions: np.ndarray, copies: int = 1) -> None:
+        maps = builder.build(sensed, obs.positions_m, obs.graph).astype(np.float16)
+        for _ in range(copies):
+            records["maps"].append(maps)
+            records["positions"].append(obs.positions_m.astype(np.float32))
+            records["actions"].append(actions.astype(np.float32))
+            records["edges"].append(obs.graph.edges().astype(np.int32))
+            records["steps"].append(step)
+
+    def observe(step: int) -> Observation:
+        p = swarm.measured_positions_m
+        return Observation(step, p, sensed, disk_graph(p, scenario.comm.range_m))
+
+    sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
+    obs = observe(0)
+    expert.reset(obs)
+    last = scenario.run.steps + spec.max_extra_steps
+    for t in range(last + 1):
+        u = expert.actions(obs)
+        if t <= scenario.run.steps and t % spec.every == 0:
+            record(t, obs, u)
+        if t >= scenario.run.steps and (expert.converged or t == last):
+            if spec.converged_samples:
+                record(t, obs, u, spec.converged_samples)
+            break
+        swarm.step(u)
+        sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
+        obs = observe(t + 1)
+    edges = records["edges"]
+    return {
+        "maps": np.stack(records["maps"]),
+        "positions": np.stack(records["positions"]),
+        "actions": np.stack(records["actions"]),
+        "edge_ptr": np.concatenate([[0], np.cumsum([len(e) for e in edges])]).astype(np.int64),
+        "edges": np.concatenate(edges).reshape(-1, 2).astype(np.int32),
+        "steps": np.asarray(records["steps"], dtype=np.int32),
+        "world_size": np.float64(max(field.size_m)),
+    }
+
+
+def _write_atomic_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def generate_world(task: WorldTask) -> int:
+    """Generates and writes one world's chunk; returns its number of samples."""
+    scenario = from_dict(task.scenario)
+    arrays = expert_episode(scenario, task.spec)
+    _write_atomic_npz(Path(task.path), arrays)
+    return len(arrays["steps"])
+
+
+def _manifest(scenario: Scenario, spec: GenerationSpec) -> dict:
+    return {"format": FORMAT, "version": 1, "spec": asdict(spec), "scenario": to_dict(scenario)}
+
+
+def generate(
+    root: str | Path,
+    scenario: Scenario,
+    spec: GenerationSpec,
+    parallel_map: ParallelMap | None = None,
+    progress: bool | None = None,
+) -> dict:
+    """Generates the missing worlds of a dataset in ``root`` (resuming what is there).
+
+    Returns {"worlds", "generated", "samples", "seconds", "samples_per_s"}. Raises DatasetError
+    if ``root`` holds a dataset made with other settings.
+    """
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    manifest = _manifest(scenario, spec)
+    mpath = root / MANIFEST
+    if mpath.exists():
+        existing = _read_manifest(root)
+        if existing != json.loads(json.dumps(manifest)):
+            raise DatasetError(
+                f"{root} holds a dataset generated with other settings; use a new folder, or the "
+                f"same settings to resume (see {mpath})"
+            )
+    else:
+        fd, tmp = tempfile.mkstemp(dir=root, suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            json.dump(manifest, f, indent=2)
+        os.replace(tmp, mpath)
+    for stale in root.glob("*.tmp"):
+        stale.unlink()
+    tasks = [
+        WorldTask(w, to_dict(scenario.replace(seed=world_seed(spec.seed, w))), spec,
+                  str(chunk_path(root, w)))  # fmt: skip
+        for w in range(spec.worlds)
+        if not chunk_path(root, w).exists()
+    ]
+    run = parallel_map or SerialMap()
+    samples = 0
+    start = time.perf_counter()
+    with Progress(len(tasks), "generate", unit="world", enabled=progress) as bar:
+        for _, count in run(generate_world, tasks):
+            samples += count
+            bar.advance()
+    seconds = time.perf_counter() - start
+    return {
+        "worlds": spec.worlds,
+        "generated": len(tasks),
+        "samples": samples,
+        "seconds": seconds,
+        "samples_per_s": samples / seconds if seconds > 0 else 0.0,
+    }
+
+
+def _read_manifest(root: Path) -> dict:
+    path = root / MANIFEST
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DatasetError(f"{root} is not a dataset: {MANIFEST} is missing") from None
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path} is not valid JSON ({exc}); regenerate the dataset") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise DatasetError(f"{path} is not an lpac-physics expert-data manifest")
+    return data
+
+
+@dataclass
+class ExpertData:
+    """A dataset in memory: samples of possibly different worlds, all with N robots.
+
+    ``maps`` stays float16; ``batch`` converts what it returns.
+    """
+
+    maps: np.ndarray
+    positions: np.ndarray
+    actions: np.ndarray
+    edge_ptr: np.ndarray
+    edges: np.ndarray
+    world_size: np.ndarray
+    world: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.maps)
+
+    @property
+    def num_robots(self) -> int:
+        return self.maps.shape[1]
+
+    def sample_edges(self, s: int) -> np.ndarray:
+        return self.edges[self.edge_ptr[s] : self.edge_ptr[s + 1]]
+
+
+def load_chunk(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        raise DatasetError(
+            f"{path} is corrupted ({exc}); delete it and rerun `lpac-physics generate` with the "
+            "same settings to regenerate it"
+        ) from None
+    need = {"maps", "positions", "actions", "edge_ptr", "edges", "steps", "world_size"}
+    if need - set(arrays):
+        raise DatasetError(f"{path} lacks {sorted(need - set(arrays))}; regenerate it")
+    return arrays
+
+
+def load_dataset(root: str | Path, worlds: Sequence[int] | None = None) -> ExpertData:
+    """Loads the complete chunks of ``root`` (all, or the listed world indices)."""
+    root = Path(root)
+    manifest = _read_manifest(root)
+    total = int(manifest["spec"]["worlds"])
+    indices = list(range(total)) if worlds is None else list(worlds)
+    parts = []
+    for w in indices:
+        path = chunk_path(root, w)
+        if path.exists():
+            parts.append((w, load_chunk(path)))
+    if not parts:
+        raise DatasetError(f"{root} has no generated worlds yet; run `lpac-physics generate`")
+    offset = 0
+    edge_ptr = [np.zeros(1, dtype=np.int64)]
+    for _, a in parts:
+        edge_ptr.append(a["edge_ptr"][1:] + offset)
+        offset += int(a["edge_ptr"][-1])
+    return ExpertData(
+        maps=np.concatenate([a["maps"] for _, a in parts]),
+        positions=np.concatenate([a["positions"] for _, a in parts]),
+        actions=np.concatenate([a["actions"] for _, a in parts]),
+        edge_ptr=np.concatenate(edge_ptr),
+        edges=np.concatenate([a["edges"] for _, a in parts]),
+        world_size=np.concatenate(
+            [np.full(len(a["steps"]), float(a["world_size"])) for _, a in parts]
+        ),
+        world=np.concatenate([np.full(len(a["steps"]), w, dtype=np.int64) for w, a in parts]),
+    )

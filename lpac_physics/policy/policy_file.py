@@ -1,0 +1,130 @@
+"""A trained policy on disk: weights, architecture, map geometry and action normalisation.
+
+One ``torch.save`` file of plain types and tensors, loadable with ``torch.load(path,
+weights_only=True)`` (no pickled code): {"format", "version", "architecture", "maps",
+"action_mean", "action_std", "state_dict", "info"}.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from lpac_physics.policy.model import LPAC, LPACConfig
+
+FORMAT = "lpac-physics/policy"
+VERSION = 1
+
+
+class PolicyFileError(ValueError):
+    """A policy file that cannot be used; the message says why."""
+
+
+@dataclass
+class Policy:
+    """A network and what is needed to use it.
+
+    Attributes:
+      model: the LPAC network (its ``config`` is the architecture).
+      window_cells: side of the local map crop in cells the network was trained with.
+      action_mean: (2,) mean of the expert velocities (m/s); the network outputs
+        (u - mean) / std.
+      action_std: one shared std of both components (m/s).
+      info: free-form training record (dataset, epochs, losses) kept with the weights.
+    """
+
+    model: LPAC
+    window_cells: int = 256
+    action_mean: tuple[float, float] = (0.0, 0.0)
+    action_std: float = 1.0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def to_velocity(self, normalised: torch.Tensor) -> torch.Tensor:
+        mean = torch.tensor(self.action_mean, dtype=normalised.dtype)
+        return normalised * self.action_std + mean
+
+
+def save_policy(policy: Policy, path: str | Path) -> None:
+    """Writes atomically (temp file + rename), so an interrupted save never leaves half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "architecture": policy.model.config.to_dict(),
+        "maps": {"window_cells": int(policy.window_cells)},
+        "action_mean": [float(v) for v in policy.action_mean],
+        "action_std": float(policy.action_std),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in policy.model.state_dict().items()},
+        "info": policy.info,
+    }
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load_policy(path: str | Path) -> Policy:
+    """Loads a policy saved by ``save_policy``; errors name what is wrong with the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"policy file not found: {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for truncated or foreign files
+        raise PolicyFileError(
+            f"{path} is not a readable policy file (corrupted or truncated?): {exc}"
+        ) from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise PolicyFileError(f"{path} is not an lpac-physics policy (no {FORMAT!r} marker)")
+    if payload.get("version") != VERSION:
+        raise PolicyFileError(
+            f"{path} has policy format version {payload.get('version')}, this code reads {VERSION}"
+        )
+    try:
+        config = LPACConfig.from_dict(dict(payload["architecture"]))
+        model = LPAC(config)
+        state = payload["state_dict"]
+        check_state_dict(model, state, str(path))
+        model.load_state_dict(state)
+        return Policy(
+            model=model.eval(),
+            window_cells=int(payload["maps"]["window_cells"]),
+            action_mean=tuple(float(v) for v in payload["action_mean"]),
+            action_std=float(payload["action_std"]),
+            info=dict(payload.get("info", {})),
+        )
+    except KeyError as exc:
+        raise PolicyFileError(f"{path} lacks the entry {exc}") from None
+
+
+def check_state_dict(model: torch.nn.Module, state: dict[str, torch.Tensor], source: str) -> None:
+    """Raises PolicyFileError listing missing, unexpected and wrongly shaped tensors."""
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    shapes = [
+        f"{k}: file {tuple(state[k].shape)} vs model {tuple(expected[k].shape)}"
+        for k in sorted(set(expected) & set(state))
+        if tuple(state[k].shape) != tuple(expected[k].shape)
+    ]
+    if missing or unexpected or shapes:
+        parts = []
+        if missing:
+            parts.append(f"missing {missing[:5]}{' ...' if len(missing) > 5 else ''}")
+        if unexpected:
+            parts.append(f"unexpected {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}")
+        if shapes:
+            parts.append("shape mismatch " + "; ".join(shapes[:5]))
+        raise PolicyFileError(
+            f"weights in {source} do not match the architecture they declare: " + ", ".join(parts)
+        )

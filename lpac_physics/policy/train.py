@@ -1,0 +1,326 @@
+"""Imitation training of the LPAC network on expert data, with checkpoints and resume.
+
+Adam (lr 1e-4, weight decay 1e-3, the paper's), MSE between the network's output and the
+expert's normalised velocities ((u - mean) / std, one std for both components). Worlds are split
+into training and validation sets; the model with the lowest validation loss is kept as a policy
+file. A checkpoint (model, optimiser, position in the epoch, history) is written atomically every
+epoch and every ``checkpoint_minutes``, so an interrupted run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lpac_physics.policy.batching import Batch, collate
+from lpac_physics.policy.dataset import ExpertData, load_dataset
+from lpac_physics.policy.model import LPAC, LPACConfig
+from lpac_physics.policy.policy_file import Policy, PolicyFileError, check_state_dict, save_policy
+from lpac_physics.progress import Progress
+
+CHECKPOINT = "checkpoint.pt"
+BEST = "best.pt"
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """Training settings.
+
+    Attributes:
+      epochs: passes over the training worlds' samples.
+      batch_samples: samples (whole graphs of N robots) per optimiser step.
+      lr, weight_decay: Adam's (paper: 1e-4, 1e-3).
+      val_fraction: share of the worlds held out for validation.
+      symmetries: augment each sample with a random one of the square's 8 symmetries.
+      bf16: run forward and backward under bfloat16 autocast (fast on CPUs with AMX/AVX512-BF16;
+        weights and optimiser stay float32).
+      seed: initialisation, split and shuffling.
+      checkpoint_minutes: also checkpoint inside an epoch this often.
+      max_samples: use at most this many samples per epoch (0 = all); for quick runs.
+    """
+
+    epochs: int = 10
+    batch_samples: int = 16
+    lr: float = 1e-4
+    weight_decay: float = 1e-3
+    val_fraction: float = 0.1
+    symmetries: bool = True
+    bf16: bool = True
+    seed: int = 0
+    checkpoint_minutes: float = 10.0
+    max_samples: int = 0
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_samples < 1:
+            raise ValueError("epochs and batch_samples must be >= 1")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if not (self.lr > 0 and self.weight_decay >= 0):
+            raise ValueError("lr must be > 0 and weight_decay >= 0")
+
+
+def split_worlds(worlds: np.ndarray, val_fraction: float, seed: int) -> tuple[list, list]:
+    """Disjoint training and validation world indices (at least one of each)."""
+    unique = np.unique(worlds)
+    if len(unique) < 2:
+        raise ValueError("training needs samples of at least 2 worlds (one for validation)")
+    order = np.random.default_rng(seed).permutation(unique)
+    n_val = min(max(1, round(val_fraction * len(unique))), len(unique) - 1)
+    return sorted(order[n_val:].tolist()), sorted(order[:n_val].tolist())
+
+
+def action_normalisation(actions: np.ndarray, symmetric: bool) -> tuple[np.ndarray, float]:
+    """Mean (zero when training on all symmetries, whose mean it is) and one shared std."""
+    a = actions.reshape(-1, 2).astype(np.float64)
+    mean = np.zeros(2) if symmetric else a.mean(axis=0)
+    std = float(np.sqrt(((a - mean) ** 2).mean()))
+    return mean, std if std > 0 else 1.0
+
+
+def _autocast(enabled: bool) -> contextlib.AbstractContextManager:
+    if enabled:
+        return torch.autocast("cpu", dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def _forward(model: LPAC, batch: Batch, bf16: bool) -> torch.Tensor:
+    with _autocast(bf16):
+        maps = batch.maps.contiguous(memory_format=torch.channels_last)
+        out = model(maps, batch.positions, batch.edge_index, batch.edge_weight)
+    return out.float()
+
+
+def _save_atomic(obj: dict, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def evaluate_loss(
+    model: LPAC, data: ExpertData, samples: np.ndarray, mean: np.ndarray, std: float,
+    batch_samples: int, bf16: bool,
+) -> float:  # fmt: skip
+    """Mean squared error over ``samples`` (no augmentation)."""
+    model.eval()
+    total, count = 0.0, 0
+    with torch.inference_mode():
+        for start in range(0, len(samples), batch_samples):
+            batch = collate(data, samples[start : start + batch_samples], mean, std)
+            err = (_forward(model, batch, bf16) - batch.targets) ** 2
+            total += float(err.sum())
+            count += err.numel()
+    return total / max(count, 1)
+
+
+class Trainer:
+    """Trains ``LPAC(architecture)`` on the dataset in ``data_dir``, writing to ``out_dir``:
+    ``checkpoint.pt`` (resume state), ``best.pt`` (policy file), ``losses.csv``, ``losses.png``.
+    """
+
+    def __init__(
+        self,
+        data_dir: str | Path,
+        out_dir: str | Path,
+        spec: TrainSpec,
+        architecture: LPACConfig | None = None,
+    ) -> None:
+        self.data_dir = Path(data_dir)
+        self.out_dir = Path(out_dir)
+        self.spec = spec
+        self.architecture = architecture or LPACConfig()
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.data = load_dataset(self.data_dir)
+        self.train_worlds, self.val_worlds = split_worlds(
+            self.data.world, spec.val_fraction, spec.seed
+        )
+        in_train = np.isin(self.data.world, self.train_worlds)
+        self.train_samples = np.flatnonzero(in_train)
+        self.val_samples = np.flatnonzero(~in_train)
+        self.action_mean, self.action_std = action_normalisation(
+            self.data.actions[self.train_samples], spec.symmetries
+        )
+        torch.manual_seed(spec.seed)
+        self.model = LPAC(self.architecture)
+        self.optimizer = torch.optim.Adam(
+            self.model.parameters(), lr=spec.lr, weight_decay=spec.weight_decay
+        )
+        self.epoch = 0
+        self.batch_in_epoch = 0
+        self.running = (0.0, 0)
+        self.best_val = math.inf
+        self.history: list[dict] = []
+        self._resume()
+
+    # ----------------------------------------------------------------- checkpoints
+    def _state(self) -> dict:
+        return {
+            "format": "lpac-physics/train-checkpoint",
+            "spec": asdict(self.spec),
+            "architecture": self.architecture.to_dict(),
+            "data_dir": str(self.data_dir),
+            "train_worlds": self.train_worlds,
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "epoch": self.epoch,
+            "batch_in_epoch": self.batch_in_epoch,
+            "running": list(self.running),
+            "best_val": self.best_val,
+            "history": self.history,
+            "action_mean": self.action_mean.tolist(),
+            "action_std": self.action_std,
+        }
+
+    def _resume(self) -> None:
+        path = self.out_dir / CHECKPOINT
+        if not path.exists():
+            return
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:
+            raise PolicyFileError(
+                f"{path} is corrupted ({exc}); delete it to start over, or restore a copy"
+            ) from None
+        spec = asdict(self.spec)
+        saved = state.get("spec", {})
+        changed = {k for k in spec if k != "epochs" and saved.get(k) != spec[k]}
+        if state.get("architecture") != self.architecture.to_dict() or changed:
+            what = sorted(changed) + (
+                ["architecture"] if state.get("architecture") != self.architecture.to_dict()
+                else []
+            )  # fmt: skip
+            raise ValueError(
+                f"{path} was written with other settings ({', '.join(what)}); use the same "
+                "settings to resume (only --epochs may change) or a new output folder"
+            )
+        if state["train_worlds"] != self.train_worlds:
+            raise ValueError(
+                f"{path} was trained on other worlds than {self.data_dir} now splits into; "
+                "resume with the same dataset or use a new output folder"
+            )
+        check_state_dict(self.model, state["model"], str(path))
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.epoch = int(state["epoch"])
+        self.batch_in_epoch = int(state["batch_in_epoch"])
+        self.running = (float(state["running"][0]), int(state["running"][1]))
+        self.best_val = float(state["best_val"])
+        self.history = list(state["history"])
+
+    def _checkpoint(self) -> None:
+        _save_atomic(self._state(), self.out_dir / CHECKPOINT)
+
+    # ----------------------------------------------------------------- training
+    def _epoch_order(self, epoch: int) -> tuple[np.ndarray, np.ndarray]:
+        rng = np.random.default_rng([self.spec.seed, epoch])
+        order = rng.permutation(self.train_samples)
+        if self.spec.max_samples:
+            order = order[: self.spec.max_samples]
+        symmetries = rng.integers(0, 8, len(order)) if self.spec.symmetries else None
+        return order, symmetries
+
+    def policy(self) -> Policy:
+        return Policy(
+            model=self.model,
+            window_cells=256,
+            action_mean=(float(self.action_mean[0]), float(self.action_mean[1])),
+            action_std=self.action_std,
+            info=self.info(),
+        )
+
+    def info(self) -> dict:
+        return {
+            "dataset": str(self.data_dir),
+            "train_worlds": len(self.train_worlds),
+            "val_worlds": len(self.val_worlds),
+            "train_samples": len(self.train_samples),
+            "val_samples": len(self.val_samples),
+            "spec": asdict(self.spec),
+            "epochs_done": self.epoch,
+            "best_val_loss": self.best_val,
+            "history": self.history,
+        }
+
+    def run(self, progress: bool | None = None) -> list[dict]:
+        spec = self.spec
+        bs = spec.batch_samples
+        while self.epoch < spec.epochs:
+            order, symmetries = self._epoch_order(self.epoch)
+            batches = math.ceil(len(order) / bs)
+            start = time.perf_counter()
+            last_ckpt = time.monotonic()
+            seen = 0
+            self.model.train()
+            label = f"epoch {self.epoch + 1}/{spec.epochs}"
+            with Progress(batches, label, unit="batch", enabled=progress) as bar:
+                bar.advance(self.batch_in_epoch)
+                for b in range(self.batch_in_epoch, batches):
+                    idx = slice(b * bs, (b + 1) * bs)
+                    sym = None if symmetries is None else symmetries[idx]
+                    batch = collate(self.data, order[idx], self.action_mean, self.action_std, sym)
+                    loss = torch.nn.functional.mse_loss(
+                        _forward(self.model, batch, spec.bf16), batch.targets
+                    )
+                    if not torch.isfinite(loss):
+                        raise FloatingPointError(
+                            f"training loss became {float(loss)} at epoch {self.epoch + 1}, "
+                            f"batch {b}; lower the learning rate"
+                        )
+                    self.optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    self.optimizer.step()
+                    total, count = self.running
+                    self.running = (total + float(loss) * len(order[idx]), count + len(order[idx]))
+                    seen += len(order[idx])
+                    self.batch_in_epoch = b + 1
+                    bar.advance()
+                    if time.monotonic() - last_ckpt > 60 * spec.checkpoint_minutes:
+                        self._checkpoint()
+                        last_ckpt = time.monotonic()
+            seconds = time.perf_counter() - start
+            val = evaluate_loss(
+                self.model, self.data, self.val_samples, self.action_mean, self.action_std,
+                bs, spec.bf16,
+            )  # fmt: skip
+            total, count = self.running
+            self.history.append({
+                "epoch": self.epoch + 1,
+                "train_loss": total / max(count, 1),
+                "val_loss": val,
+                "seconds": seconds,
+                "samples_per_s": seen / seconds if seconds > 0 else 0.0,
+            })  # fmt: skip
+            self.epoch += 1
+            self.batch_in_epoch = 0
+            self.running = (0.0, 0)
+            if val < self.best_val:
+                self.best_val = val
+                save_policy(self.policy(), self.out_dir / BEST)
+            self._checkpoint()
+            self.write_curves()
+        return self.history
+
+    def write_curves(self) -> None:
+        path = self.out_dir / "losses.csv"
+        keys = ["epoch", "train_loss", "val_loss", "seconds", "samples_per_s"]
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(keys)
+            for row in self.history:
+                w.writerow([row[k] for k in keys])
+        from lpac_physics.viz.figures import plot_losses
+
+        plot_losses(self.history, self.out_dir / "losses.png")
