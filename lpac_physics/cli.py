@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -53,6 +54,76 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress(args: argparse.Namespace) -> bool | None:
+    return False if args.quiet else None
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    from lpac_physics.parallel import make_parallel_map
+    from lpac_physics.policy.dataset import GenerationSpec, generate
+
+    scenario = _scenario_with_overrides(args)
+    spec = GenerationSpec(worlds=args.worlds, seed=args.seed_base, every=args.every)
+    report = generate(args.out, scenario, spec, make_parallel_map(args.workers), _progress(args))
+    if not args.quiet:
+        print(
+            f"{report['generated']} worlds generated ({report['worlds']} in {args.out}), "
+            f"{report['samples']} samples in {report['seconds']:.1f} s "
+            f"({report['samples_per_s']:.1f} samples/s)"
+        )
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import torch
+
+    from lpac_physics.policy.model import LPACConfig
+    from lpac_physics.policy.train import Trainer, TrainSpec
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    architecture = LPACConfig(
+        hops=args.hops, neighbour_maps=not args.no_neighbour_maps, positions=not args.no_positions
+    )
+    spec = TrainSpec(
+        epochs=args.epochs, batch_samples=args.batch, lr=args.lr, weight_decay=args.weight_decay,
+        symmetries=not args.no_symmetries, bf16=not args.fp32, seed=args.seed,
+        max_samples=args.max_samples,
+    )  # fmt: skip
+    trainer = Trainer(args.data, args.out, spec, architecture)
+    if not args.quiet:
+        print(
+            f"training {trainer.model.num_parameters():,} parameters on "
+            f"{len(trainer.train_samples)} samples ({len(trainer.train_worlds)} worlds), "
+            f"validating on {len(trainer.val_samples)}; resuming at epoch {trainer.epoch + 1}"
+        )
+    history = trainer.run(_progress(args))
+    if not args.quiet:
+        for h in history:
+            print(
+                f"epoch {h['epoch']:>3}: train {h['train_loss']:.4f}  val {h['val_loss']:.4f}  "
+                f"{h['samples_per_s']:.1f} samples/s"
+            )
+        print(f"best policy: {Path(args.out) / 'best.pt'}")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from lpac_physics.parallel import make_parallel_map
+    from lpac_physics.sim.evaluation import eval_table, evaluate
+
+    scenario = _scenario_with_overrides(args)
+    out = Path(args.out) if args.out else Path("runs") / f"eval-{scenario.name}"
+    report = evaluate(
+        out, scenario, args.worlds, args.seed_base, make_parallel_map(args.workers),
+        _progress(args),
+    )  # fmt: skip
+    if not args.quiet:
+        print(eval_table(report))
+        print(f"wrote {out}/eval.json, eval.csv, cost.png, best_count.png, observed.png")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from lpac_physics import bench
 
@@ -88,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", nargs="?", help="scenario TOML; omitted = the paper's setting")
     run.add_argument(
         "--controller", action="append", metavar="NAME",
-        help=f"controller to run (repeatable): {', '.join(CONTROLLER_NAMES)}",
+        help=f"controller to run (repeatable): {', '.join(CONTROLLER_NAMES)} or lpac:PATH",
     )  # fmt: skip
     run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.add_argument("--steps", type=int, help="override run.steps")
@@ -97,6 +168,51 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--positions", help="initial positions file (x,y per line)")
     run.add_argument("--quiet", action="store_true", help="no progress bar or table")
     run.set_defaults(func=cmd_run)
+
+    controller_help = (
+        f"controller (repeatable): {', '.join(CONTROLLER_NAMES)} or lpac:PATH to a policy file"
+    )
+
+    gen = sub.add_parser("generate", help="expert (Clairvoyant) data for imitation learning")
+    gen.add_argument("scenario", nargs="?", help="scenario TOML; omitted = the paper's setting")
+    gen.add_argument("--out", required=True, help="dataset folder (resumed if it exists)")
+    gen.add_argument("--worlds", type=int, required=True, help="number of random worlds")
+    gen.add_argument("--seed", dest="seed_base", type=int, default=0, help="base seed of worlds")
+    gen.add_argument("--every", type=int, default=5, help="store a sample every N steps")
+    gen.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    gen.add_argument("--quiet", action="store_true", help="no progress bar or report")
+    gen.set_defaults(func=cmd_generate, controller=None, seed=None, steps=None, idf=None,
+                     positions=None)  # fmt: skip
+
+    train = sub.add_parser("train", help="train an LPAC policy on expert data (resumable)")
+    train.add_argument("data", help="dataset folder written by `generate`")
+    train.add_argument("--out", required=True, help="training folder (resumed if it exists)")
+    train.add_argument("--epochs", type=int, default=10)
+    train.add_argument("--batch", type=int, default=16, help="samples (graphs) per step")
+    train.add_argument("--lr", type=float, default=1e-4)
+    train.add_argument("--weight-decay", type=float, default=1e-3)
+    train.add_argument("--hops", type=int, default=3, help="K of the graph filters")
+    train.add_argument("--no-neighbour-maps", action="store_true", help="ablation: 2 channels")
+    train.add_argument("--no-positions", action="store_true", help="ablation: no positions")
+    train.add_argument("--no-symmetries", action="store_true", help="no 8-fold augmentation")
+    train.add_argument("--fp32", action="store_true", help="no bfloat16 autocast")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--max-samples", type=int, default=0, help="cap samples per epoch")
+    train.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
+    train.add_argument("--quiet", action="store_true", help="no progress bar or report")
+    train.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser("eval", help="controllers on the same random worlds: statistics, plots")
+    ev.add_argument("scenario", nargs="?", help="scenario TOML; omitted = the paper's setting")
+    ev.add_argument("--controller", action="append", metavar="NAME", help=controller_help)
+    ev.add_argument("--worlds", type=int, default=20, help="number of random worlds M")
+    ev.add_argument("--steps", type=int, help="steps T (default: the scenario's run.steps)")
+    ev.add_argument("--seed", dest="seed_base", type=int, default=1000,
+                    help="base seed of the worlds (training data uses 0)")  # fmt: skip
+    ev.add_argument("--out", help="output folder (default runs/eval-<scenario name>)")
+    ev.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    ev.add_argument("--quiet", action="store_true", help="no progress bar or table")
+    ev.set_defaults(func=cmd_eval, seed=None, idf=None, positions=None)
 
     bench = sub.add_parser("bench", help="time the core operations at the paper's setting")
     bench.add_argument("--json", action="store_true", help="print one JSON object")

@@ -6,6 +6,7 @@ import numpy as np
 import torch
 
 from lpac_physics.comm.graph import Graph
+from lpac_physics.policy.batching import edge_index_of
 from lpac_physics.policy.graph_filter import shift_operator
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.policy.policy_file import Policy
@@ -14,8 +15,7 @@ from lpac_physics.sim.observation import Observation
 
 def graph_tensors(graph: Graph) -> tuple[torch.Tensor, torch.Tensor]:
     """(2, E) edge_index (src, dst) and the (E,) shift-operator weights of a Graph."""
-    e = graph.edges()
-    edge_index = torch.from_numpy(np.ascontiguousarray(e[:, ::-1].T)).long()
+    edge_index = edge_index_of(graph.edges())
     return edge_index, shift_operator(edge_index, graph.num_nodes)
 
 

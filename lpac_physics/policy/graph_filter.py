@@ -24,7 +24,7 @@ def shift_operator(edge_index: torch.Tensor, num_nodes: int) -> torch.Tensor:
 def propagate(x: torch.Tensor, edge_index: torch.Tensor, edge_weight: torch.Tensor) -> torch.Tensor:
     """S x: out_i = sum over edges (j -> i) of s_ij x_j; x (N, F)."""
     out = torch.zeros_like(x)
-    return out.index_add_(0, edge_index[1], x[edge_index[0]] * edge_weight[:, None])
+    return out.index_add_(0, edge_index[1], x[edge_index[0]] * edge_weight[:, None].to(x.dtype))
 
 
 class GraphFilter(nn.Module):

@@ -133,8 +133,8 @@ class LPAC(nn.Module):
         """x^0: CNN features of (N, 4, S, S) maps, with (N, 2) normalised positions appended."""
         features = self.cnn(self.select_channels(maps))
         if self.config.positions:
-            features = torch.cat([features.float(), positions.to(features.dtype)], dim=1)
-        return features.float()
+            features = torch.cat([features, positions.to(features.dtype)], dim=1)
+        return features
 
     def forward(
         self,

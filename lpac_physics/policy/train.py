@@ -283,7 +283,7 @@ class Trainer:
                     loss.backward()
                     self.optimizer.step()
                     total, count = self.running
-                    self.running = (total + float(loss) * len(order[idx]), count + len(order[idx]))
+                    self.running = (total + float(loss.detach()) * len(order[idx]), count + len(order[idx]))
                     seen += len(order[idx])
                     self.batch_in_epoch = b + 1
                     bar.advance()

@@ -1,0 +1,150 @@
+"""Downward camera footprint: the ground cells inside the projection of a square frustum.
+
+The camera sits at the body origin with the body's axes (a MuJoCo camera looks along its -z, so
+it looks straight down when the drone is level): image right r = b1, image up u = b2, optical axis
+a = -b3. With t = tan(half field of view), a ground point g = (x, y, 0) is seen iff it lies in the
+frustum truncated at depth D along the axis:
+
+    (+-r - t a) . (g - c) <= 0,   (+-u - t a) . (g - c) <= 0,   a . (g - c) <= D,
+
+five linear inequalities in (x, y) whatever the pose, so the footprint is a convex polygon (a
+quadrilateral unless the far limit cuts it) and each grid column meets it in one interval.
+
+Cells follow ``lpac_physics.sensing``: cell (i, j) covers [i, i+1) x [j, j+1) * resolution and is
+sensed when its centre is inside. Ties (a centre exactly on an edge, measure zero for a real pose)
+go by a half-open rule, centre in (lo, hi] along x and along y, which makes a level drone's
+footprint equal ``square_footprints`` (round half up) cell for cell.
+
+Level at altitude h the footprint is the square of side 2 t h; the defaults (t = 1.6) give 64 m at
+the 20 m cruise altitude, a field of view of 2 atan(1.6) = 115.99 degrees.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+_EPS = 1e-12  # |normal_y| below this is a constraint on x alone
+_VERTEX_TOL_M = 1e-7  # m; slack when testing polygon vertices against the five constraints
+
+
+@dataclass(frozen=True)
+class CameraParams:
+    """Square-frustum camera looking along body -z."""
+
+    half_fov_tan: float = 1.6  # tan(half FOV) = 32 m / 20 m: a 64 m square at 20 m (paper's FOV)
+    max_depth_m: float = 100.0  # m along the optical axis; farther ground is not sensed
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.half_fov_tan) and self.half_fov_tan > 0):
+            raise ValueError(f"CameraParams.half_fov_tan must be > 0, got {self.half_fov_tan}")
+        if not self.max_depth_m > 0:
+            raise ValueError(f"CameraParams.max_depth_m must be > 0, got {self.max_depth_m}")
+
+    @classmethod
+    def for_footprint(cls, side_m: float, altitude_m: float, max_depth_m: float = 100.0):
+        """The camera that sees a square of ``side_m`` when level at ``altitude_m``."""
+        if not (side_m > 0 and altitude_m > 0):
+            raise ValueError(f"need side_m > 0 and altitude_m > 0, got {side_m}, {altitude_m}")
+        return cls(half_fov_tan=side_m / (2.0 * altitude_m), max_depth_m=max_depth_m)
+
+    @property
+    def fov_deg(self) -> float:
+        """Full field of view (horizontal = vertical), degrees; MuJoCo's camera fovy."""
+        return math.degrees(2.0 * math.atan(self.half_fov_tan))
+
+
+def rotations_from_quaternions(q_wxyz: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4) w, x, y, z -> body-to-world rotation matrices (N, 3, 3)."""
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )
+
+
+def ground_halfplanes(
+    positions_m: np.ndarray, rotations_wb: np.ndarray, camera: CameraParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The footprint as {(x, y): nx x + ny y <= b}, five rows per camera: (nx, ny, b), (N, 5)."""
+    c = np.asarray(positions_m, dtype=np.float64)
+    rot = np.asarray(rotations_wb, dtype=np.float64)
+    r, u, a = rot[:, :, 0], rot[:, :, 1], -rot[:, :, 2]
+    t = camera.half_fov_tan
+    normals = np.stack([r - t * a, -r - t * a, u - t * a, -u - t * a, a], axis=1)  # (N, 5, 3)
+    b = np.einsum("nkj,nj->nk", normals, c)
+    b[:, 4] += camera.max_depth_m
+    return normals[:, :, 0], normals[:, :, 1], b
+
+
+_PAIRS = np.array([(i, j) for i in range(5) for j in range(i + 1, 5)])
+
+
+def footprint_vertices(
+    nx: np.ndarray, ny: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate vertices (N, 10, 2) (pairwise line intersections) and which are polygon
+    vertices (N, 10) bool (inside all five half-planes, up to 1e-7 m)."""
+    i, j = _PAIRS[:, 0], _PAIRS[:, 1]
+    det = nx[:, i] * ny[:, j] - nx[:, j] * ny[:, i]
+    ok = np.abs(det) > _EPS
+    safe = np.where(ok, det, 1.0)
+    x = (b[:, i] * ny[:, j] - b[:, j] * ny[:, i]) / safe
+    y = (nx[:, i] * b[:, j] - nx[:, j] * b[:, i]) / safe
+    slack = nx[:, None, :] * x[:, :, None] + ny[:, None, :] * y[:, :, None] - b[:, None, :]
+    valid = ok & (slack <= _VERTEX_TOL_M).all(axis=2)
+    return np.stack([x, y], axis=-1), valid
+
+
+def camera_footprints(
+    positions_m: np.ndarray,
+    rotations_wb: np.ndarray,
+    camera: CameraParams,
+    resolution_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-column row intervals of the cells each camera sees: (robots, cols, lo, hi), rows
+    [lo, hi) of column ``col`` for camera ``robot``, the form ``SensedMaps.add_footprints`` takes.
+
+    Args:
+      positions_m: (N, 3) camera centres, world frame (m).
+      rotations_wb: (N, 3, 3) camera-to-world rotations (the body's, MuJoCo ``xmat``).
+      camera: field of view and depth limit.
+      resolution_m: cell side (m).
+
+    Columns and rows outside the grid are left for the caller (RunMasks clips them).
+    """
+    nx, ny, b = ground_halfplanes(positions_m, rotations_wb, camera)
+    vertices, valid = footprint_vertices(nx, ny, b)
+    xs = vertices[:, :, 0]
+    has = valid.any(axis=1)
+    xmin = np.where(valid, xs, np.inf).min(axis=1)
+    xmax = np.where(valid, xs, -np.inf).max(axis=1)
+    res = float(resolution_m)
+    col_lo = np.where(has, np.floor(np.where(has, xmin, 0.0) / res - 0.5) + 1, 0).astype(np.int64)
+    col_hi = np.where(has, np.floor(np.where(has, xmax, 0.0) / res - 0.5) + 1, 0).astype(np.int64)
+    counts = np.maximum(col_hi - col_lo, 0)
+    robots = np.repeat(np.arange(len(nx), dtype=np.int64), counts)
+    starts = np.cumsum(counts) - counts
+    cols = col_lo[robots] + np.arange(len(robots), dtype=np.int64) - starts[robots]
+    x = (cols + 0.5) * res
+    nxr, nyr, br = nx[robots], ny[robots], b[robots]
+    rhs = br - nxr * x[:, None]
+    upper = nyr > _EPS
+    lower = nyr < -_EPS
+    bound = rhs / np.where(upper | lower, nyr, 1.0)
+    ylo = np.where(lower, bound, -np.inf).max(axis=1)
+    yhi = np.where(upper, bound, np.inf).min(axis=1)
+    x_only_ok = (upper | lower | (rhs >= -_VERTEX_TOL_M)).all(axis=1)
+    keep = x_only_ok & np.isfinite(ylo) & np.isfinite(yhi)
+    lo = np.floor(np.where(keep, ylo, 0.0) / res - 0.5).astype(np.int64) + 1
+    hi = np.floor(np.where(keep, yhi, 0.0) / res - 0.5).astype(np.int64) + 1
+    keep &= hi > lo
+    return robots[keep], cols[keep], lo[keep], hi[keep]

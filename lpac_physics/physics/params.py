@@ -1,0 +1,99 @@
+"""Configuration of the physics backend and the check that its rates divide each other."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from lpac_physics.physics.camera import CameraParams
+from lpac_physics.physics.gps import GpsParams
+from lpac_physics.physics.tracker import TrackerGains
+from lpac_physics.physics.vehicle import VehicleParams
+
+_RATIO_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """Everything ``MujocoSwarm`` needs besides the starts, the world and the control period.
+
+    Rates: physics_dt_s divides the low-level period 1 / lowlevel_rate_hz, which divides the GPS
+    period and the control period (checked by :func:`check_rates`).
+    """
+
+    physics_dt_s: float = 0.002  # s; 500 Hz, a tenth of the faster motor time constant
+    lowlevel_rate_hz: float = 250.0  # Hz; PX4's rate loop on a Pixhawk 6C runs at 250-400 Hz
+    cruise_altitude_m: float = 20.0  # m; with CameraParams() a 64 m x 64 m footprint
+    landing_speed_mps: float = 0.7  # m/s below landing_slow_altitude_m; PX4 MPC_LAND_SPEED 0.7
+    landing_slow_altitude_m: float = 5.0  # m; PX4 MPC_LAND_ALT2 5
+    takeoff_tolerance_m: float = 0.5  # m from cruise altitude (and m/s vertical) ends the takeoff
+    touchdown_speed_mps: float = 0.3  # m/s; slower than this on the skids = landed, motors off
+    crash_speed_mps: float = 3.0  # m/s; hitting the ground faster is a crash in any phase
+    min_altitude_m: float = 1.0  # m; a covering drone below this has crashed
+    geofence_margin_m: float = 2.0  # m; commands towards an edge are limited inside this band
+    geofence_decel_mps2: float = 2.0  # m/s^2; braking used by the edge speed limit sqrt(2 a d)
+    visuals: bool = False  # keep the visual geoms (for rendering); off = ~2x faster steps
+    seed: int = 0  # seeds the GPS noise when no Generator is given
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    gains: TrackerGains = field(default_factory=TrackerGains)
+    gps: GpsParams = field(default_factory=GpsParams)
+    camera: CameraParams = field(default_factory=CameraParams)
+
+    def __post_init__(self) -> None:
+        for name in ("physics_dt_s", "lowlevel_rate_hz", "cruise_altitude_m", "landing_speed_mps",
+                     "takeoff_tolerance_m", "touchdown_speed_mps", "crash_speed_mps",
+                     "geofence_decel_mps2"):  # fmt: skip
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"PhysicsConfig.{name} must be a positive number, got {value}")
+        if self.cruise_altitude_m <= self.min_altitude_m:
+            raise ValueError(
+                f"cruise_altitude_m ({self.cruise_altitude_m}) must exceed min_altitude_m "
+                f"({self.min_altitude_m}), else every covering drone counts as crashed"
+            )
+
+    @property
+    def lowlevel_period_s(self) -> float:
+        return 1.0 / self.lowlevel_rate_hz
+
+
+def whole_ratio(numerator_s: float, denominator_s: float, what: str, fix: str) -> int:
+    """numerator / denominator as an int >= 1, or a ValueError naming ``what`` and ``fix``."""
+    ratio = numerator_s / denominator_s
+    whole = round(ratio)
+    if whole < 1 or abs(ratio - whole) > _RATIO_TOL * max(1.0, ratio):
+        raise ValueError(
+            f"{what}: {numerator_s:g} s is not a whole multiple of {denominator_s:g} s "
+            f"(ratio {ratio:g}); {fix}"
+        )
+    return int(whole)
+
+
+@dataclass(frozen=True)
+class Rates:
+    """Substeps per low-level tick, ticks per control period, ticks per GPS fix."""
+
+    substeps_per_tick: int
+    ticks_per_control: int
+    ticks_per_gps: int
+
+
+def check_rates(config: PhysicsConfig, control_dt_s: float) -> Rates:
+    """The integer rate ratios, or a ValueError that says how to fix them."""
+    tick = config.lowlevel_period_s
+    sub = whole_ratio(
+        tick, config.physics_dt_s, "low-level period (1 / lowlevel_rate_hz)",
+        f"pick lowlevel_rate_hz so that 1/rate is a multiple of physics_dt_s = "
+        f"{config.physics_dt_s:g} s, e.g. {1.0 / (2 * config.physics_dt_s):g} Hz",
+    )  # fmt: skip
+    ticks = whole_ratio(
+        control_dt_s, tick, "control period",
+        f"pick lowlevel_rate_hz so that control dt {control_dt_s:g} s is a multiple of its "
+        f"period, e.g. 250 Hz or 100 Hz for 0.2 s",
+    )  # fmt: skip
+    gps = whole_ratio(
+        config.gps.period_s, tick, "GPS period (1 / gps.rate_hz)",
+        f"pick gps.rate_hz so that 1/rate is a multiple of the low-level period {tick:g} s, "
+        f"e.g. 10 Hz or 5 Hz",
+    )  # fmt: skip
+    return Rates(sub, ticks, gps)

@@ -1,0 +1,377 @@
+"""MujocoSwarm: N X500 quadrotors in MuJoCo, driven like ``KinematicSwarm`` by velocity commands.
+
+One control period (``dt_s``, 0.2 s) is ``ticks_per_control`` low-level ticks; each tick
+  1. ``mj_step1`` (kinematics of the current state), reads every drone's state as arrays,
+  2. runs the tracker (velocity/altitude -> rotor commands) and the rotor model for one tick,
+  3. writes each drone's rotor wrench (thrust, torques, rotor drag) into ``xfrc_applied``,
+  4. ``mj_step2`` + ``mj_step(nstep = substeps - 1)``: the wrench is held for the tick,
+  5. looks at contacts (only when MuJoCo has any) and takes a GPS fix when one is due.
+So Python runs once per tick (250 Hz), not per physics step (500 Hz): the rotor model integrates
+the motor lag exactly over the tick and applies its exact mean thrust (see ``rotors``); the only
+approximation is holding the world-frame wrench for 4 ms, over which the attitude turns by
+~0.004 rad at 1 rad/s.
+
+Phases per drone (``modes``): TAKEOFF (start: on the ground, climb to cruise altitude over the
+start point, position held), COVER (tracks the commands at cruise altitude), LANDING (descend over
+the current point), LANDED (motors off), EXCLUDED (after an event, motors off). Takeoff happens
+on its own during the first ``step`` calls (commands to a drone still climbing are ignored);
+``takeoff()`` runs it to completion first, ``land()`` brings everyone down.
+
+Events (``events``): "flip" (tilt > 90 deg), "crash" (ground contact faster than crash_speed_mps,
+ground contact or altitude below min_altitude_m while covering), "left_world". The drone is
+excluded: no more commands, motors off, its reported positions frozen where the event happened;
+the others carry on. ``collisions`` counts drone-drone contact onsets.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from enum import IntEnum
+
+import mujoco
+import numpy as np
+
+from lpac_physics.physics.camera import camera_footprints, rotations_from_quaternions
+from lpac_physics.physics.gps import GpsReceivers
+from lpac_physics.physics.params import PhysicsConfig, check_rates
+from lpac_physics.physics.rotors import RotorBank, world_wrench
+from lpac_physics.physics.scene import build_swarm_spec, compile_swarm
+from lpac_physics.physics.tracker import VelocityTracker
+
+_AIRBORNE_M = 0.3  # m above the rest height: integrators run and landing is not touched down
+
+
+class Mode(IntEnum):
+    TAKEOFF = 0
+    COVER = 1
+    LANDING = 2
+    LANDED = 3
+    EXCLUDED = 4
+
+
+@dataclass(frozen=True)
+class SwarmEvent:
+    """A drone lost to the run: ``kind`` is "flip", "crash" or "left_world"."""
+
+    step: int  # completed step() calls when it was detected
+    robot: int
+    kind: str
+    time_s: float  # simulated time, takeoff included
+    position_m: tuple[float, float, float]  # where it happened (world frame)
+
+    def to_json(self) -> dict:
+        return {"step": self.step, "robot": self.robot, "kind": self.kind,
+                "time_s": self.time_s, "position_m": list(self.position_m)}  # fmt: skip
+
+
+class MujocoSwarm:
+    """Quadrotor swarm with the ``KinematicSwarm`` interface (plus takeoff, landing, events).
+
+    Args:
+      positions_m: (N, 2) start positions on the ground, inside [0, W] x [0, H].
+      world_size_m: (W, H).
+      dt_s: control period (s); the period of ``step``.
+      max_speed_mps: horizontal speed commands are clamped to this.
+      config: physics, controller, sensor parameters.
+      rng: GPS noise stream; default ``np.random.default_rng(config.seed)``.
+    """
+
+    def __init__(
+        self,
+        positions_m: np.ndarray,
+        world_size_m: tuple[float, float],
+        dt_s: float,
+        max_speed_mps: float,
+        config: PhysicsConfig | None = None,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        self.config = config = config or PhysicsConfig()
+        self.world_size_m = (float(world_size_m[0]), float(world_size_m[1]))
+        self.dt_s = float(dt_s)
+        self.max_speed_mps = float(max_speed_mps)
+        self.rates = check_rates(config, self.dt_s)
+        start = self._check_starts(np.array(positions_m, dtype=np.float64))
+        n = len(start)
+        v = config.vehicle
+        spec = build_swarm_spec(
+            start, self.world_size_m, config.physics_dt_s, v.rest_height_m, config.visuals
+        )
+        self.model, self.layout = compile_swarm(spec, n)
+        self.data = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, self.data)
+        self._qpos = self.data.qpos.reshape(n, 7)
+        self._qvel = self.data.qvel.reshape(n, 6)
+        self._xmat = self.data.xmat[1:].reshape(n, 3, 3)
+        self._xfrc = self.data.xfrc_applied[1:]
+        self.tracker = VelocityTracker(v, config.gains, n)
+        self.rotors = RotorBank(v, n)
+        self.gps = GpsReceivers(
+            config.gps, n, rng if rng is not None else np.random.default_rng(config.seed)
+        )
+        self._measured = self.gps.fix(start)
+        self.modes = np.full(n, Mode.TAKEOFF, dtype=np.int8)
+        self._hold_xy = start.copy()
+        self._yaw_sp = np.zeros(n)
+        self._v_cmd = np.zeros((n, 2))
+        self._frozen_true = np.zeros((n, 2))
+        self._frozen_measured = np.zeros((n, 2))
+        self._on_ground = np.ones(n, dtype=bool)
+        self._pairs: set[tuple[int, int]] = set()
+        self.events: list[SwarmEvent] = []
+        self.collisions = 0
+        self.time_s = 0.0
+        self.steps = 0
+        self.ticks = 0
+        self.wall_time_s = 0.0
+        self._tick_s = config.lowlevel_period_s
+
+    def __repr__(self) -> str:
+        return (
+            f"MujocoSwarm(num_robots={self.num_robots}, world_size_m={self.world_size_m}, "
+            f"dt_s={self.dt_s}, max_speed_mps={self.max_speed_mps})"
+        )
+
+    def _check_starts(self, p: np.ndarray) -> np.ndarray:
+        if p.ndim != 2 or p.shape[1] != 2 or len(p) == 0:
+            raise ValueError(f"start positions must have shape (N, 2), N >= 1, got {p.shape}")
+        sx, sy = self.world_size_m
+        inside = np.isfinite(p).all(axis=1) & (p >= 0).all(axis=1)
+        inside &= (p[:, 0] <= sx) & (p[:, 1] <= sy)
+        if not inside.all():
+            k = int(np.argmin(inside))
+            raise ValueError(f"start of robot {k} {p[k].tolist()} is outside the world [0, {sx}] "
+                             f"x [0, {sy}]")  # fmt: skip
+        gap = 2.0 * self.config.vehicle.hull_half_m[0]
+        if len(p) > 1:
+            d = np.abs(p[:, None, :] - p[None, :, :]).max(axis=2)
+            np.fill_diagonal(d, np.inf)
+            i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+            if d[i, j] < gap:
+                raise ValueError(
+                    f"robots {min(i, j)} and {max(i, j)} start {d[i, j]:.3f} m apart (largest "
+                    f"axis); standing drones need >= {gap:.3f} m: spread the start positions"
+                )
+        return p
+
+    # --- the KinematicSwarm interface -----------------------------------------------------------
+    @property
+    def num_robots(self) -> int:
+        return len(self.modes)
+
+    @property
+    def true_positions_m(self) -> np.ndarray:
+        """(N, 2) horizontal com positions; excluded drones stay where their event happened."""
+        p = self._qpos[:, 0:2].copy()
+        out = self.modes == Mode.EXCLUDED
+        p[out] = self._frozen_true[out]
+        return p
+
+    @property
+    def measured_positions_m(self) -> np.ndarray:
+        """(N, 2) latest GPS fixes; excluded drones keep their last fix."""
+        p = self._measured.copy()
+        out = self.modes == Mode.EXCLUDED
+        p[out] = self._frozen_measured[out]
+        return p
+
+    def step(self, velocities_mps: np.ndarray) -> None:
+        """One control period: horizontal velocity commands (N, 2) m/s for the covering drones.
+
+        Rejects non-finite or wrongly shaped commands (nothing moves then); speeds above the
+        limit are scaled down to it.
+        """
+        v = np.asarray(velocities_mps, dtype=np.float64)
+        if v.shape != (self.num_robots, 2):
+            raise ValueError(
+                f"velocity commands must have shape {(self.num_robots, 2)}, got {v.shape}"
+            )
+        if not np.isfinite(v).all():
+            k = int(np.argmin(np.isfinite(v).all(axis=1)))
+            raise ValueError(f"velocity command for robot {k} is not finite: {v[k].tolist()}")
+        speed = np.linalg.norm(v, axis=1)
+        over = speed > self.max_speed_mps
+        if over.any():
+            v = v.copy()
+            v[over] *= (self.max_speed_mps / speed[over])[:, None]
+        self._advance(v)
+        self.steps += 1
+
+    # --- extras ---------------------------------------------------------------------------------
+    @property
+    def positions_3d_m(self) -> np.ndarray:
+        """(N, 3) true com positions (not frozen)."""
+        return self._qpos[:, 0:3].copy()
+
+    @property
+    def quaternions_wxyz(self) -> np.ndarray:
+        """(N, 4) true attitudes, w x y z."""
+        return self._qpos[:, 3:7].copy()
+
+    @property
+    def true_velocities_mps(self) -> np.ndarray:
+        """(N, 3) com velocities, world frame."""
+        return self._qvel[:, 0:3].copy()
+
+    @property
+    def active(self) -> np.ndarray:
+        """(N,) drones that are flying (taking off, covering or landing)."""
+        return self.modes <= Mode.LANDING
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated seconds per wall second spent in this object's stepping."""
+        return self.time_s / self.wall_time_s if self.wall_time_s > 0 else float("nan")
+
+    def footprints(self, resolution_m: float) -> tuple[np.ndarray, ...]:
+        """Camera footprints of the flying drones at their true poses: (robots, cols, lo, hi)
+        for ``SensedMaps.add_footprints`` (see ``camera.camera_footprints``)."""
+        idx = np.flatnonzero(self.active)
+        pose = self._qpos[idx]
+        rot = rotations_from_quaternions(pose[:, 3:7])
+        robots, cols, lo, hi = camera_footprints(pose[:, 0:3], rot, self.config.camera,
+                                                 resolution_m)  # fmt: skip
+        return idx[robots], cols, lo, hi
+
+    def takeoff(self, max_time_s: float = 60.0) -> None:
+        """Run control periods with zero commands until no drone is taking off."""
+        self._run_until(Mode.TAKEOFF, max_time_s, "take off")
+
+    def land(self, max_time_s: float = 120.0) -> None:
+        """Land every flying drone where it is; returns when none is still landing."""
+        flying = (self.modes == Mode.TAKEOFF) | (self.modes == Mode.COVER)
+        self._hold_xy[flying] = self._qpos[flying, 0:2]
+        self.modes[flying] = Mode.LANDING
+        self._run_until(Mode.LANDING, max_time_s, "land")
+
+    def _run_until(self, mode: Mode, max_time_s: float, verb: str) -> None:
+        zero = np.zeros((self.num_robots, 2))
+        end = self.time_s + max_time_s
+        while (self.modes == mode).any():
+            if self.time_s >= end - 1e-9:
+                late = np.flatnonzero(self.modes == mode).tolist()
+                raise RuntimeError(
+                    f"robots {late} did not {verb} within {max_time_s:g} s; raise max_time_s "
+                    f"or check the vehicle's thrust-to-weight and the tracker gains"
+                )
+            self._advance(zero)
+
+    # --- one control period ---------------------------------------------------------------------
+    def _advance(self, v_cmd: np.ndarray) -> None:
+        start = time.perf_counter()
+        cover = self.modes == Mode.COVER
+        self._v_cmd = np.where(cover[:, None], self._geofence(v_cmd), 0.0)
+        for _ in range(self.rates.ticks_per_control):
+            self._tick()
+        self.time_s += self.dt_s
+        self._check_events()
+        self._update_phases()
+        self.wall_time_s += time.perf_counter() - start
+
+    def _geofence(self, v: np.ndarray) -> np.ndarray:
+        """Limit speed towards each world edge to sqrt(2 a (d - margin)), d the edge distance."""
+        c = self.config
+        p = self._qpos[:, 0:2]
+        size = np.array(self.world_size_m)
+        room_lo = np.sqrt(2 * c.geofence_decel_mps2 * np.maximum(p - c.geofence_margin_m, 0))
+        room_hi = np.sqrt(
+            2 * c.geofence_decel_mps2 * np.maximum(size - p - c.geofence_margin_m, 0)
+        )
+        return np.clip(v, -room_lo, room_hi)
+
+    def _setpoints(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per drone horizontal velocity, altitude and descent-speed setpoints for this tick."""
+        c = self.config
+        modes = self.modes
+        hold = (modes == Mode.TAKEOFF) | (modes == Mode.LANDING)
+        v_sp = self._v_cmd
+        if hold.any():
+            v_hold = c.gains.pos_xy_p * (self._hold_xy - p[:, 0:2])
+            v_sp = np.where(hold[:, None], np.clip(v_hold, -2.0, 2.0), v_sp)
+        landing = modes == Mode.LANDING
+        z_sp = np.where(landing, c.vehicle.rest_height_m - 1.0, c.cruise_altitude_m)
+        descent = np.where(
+            landing & (p[:, 2] < c.landing_slow_altitude_m),
+            c.landing_speed_mps,
+            c.gains.descent_max_mps,
+        )
+        return v_sp, z_sp, descent
+
+    def _tick(self) -> None:
+        m, d = self.model, self.data
+        mujoco.mj_step1(m, d)
+        p = self._qpos[:, 0:3]
+        vel = self._qvel[:, 0:3].copy()
+        rot = self._xmat
+        v_sp, z_sp, descent = self._setpoints(p)
+        integrate = p[:, 2] > self.config.vehicle.rest_height_m + _AIRBORNE_M
+        w_cmd = self.tracker.rotor_commands(
+            p, vel, rot, self._qvel[:, 3:6], v_sp, z_sp, self._yaw_sp, self._tick_s, integrate,
+            descent_max=descent,
+        )  # fmt: skip
+        w_cmd[self.modes > Mode.LANDING] = 0.0
+        thrust = self.rotors.advance(w_cmd, self._tick_s)
+        wrench = self.rotors.body_wrench(thrust)
+        drag = self.rotors.drag_force_w(vel, rot[:, :, 2])
+        world_wrench(wrench, rot, drag, self._xfrc)
+        mujoco.mj_step2(m, d)
+        if self.rates.substeps_per_tick > 1:
+            mujoco.mj_step(m, d, nstep=self.rates.substeps_per_tick - 1)
+        self.ticks += 1
+        if d.ncon or self._on_ground.any():
+            self._contacts(vel)
+        if self.ticks % self.rates.ticks_per_gps == 0:
+            self._measured = self.gps.fix(self._qpos[:, 0:2])
+
+    def _contacts(self, vel_before: np.ndarray) -> None:
+        """Ground touches (crash checks) and drone-drone contact onsets (collisions)."""
+        d, lay = self.data, self.layout
+        geoms = d.contact.geom[: d.ncon] if d.ncon else np.zeros((0, 2), dtype=np.int64)
+        owner = lay.geom_drone[geoms]
+        ground = (geoms == lay.ground_geom_id).any(axis=1)
+        on_ground = np.zeros(self.num_robots, dtype=bool)
+        on_ground[owner[ground].max(axis=1)] = True
+        touched = on_ground & ~self._on_ground
+        self._on_ground = on_ground
+        if touched.any():
+            fast = np.linalg.norm(vel_before, axis=1) > self.config.crash_speed_mps
+            bad = touched & (fast | (self.modes == Mode.COVER))
+            self._exclude(np.flatnonzero(bad), "crash")
+        both = (owner >= 0).all(axis=1)
+        if both.any() or self._pairs:
+            pairs = {(int(min(a, b)), int(max(a, b))) for a, b in owner[both]}
+            self.collisions += len(pairs - self._pairs)
+            self._pairs = pairs
+
+    def _check_events(self) -> None:
+        c = self.config
+        p = self._qpos[:, 0:3]
+        flying = self.modes <= Mode.LANDING
+        self._exclude(np.flatnonzero(flying & (self._xmat[:, 2, 2] < 0.0)), "flip")
+        low = (self.modes == Mode.COVER) & (p[:, 2] < c.min_altitude_m)
+        self._exclude(np.flatnonzero(low), "crash")
+        sx, sy = self.world_size_m
+        out = (p[:, 0] < 0) | (p[:, 0] > sx) | (p[:, 1] < 0) | (p[:, 1] > sy)
+        self._exclude(np.flatnonzero(out & (self.modes != Mode.EXCLUDED)), "left_world")
+
+    def _update_phases(self) -> None:
+        c = self.config
+        z = self._qpos[:, 2]
+        vz = self._qvel[:, 2]
+        up = (self.modes == Mode.TAKEOFF) & (np.abs(z - c.cruise_altitude_m) < c.takeoff_tolerance_m)
+        up &= np.abs(vz) < c.takeoff_tolerance_m
+        self.modes[up] = Mode.COVER
+        down = (self.modes == Mode.LANDING) & self._on_ground
+        down &= np.linalg.norm(self._qvel[:, 0:3], axis=1) < c.touchdown_speed_mps
+        down &= z < c.vehicle.rest_height_m + _AIRBORNE_M
+        self.modes[down] = Mode.LANDED
+
+    def _exclude(self, robots: np.ndarray, kind: str) -> None:
+        for k in robots.tolist():
+            if self.modes[k] == Mode.EXCLUDED:
+                continue
+            self.modes[k] = Mode.EXCLUDED
+            self._frozen_true[k] = self._qpos[k, 0:2]
+            self._frozen_measured[k] = self._measured[k]
+            x, y, z = (float(a) for a in self._qpos[k, 0:3])
+            self.events.append(SwarmEvent(self.steps, k, kind, self.time_s, (x, y, z)))
