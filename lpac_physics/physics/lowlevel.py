@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from lpac_physics.physics import _kernel
+from lpac_physics.physics.camera import rotations_from_quaternions
 from lpac_physics.physics.params import PhysicsConfig
 from lpac_physics.physics.rotors import RotorBank, world_wrench
 from lpac_physics.physics.tracker import VelocityTracker
@@ -44,10 +45,6 @@ class LowLevel:
         self.tracker = VelocityTracker(config.vehicle, config.gains, num_drones)
         self.rotors = RotorBank(config.vehicle, num_drones)
         self._params = _kernel.pack_params(config, self.tracker)
-        mixer = self.tracker.mixer
-        self._rp_t = mixer._rp_t
-        self._yaw = mixer._yaw
-        self._alloc_t = self.rotors._allocation_t
 
     def setpoints(
         self, modes: np.ndarray, position_w: np.ndarray, v_cmd: np.ndarray, hold_xy: np.ndarray
@@ -67,32 +64,38 @@ class LowLevel:
 
     def tick(
         self,
-        position_w: np.ndarray,
-        velocity_w: np.ndarray,
-        rotation_wb: np.ndarray,
-        rates_b: np.ndarray,
+        qpos: np.ndarray,
+        qvel: np.ndarray,
         modes: np.ndarray,
         v_cmd: np.ndarray,
         hold_xy: np.ndarray,
         yaw_sp: np.ndarray,
         out_wrench: np.ndarray,
-    ) -> None:
+        out_velocity: np.ndarray,
+    ) -> float:
         """Advance controller and motors by one tick; write world [force, torque] (N, 6).
 
         Args:
-          position_w, velocity_w: (N, 3) com state, world frame (m, m/s).
-          rotation_wb: (N, 3, 3) body-to-world; rates_b: (N, 3) body rates (rad/s).
+          qpos: (N, 7) free-joint positions (com in m, attitude quaternion w x y z).
+          qvel: (N, 6) free-joint velocities (com velocity in the world frame, m/s; body rates
+            in the body frame, rad/s), MuJoCo's layout.
           modes: (N,) int8 phases; v_cmd: (N, 2) commands (m/s); hold_xy: (N, 2) hold points (m);
           yaw_sp: (N,) heading setpoints (rad).
           out_wrench: (N, 6) written in place (MuJoCo ``xfrc_applied`` rows).
+          out_velocity: (N, 3) receives the com velocities read (for impact checks).
+
+        Returns the lowest com altitude (m).
         """
         if self.use_kernel:
-            _kernel.lowlevel_tick(
-                position_w, velocity_w, rotation_wb, rates_b, modes, v_cmd, hold_xy, yaw_sp,
-                self.tracker.integral, self.rotors.speeds_radps, self._params, self._rp_t,
-                self._yaw, self._alloc_t, out_wrench,
+            return _kernel.lowlevel_tick(
+                qpos, qvel, modes, v_cmd, hold_xy, yaw_sp, self.tracker.integral,
+                self.rotors.speeds_radps, self._params, self.tracker.mixer.rp_t,
+                self.tracker.mixer.yaw_pattern, self.rotors.allocation_t, out_wrench,
+                out_velocity,
             )  # fmt: skip
-            return
+        position_w, velocity_w, rates_b = qpos[:, 0:3], qvel[:, 0:3], qvel[:, 3:6]
+        rotation_wb = rotations_from_quaternions(qpos[:, 3:7])
+        out_velocity[:] = velocity_w
         v_sp, z_sp, descent, integrate = self.setpoints(modes, position_w, v_cmd, hold_xy)
         w_cmd = self.tracker.rotor_commands(
             position_w, velocity_w, rotation_wb, rates_b, v_sp, z_sp, yaw_sp, self.dt_s,
@@ -102,3 +105,4 @@ class LowLevel:
         thrust = self.rotors.advance(w_cmd, self.dt_s)
         drag = self.rotors.drag_force_w(velocity_w, rotation_wb[:, :, 2])
         world_wrench(self.rotors.body_wrench(thrust), rotation_wb, drag, out_wrench)
+        return float(position_w[:, 2].min())

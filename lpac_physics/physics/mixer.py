@@ -24,27 +24,27 @@ class Mixer:
     def __init__(self, vehicle: VehicleParams) -> None:
         self.vehicle = vehicle
         inverse = np.linalg.inv(vehicle.allocation())  # (4 rotors, 4 wrench rows)
-        self._rp_t = inverse[:, 1:3].T.copy()  # (2, 4)
-        self._yaw = inverse[:, 3].copy()  # (4,)
+        self.rp_t = inverse[:, 1:3].T.copy()  # (2, 4)
+        self.yaw_pattern = inverse[:, 3].copy()  # (4,)
         if not np.allclose(inverse[:, 0], inverse[0, 0]):
             raise ValueError(
                 "Mixer assumes rotors placed symmetrically about the com (equal collective "
                 f"shares), got shares {inverse[:, 0].tolist()}; centre the rotor layout"
             )
-        self._share = float(inverse[0, 0])  # 1/4: each rotor's share of the collective
+        self.share = float(inverse[0, 0])  # 1/4: each rotor's share of the collective
         self.f_max_n = vehicle.max_rotor_thrust_n
 
     def thrusts(self, collective_n: np.ndarray, torque_b: np.ndarray) -> np.ndarray:
         """Rotor thrusts (N, 4) N for collective thrust (N,) N and body torques (N, 3) N m."""
         f_max = self.f_max_n
-        f_rp = torque_b[:, 0:2] @ self._rp_t
+        f_rp = torque_b[:, 0:2] @ self.rp_t
         spread = f_rp.max(axis=1) - f_rp.min(axis=1)
         f_rp *= np.minimum(1.0, f_max / np.maximum(spread, 1e-12))[:, None]
         lo = -f_rp.min(axis=1)
         hi = f_max - f_rp.max(axis=1)
-        share = np.clip(collective_n * self._share, lo, hi)
+        share = np.clip(collective_n * self.share, lo, hi)
         f0 = f_rp + share[:, None]
-        f_y = torque_b[:, 2:3] * self._yaw
+        f_y = torque_b[:, 2:3] * self.yaw_pattern
         room = np.where(f_y > 0.0, f_max - f0, f0)
         with np.errstate(divide="ignore", invalid="ignore"):
             limits = np.where(np.abs(f_y) > 1e-12, room / np.abs(f_y), np.inf)

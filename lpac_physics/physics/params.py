@@ -26,13 +26,14 @@ class PhysicsConfig:
     cruise_altitude_m: float = 20.0  # m; with CameraParams() a 64 m x 64 m footprint
     landing_speed_mps: float = 0.7  # m/s below landing_slow_altitude_m; PX4 MPC_LAND_SPEED 0.7
     landing_slow_altitude_m: float = 5.0  # m; PX4 MPC_LAND_ALT2 5
-    takeoff_tolerance_m: float = 0.5  # m from cruise altitude (and m/s vertical) ends the takeoff
+    takeoff_tolerance_m: float = 0.2  # m from cruise altitude (and m/s vertical) ends takeoff
     touchdown_speed_mps: float = 0.3  # m/s; slower than this on the skids = landed, motors off
     crash_speed_mps: float = 3.0  # m/s; hitting the ground faster is a crash in any phase
     min_altitude_m: float = 1.0  # m; a covering drone below this has crashed
     geofence_margin_m: float = 2.0  # m; commands towards an edge are limited inside this band
     geofence_decel_mps2: float = 2.0  # m/s^2; braking used by the edge speed limit sqrt(2 a d)
     visuals: bool = False  # keep the visual geoms (for rendering); off = ~2x faster steps
+    use_kernel: bool = True  # fused Numba tick; False = the NumPy reference (same numbers)
     seed: int = 0  # seeds the GPS noise when no Generator is given
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     gains: TrackerGains = field(default_factory=TrackerGains)

@@ -29,7 +29,7 @@ class RotorBank:
     def __init__(self, vehicle: VehicleParams, num_drones: int) -> None:
         self.vehicle = vehicle
         self.speeds_radps = np.zeros((num_drones, 4))
-        self._allocation_t = vehicle.allocation().T.copy()  # (4 rotors, 4 wrench rows)
+        self.allocation_t = vehicle.allocation().T.copy()  # (4 rotors, 4 wrench rows)
 
     def advance(self, commands_radps: np.ndarray, h_s: float) -> np.ndarray:
         """Advance the motors by ``h_s`` under held commands (N, 4); returns the mean thrust per
@@ -48,7 +48,7 @@ class RotorBank:
 
     def body_wrench(self, thrusts_n: np.ndarray) -> np.ndarray:
         """(N, 4) rotor thrusts -> (N, 4) body-frame [T, tau_x, tau_y, tau_z] (N, N m)."""
-        return thrusts_n @ self._allocation_t
+        return thrusts_n @ self.allocation_t
 
     def drag_force_w(self, velocity_w: np.ndarray, body_z_w: np.ndarray) -> np.ndarray:
         """Rotor drag in the world frame, (N, 3) N, from com velocity and body z axis (N, 3)."""

@@ -6,7 +6,8 @@ infinite planes; the size is for rendering). Collision is one box per drone (``c
 ``conaffinity`` = 1, like the ground), so drone-ground and drone-drone contacts are both
 simulated at a box-box / box-plane cost. Visual geoms are stripped unless asked for: they do not
 collide and carry no mass, but MuJoCo still computes their poses every step (about 2x the step
-cost at 15 visual geoms per drone).
+cost at 15 visual geoms per drone); sites (IMU, rotors) and the camera go with them, since the
+headless backend reads the body pose (the camera sits at the body origin).
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ def build_swarm_spec(
         for geom in list(drone.geoms):
             if geom.classname.name in VISUAL_CLASSES:
                 drone.delete(geom)
+        for element in [*drone.sites, *drone.cameras]:
+            drone.delete(element)
     drone.body(DRONE_BODY).pos = [0.0, 0.0, rest_height_m]
     for i, (x, y) in enumerate(p):
         frame = spec.worldbody.add_frame(pos=[x, y, 0.0])

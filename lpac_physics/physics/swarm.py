@@ -1,11 +1,11 @@
 """MujocoSwarm: N X500 quadrotors in MuJoCo, driven like ``KinematicSwarm`` by velocity commands.
 
 One control period (``dt_s``, 0.2 s) is ``ticks_per_control`` low-level ticks; each tick
-  1. ``mj_step1`` (kinematics of the current state), reads every drone's state as arrays,
-  2. runs the tracker (velocity/altitude -> rotor commands) and the rotor model for one tick,
-  3. writes each drone's rotor wrench (thrust, torques, rotor drag) into ``xfrc_applied``,
-  4. ``mj_step2`` + ``mj_step(nstep = substeps - 1)``: the wrench is held for the tick,
-  5. looks at contacts (only when MuJoCo has any) and takes a GPS fix when one is due.
+  1. reads every drone's state (qpos, qvel) and runs phase setpoints, tracker (velocity/altitude
+     -> rotor commands) and rotor model (``lowlevel``, one fused kernel call for all drones),
+  2. writes each drone's rotor wrench (thrust, torques, rotor drag) into ``xfrc_applied``,
+  3. ``mj_step(nstep = substeps)``: the wrench is held for the tick,
+  4. looks at contacts (only when MuJoCo has any) and takes a GPS fix when one is due.
 So Python runs once per tick (250 Hz), not per physics step (500 Hz): the rotor model integrates
 the motor lag exactly over the tick and applies its exact mean thrust (see ``rotors``); the only
 approximation is holding the world-frame wrench for 4 ms, over which the attitude turns by
@@ -34,12 +34,11 @@ import numpy as np
 
 from lpac_physics.physics.camera import camera_footprints, rotations_from_quaternions
 from lpac_physics.physics.gps import GpsReceivers
+from lpac_physics.physics.lowlevel import AIRBORNE_M, LowLevel
 from lpac_physics.physics.params import PhysicsConfig, check_rates
-from lpac_physics.physics.rotors import RotorBank, world_wrench
 from lpac_physics.physics.scene import build_swarm_spec, compile_swarm
-from lpac_physics.physics.tracker import VelocityTracker
 
-_AIRBORNE_M = 0.3  # m above the rest height: integrators run and landing is not touched down
+GROUND_CHECK_M = 2.0  # m; ground collisions are computed while some com is below this
 
 
 class Mode(IntEnum):
@@ -102,10 +101,8 @@ class MujocoSwarm:
         mujoco.mj_forward(self.model, self.data)
         self._qpos = self.data.qpos.reshape(n, 7)
         self._qvel = self.data.qvel.reshape(n, 6)
-        self._xmat = self.data.xmat[1:].reshape(n, 3, 3)
         self._xfrc = self.data.xfrc_applied[1:]
-        self.tracker = VelocityTracker(v, config.gains, n)
-        self.rotors = RotorBank(v, n)
+        self.lowlevel = LowLevel(config, n, use_kernel=config.use_kernel)
         self.gps = GpsReceivers(
             config.gps, n, rng if rng is not None else np.random.default_rng(config.seed)
         )
@@ -117,6 +114,9 @@ class MujocoSwarm:
         self._frozen_true = np.zeros((n, 2))
         self._frozen_measured = np.zeros((n, 2))
         self._on_ground = np.ones(n, dtype=bool)
+        self._any_on_ground = True
+        self._ground_on = True
+        self._vel_before = np.zeros((n, 3))
         self._pairs: set[tuple[int, int]] = set()
         self.events: list[SwarmEvent] = []
         self.collisions = 0
@@ -279,47 +279,29 @@ class MujocoSwarm:
         )
         return np.clip(v, -room_lo, room_hi)
 
-    def _setpoints(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per drone horizontal velocity, altitude and descent-speed setpoints for this tick."""
-        c = self.config
-        modes = self.modes
-        hold = (modes == Mode.TAKEOFF) | (modes == Mode.LANDING)
-        v_sp = self._v_cmd
-        if hold.any():
-            v_hold = c.gains.pos_xy_p * (self._hold_xy - p[:, 0:2])
-            v_sp = np.where(hold[:, None], np.clip(v_hold, -2.0, 2.0), v_sp)
-        landing = modes == Mode.LANDING
-        z_sp = np.where(landing, c.vehicle.rest_height_m - 1.0, c.cruise_altitude_m)
-        descent = np.where(
-            landing & (p[:, 2] < c.landing_slow_altitude_m),
-            c.landing_speed_mps,
-            c.gains.descent_max_mps,
-        )
-        return v_sp, z_sp, descent
-
     def _tick(self) -> None:
+        """One low-level tick: controller + rotors (one kernel call), then the physics steps.
+
+        Ground collisions are handed to MuJoCo only while some drone is near the ground: the
+        plane costs MuJoCo's broadphase more than all the drones together (it pairs with every
+        drone every step), and a drone whose com is above GROUND_CHECK_M cannot reach the
+        ground within one tick (its hull reaches 0.55 m below the com at any attitude; falling
+        1.45 m in 4 ms takes 360 m/s), so no contact is missed.
+        """
         m, d = self.model, self.data
-        mujoco.mj_step1(m, d)
-        p = self._qpos[:, 0:3]
-        vel = self._qvel[:, 0:3].copy()
-        rot = self._xmat
-        v_sp, z_sp, descent = self._setpoints(p)
-        integrate = p[:, 2] > self.config.vehicle.rest_height_m + _AIRBORNE_M
-        w_cmd = self.tracker.rotor_commands(
-            p, vel, rot, self._qvel[:, 3:6], v_sp, z_sp, self._yaw_sp, self._tick_s, integrate,
-            descent_max=descent,
+        min_z = self.lowlevel.tick(
+            self._qpos, self._qvel, self.modes, self._v_cmd, self._hold_xy, self._yaw_sp,
+            self._xfrc, self._vel_before,
         )  # fmt: skip
-        w_cmd[self.modes > Mode.LANDING] = 0.0
-        thrust = self.rotors.advance(w_cmd, self._tick_s)
-        wrench = self.rotors.body_wrench(thrust)
-        drag = self.rotors.drag_force_w(vel, rot[:, :, 2])
-        world_wrench(wrench, rot, drag, self._xfrc)
-        mujoco.mj_step2(m, d)
-        if self.rates.substeps_per_tick > 1:
-            mujoco.mj_step(m, d, nstep=self.rates.substeps_per_tick - 1)
+        near = min_z < GROUND_CHECK_M
+        if near != self._ground_on:
+            g = self.layout.ground_geom_id
+            m.geom_contype[g] = m.geom_conaffinity[g] = int(near)
+            self._ground_on = near
+        mujoco.mj_step(m, d, nstep=self.rates.substeps_per_tick)
         self.ticks += 1
-        if d.ncon or self._on_ground.any():
-            self._contacts(vel)
+        if d.ncon or self._any_on_ground:
+            self._contacts(self._vel_before)
         if self.ticks % self.rates.ticks_per_gps == 0:
             self._measured = self.gps.fix(self._qpos[:, 0:2])
 
@@ -333,6 +315,7 @@ class MujocoSwarm:
         on_ground[owner[ground].max(axis=1)] = True
         touched = on_ground & ~self._on_ground
         self._on_ground = on_ground
+        self._any_on_ground = bool(on_ground.any())
         if touched.any():
             fast = np.linalg.norm(vel_before, axis=1) > self.config.crash_speed_mps
             bad = touched & (fast | (self.modes == Mode.COVER))
@@ -347,23 +330,29 @@ class MujocoSwarm:
         c = self.config
         p = self._qpos[:, 0:3]
         flying = self.modes <= Mode.LANDING
-        self._exclude(np.flatnonzero(flying & (self._xmat[:, 2, 2] < 0.0)), "flip")
+        self._exclude(np.flatnonzero(flying & (self._tilt_cos() < 0.0)), "flip")
         low = (self.modes == Mode.COVER) & (p[:, 2] < c.min_altitude_m)
         self._exclude(np.flatnonzero(low), "crash")
         sx, sy = self.world_size_m
         out = (p[:, 0] < 0) | (p[:, 0] > sx) | (p[:, 1] < 0) | (p[:, 1] > sy)
         self._exclude(np.flatnonzero(out & (self.modes != Mode.EXCLUDED)), "left_world")
 
+    def _tilt_cos(self) -> np.ndarray:
+        """cos(tilt) = z component of the body z axis, 1 - 2 (qx^2 + qy^2), (N,)."""
+        q = self._qpos[:, 3:7]
+        return 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2) / (q * q).sum(axis=1)
+
     def _update_phases(self) -> None:
         c = self.config
         z = self._qpos[:, 2]
         vz = self._qvel[:, 2]
-        up = (self.modes == Mode.TAKEOFF) & (np.abs(z - c.cruise_altitude_m) < c.takeoff_tolerance_m)
+        up = self.modes == Mode.TAKEOFF
+        up &= np.abs(z - c.cruise_altitude_m) < c.takeoff_tolerance_m
         up &= np.abs(vz) < c.takeoff_tolerance_m
         self.modes[up] = Mode.COVER
         down = (self.modes == Mode.LANDING) & self._on_ground
         down &= np.linalg.norm(self._qvel[:, 0:3], axis=1) < c.touchdown_speed_mps
-        down &= z < c.vehicle.rest_height_m + _AIRBORNE_M
+        down &= z < c.vehicle.rest_height_m + AIRBORNE_M
         self.modes[down] = Mode.LANDED
 
     def _exclude(self, robots: np.ndarray, kind: str) -> None:

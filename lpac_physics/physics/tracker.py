@@ -61,7 +61,9 @@ class TrackerGains:
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"TrackerGains.{name} must be finite and >= 0, got {value}")
         if not 0 < self.tilt_max_deg < 90:
-            raise ValueError(f"TrackerGains.tilt_max_deg must be in (0, 90), got {self.tilt_max_deg}")
+            raise ValueError(
+                f"TrackerGains.tilt_max_deg must be in (0, 90), got {self.tilt_max_deg}"
+            )
 
 
 class VelocityTracker:

@@ -45,7 +45,7 @@ class VehicleParams:
 
     def __post_init__(self) -> None:
         if len(self.rotor_xy_m) != 4 or len(self.rotor_spin) != 4:
-            raise ValueError("VehicleParams describes a quadrotor: give 4 rotor positions and spins")
+            raise ValueError("VehicleParams is a quadrotor: give 4 rotor positions and 4 spins")
         if sorted(self.rotor_spin) != [-1, -1, 1, 1]:
             raise ValueError(f"rotor_spin must hold two +1 and two -1, got {self.rotor_spin}")
         for name in ("mass_kg", "thrust_coeff", "moment_coeff_m", "max_rotor_speed_radps",
