@@ -14,12 +14,13 @@ _NAMES = (
     "drag_ff", "acc_xy_max", "acc_up", "acc_down", "climb_max", "descent_max", "tan_tilt",
     "kr_x", "kr_y", "kr_z", "kw_x", "kw_y", "kw_z", "j_x", "j_y", "j_z", "f_max", "kf", "w_max",
     "tau_up", "tau_down", "rotor_drag", "share", "rest_height", "cruise", "landing_speed",
-    "slow_alt", "airborne", "hold_speed", "dt",
+    "slow_alt", "airborne", "hold_speed", "dt", "e_up", "g1_up", "g2_up", "e_down", "g1_down",
+    "g2_down",
 )  # fmt: skip
 (MASS, GRAV, KP_XY, KP_Z, KI_XY, KI_Z, POS_Z_P, POS_XY_P, I_MAX, DRAG_FF, ACC_XY, ACC_UP,
  ACC_DOWN, CLIMB, DESCENT, TAN_TILT, KR_X, KR_Y, KR_Z, KW_X, KW_Y, KW_Z, J_X, J_Y, J_Z, F_MAX, KF,
  W_MAX, TAU_UP, TAU_DOWN, ROTOR_DRAG, SHARE, REST, CRUISE, LAND_SPEED, SLOW_ALT, AIRBORNE,
- HOLD_SPEED, DT) = range(len(_NAMES))  # fmt: skip
+ HOLD_SPEED, DT, E_UP, G1_UP, G2_UP, E_DOWN, G1_DOWN, G2_DOWN) = range(len(_NAMES))  # fmt: skip
 
 
 def pack_params(config, tracker) -> np.ndarray:
@@ -27,6 +28,12 @@ def pack_params(config, tracker) -> np.ndarray:
     from lpac_physics.physics.lowlevel import AIRBORNE_M, HOLD_SPEED_MPS
 
     v, g = config.vehicle, config.gains
+    h = config.lowlevel_period_s
+    lag = {}  # motor lag over one tick: e = exp(-h/tau), g1, g2 as in rotors.RotorBank.advance
+    for name, tau in (("up", v.tau_up_s), ("down", v.tau_down_s)):
+        e = math.exp(-h / tau)
+        lag |= {f"e_{name}": e, f"g1_{name}": tau / h * (1 - e),
+                f"g2_{name}": tau / (2 * h) * (1 - e * e)}  # fmt: skip
     values = dict(
         mass=v.mass_kg, gravity=v.gravity_mps2, kp_xy=g.vel_xy_p, kp_z=g.vel_z_p,
         ki_xy=g.vel_xy_i, ki_z=g.vel_z_i, pos_z_p=g.pos_z_p, pos_xy_p=g.pos_xy_p,
@@ -40,7 +47,7 @@ def pack_params(config, tracker) -> np.ndarray:
         tau_up=v.tau_up_s, tau_down=v.tau_down_s, rotor_drag=v.rotor_drag_coeff,
         share=tracker.mixer.share, rest_height=v.rest_height_m, cruise=config.cruise_altitude_m,
         landing_speed=config.landing_speed_mps, slow_alt=config.landing_slow_altitude_m,
-        airborne=AIRBORNE_M, hold_speed=HOLD_SPEED_MPS, dt=config.lowlevel_period_s,
+        airborne=AIRBORNE_M, hold_speed=HOLD_SPEED_MPS, dt=h, **lag,
     )  # fmt: skip
     return np.array([float(values[k]) for k in _NAMES])
 
@@ -167,10 +174,10 @@ def lowlevel_tick(
             c = math.sqrt(fi / prm[KF]) if armed else 0.0
             c = _clip(c, 0.0, prm[W_MAX])
             d = speeds[n, i] - c
-            tau = prm[TAU_UP] if d < 0.0 else prm[TAU_DOWN]
-            e1 = math.exp(-dt / tau)
-            g1 = tau / dt * (1.0 - e1)
-            g2 = tau / (2.0 * dt) * (1.0 - e1 * e1)
+            if d < 0.0:
+                e1, g1, g2 = prm[E_UP], prm[G1_UP], prm[G2_UP]
+            else:
+                e1, g1, g2 = prm[E_DOWN], prm[G1_DOWN], prm[G2_DOWN]
             thrust = prm[KF] * (c * c + 2.0 * c * d * g1 + d * d * g2)
             speeds[n, i] = c + d * e1
             spin_sum += abs(speeds[n, i])

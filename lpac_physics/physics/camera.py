@@ -135,15 +135,19 @@ def camera_footprints(
     starts = np.cumsum(counts) - counts
     cols = col_lo[robots] + np.arange(len(robots), dtype=np.int64) - starts[robots]
     x = (cols + 0.5) * res
-    nxr, nyr, br = nx[robots], ny[robots], b[robots]
-    rhs = br - nxr * x[:, None]
-    upper = nyr > _EPS
-    lower = nyr < -_EPS
-    bound = rhs / np.where(upper | lower, nyr, 1.0)
-    ylo = np.where(lower, bound, -np.inf).max(axis=1)
-    yhi = np.where(upper, bound, np.inf).min(axis=1)
-    x_only_ok = (upper | lower | (rhs >= -_VERTEX_TOL_M)).all(axis=1)
-    keep = x_only_ok & np.isfinite(ylo) & np.isfinite(yhi)
+    # Along column x, a constraint with ny > 0 bounds y from above by b/ny - (nx/ny) x, one with
+    # ny < 0 from below; ny = 0 only bounds x, which the column range already respects.
+    upper, lower = ny > _EPS, ny < -_EPS
+    safe = np.where(upper | lower, ny, 1.0)
+    slope, intercept = -nx / safe, b / safe
+    up_s, up_c = np.where(upper, slope, 0.0).T.copy(), np.where(upper, intercept, np.inf).T.copy()
+    lo_s, lo_c = np.where(lower, slope, 0.0).T.copy(), np.where(lower, intercept, -np.inf).T.copy()
+    yhi = np.full(len(x), np.inf)
+    ylo = np.full(len(x), -np.inf)
+    for k in range(nx.shape[1]):
+        np.minimum(yhi, up_c[k][robots] + up_s[k][robots] * x, out=yhi)
+        np.maximum(ylo, lo_c[k][robots] + lo_s[k][robots] * x, out=ylo)
+    keep = np.isfinite(ylo) & np.isfinite(yhi)
     lo = np.floor(np.where(keep, ylo, 0.0) / res - 0.5).astype(np.int64) + 1
     hi = np.floor(np.where(keep, yhi, 0.0) / res - 0.5).astype(np.int64) + 1
     keep &= hi > lo

@@ -1,0 +1,112 @@
+"""Real-time factor of the MuJoCo backend: simulated seconds per wall second.
+
+For 8, 32 and 128 drones at the default rates (physics 500 Hz, low-level 250 Hz, control 5 Hz),
+GPS on and camera footprints sensed into SensedMaps every control period, three loads:
+  hover   zero commands at cruise altitude;
+  moving  random 5 m/s commands, new every period;
+  cvt     the decentralized CVT controller in the loop on the paper's 1024 m world (measured
+          positions in, its velocity commands out, coverage cost on the true positions).
+Takeoff and one warm-up period (Numba kernels) are run first and not timed. Also prints the
+MuJoCo model/data sizes and the max RSS.
+
+python benchmarks/physics_rtf.py [--periods 50] [--drones 8 32 128] [--numba-threads 1]
+
+Numba threads default to 1: on the 2-core machine shared with other jobs, the coverage core's
+parallel Voronoi kernel with 2 threads was measured at ~80 ms per call (a preempted thread holds
+the barrier) against 0.8 ms with 1 thread; the physics backend itself is single-threaded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import numba
+import numpy as np
+
+from lpac_physics.comm.graph import disk_graph
+from lpac_physics.config import Scenario
+from lpac_physics.coverage.voronoi import coverage_cost
+from lpac_physics.physics.swarm import MujocoSwarm
+from lpac_physics.sensing.sensed import SensedMaps
+from lpac_physics.sim.observation import Observation
+from lpac_physics.sim.registry import make_controller
+from lpac_physics.world.build import build_field, scenario_rngs
+
+
+def spread_starts(rng: np.random.Generator, n: int, size_m: float, gap_m: float) -> np.ndarray:
+    """Uniform starts, redrawn until no two are closer than ``gap_m`` on either axis."""
+    while True:
+        p = rng.uniform(10.0, size_m - 10.0, (n, 2))
+        d = np.abs(p[:, None] - p[None]).max(axis=2) + np.eye(n) * 1e9
+        if d.min() >= gap_m:
+            return p
+
+
+def run(load: str, n: int, periods: int, scenario: Scenario, field) -> tuple[float, MujocoSwarm]:
+    rng = np.random.default_rng(n)
+    size = field.size_m
+    swarm = MujocoSwarm(spread_starts(rng, n, size[0], 1.0), size, scenario.control.dt_s,
+                        scenario.control.max_speed_mps)  # fmt: skip
+    swarm.takeoff()
+    sensed = SensedMaps(field, n)
+    controller = make_controller("decentralized-cvt", scenario, field) if load == "cvt" else None
+
+    def observe(step: int) -> Observation:
+        p = swarm.measured_positions_m
+        return Observation(step, p, sensed, disk_graph(p, scenario.comm.range_m))
+
+    sensed.add_footprints(*swarm.footprints(field.resolution_m))
+    obs = observe(0)
+    if controller is not None:
+        controller.reset(obs)
+        swarm.step(controller.actions(obs))
+        coverage_cost(field, swarm.true_positions_m)
+    start = time.perf_counter()
+    t0 = swarm.time_s
+    for step in range(periods):
+        if load == "hover":
+            cmd = np.zeros((n, 2))
+        elif load == "moving":
+            angle = rng.uniform(0, 2 * np.pi, n)
+            cmd = 5.0 * np.column_stack([np.cos(angle), np.sin(angle)])
+        else:
+            cmd = controller.actions(obs)
+        swarm.step(cmd)
+        sensed.add_footprints(*swarm.footprints(field.resolution_m))
+        if controller is not None:
+            coverage_cost(field, swarm.true_positions_m)
+            obs = observe(step + 1)
+    wall = time.perf_counter() - start
+    return (swarm.time_s - t0) / wall, swarm
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--periods", type=int, default=50, help="timed control periods")
+    parser.add_argument("--drones", type=int, nargs="+", default=[8, 32, 128])
+    parser.add_argument("--numba-threads", type=int, default=1)
+    args = parser.parse_args()
+    numba.set_num_threads(args.numba_threads)
+    print(f"numba threads {numba.get_num_threads()}, periods {args.periods}")
+    scenario = Scenario()
+    field = build_field(scenario, scenario_rngs(scenario.seed)[0])
+    MujocoSwarm(np.array([[5.0, 5.0]]), (20.0, 20.0), 0.2, 5.0).step(np.zeros((1, 2)))  # JIT
+    print(f"{'drones':>6} {'load':>7} {'RTF':>8} {'ms/period':>10} {'events':>6} "
+          f"{'collisions':>10}")  # fmt: skip
+    for n in args.drones:
+        for load in ("hover", "moving", "cvt"):
+            rtf, swarm = run(load, n, args.periods, scenario, field)
+            print(f"{n:>6} {load:>7} {rtf:>7.1f}x {1e3 * swarm.dt_s / rtf:>10.2f} "
+                  f"{len(swarm.events):>6} {swarm.collisions:>10}")  # fmt: skip
+        mib = 2.0**20
+        print(f"{'':>6} MuJoCo model {swarm.model.nbuffer / mib:.2f} MiB, data "
+              f"{(swarm.data.nbuffer + swarm.data.narena) / mib:.2f} MiB (arena "
+              f"{swarm.data.narena / mib:.1f} MiB)")  # fmt: skip
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"process max RSS {rss:.1f} MiB")
+
+
+if __name__ == "__main__":
+    main()
