@@ -1,8 +1,8 @@
 """The fused Numba tick equals the NumPy reference (tracker + mixer + rotors).
 
-Tolerances: 1e-8 relative on wrenches, integrators and altitudes; 1e-5 rad/s on rotor speeds,
-because a rotor commanded to ~0 thrust takes w = sqrt(f / kf), which turns a 1e-15 N rounding
-difference into ~1e-5 rad/s (a thrust difference of ~1e-8 N).
+Tolerances: 1e-8 relative on integrators and wrenches; 1e-5 rad/s on rotor speeds and 1e-7 N
+(N m) on wrenches, because a rotor commanded to ~0 thrust takes w = sqrt(f / kf), which turns a
+1e-15 N rounding difference into ~1e-5 rad/s and, one tick later, ~1e-8 N of thrust.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ def random_state(rng: np.random.Generator, n: int):
     quat = Rotation.from_euler("xyz", rng.uniform(-35, 35, (n, 3)), degrees=True).as_quat()
     qpos[:, 3:7] = np.roll(quat, 1, axis=1) * rng.uniform(0.9, 1.1, (n, 1))  # w first, not unit
     qvel = rng.normal(0, 2, (n, 6))
-    modes = rng.integers(0, 5, n).astype(np.int8)
+    modes = rng.integers(0, 6, n).astype(np.int8)  # every Mode, PARKED included
     v_cmd = rng.uniform(-8, 8, (n, 2))  # some beyond the acceleration and tilt limits
     hold = qpos[:, 0:2] + rng.normal(0, 3, (n, 2))
     yaw = rng.uniform(-np.pi, np.pi, n)
@@ -45,9 +45,12 @@ def test_kernel_tick_equals_numpy_reference():
             min_z = low.tick(*state, wrench, vel)
             outs.append((wrench, vel, min_z, low.tracker.integral.copy(),
                          low.rotors.speeds_radps.copy()))  # fmt: skip
-        for a, b in zip(outs[0][:4], outs[1][:4], strict=True):
-            np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-9)
-        np.testing.assert_allclose(outs[0][4], outs[1][4], rtol=0, atol=1e-5)
+        (wrench_a, vel_a, z_a, int_a, w_a), (wrench_b, vel_b, z_b, int_b, w_b) = outs
+        np.testing.assert_array_equal(vel_a, vel_b)
+        assert z_a == z_b
+        np.testing.assert_allclose(int_a, int_b, rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(wrench_a, wrench_b, rtol=1e-8, atol=1e-7)
+        np.testing.assert_allclose(w_a, w_b, rtol=0, atol=1e-5)
 
 
 def test_kernel_and_numpy_swarms_fly_the_same_trajectory():

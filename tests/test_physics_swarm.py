@@ -129,9 +129,15 @@ def test_a_flipped_drone_is_reported_and_excluded_while_the_others_go_on():
     assert kinds == [(0, "flip")], swarm.events
     event = swarm.events[0]
     assert event.step == 0 and event.time_s == pytest.approx(swarm.time_s - 29 * 0.2)
-    assert swarm.modes[0] == Mode.EXCLUDED and not swarm.active[0]
+    assert not swarm.active[0]
     np.testing.assert_array_equal(swarm.true_positions_m[0], frozen)
     assert swarm.positions_3d_m[0, 2] < 1.0  # motors off: it fell
+    # the wreck came to rest and was parked: no contacts, ground out of the broadphase again
+    assert swarm.modes[0] == Mode.PARKED
+    resting = swarm.positions_3d_m[0].copy()
+    swarm.step(cmd)
+    np.testing.assert_allclose(swarm.positions_3d_m[0], resting, atol=1e-9)
+    assert swarm.data.ncon == 0 and not swarm._ground_on
     assert (swarm.modes[1:] == Mode.COVER).all()
     v = swarm.true_velocities_mps[1:, :2]
     np.testing.assert_allclose(v, np.tile([2.0, 1.0], (3, 1)), atol=0.1)
@@ -213,3 +219,16 @@ def test_camera_square_matches_square_footprints_when_level_at_cruise():
 def test_real_time_factor_is_measured():
     swarm = flying()
     assert swarm.real_time_factor > 1.0
+
+
+def test_a_whole_flight_raises_no_mujoco_warning():
+    starts = np.array([[20.0 + 3.0 * (i % 4), 20.0 + 3.0 * (i // 4)] for i in range(16)])
+    swarm = MujocoSwarm(starts, WORLD, 0.2, 5.0)
+    swarm.takeoff()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        swarm.step(rng.uniform(-5, 5, (16, 2)))
+    swarm.land()
+    warnings = {i: int(w.number) for i, w in enumerate(swarm.data.warning) if w.number}
+    assert warnings == {}
+    assert (swarm.modes == Mode.LANDED).sum() + len(swarm.events) == 16

@@ -66,7 +66,8 @@ def lowlevel_tick(
 
     Reads the free-joint state qpos (N, 7) = (p, q_wxyz), qvel (N, 6) = (v world, w body);
     updates ``integral`` (N, 3) and ``speeds`` (N, 4) in place, writes ``out`` (N, 6) and the
-    velocities read, ``vel_out`` (N, 3). Returns the lowest com altitude (m).
+    velocities read, ``vel_out`` (N, 3). Returns the lowest com altitude (m) of the drones that
+    are not parked.
     """
     n_drones = qpos.shape[0]
     dt = prm[DT]
@@ -78,6 +79,12 @@ def lowlevel_tick(
         px, py, pz = qpos[n, 0], qpos[n, 1], qpos[n, 2]
         vx, vy, vz = qvel[n, 0], qvel[n, 1], qvel[n, 2]
         vel_out[n, 0], vel_out[n, 1], vel_out[n, 2] = vx, vy, vz
+        if mode == 5:  # parked: hold its weight, nothing else (see swarm.MujocoSwarm._park)
+            for i in range(4):
+                speeds[n, i] = 0.0
+            out[n, 0], out[n, 1], out[n, 2] = 0.0, 0.0, prm[MASS] * prm[GRAV]
+            out[n, 3], out[n, 4], out[n, 5] = 0.0, 0.0, 0.0
+            continue
         min_z = min(min_z, pz)
         qn = math.sqrt(qpos[n, 3] ** 2 + qpos[n, 4] ** 2 + qpos[n, 5] ** 2 + qpos[n, 6] ** 2)
         qw, qx, qy, qz = qpos[n, 3] / qn, qpos[n, 4] / qn, qpos[n, 5] / qn, qpos[n, 6] / qn
@@ -99,7 +106,7 @@ def lowlevel_tick(
         landing = mode == 2
         zs = prm[REST] - 1.0 if landing else prm[CRUISE]
         descent = prm[LAND_SPEED] if (landing and pz < prm[SLOW_ALT]) else prm[DESCENT]
-        integrate = pz > prm[REST] + prm[AIRBORNE]
+        integrate = pz > prm[REST] + prm[AIRBORNE] and mode <= 2
         # altitude and velocity loops
         vz_raw = prm[POS_Z_P] * (zs - pz)
         vzs = _clip(vz_raw, -descent, prm[CLIMB])

@@ -10,8 +10,9 @@ Phase setpoints (``modes`` as in ``swarm.Mode``): TAKEOFF and LANDING hold the h
 ``hold_xy`` (velocity clip(k_xy (hold - p), +-2 m/s)); COVER takes the commands; the altitude
 setpoint is the cruise altitude except when landing (1 m below the rest height, so the descent
 speed limit sets the sink rate: the gains' descent limit, then landing_speed_mps below
-landing_slow_altitude_m). Integrators run only 0.3 m above the rest height. Rotors of drones
-that are LANDED or EXCLUDED are commanded to 0.
+landing_slow_altitude_m). Integrators run only for flying drones 0.3 m above the rest height.
+Rotors of drones that are LANDED or EXCLUDED are commanded to 0; a PARKED drone (excluded and at
+rest, taken out of the collision model) gets a wrench that holds its weight, so it stays put.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from lpac_physics.physics.params import PhysicsConfig
 from lpac_physics.physics.rotors import RotorBank, world_wrench
 from lpac_physics.physics.tracker import VelocityTracker
 
-TAKEOFF, COVER, LANDING = 0, 1, 2  # swarm.Mode values the setpoints depend on
+TAKEOFF, COVER, LANDING, PARKED = 0, 1, 2, 5  # swarm.Mode values the tick depends on
 AIRBORNE_M = 0.3  # m above the rest height: integrators run, a landing is not yet touched down
 HOLD_SPEED_MPS = 2.0  # m/s, speed limit of the position hold in takeoff and landing
 
@@ -59,7 +60,7 @@ class LowLevel:
         z_sp = np.where(landing, c.vehicle.rest_height_m - 1.0, c.cruise_altitude_m)
         slow = landing & (position_w[:, 2] < c.landing_slow_altitude_m)
         descent = np.where(slow, c.landing_speed_mps, c.gains.descent_max_mps)
-        integrate = position_w[:, 2] > c.vehicle.rest_height_m + AIRBORNE_M
+        integrate = (position_w[:, 2] > c.vehicle.rest_height_m + AIRBORNE_M) & (modes <= LANDING)
         return v_sp, z_sp, descent, integrate
 
     def tick(
@@ -102,7 +103,12 @@ class LowLevel:
             integrate, descent_max=descent,
         )  # fmt: skip
         w_cmd[modes > LANDING] = 0.0
+        parked = modes == PARKED
         thrust = self.rotors.advance(w_cmd, self.dt_s)
+        self.rotors.speeds_radps[parked] = 0.0
         drag = self.rotors.drag_force_w(velocity_w, rotation_wb[:, :, 2])
         world_wrench(self.rotors.body_wrench(thrust), rotation_wb, drag, out_wrench)
-        return float(position_w[:, 2].min())
+        out_wrench[parked] = 0.0
+        out_wrench[parked, 2] = self.config.vehicle.mass_kg * self.config.vehicle.gravity_mps2
+        z = position_w[~parked, 2]
+        return float(z.min()) if len(z) else np.inf

@@ -20,7 +20,9 @@ on its own during the first ``step`` calls (commands to a drone still climbing a
 Events (``events``): "flip" (tilt > 90 deg), "crash" (ground contact faster than crash_speed_mps,
 ground contact or altitude below min_altitude_m while covering), "left_world". The drone is
 excluded: no more commands, motors off, its reported positions frozen where the event happened;
-the others carry on. ``collisions`` counts drone-drone contact onsets.
+the others carry on. Once it lies still on the ground it is PARKED: its hull stops colliding and
+a wrench holds its weight, so a wreck costs no contact work (nor keeps the ground in MuJoCo's
+broadphase) for the rest of the run. ``collisions`` counts drone-drone contact onsets.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from enum import IntEnum
 
 import mujoco
 import numpy as np
+from scipy.spatial import cKDTree
 
 from lpac_physics.physics.camera import camera_footprints, rotations_from_quaternions
 from lpac_physics.physics.gps import GpsReceivers
@@ -39,6 +42,7 @@ from lpac_physics.physics.params import PhysicsConfig, check_rates
 from lpac_physics.physics.scene import build_swarm_spec, compile_swarm
 
 GROUND_CHECK_M = 2.0  # m; ground collisions are computed while some com is below this
+PARK_SPEED = 0.05  # m/s and rad/s (norm of qvel); an excluded drone this still is parked
 
 
 class Mode(IntEnum):
@@ -47,6 +51,7 @@ class Mode(IntEnum):
     LANDING = 2
     LANDED = 3
     EXCLUDED = 4
+    PARKED = 5  # excluded and at rest: out of the collision model, held in place
 
 
 @dataclass(frozen=True)
@@ -124,7 +129,6 @@ class MujocoSwarm:
         self.steps = 0
         self.ticks = 0
         self.wall_time_s = 0.0
-        self._tick_s = config.lowlevel_period_s
 
     def __repr__(self) -> str:
         return (
@@ -142,15 +146,18 @@ class MujocoSwarm:
             k = int(np.argmin(inside))
             raise ValueError(f"start of robot {k} {p[k].tolist()} is outside the world [0, {sx}] "
                              f"x [0, {sy}]")  # fmt: skip
+        # Hulls are axis-aligned boxes at the start (yaw 0): they overlap iff both |dx| and |dy|
+        # are below the hull width, i.e. the Chebyshev distance is.
         gap = 2.0 * self.config.vehicle.hull_half_m[0]
-        if len(p) > 1:
-            d = np.abs(p[:, None, :] - p[None, :, :]).max(axis=2)
-            np.fill_diagonal(d, np.inf)
-            i, j = np.unravel_index(int(np.argmin(d)), d.shape)
-            if d[i, j] < gap:
+        pairs = cKDTree(p).query_pairs(gap, p=np.inf, output_type="ndarray")
+        if len(pairs):
+            d = np.abs(p[pairs[:, 0]] - p[pairs[:, 1]]).max(axis=1)
+            k = int(np.argmin(d))
+            if d[k] < gap:
+                i, j = sorted(pairs[k].tolist())
                 raise ValueError(
-                    f"robots {min(i, j)} and {max(i, j)} start {d[i, j]:.3f} m apart (largest "
-                    f"axis); standing drones need >= {gap:.3f} m: spread the start positions"
+                    f"robots {i} and {j} start {d[k]:.3f} m apart (largest axis); standing "
+                    f"drones need >= {gap:.3f} m: spread the start positions"
                 )
         return p
 
@@ -163,7 +170,7 @@ class MujocoSwarm:
     def true_positions_m(self) -> np.ndarray:
         """(N, 2) horizontal com positions; excluded drones stay where their event happened."""
         p = self._qpos[:, 0:2].copy()
-        out = self.modes == Mode.EXCLUDED
+        out = self.modes >= Mode.EXCLUDED
         p[out] = self._frozen_true[out]
         return p
 
@@ -171,7 +178,7 @@ class MujocoSwarm:
     def measured_positions_m(self) -> np.ndarray:
         """(N, 2) latest GPS fixes; excluded drones keep their last fix."""
         p = self._measured.copy()
-        out = self.modes == Mode.EXCLUDED
+        out = self.modes >= Mode.EXCLUDED
         p[out] = self._frozen_measured[out]
         return p
 
@@ -274,9 +281,7 @@ class MujocoSwarm:
         p = self._qpos[:, 0:2]
         size = np.array(self.world_size_m)
         room_lo = np.sqrt(2 * c.geofence_decel_mps2 * np.maximum(p - c.geofence_margin_m, 0))
-        room_hi = np.sqrt(
-            2 * c.geofence_decel_mps2 * np.maximum(size - p - c.geofence_margin_m, 0)
-        )
+        room_hi = np.sqrt(2 * c.geofence_decel_mps2 * np.maximum(size - p - c.geofence_margin_m, 0))
         return np.clip(v, -room_lo, room_hi)
 
     def _tick(self) -> None:
@@ -335,7 +340,7 @@ class MujocoSwarm:
         self._exclude(np.flatnonzero(low), "crash")
         sx, sy = self.world_size_m
         out = (p[:, 0] < 0) | (p[:, 0] > sx) | (p[:, 1] < 0) | (p[:, 1] > sy)
-        self._exclude(np.flatnonzero(out & (self.modes != Mode.EXCLUDED)), "left_world")
+        self._exclude(np.flatnonzero(out & (self.modes < Mode.EXCLUDED)), "left_world")
 
     def _tilt_cos(self) -> np.ndarray:
         """cos(tilt) = z component of the body z axis, 1 - 2 (qx^2 + qy^2), (N,)."""
@@ -354,10 +359,24 @@ class MujocoSwarm:
         down &= np.linalg.norm(self._qvel[:, 0:3], axis=1) < c.touchdown_speed_mps
         down &= z < c.vehicle.rest_height_m + AIRBORNE_M
         self.modes[down] = Mode.LANDED
+        still = np.linalg.norm(self._qvel, axis=1) < PARK_SPEED
+        self._park(np.flatnonzero((self.modes == Mode.EXCLUDED) & self._on_ground & still))
+
+    def _park(self, robots: np.ndarray) -> None:
+        """Take wrecks at rest out of the collision model; the tick then holds their weight."""
+        if not len(robots):
+            return
+        hulls = self.layout.hull_geom_ids[robots]
+        self.model.geom_contype[hulls] = 0
+        self.model.geom_conaffinity[hulls] = 0
+        self._qvel[robots] = 0.0
+        self.modes[robots] = Mode.PARKED
+        self._on_ground[robots] = False
+        self._any_on_ground = bool(self._on_ground.any())
 
     def _exclude(self, robots: np.ndarray, kind: str) -> None:
         for k in robots.tolist():
-            if self.modes[k] == Mode.EXCLUDED:
+            if self.modes[k] >= Mode.EXCLUDED:
                 continue
             self.modes[k] = Mode.EXCLUDED
             self._frozen_true[k] = self._qpos[k, 0:2]
