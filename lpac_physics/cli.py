@@ -130,7 +130,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.scaling:
         print(bench.scaling_markdown(bench.scaling(repeats=args.repeats)))
         return 0
-    figures = bench.paper_setting(repeats=args.repeats)
+    if args.policy is not None:
+        from lpac_physics.policy import bench as policy_bench
+
+        figures = policy_bench.lpac_figures(args.repeats, args.policy or None)
+        figures.update(policy_bench.datagen_figures())
+        figures.update(policy_bench.train_figures())
+    else:
+        figures = bench.paper_setting(repeats=args.repeats)
     if args.json:
         print(json.dumps(figures))
     else:
@@ -218,6 +225,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.add_argument("--repeats", type=int, default=200, help="timed repeats per figure")
     bench.add_argument("--scaling", action="store_true", help="step time vs robots and world size")
+    bench.add_argument(
+        "--policy", nargs="?", const="", metavar="PATH",
+        help="time LPAC (maps, network, step), data generation and training instead; "
+        "PATH = a policy file (default: an untrained network, same timings)",
+    )  # fmt: skip
     bench.set_defaults(func=cmd_bench)
 
     schema = sub.add_parser("schema", help="print the scenario schema as a Markdown table")

@@ -24,7 +24,7 @@ def local_importance_maps(
     ``tap_w[t, k] * value`` to output row ``tap_out[t, k]`` (-1 = unused tap): the separable
     resampling filter. ``out`` (N, S, S) is overwritten.
     """
-    num, width, _, _ = runs.shape
+    width = runs.shape[1]
     size = out.shape[1]
     taps = tap_out.shape[1]
     for n in prange(len(origins)):

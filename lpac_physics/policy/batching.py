@@ -36,14 +36,13 @@ def collate(
 ) -> Batch:
     """Stacks ``samples`` as one disconnected graph; applies ``symmetries[b]`` (0..7) if given."""
     n = data.num_robots
-    maps = torch.from_numpy(data.maps[samples].astype(np.float32))
+    maps = torch.from_numpy(data.maps(samples))
     pos = torch.from_numpy(data.positions[samples] / data.world_size[samples, None, None])
     act = torch.from_numpy(data.actions[samples])
     if symmetries is not None:
         for b, g in enumerate(symmetries):
             maps[b], pos[b], act[b] = apply_symmetry(int(g), maps[b], pos[b], act[b])
-    pairs = [data.sample_edges(s) + b * n for b, s in enumerate(samples)]
-    edge_index = edge_index_of(np.concatenate(pairs) if pairs else np.zeros((0, 2)))
+    edge_index = edge_index_of(data.batch_edges(samples))
     b = len(samples)
     targets = (act.reshape(b * n, 2) - torch.as_tensor(action_mean, dtype=torch.float32)) / float(
         action_std

@@ -8,6 +8,7 @@ import torch
 from lpac_physics.comm.graph import Graph
 from lpac_physics.policy.batching import edge_index_of
 from lpac_physics.policy.graph_filter import shift_operator
+from lpac_physics.policy.inference import InferenceModel
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.policy.policy_file import Policy
 from lpac_physics.sim.observation import Observation
@@ -29,13 +30,20 @@ class LPACController:
       comm_range_m: communication range (scales the neighbour maps).
       max_speed_mps: commands are saturated to this speed.
       name: how the controller is reported.
+      bf16: run the CNN in bfloat16 (see ``policy.inference``); None = if the CPU is fast at it.
     """
 
     def __init__(
-        self, policy: Policy, comm_range_m: float, max_speed_mps: float, name: str = "lpac"
+        self,
+        policy: Policy,
+        comm_range_m: float,
+        max_speed_mps: float,
+        name: str = "lpac",
+        bf16: bool | None = None,
     ) -> None:
         self.policy = policy
         self.policy.model.eval()
+        self.network = InferenceModel(policy.model, bf16)
         self.comm_range_m = float(comm_range_m)
         self.max_speed_mps = float(max_speed_mps)
         self.name = name
@@ -62,14 +70,13 @@ class LPACController:
         p = observation.positions_m
         maps = self._builder.build(observation.sensed, p, observation.graph)
         edge_index, edge_weight = graph_tensors(observation.graph)
-        with torch.inference_mode():
-            out = self.policy.model(
-                torch.from_numpy(maps),
-                torch.from_numpy((p / self._world_size).astype(np.float32)),
-                edge_index,
-                edge_weight,
-            )
-            u = self.policy.to_velocity(out).double().numpy()
+        out = self.network(
+            torch.from_numpy(maps),
+            torch.from_numpy((p / self._world_size).astype(np.float32)),
+            edge_index,
+            edge_weight,
+        )
+        u = self.policy.to_velocity(out).double().numpy()
         speed = np.linalg.norm(u, axis=1)
         over = speed > self.max_speed_mps
         u[over] *= (self.max_speed_mps / speed[over])[:, None]

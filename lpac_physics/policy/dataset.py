@@ -1,17 +1,18 @@
-"""Expert data: the Clairvoyant CVT drives random worlds; every few steps the robots' CNN maps,
-positions, communication graph and the expert's velocities are stored.
+"""Expert data: the Clairvoyant CVT drives random worlds; every few steps the robots' local
+importance maps, positions, communication graph and the expert's velocities are stored.
 
 On disk (``DIR``): ``manifest.json`` (the settings; a resumed run must match them) and one
 ``world-NNNNNN.npz`` chunk per world, written to a temporary name and renamed, so a chunk is
 either complete or absent. An interrupted generation resumes by generating the missing worlds.
 Arrays of a chunk (S samples, N robots):
-  maps       (S, N, 4, P, P) float16   CNN input maps (``policy.maps``)
+  importance (S, N, P, P) float16      channel 0 of the CNN maps (``policy.maps``); channels 1-3
+                                      are functions of positions and edges, rebuilt on loading
   positions  (S, N, 2) float32         measured positions, metres
   actions    (S, N, 2) float32         expert velocities, m/s
   edge_ptr   (S + 1,) int64            sample s owns edges[edge_ptr[s]:edge_ptr[s + 1]]
   edges      (E, 2) int32              directed (i, j) pairs, both directions
   steps      (S,) int32                control step of each sample (converged samples repeat)
-  world_size (scalar) float64          side of the world in metres
+  world_size, resolution_m, comm_range_m (scalars, float64)
 """
 
 from __future__ import annotations
@@ -103,13 +104,13 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
         MapSpec(spec.window_cells, spec.map_px, scenario.comm.range_m), field.shape,
         field.resolution_m,
     )  # fmt: skip
-    records: dict[str, list] = {"maps": [], "positions": [], "actions": [], "edges": [],
+    records: dict[str, list] = {"importance": [], "positions": [], "actions": [], "edges": [],
                                 "steps": []}  # fmt: skip
 
     def record(step: int, obs: Observation, actions: np.ndarray, copies: int = 1) -> None:
-        maps = builder.build(sensed, obs.positions_m, obs.graph).astype(np.float16)
+        importance = builder.importance(sensed, obs.positions_m).astype(np.float16)
         for _ in range(copies):
-            records["maps"].append(maps)
+            records["importance"].append(importance)
             records["positions"].append(obs.positions_m.astype(np.float32))
             records["actions"].append(actions.astype(np.float32))
             records["edges"].append(obs.graph.edges().astype(np.int32))
@@ -136,13 +137,15 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
         obs = observe(t + 1)
     edges = records["edges"]
     return {
-        "maps": np.stack(records["maps"]),
+        "importance": np.stack(records["importance"]),
         "positions": np.stack(records["positions"]),
         "actions": np.stack(records["actions"]),
         "edge_ptr": np.concatenate([[0], np.cumsum([len(e) for e in edges])]).astype(np.int64),
         "edges": np.concatenate(edges).reshape(-1, 2).astype(np.int32),
         "steps": np.asarray(records["steps"], dtype=np.int32),
         "world_size": np.float64(max(field.size_m)),
+        "resolution_m": np.float64(field.resolution_m),
+        "comm_range_m": np.float64(scenario.comm.range_m),
     }
 
 
@@ -201,12 +204,12 @@ def generate(
         os.replace(tmp, mpath)
     for stale in root.glob("*.tmp"):
         stale.unlink()
+    missing = [w for w in range(spec.worlds) if not chunk_path(root, w).exists()]
     tasks = [
         WorldTask(w, to_dict(scenario.replace(seed=world_seed(spec.seed, w))), spec,
-                  str(chunk_path(root, w)))  # fmt: skip
-        for w in range(spec.worlds)
-        if not chunk_path(root, w).exists()
-    ]
+                  str(chunk_path(root, w)))
+        for w in missing
+    ]  # fmt: skip
     run = parallel_map or SerialMap()
     samples = 0
     start = time.perf_counter()
@@ -239,28 +242,43 @@ def _read_manifest(root: Path) -> dict:
 
 @dataclass
 class ExpertData:
-    """A dataset in memory: samples of possibly different worlds, all with N robots.
+    """A dataset in memory: samples of possibly several worlds, all with N robots on worlds of the
+    same grid. ``importance`` stays float16; ``maps`` rebuilds the full float32 CNN input."""
 
-    ``maps`` stays float16; ``batch`` converts what it returns.
-    """
-
-    maps: np.ndarray
+    importance: np.ndarray
     positions: np.ndarray
     actions: np.ndarray
     edge_ptr: np.ndarray
     edges: np.ndarray
     world_size: np.ndarray
     world: np.ndarray
+    builder: MapBuilder
 
     def __len__(self) -> int:
-        return len(self.maps)
+        return len(self.importance)
 
     @property
     def num_robots(self) -> int:
-        return self.maps.shape[1]
+        return self.importance.shape[1]
 
     def sample_edges(self, s: int) -> np.ndarray:
         return self.edges[self.edge_ptr[s] : self.edge_ptr[s + 1]]
+
+    def batch_edges(self, samples: np.ndarray) -> np.ndarray:
+        """Directed pairs of the samples as one graph: sample b's robots are b N .. b N + N-1."""
+        n = self.num_robots
+        pairs = [self.sample_edges(s).astype(np.int64) + b * n for b, s in enumerate(samples)]
+        return np.concatenate(pairs) if pairs else np.zeros((0, 2), dtype=np.int64)
+
+    def maps(self, samples: np.ndarray) -> np.ndarray:
+        """(B, N, 4, P, P) float32 CNN maps of the samples."""
+        samples = np.asarray(samples)
+        b, n, size = len(samples), self.num_robots, self.importance.shape[-1]
+        maps = np.zeros((b * n, 4, size, size), dtype=np.float32)
+        maps[:, 0] = self.importance[samples].reshape(b * n, size, size)
+        positions = self.positions[samples].reshape(b * n, 2).astype(np.float64)
+        self.builder.add_context(maps, positions, self.batch_edges(samples))
+        return maps.reshape(b, n, 4, size, size)
 
 
 def load_chunk(path: Path) -> dict[str, np.ndarray]:
@@ -272,7 +290,8 @@ def load_chunk(path: Path) -> dict[str, np.ndarray]:
             f"{path} is corrupted ({exc}); delete it and rerun `lpac-physics generate` with the "
             "same settings to regenerate it"
         ) from None
-    need = {"maps", "positions", "actions", "edge_ptr", "edges", "steps", "world_size"}
+    need = {"importance", "positions", "actions", "edge_ptr", "edges", "steps", "world_size",
+            "resolution_m", "comm_range_m"}  # fmt: skip
     if need - set(arrays):
         raise DatasetError(f"{path} lacks {sorted(need - set(arrays))}; regenerate it")
     return arrays
@@ -296,8 +315,19 @@ def load_dataset(root: str | Path, worlds: Sequence[int] | None = None) -> Exper
     for _, a in parts:
         edge_ptr.append(a["edge_ptr"][1:] + offset)
         offset += int(a["edge_ptr"][-1])
+    first = parts[0][1]
+    grids = {(float(a["world_size"]), float(a["resolution_m"]), float(a["comm_range_m"]))
+             for _, a in parts}  # fmt: skip
+    if len(grids) > 1:
+        raise DatasetError(f"{root} mixes worlds of different sizes or ranges: {sorted(grids)}")
+    spec = manifest["spec"]
+    cells = round(float(first["world_size"]) / float(first["resolution_m"]))
+    builder = MapBuilder(
+        MapSpec(int(spec["window_cells"]), int(spec["map_px"]), float(first["comm_range_m"])),
+        (cells, cells), float(first["resolution_m"]),
+    )  # fmt: skip
     return ExpertData(
-        maps=np.concatenate([a["maps"] for _, a in parts]),
+        importance=np.concatenate([a["importance"] for _, a in parts]),
         positions=np.concatenate([a["positions"] for _, a in parts]),
         actions=np.concatenate([a["actions"] for _, a in parts]),
         edge_ptr=np.concatenate(edge_ptr),
@@ -306,4 +336,5 @@ def load_dataset(root: str | Path, worlds: Sequence[int] | None = None) -> Exper
             [np.full(len(a["steps"]), float(a["world_size"])) for _, a in parts]
         ),
         world=np.concatenate([np.full(len(a["steps"]), w, dtype=np.int64) for w, a in parts]),
+        builder=builder,
     )

@@ -115,6 +115,15 @@ class MapBuilder:
         return centre - self.spec.window_cells // 2
 
     def build(self, sensed: SensedMaps, positions_m: np.ndarray, graph: Graph) -> np.ndarray:
+        """All four channels for every robot."""
+        p = np.asarray(positions_m, dtype=np.float64)
+        maps = np.zeros((len(p), NUM_CHANNELS, self.spec.size_px, self.spec.size_px), np.float32)
+        maps[:, IMPORTANCE] = self.importance(sensed, p)
+        self.add_context(maps, p, graph.edges())
+        return maps
+
+    def importance(self, sensed: SensedMaps, positions_m: np.ndarray) -> np.ndarray:
+        """Channel 0 for every robot, (N, S, S) float64."""
         p = np.asarray(positions_m, dtype=np.float64)
         if p.shape != (sensed.num_robots, 2):
             raise ValueError(
@@ -124,19 +133,21 @@ class MapBuilder:
             raise ValueError(
                 f"sensed maps are on a {sensed.field.shape} grid, the builder on {self.world_cells}"
             )
-        n, size = len(p), self.spec.size_px
-        maps = np.zeros((n, NUM_CHANNELS, size, size), dtype=np.float32)
-        origins = self.crop_origins(p)
-        local = np.empty((n, size, size))
+        size = self.spec.size_px
+        local = np.empty((len(p), size, size))
         masks = sensed.robots
         _kernels.local_importance_maps(
-            sensed.field.values, masks.runs, masks.counts, origins, self.spec.window_cells,
-            self._tap_out, self._tap_w, local,
+            sensed.field.values, masks.runs, masks.counts, self.crop_origins(p),
+            self.spec.window_cells, self._tap_out, self._tap_w, local,
         )  # fmt: skip
-        maps[:, IMPORTANCE] = local
-        maps[:, BOUNDARY] = self.boundary(origins)
-        self.add_neighbours(maps, p, graph)
-        return maps
+        return local
+
+    def add_context(self, maps: np.ndarray, positions_m: np.ndarray, pairs: np.ndarray) -> None:
+        """Fills channels 1-3 of ``maps`` (N, 4, S, S) in place from positions and the directed
+        neighbour pairs (E, 2) (i, j); channel 0 is left alone."""
+        maps[:, BOUNDARY] = self.boundary(self.crop_origins(positions_m))
+        maps[:, NEIGHBOUR_X:] = 0.0
+        self.add_neighbours(maps, positions_m, pairs)
 
     def boundary(self, origins: np.ndarray) -> np.ndarray:
         """(N, S, S) resampled "outside the world" indicator: 1 - (W in_x)(W in_y)^T."""
@@ -147,12 +158,12 @@ class MapBuilder:
             inside.append(((cells >= 0) & (cells < self.world_cells[axis])) @ self.weights.T)
         return 1.0 - inside[0][:, :, None] * inside[1][:, None, :]
 
-    def add_neighbours(self, maps: np.ndarray, positions_m: np.ndarray, graph: Graph) -> None:
-        """Adds channels 2 and 3 (neighbour offsets / R) in place."""
-        edges = graph.edges()
-        if len(edges) == 0:
+    def add_neighbours(self, maps: np.ndarray, positions_m: np.ndarray, pairs: np.ndarray) -> None:
+        """Adds channels 2 and 3 (neighbour offsets / R) in place; pairs (E, 2) are (i, j)."""
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        if len(pairs) == 0:
             return
-        i, j = edges[:, 0], edges[:, 1]
+        i, j = pairs[:, 0], pairs[:, 1]
         r = self.spec.comm_range_m
         size = self.spec.size_px
         rel = positions_m[j] - positions_m[i]

@@ -11,6 +11,7 @@ of any number of graphs: a batch of B graphs is one graph of sum N_b nodes with 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from dataclasses import dataclass
 
 import torch
@@ -115,7 +116,7 @@ class LPAC(nn.Module):
         self.cnn = PerceptionCNN(c)
         widths = [c.gnn_input] + [c.gnn_width] * c.gnn_layers
         self.gnn = nn.ModuleList(
-            GraphFilter(a, b, c.hops) for a, b in zip(widths[:-1], widths[1:], strict=True)
+            GraphFilter(a, b, c.hops) for a, b in itertools.pairwise(widths)
         )
         mlp: list[nn.Module] = []
         width = c.gnn_width
@@ -143,7 +144,12 @@ class LPAC(nn.Module):
         edge_index: torch.Tensor,
         edge_weight: torch.Tensor,
     ) -> torch.Tensor:
-        x = self.node_features(maps, positions)
+        return self.act(self.node_features(maps, positions), edge_index, edge_weight)
+
+    def act(
+        self, x: torch.Tensor, edge_index: torch.Tensor, edge_weight: torch.Tensor
+    ) -> torch.Tensor:
+        """Graph filters and MLP on given node features x^0 (N, F_0)."""
         for layer in self.gnn:
             x = torch.relu(layer(x, edge_index, edge_weight))
         return self.mlp(x)

@@ -283,8 +283,9 @@ class Trainer:
                     loss.backward()
                     self.optimizer.step()
                     total, count = self.running
-                    self.running = (total + float(loss.detach()) * len(order[idx]), count + len(order[idx]))
-                    seen += len(order[idx])
+                    size = len(order[idx])
+                    self.running = (total + float(loss.detach()) * size, count + size)
+                    seen += size
                     self.batch_in_epoch = b + 1
                     bar.advance()
                     if time.monotonic() - last_ckpt > 60 * spec.checkpoint_minutes:

@@ -153,10 +153,8 @@ def write_outputs(root: Path, report: dict) -> None:
     names = list(c)
     lines = ["step," + ",".join(f"{n}_mean,{n}_std" for n in names)]
     for t in range(report["steps"] + 1):
-        lines.append(
-            f"{t}," + ",".join(f"{c[n]['mean_curve'][t]:.8g},{c[n]['std_curve'][t]:.8g}"
-                               for n in names)  # fmt: skip
-        )
+        cells = (f"{c[n]['mean_curve'][t]:.8g},{c[n]['std_curve'][t]:.8g}" for n in names)
+        lines.append(f"{t}," + ",".join(cells))
     write_text_atomic(root / "eval.csv", "\n".join(lines) + "\n")
     title = f"{report['scenario']}: {report['worlds']} worlds (seed {report['seed']})"
     dt = report["dt_s"]

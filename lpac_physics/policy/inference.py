@@ -1,0 +1,53 @@
+"""A fast CPU copy of a trained network for control: BatchNorm folded into the convolutions and,
+where the CPU has native bfloat16 (AVX512-BF16 / AMX), the CNN run in bfloat16, channels-last.
+The graph filters and the MLP stay float32. ``tests`` bound its difference to the plain model.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch.fx.experimental.optimization import fuse
+
+from lpac_physics.policy.model import LPAC
+
+
+def cpu_has_fast_bf16() -> bool:
+    mkldnn = torch.backends.mkldnn.is_available()
+    return bool(mkldnn and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+class InferenceModel:
+    """Callable like ``LPAC.forward`` (inference only).
+
+    Args:
+      model: the trained network (not modified).
+      bf16: run the CNN in bfloat16; None = when the CPU supports it natively.
+    """
+
+    def __init__(self, model: LPAC, bf16: bool | None = None) -> None:
+        self.model = copy.deepcopy(model).eval()
+        self.bf16 = cpu_has_fast_bf16() if bf16 is None else bool(bf16)
+        cnn = fuse(self.model.cnn)
+        self.dtype = torch.bfloat16 if self.bf16 else torch.float32
+        self.cnn = cnn.to(self.dtype).to(memory_format=torch.channels_last)
+
+    def __repr__(self) -> str:
+        return f"InferenceModel(bf16={self.bf16}, config={self.model.config})"
+
+    def __call__(
+        self,
+        maps: torch.Tensor,
+        positions: torch.Tensor,
+        edge_index: torch.Tensor,
+        edge_weight: torch.Tensor,
+    ) -> torch.Tensor:
+        m = self.model
+        with torch.inference_mode():
+            x = self.cnn(
+                m.select_channels(maps).to(self.dtype).contiguous(memory_format=torch.channels_last)
+            ).float()
+            if m.config.positions:
+                x = torch.cat([x, positions.float()], dim=1)
+            return m.act(x, edge_index, edge_weight)
