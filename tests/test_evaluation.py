@@ -1,0 +1,306 @@
+"""Evaluation (``sim.evaluation``): statistics against the per-world runs, resume, settings,
+outputs; the ``lpac`` / ``lpac:PATH`` controllers of the registry."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+import torch
+
+from lpac_physics.config import Scenario
+from lpac_physics.policy.controller import LPACController
+from lpac_physics.policy.model import LPAC, LPACConfig
+from lpac_physics.policy.policy_file import Policy, PolicyFileError, save_policy
+from lpac_physics.sim.evaluation import eval_table, evaluate
+from lpac_physics.sim.experiment import run_scenario
+from lpac_physics.sim.registry import SHIPPED_POLICY, make_controller
+from lpac_physics.world.build import world_seed
+
+STEPS = 10
+WORLDS = 2
+SEED = 7
+PNG = b"\x89PNG\r\n\x1a\n"
+SMALL = LPACConfig(cnn_channels=8, cnn_features=8, gnn_layers=2, gnn_width=16, hops=2,
+                   mlp_hidden=(8,))  # fmt: skip
+
+
+def tiny(**changes) -> Scenario:
+    # comm.range_m covers the whole 128 m world: the graph always has edges (an edgeless graph
+    # crashes the LPAC controller, see test_cli_policy.py::test_lpac_runs_a_single_robot)
+    base = {"world.size_m": 128.0, "robots.count": 4, "world.num_features": 3,
+            "run.steps": STEPS, "comm.range_m": 192.0}  # fmt: skip
+    base.update(changes)
+    return Scenario().replace(**base)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def single_threaded():
+    """One torch and one Numba thread: deterministic, and much faster on a busy 2-core machine
+    (OpenMP barriers of 2 threads on oversubscribed cores cost ~100x); restored afterwards."""
+    torch_threads, numba_threads = torch.get_num_threads(), numba.get_num_threads()
+    torch.set_num_threads(1)
+    numba.set_num_threads(1)
+    yield
+    torch.set_num_threads(torch_threads)
+    numba.set_num_threads(numba_threads)
+
+
+@pytest.fixture(scope="module")
+def policy_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("policy") / "p.pt"
+    save_policy(Policy(LPAC(SMALL), window_cells=64, action_std=2.0), path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def scenario(policy_path: Path) -> Scenario:
+    return tiny(**{"run.controllers": ("clairvoyant", "decentralized-cvt", f"lpac:{policy_path}")})
+
+
+@pytest.fixture(scope="module")
+def evaluated(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    root = tmp_path_factory.mktemp("eval") / "out"
+    report = evaluate(root, scenario, WORLDS, SEED, progress=False)
+    return root, report
+
+
+def world_files(root: Path) -> list[dict]:
+    return [
+        json.loads((root / "worlds" / f"world-{w:06d}.json").read_text()) for w in range(WORLDS)
+    ]
+
+
+# --------------------------------------------------------------------------- eval.json
+def test_eval_json_is_the_returned_report_with_every_controller(evaluated, scenario):
+    root, report = evaluated
+    on_disk = json.loads((root / "eval.json").read_text())
+    assert on_disk == json.loads(json.dumps(report))
+    assert list(on_disk["controllers"]) == list(scenario.run.controllers)
+    assert on_disk["worlds"] == WORLDS and on_disk["steps"] == STEPS and on_disk["seed"] == SEED
+    assert on_disk["world_seeds"] == [world_seed(SEED, w) for w in range(WORLDS)]
+    for c in on_disk["controllers"].values():
+        assert {"ratio_to_clairvoyant", "final_mean", "final_std", "mean_curve",
+                "best_count_curve"} <= set(c)  # fmt: skip
+        assert len(c["mean_curve"]) == STEPS + 1 and len(c["std_curve"]) == STEPS + 1
+        assert c["mean_curve"][0] == 1.0
+        assert len(c["final_per_world"]) == WORLDS
+
+
+def test_statistics_follow_from_the_per_world_curves(evaluated, scenario):
+    root, report = evaluated
+    worlds = world_files(root)
+    c = report["controllers"]
+    names = list(scenario.run.controllers)
+    costs = {n: np.array([w["controllers"][n]["normalized_cost"] for w in worlds]) for n in names}
+    expert_final = costs["clairvoyant"][:, -1].mean()
+    for n in names:
+        final = costs[n][:, -1]
+        assert c[n]["final_per_world"] == pytest.approx(final.tolist())
+        assert c[n]["final_mean"] == pytest.approx(np.mean(c[n]["final_per_world"]))
+        assert c[n]["final_std"] == pytest.approx(np.std(c[n]["final_per_world"]))
+        assert c[n]["ratio_to_clairvoyant"] == pytest.approx(final.mean() / expert_final)
+        np.testing.assert_allclose(c[n]["mean_curve"], costs[n].mean(axis=0))
+        np.testing.assert_allclose(c[n]["std_curve"], costs[n].std(axis=0))
+    assert c["clairvoyant"]["ratio_to_clairvoyant"] == 1.0
+    assert c["clairvoyant"]["best_count_curve"] is None
+    rivals = [n for n in names if n != "clairvoyant"]
+    counts = np.array([c[n]["best_count_curve"] for n in rivals])
+    assert counts.shape == (len(rivals), STEPS + 1)
+    assert (counts.sum(axis=0) >= WORLDS).all() and (counts <= WORLDS).all()
+    # an independent count: worlds where the rival's cost is the lowest of the rivals at step t
+    stack = np.stack([costs[n] for n in rivals])
+    for k in range(len(rivals)):
+        expected = (stack[k] <= stack.min(axis=0) + 1e-12).sum(axis=0)
+        assert counts[k].tolist() == expected.tolist()
+    # at step 0 everyone is at 1.0: every rival is best in every world
+    assert counts[:, 0].tolist() == [WORLDS] * len(rivals)
+
+
+def test_each_world_equals_a_run_of_the_scenario_with_its_seed(evaluated, scenario):
+    root, _ = evaluated
+    for w, data in enumerate(world_files(root)):
+        assert data["world"] == w and data["seed"] == world_seed(SEED, w)
+        results = run_scenario(scenario.replace(seed=world_seed(SEED, w)))
+        for r in results:
+            np.testing.assert_allclose(
+                data["controllers"][r.name]["normalized_cost"], r.normalized_cost, rtol=1e-12
+            )
+            np.testing.assert_allclose(
+                data["controllers"][r.name]["observed_fraction"], r.observed_fraction, rtol=1e-12
+            )
+    # the worlds differ
+    a, b = world_files(root)
+    assert (
+        a["controllers"]["clairvoyant"]["normalized_cost"]
+        != b["controllers"]["clairvoyant"]["normalized_cost"]
+    )
+
+
+def test_outputs_are_written(evaluated, scenario):
+    root, _ = evaluated
+    for name in ("cost.png", "best_count.png", "observed.png"):
+        assert (root / name).read_bytes()[:8] == PNG, name
+    lines = (root / "eval.csv").read_text().splitlines()
+    assert len(lines) == STEPS + 2
+    assert lines[0].split(",")[:3] == ["step", "clairvoyant_mean", "clairvoyant_std"]
+    assert (root / "settings.json").is_file() and (root / "scenario.toml").is_file()
+    assert not list(root.rglob("*.tmp"))
+
+
+def test_eval_table_lists_every_controller(evaluated):
+    _, report = evaluated
+    table = eval_table(report)
+    lines = table.splitlines()
+    assert len(lines) == 2 + len(report["controllers"])
+    row = next(line for line in lines if line.startswith("clairvoyant"))
+    assert "1.000" in row and row.rstrip().endswith("-")  # no best count for the expert
+    d = report["controllers"]["decentralized-cvt"]
+    row = next(line for line in lines if line.startswith("decentralized-cvt"))
+    assert f"{d['ratio_to_clairvoyant']:.3f}" in row
+    assert row.split()[-1] == str(d["best_count_curve"][-1])
+
+
+# --------------------------------------------------------------------------- resume / settings
+def test_resume_recomputes_only_a_deleted_world_identically(
+    evaluated, scenario, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    root, report = evaluated
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    kept = json.loads((copy / "worlds" / "world-000000.json").read_text())
+    (copy / "worlds" / "world-000001.json").unlink()
+    import lpac_physics.sim.evaluation as evaluation
+
+    done = []
+    real = evaluation.evaluate_world
+    monkeypatch.setattr(
+        evaluation, "evaluate_world", lambda task: done.append(task.index) or real(task)
+    )
+    again = evaluate(copy, scenario, WORLDS, SEED, progress=False)
+    assert done == [1]
+    assert again["controllers"] == report["controllers"]
+    assert json.loads((copy / "worlds" / "world-000000.json").read_text()) == kept
+    new = json.loads((copy / "worlds" / "world-000001.json").read_text())
+    old = json.loads((root / "worlds" / "world-000001.json").read_text())
+    for n in scenario.run.controllers:
+        assert new["controllers"][n]["normalized_cost"] == old["controllers"][n]["normalized_cost"]
+
+
+@pytest.mark.parametrize(
+    "change",
+    [{"worlds": WORLDS + 1}, {"seed": SEED + 1}, {"steps": STEPS - 1}],
+    ids=["worlds", "seed", "steps"],
+)
+def test_other_settings_in_the_same_folder_raise(evaluated, scenario, tmp_path: Path, change):
+    root, _ = evaluated
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    s = scenario.replace(**{"run.steps": change["steps"]}) if "steps" in change else scenario
+    with pytest.raises(ValueError, match="other settings"):
+        evaluate(copy, s, change.get("worlds", WORLDS), change.get("seed", SEED), progress=False)
+
+
+def test_zero_worlds_is_refused(tmp_path: Path):
+    with pytest.raises(ValueError, match="--worlds must be >= 1"):
+        evaluate(tmp_path / "e", tiny(), 0, 0, progress=False)
+
+
+def test_without_clairvoyant_ratios_are_null(tmp_path: Path):
+    s = tiny(**{"run.controllers": ("centralized-cvt", "decentralized-cvt"), "run.steps": 4})
+    report = evaluate(tmp_path / "e", s, 1, 0, progress=False)
+    for c in report["controllers"].values():
+        assert c["ratio_to_clairvoyant"] is None
+        assert c["best_count_curve"] is not None
+        assert sum(c["best_count_curve"]) >= 1
+
+
+def test_only_clairvoyant_has_no_best_count_plot(tmp_path: Path):
+    report = evaluate(tmp_path / "e", tiny(**{"run.controllers": ("clairvoyant",), "run.steps": 3}),
+                      1, 0, progress=False)  # fmt: skip
+    assert report["controllers"]["clairvoyant"]["best_count_curve"] is None
+    assert (tmp_path / "e" / "cost.png").is_file()
+    assert not (tmp_path / "e" / "best_count.png").exists()
+
+
+# --------------------------------------------------------------------------- lpac controllers
+def test_make_controller_lpac_path(policy_path: Path, scenario: Scenario):
+    from lpac_physics.world.field import ImportanceField
+
+    field = ImportanceField(np.ones((128, 128)))
+    c = make_controller(f"lpac:{policy_path}", scenario, field)
+    assert isinstance(c, LPACController)
+    assert c.name == f"lpac:{policy_path}"
+    assert c.comm_range_m == 192.0 and c.max_speed_mps == scenario.control.max_speed_mps
+    assert c.policy.window_cells == 64 and c.policy.action_std == 2.0
+
+
+def test_make_controller_lpac_errors(tmp_path: Path, scenario: Scenario):
+    from lpac_physics.world.field import ImportanceField
+
+    field = ImportanceField(np.ones((128, 128)))
+    with pytest.raises(FileNotFoundError, match=r"missing\.pt"):
+        make_controller(f"lpac:{tmp_path / 'missing.pt'}", scenario, field)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"junk")
+    with pytest.raises(PolicyFileError, match=r"bad\.pt"):
+        make_controller(f"lpac:{bad}", scenario, field)
+    with pytest.raises(ValueError, match="unknown controller 'lpca'"):
+        make_controller("lpca", scenario, field)
+    if not SHIPPED_POLICY.is_file():
+        with pytest.raises(FileNotFoundError, match="shipped policy is missing"):
+            make_controller("lpac", scenario, field)
+
+
+def test_lpac_controller_saturates_to_the_speed_limit(policy_path: Path):
+    """A policy whose raw output is huge is capped at the speed limit, its direction kept."""
+    from lpac_physics.comm.graph import disk_graph
+    from lpac_physics.policy.policy_file import load_policy
+    from lpac_physics.sensing.sensed import SensedMaps
+    from lpac_physics.sim.observation import Observation
+    from lpac_physics.world.field import ImportanceField
+
+    field = ImportanceField(np.random.default_rng(0).random((128, 128)))
+    p = np.array([[10.3, 20.2], [30.1, 40.4], [100.2, 90.3]])
+    sensed = SensedMaps(field, 3)
+    sensed.sense_square(p, 16.0)
+    obs = Observation(0, p, sensed, disk_graph(p, 192.0))
+
+    def controller(max_speed: float) -> LPACController:
+        policy = load_policy(policy_path)
+        policy.action_std = 1e4
+        c = LPACController(policy, 192.0, max_speed)
+        c.reset(obs)
+        return c
+
+    capped = controller(5.0)
+    u = capped.actions(obs)
+    raw = controller(1e12).actions(obs)
+    assert (np.linalg.norm(raw, axis=1) > 5.0).all()
+    np.testing.assert_allclose(np.linalg.norm(u, axis=1), 5.0, rtol=1e-9)
+    np.testing.assert_allclose(u, raw / np.linalg.norm(raw, axis=1)[:, None] * 5.0, rtol=1e-6)
+    assert not capped.converged
+
+
+@pytest.mark.xfail(
+    reason="evaluate() sends each world as to_dict(scenario) and rebuilds it with from_dict, "
+    "which rejects the no-effect keys (world.size_m, ...) that to_dict always writes: "
+    "`lpac-physics eval` of a scenario with world.idf_file raises ConfigError",
+    raises=ValueError,
+    strict=True,
+)
+def test_evaluate_a_scenario_with_a_grid_file(tmp_path: Path):
+    from lpac_physics.config import use_field_file
+
+    grid = tmp_path / "grid.npy"
+    np.save(grid, np.random.default_rng(0).random((64, 64)))
+    base = Scenario().replace(**{"robots.count": 3, "run.steps": 2, "comm.range_m": 192.0,
+                                 "run.controllers": ("clairvoyant",)})  # fmt: skip
+    report = evaluate(tmp_path / "e", use_field_file(base, "idf_file", str(grid)), 1, 0,
+                      progress=False)  # fmt: skip
+    assert report["controllers"]["clairvoyant"]["ratio_to_clairvoyant"] == 1.0

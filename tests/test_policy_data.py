@@ -1,0 +1,427 @@
+"""Expert data (``policy.dataset``): contents against a replay of the expert, chunk format,
+determinism, resume, bad folders; the pluggable parallel map; ``world_seed``."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+import torch
+
+from lpac_physics.comm.graph import disk_graph
+from lpac_physics.config import Scenario
+from lpac_physics.coverage.control_law import GoalSeekingLaw
+from lpac_physics.coverage.cvt import ClairvoyantCVT
+from lpac_physics.parallel import ProcessMap, SerialMap, make_parallel_map
+from lpac_physics.policy.dataset import (
+    MANIFEST,
+    DatasetError,
+    GenerationSpec,
+    chunk_path,
+    generate,
+    load_chunk,
+    load_dataset,
+)
+from lpac_physics.policy.maps import MapBuilder, MapSpec
+from lpac_physics.sensing.sensed import SensedMaps
+from lpac_physics.sim.kinematic import KinematicSwarm
+from lpac_physics.sim.observation import Observation
+from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed
+
+SCENARIO = Scenario().replace(**{"world.size_m": 128.0, "robots.count": 4,
+                                 "world.num_features": 3, "run.steps": 12,
+                                 "comm.range_m": 64.0})  # fmt: skip
+SPEC = GenerationSpec(worlds=2, seed=3, every=5, converged_samples=2, max_extra_steps=40,
+                      window_cells=64, map_px=32)  # fmt: skip
+CHUNK_ARRAYS = {
+    # name: (dtype, shape as a function of S samples, N robots, P pixels, E edges)
+    "importance": (np.float16, lambda s, n, p, e: (s, n, p, p)),
+    "positions": (np.float32, lambda s, n, p, e: (s, n, 2)),
+    "actions": (np.float32, lambda s, n, p, e: (s, n, 2)),
+    "edge_ptr": (np.int64, lambda s, n, p, e: (s + 1,)),
+    "edges": (np.int32, lambda s, n, p, e: (e, 2)),
+    "steps": (np.int32, lambda s, n, p, e: (s,)),
+    "world_size": (np.float64, lambda s, n, p, e: ()),
+    "resolution_m": (np.float64, lambda s, n, p, e: ()),
+    "comm_range_m": (np.float64, lambda s, n, p, e: ()),
+}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def single_threaded():
+    """One torch and one Numba thread: deterministic, and much faster on a busy 2-core machine
+    (OpenMP barriers of 2 threads on oversubscribed cores cost ~100x); restored afterwards."""
+    torch_threads, numba_threads = torch.get_num_threads(), numba.get_num_threads()
+    torch.set_num_threads(1)
+    numba.set_num_threads(1)
+    yield
+    torch.set_num_threads(torch_threads)
+    numba.set_num_threads(numba_threads)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("data") / "expert"
+    report = generate(root, SCENARIO, SPEC, SerialMap(), progress=False)
+    assert report["worlds"] == 2 and report["generated"] == 2
+    assert report["samples"] == sum(len(load_chunk(chunk_path(root, w))["steps"]) for w in (0, 1))
+    assert report["samples_per_s"] > 0
+    return root
+
+
+@pytest.fixture
+def copy(dataset: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "expert"
+    shutil.copytree(dataset, dst)
+    return dst
+
+
+def chunks_equal(a: dict, b: dict) -> bool:
+    return set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def replay(world: int, spec: GenerationSpec = SPEC, scenario: Scenario = SCENARIO) -> list[dict]:
+    """The expert's episode rerun here: per control step, positions, maps, graph and actions."""
+    s = scenario.replace(seed=world_seed(spec.seed, world))
+    world_rng, robots_rng = scenario_rngs(s.seed)
+    field = build_field(s, world_rng)
+    swarm = KinematicSwarm(initial_positions(s, field, robots_rng), field.size_m, s.control.dt_s,
+                           s.control.max_speed_mps)  # fmt: skip
+    sensed = SensedMaps(field, swarm.num_robots)
+    law = GoalSeekingLaw(s.control.max_speed_mps, s.control.dt_s, s.control.freeze_oscillating)
+    expert = ClairvoyantCVT(field, law)
+    builder = MapBuilder(MapSpec(spec.window_cells, spec.map_px, s.comm.range_m), field.shape,
+                         field.resolution_m)  # fmt: skip
+    out = []
+    sensed.sense_square(swarm.true_positions_m, s.sensor.fov_m)
+    for t in range(s.run.steps + spec.max_extra_steps + 1):
+        p = swarm.measured_positions_m
+        obs = Observation(t, p, sensed, disk_graph(p, s.comm.range_m))
+        if t == 0:
+            expert.reset(obs)
+        u = expert.actions(obs)
+        maps = builder.build(sensed, p, obs.graph)
+        out.append(
+            {"positions": p, "actions": u, "graph": obs.graph, "maps": maps,
+             "converged": expert.converged}
+        )  # fmt: skip
+        swarm.step(u)
+        sensed.sense_square(swarm.true_positions_m, s.sensor.fov_m)
+    return out
+
+
+# --------------------------------------------------------------------------- format
+def test_chunk_arrays_have_the_documented_shapes_and_dtypes(dataset: Path):
+    for w in (0, 1):
+        a = load_chunk(chunk_path(dataset, w))
+        assert set(a) == set(CHUNK_ARRAYS)
+        s, n, p, e = len(a["steps"]), SCENARIO.robots.count, SPEC.map_px, len(a["edges"])
+        for name, (dtype, shape) in CHUNK_ARRAYS.items():
+            assert a[name].dtype == dtype, name
+            assert a[name].shape == shape(s, n, p, e), name
+        assert a["edge_ptr"][0] == 0 and a["edge_ptr"][-1] == e
+        assert np.all(np.diff(a["edge_ptr"]) >= 0)
+        assert float(a["world_size"]) == 128.0 and float(a["comm_range_m"]) == 64.0
+        assert float(a["resolution_m"]) == 1.0
+
+
+def test_manifest_records_spec_and_scenario(dataset: Path):
+    m = json.loads((dataset / MANIFEST).read_text())
+    assert m["format"] == "lpac-physics/expert-data"
+    assert m["spec"]["worlds"] == 2 and m["spec"]["every"] == 5 and m["spec"]["window_cells"] == 64
+    assert m["scenario"]["robots"]["count"] == 4
+    assert sorted(p.name for p in dataset.iterdir()) == [MANIFEST, "world-000000.npz",
+                                                          "world-000001.npz"]  # fmt: skip
+
+
+def test_samples_every_few_steps_plus_converged_copies(dataset: Path):
+    for w in (0, 1):
+        a = load_chunk(chunk_path(dataset, w))
+        steps = a["steps"].tolist()
+        regular = [t for t in range(SCENARIO.run.steps + 1) if t % SPEC.every == 0]  # 0, 5, 10
+        assert steps[: len(regular)] == regular
+        extra = steps[len(regular) :]
+        assert len(extra) == SPEC.converged_samples
+        assert len(set(extra)) == 1 and extra[0] >= SCENARIO.run.steps
+        assert extra[0] <= SCENARIO.run.steps + SPEC.max_extra_steps
+        # converged copies are identical samples
+        for k in ("importance", "positions", "actions"):
+            assert np.array_equal(a[k][-1], a[k][-2])
+
+
+def test_stored_samples_equal_a_replay_of_the_expert(dataset: Path):
+    data = load_dataset(dataset)
+    for w in (0, 1):
+        a = load_chunk(chunk_path(dataset, w))
+        episode = replay(w)
+        final = int(a["steps"][-1])
+        # the converged sample is the first step at or after run.steps where the expert converged
+        # (or the last extra step)
+        stops = [t for t in range(SCENARIO.run.steps, len(episode)) if episode[t]["converged"]]
+        assert final == (stops[0] if stops else len(episode) - 1)
+        in_data = np.flatnonzero(data.world == w)
+        maps = data.maps(in_data)
+        for k, t in enumerate(a["steps"]):
+            e = episode[int(t)]
+            np.testing.assert_allclose(a["positions"][k], e["positions"], rtol=1e-6)
+            np.testing.assert_allclose(a["actions"][k], e["actions"], rtol=1e-5, atol=1e-5)
+            edges = a["edges"][a["edge_ptr"][k] : a["edge_ptr"][k + 1]]
+            np.testing.assert_array_equal(edges, e["graph"].edges())
+            # importance (float16 on disk) and the rebuilt context channels
+            np.testing.assert_allclose(a["importance"][k], e["maps"][:, 0], rtol=2e-3, atol=1e-3)
+            np.testing.assert_allclose(maps[k][:, 0], e["maps"][:, 0], rtol=2e-3, atol=1e-3)
+            np.testing.assert_allclose(maps[k][:, 1:], e["maps"][:, 1:], atol=1e-5)
+        assert np.abs(a["actions"][:3]).max() > 0.1  # the expert moves early on
+        assert a["importance"].max() > 0
+
+
+def test_expert_data_maps_have_cnn_shape(dataset: Path):
+    data = load_dataset(dataset)
+    m = data.maps(np.array([0, 2, 1]))
+    assert m.shape == (3, 4, 4, 32, 32) and m.dtype == np.float32
+    # the boundary channel of a 128 m world seen through a 64-cell window is mostly 0 or partly 1
+    assert 0.0 <= m[:, :, 1].min() and m[:, :, 1].max() <= 1.0
+
+
+# --------------------------------------------------------------------------- loading
+def test_load_dataset_offsets_edges_across_chunks(dataset: Path):
+    data = load_dataset(dataset)
+    a0, a1 = (load_chunk(chunk_path(dataset, w)) for w in (0, 1))
+    s0, s1 = len(a0["steps"]), len(a1["steps"])
+    assert len(data) == s0 + s1
+    assert data.num_robots == 4
+    assert data.world.tolist() == [0] * s0 + [1] * s1
+    assert len(data.edge_ptr) == s0 + s1 + 1
+    assert data.edge_ptr[s0] == a0["edge_ptr"][-1]
+    assert data.edge_ptr[-1] == len(data.edges) == len(a0["edges"]) + len(a1["edges"])
+    for k in range(s1):
+        expected = a1["edges"][a1["edge_ptr"][k] : a1["edge_ptr"][k + 1]]
+        np.testing.assert_array_equal(data.sample_edges(s0 + k), expected)
+    np.testing.assert_array_equal(data.positions[s0:], a1["positions"])
+    np.testing.assert_allclose(data.world_size, 128.0)
+    # batch_edges offsets sample b's robots by b * N
+    batch = data.batch_edges(np.array([s0 + 1, 0]))
+    n1 = a1["edge_ptr"][2] - a1["edge_ptr"][1]
+    np.testing.assert_array_equal(batch[:n1], a1["edges"][a1["edge_ptr"][1] : a1["edge_ptr"][2]])
+    np.testing.assert_array_equal(batch[n1:], a0["edges"][: a0["edge_ptr"][1]] + 4)
+
+
+def test_load_dataset_subset_of_worlds(dataset: Path):
+    data = load_dataset(dataset, worlds=[1])
+    a1 = load_chunk(chunk_path(dataset, 1))
+    assert set(data.world.tolist()) == {1}
+    np.testing.assert_array_equal(data.edge_ptr, a1["edge_ptr"])
+    np.testing.assert_array_equal(data.actions, a1["actions"])
+
+
+def test_load_dataset_skips_missing_chunks_and_refuses_empty(copy: Path):
+    chunk_path(copy, 0).unlink()
+    data = load_dataset(copy)
+    assert set(data.world.tolist()) == {1}
+    chunk_path(copy, 1).unlink()
+    with pytest.raises(DatasetError, match="no generated worlds"):
+        load_dataset(copy)
+
+
+def test_load_dataset_without_manifest(tmp_path: Path):
+    with pytest.raises(DatasetError, match=r"manifest\.json is missing"):
+        load_dataset(tmp_path)
+    (tmp_path / MANIFEST).write_text("{not json")
+    with pytest.raises(DatasetError, match="not valid JSON"):
+        load_dataset(tmp_path)
+    (tmp_path / MANIFEST).write_text('{"format": "other"}')
+    with pytest.raises(DatasetError, match="not an lpac-physics expert-data manifest"):
+        load_dataset(tmp_path)
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncate", "missing-array"])
+def test_corrupted_chunk_is_named_on_load(copy: Path, damage: str):
+    path = chunk_path(copy, 1)
+    if damage == "garbage":
+        path.write_bytes(b"\x00garbage" * 100)
+    elif damage == "truncate":
+        path.write_bytes(path.read_bytes()[:200])
+    else:
+        a = load_chunk(path)
+        del a["actions"]
+        with open(path, "wb") as f:
+            np.savez(f, **a)
+    with pytest.raises(DatasetError) as err:
+        load_dataset(copy)
+    assert str(path) in str(err.value)
+    assert ("lacks ['actions']" if damage == "missing-array" else "corrupted") in str(err.value)
+
+
+# --------------------------------------------------------------------------- generation
+def test_generation_is_deterministic(dataset: Path, tmp_path: Path):
+    again = tmp_path / "again"
+    generate(again, SCENARIO, SPEC, progress=False)
+    for w in (0, 1):
+        assert chunks_equal(load_chunk(chunk_path(dataset, w)), load_chunk(chunk_path(again, w)))
+    # another base seed gives other worlds
+    other = tmp_path / "other"
+    generate(other, SCENARIO, GenerationSpec(**{**SPEC.__dict__, "worlds": 1, "seed": 4}),
+             progress=False)  # fmt: skip
+    a, b = load_chunk(chunk_path(dataset, 0)), load_chunk(chunk_path(other, 0))
+    assert not np.array_equal(a["positions"][0], b["positions"][0])
+
+
+def test_resume_regenerates_only_the_missing_chunk(copy: Path, dataset: Path):
+    keep = chunk_path(copy, 0)
+    before = keep.stat().st_mtime_ns
+    chunk_path(copy, 1).unlink()
+    stale = copy / "world-000001abcd.tmp"
+    stale.write_bytes(b"half a chunk")
+    report = generate(copy, SCENARIO, SPEC, progress=False)
+    assert report["generated"] == 1 and report["worlds"] == 2
+    assert report["samples"] == len(load_chunk(chunk_path(copy, 1))["steps"])
+    assert keep.stat().st_mtime_ns == before  # not rewritten
+    assert chunks_equal(load_chunk(chunk_path(copy, 1)), load_chunk(chunk_path(dataset, 1)))
+    assert not stale.exists()
+    assert not list(copy.glob("*.tmp"))
+    # nothing missing: nothing generated
+    assert generate(copy, SCENARIO, SPEC, progress=False)["generated"] == 0
+
+
+def test_more_worlds_in_the_same_folder_is_other_settings(copy: Path):
+    with pytest.raises(DatasetError, match="other settings"):
+        generate(copy, SCENARIO, GenerationSpec(**{**SPEC.__dict__, "worlds": 3}), progress=False)
+
+
+@pytest.mark.parametrize(
+    ("scenario", "spec"),
+    [
+        (SCENARIO, GenerationSpec(**{**SPEC.__dict__, "every": 3})),
+        (SCENARIO, GenerationSpec(**{**SPEC.__dict__, "seed": 9})),
+        (SCENARIO, GenerationSpec(**{**SPEC.__dict__, "window_cells": 128})),
+        (SCENARIO.replace(**{"robots.count": 5}), SPEC),
+        (SCENARIO.replace(**{"comm.range_m": 32.0}), SPEC),
+    ],
+    ids=["every", "seed", "window", "robots", "range"],
+)
+def test_other_settings_in_the_same_folder_raise(copy: Path, scenario, spec):
+    manifest = (copy / MANIFEST).read_text()
+    with pytest.raises(DatasetError, match="other settings") as err:
+        generate(copy, scenario, spec, progress=False)
+    assert str(copy) in str(err.value)
+    assert (copy / MANIFEST).read_text() == manifest  # left alone
+    assert len(list(copy.glob("world-*.npz"))) == 2
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"worlds": 0}, {"worlds": 1, "every": 0}, {"worlds": 1, "seed": -1},
+     {"worlds": 1, "converged_samples": -1}, {"worlds": 1, "max_extra_steps": -2}],
+)  # fmt: skip
+def test_generation_spec_rejects_bad_values(kwargs: dict):
+    with pytest.raises(ValueError):
+        GenerationSpec(**kwargs)
+
+
+def test_no_converged_samples_when_not_asked(tmp_path: Path):
+    spec = GenerationSpec(worlds=1, seed=3, every=4, converged_samples=0, max_extra_steps=5,
+                          window_cells=64)  # fmt: skip
+    generate(tmp_path / "d", SCENARIO, spec, progress=False)
+    a = load_chunk(chunk_path(tmp_path / "d", 0))
+    assert a["steps"].tolist() == [0, 4, 8, 12]
+
+
+@pytest.mark.slow
+def test_process_map_gives_the_same_chunks_as_serial(dataset: Path, tmp_path: Path):
+    root = tmp_path / "parallel"
+    report = generate(root, SCENARIO, SPEC, ProcessMap(2), progress=False)
+    assert report["generated"] == 2
+    for w in (0, 1):
+        assert chunks_equal(load_chunk(chunk_path(dataset, w)), load_chunk(chunk_path(root, w)))
+
+
+# --------------------------------------------------------------------------- parallel map
+def test_serial_map_yields_index_and_result_in_order():
+    assert list(SerialMap()(math.factorial, [3, 0, 5])) == [(0, 6), (1, 1), (2, 120)]
+    assert list(SerialMap()(math.factorial, [])) == []
+
+
+def test_make_parallel_map_and_process_map_arguments():
+    assert isinstance(make_parallel_map(1), SerialMap)
+    assert isinstance(make_parallel_map(0), SerialMap)
+    pm = make_parallel_map(3)
+    assert isinstance(pm, ProcessMap) and pm.workers == 3
+    assert repr(pm) == "ProcessMap(workers=3)"
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        ProcessMap(0)
+
+
+@pytest.mark.slow
+def test_process_map_returns_every_result_once_and_raises_worker_errors():
+    got = dict(ProcessMap(2)(math.factorial, [5, 3, 4, 6, 2]))
+    assert got == {0: 120, 1: 6, 2: 24, 3: 720, 4: 2}
+    with pytest.raises(ValueError, match="math domain error"):
+        list(ProcessMap(2)(math.sqrt, [4.0, -1.0, 9.0]))
+
+
+# --------------------------------------------------------------------------- world seeds
+def test_world_seed_is_deterministic_distinct_and_checked():
+    seeds = {(b, i): world_seed(b, i) for b in range(3) for i in range(50)}
+    assert len(set(seeds.values())) == len(seeds)
+    assert world_seed(1, 7) == world_seed(1, 7)
+    assert world_seed(0, 1) != world_seed(1, 0)
+    assert all(isinstance(s, int) and 0 <= s < 2**32 for s in seeds.values())
+    with pytest.raises(ValueError):
+        world_seed(-1, 0)
+    with pytest.raises(ValueError):
+        world_seed(0, -1)
+
+
+# --------------------------------------------------------------------------- field files
+@pytest.fixture
+def rectangular_idf(tmp_path: Path) -> Scenario:
+    from lpac_physics.config import use_field_file
+
+    grid = tmp_path / "rect.npy"
+    np.save(grid, np.random.default_rng(0).random((96, 128)))
+    base = Scenario().replace(**{"robots.count": 4, "run.steps": 8, "comm.range_m": 192.0})
+    return use_field_file(base, "idf_file", str(grid))
+
+
+@pytest.mark.xfail(
+    reason="generate() sends each world as to_dict(scenario) and rebuilds it with from_dict, "
+    "which rejects the no-effect keys (world.size_m, ...) that to_dict always writes: any "
+    "scenario with world.idf_file / features_file / points_file raises ConfigError",
+    raises=ValueError,
+    strict=True,
+)
+def test_generate_from_a_grid_file(rectangular_idf: Scenario, tmp_path: Path):
+    spec = GenerationSpec(worlds=1, window_cells=64, max_extra_steps=5)
+    generate(tmp_path / "d", rectangular_idf, spec, progress=False)
+    assert chunk_path(tmp_path / "d", 0).is_file()
+
+
+@pytest.mark.xfail(
+    reason="load_dataset rebuilds channels 1-3 with a square MapBuilder of "
+    "round(world_size / resolution) cells per side (world_size = the longer side): on a "
+    "non-square grid the boundary channel differs from what the controller builds at run time",
+    raises=AssertionError,
+    strict=True,
+)
+def test_rebuilt_context_channels_on_a_non_square_world(rectangular_idf: Scenario, tmp_path):
+    from lpac_physics.policy.dataset import _manifest, expert_episode
+
+    root = tmp_path / "d"
+    root.mkdir()
+    spec = GenerationSpec(worlds=1, window_cells=64, max_extra_steps=5)
+    (root / MANIFEST).write_text(json.dumps(_manifest(rectangular_idf, spec)))
+    # the chunk written directly (generate() fails on field files, see above)
+    arrays = expert_episode(rectangular_idf.replace(seed=world_seed(0, 0)), spec)
+    with open(chunk_path(root, 0), "wb") as f:
+        np.savez(f, **arrays)
+    data = load_dataset(root)
+    builder = MapBuilder(MapSpec(64, 32, 192.0), (96, 128), 1.0)  # what LPACController uses
+    for s in range(len(data)):
+        expected = np.zeros((4, 4, 32, 32), dtype=np.float32)
+        builder.add_context(expected, data.positions[s].astype(np.float64), data.sample_edges(s))
+        np.testing.assert_allclose(data.maps(np.array([s]))[0][:, 1:], expected[:, 1:], atol=1e-5)

@@ -1,0 +1,245 @@
+"""Policy files (``policy.policy_file``): roundtrip, plain ``torch.load`` and every bad file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+import torch
+
+from lpac_physics.policy.model import LPAC, LPACConfig
+from lpac_physics.policy.policy_file import (
+    FORMAT,
+    Policy,
+    PolicyFileError,
+    load_policy,
+    save_policy,
+)
+
+CONFIG = LPACConfig(map_size_px=12, cnn_channels=8, cnn_features=8, gnn_layers=2, gnn_width=16,
+                    hops=3, mlp_hidden=(8,))  # fmt: skip
+
+
+@pytest.fixture(autouse=True, scope="module")
+def single_threaded():
+    """One torch and one Numba thread: deterministic, and much faster on a busy 2-core machine
+    (OpenMP barriers of 2 threads on oversubscribed cores cost ~100x); restored afterwards."""
+    torch_threads, numba_threads = torch.get_num_threads(), numba.get_num_threads()
+    torch.set_num_threads(1)
+    numba.set_num_threads(1)
+    yield
+    torch.set_num_threads(torch_threads)
+    numba.set_num_threads(numba_threads)
+
+
+def make_policy(config: LPACConfig = CONFIG, seed: int = 0) -> Policy:
+    torch.manual_seed(seed)
+    model = LPAC(config)
+    for m in model.modules():  # non-default buffers must survive the roundtrip too
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 1.5)
+            m.num_batches_tracked.fill_(7)
+    return Policy(
+        model=model.eval(),
+        window_cells=128,
+        action_mean=(0.25, -0.5),
+        action_std=1.75,
+        info={"epochs": 3, "history": [{"epoch": 1, "val_loss": 0.5}], "note": "test"},
+    )
+
+
+def forward(policy: Policy, seed: int = 1) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    s = policy.model.config.map_size_px
+    maps, pos = torch.rand(3, 4, s, s, generator=g), torch.rand(3, 2, generator=g)
+    edge_index = torch.tensor([[1, 0, 2, 1], [0, 1, 1, 2]])
+    weight = torch.full((4,), 0.5**0.5)
+    with torch.no_grad():
+        return policy.to_velocity(policy.model.eval()(maps, pos, edge_index, weight))
+
+
+@pytest.fixture
+def saved(tmp_path: Path) -> tuple[Policy, Path]:
+    policy = make_policy()
+    path = tmp_path / "sub" / "policy.pt"  # parent folders are created
+    save_policy(policy, path)
+    return policy, path
+
+
+def test_roundtrip_gives_identical_outputs_and_metadata(saved):
+    policy, path = saved
+    loaded = load_policy(path)
+    assert loaded.model.config == policy.model.config
+    assert not loaded.model.training
+    assert loaded.window_cells == 128
+    assert loaded.action_mean == (0.25, -0.5)
+    assert loaded.action_std == 1.75
+    assert loaded.info == policy.info
+    for (k, a), (k2, b) in zip(
+        policy.model.state_dict().items(), loaded.model.state_dict().items(), strict=True
+    ):
+        assert k == k2 and torch.equal(a, b)
+    assert torch.equal(forward(loaded), forward(policy))
+    # and a different network does give different outputs (the comparison is meaningful)
+    assert not torch.allclose(forward(make_policy(seed=5)), forward(policy))
+
+
+def test_to_velocity_undoes_the_normalisation():
+    p = make_policy()
+    out = p.to_velocity(torch.tensor([[0.0, 0.0], [1.0, -2.0]]))
+    np.testing.assert_allclose(out.numpy(), [[0.25, -0.5], [0.25 + 1.75, -0.5 - 3.5]])
+
+
+def test_file_loads_with_plain_weights_only_torch_load(saved):
+    _, path = saved
+    payload = torch.load(path, weights_only=True)
+    assert payload["format"] == FORMAT
+    assert payload["version"] == 1
+    assert payload["architecture"] == CONFIG.to_dict()
+    assert payload["maps"] == {"window_cells": 128}
+    assert set(payload) == {"format", "version", "architecture", "maps", "action_mean",
+                            "action_std", "state_dict", "info"}  # fmt: skip
+    assert all(isinstance(v, torch.Tensor) for v in payload["state_dict"].values())
+
+
+def test_save_is_atomic_and_leaves_no_temporary_files(saved):
+    policy, path = saved
+    save_policy(make_policy(seed=3), path)  # overwrite
+    assert sorted(p.name for p in path.parent.iterdir()) == ["policy.pt"]
+    assert not torch.equal(forward(load_policy(path)), forward(policy))
+
+
+def test_default_policy_roundtrip(tmp_path: Path):
+    torch.manual_seed(0)
+    policy = Policy(LPAC())
+    save_policy(policy, tmp_path / "p.pt")
+    loaded = load_policy(tmp_path / "p.pt")
+    assert loaded.model.config == LPACConfig()
+    assert loaded.window_cells == 256 and loaded.action_std == 1.0 and loaded.info == {}
+
+
+# --------------------------------------------------------------------------- bad files
+def test_missing_file_is_file_not_found(tmp_path: Path):
+    with pytest.raises(FileNotFoundError, match=r"nope\.pt"):
+        load_policy(tmp_path / "nope.pt")
+    with pytest.raises(FileNotFoundError):
+        load_policy(tmp_path)  # a folder is not a policy file
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.9, 0.0])
+def test_truncated_file_names_the_path(saved, keep: float):
+    _, path = saved
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+    with pytest.raises(PolicyFileError, match="corrupted or truncated") as err:
+        load_policy(path)
+    assert str(path) in str(err.value)
+
+
+def test_corrupted_bytes_name_the_path(saved):
+    _, path = saved
+    data = bytearray(path.read_bytes())
+    rng = np.random.default_rng(0)
+    for i in rng.integers(0, len(data), 64):
+        data[i] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(PolicyFileError) as err:
+        load_policy(path)
+    assert str(path) in str(err.value)
+
+
+def test_garbage_text_file(tmp_path: Path):
+    path = tmp_path / "p.pt"
+    path.write_text("not a torch file at all\n")
+    with pytest.raises(PolicyFileError, match=str(path)):
+        load_policy(path)
+
+
+def edit_payload(path: Path, change) -> None:
+    payload = torch.load(path, weights_only=True)
+    change(payload)
+    torch.save(payload, path)
+
+
+def test_declared_architecture_mismatching_weights_names_the_tensors(saved):
+    _, path = saved
+
+    def two_hops(p):
+        p["architecture"]["hops"] = 2
+
+    edit_payload(path, two_hops)
+    with pytest.raises(PolicyFileError, match="do not match the architecture") as err:
+        load_policy(path)
+    msg = str(err.value)
+    assert str(path) in msg
+    # K = 3 weights have a 4th linear per graph filter that K = 2 lacks
+    assert "unexpected" in msg and "gnn.0.lins.3.weight" in msg
+
+
+def test_wrongly_shaped_tensor_is_reported_with_both_shapes(saved):
+    _, path = saved
+
+    def wider(p):
+        p["architecture"]["gnn_width"] = 24
+
+    edit_payload(path, wider)
+    with pytest.raises(PolicyFileError, match="shape mismatch") as err:
+        load_policy(path)
+    assert "gnn.0.lins.0.weight: file (16, 10) vs model (24, 10)" in str(err.value)
+
+
+def test_missing_tensor_is_reported(saved):
+    _, path = saved
+    edit_payload(path, lambda p: p["state_dict"].pop("mlp.0.bias"))
+    with pytest.raises(PolicyFileError, match=r"missing \['mlp.0.bias'\]"):
+        load_policy(path)
+
+
+def test_unknown_architecture_key_is_a_policy_error(saved):
+    _, path = saved
+    edit_payload(path, lambda p: p["architecture"].update(hopz=3))
+    with pytest.raises((PolicyFileError, ValueError), match="hopz"):
+        load_policy(path)
+
+
+def test_missing_entry_is_named(saved):
+    _, path = saved
+    edit_payload(path, lambda p: p.pop("action_std"))
+    with pytest.raises(PolicyFileError, match="action_std") as err:
+        load_policy(path)
+    assert str(path) in str(err.value)
+
+
+def test_other_version_is_refused(saved):
+    _, path = saved
+    edit_payload(path, lambda p: p.update(version=2))
+    with pytest.raises(PolicyFileError, match="version 2"):
+        load_policy(path)
+
+
+@pytest.mark.parametrize(
+    "obj",
+    [
+        {"weight": torch.zeros(3)},  # a plain state dict
+        [torch.zeros(2), torch.ones(2)],
+        {"format": "something-else", "version": 1},
+    ],
+    ids=["state-dict", "list", "other-format"],
+)
+def test_non_policy_torch_file(tmp_path: Path, obj):
+    path = tmp_path / "other.pt"
+    torch.save(obj, path)
+    with pytest.raises(PolicyFileError, match="not an lpac-physics policy") as err:
+        load_policy(path)
+    assert str(path) in str(err.value)
+
+
+def test_pickled_code_is_refused(tmp_path: Path):
+    """A file that needs unpickling arbitrary objects is not loaded (weights_only)."""
+    path = tmp_path / "model.pt"
+    torch.save(LPAC(CONFIG), path)  # a whole pickled module
+    with pytest.raises(PolicyFileError, match="not a readable policy file"):
+        load_policy(path)

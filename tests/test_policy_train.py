@@ -1,0 +1,369 @@
+"""Imitation training (``policy.train``) and batching of samples (``policy.batching.collate``)."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+import torch
+
+from lpac_physics.config import Scenario
+from lpac_physics.policy.batching import collate
+from lpac_physics.policy.dataset import GenerationSpec, generate, load_dataset
+from lpac_physics.policy.graph_filter import shift_operator
+from lpac_physics.policy.model import LPACConfig
+from lpac_physics.policy.policy_file import PolicyFileError, load_policy
+from lpac_physics.policy.train import (
+    BEST,
+    CHECKPOINT,
+    Trainer,
+    TrainSpec,
+    action_normalisation,
+    evaluate_loss,
+    split_worlds,
+)
+
+SCENARIO = Scenario().replace(**{"world.size_m": 128.0, "robots.count": 4,
+                                 "world.num_features": 3, "run.steps": 12,
+                                 "comm.range_m": 64.0})  # fmt: skip
+WINDOW = 64
+# Small network on the 32 px maps: every layer kind, fast on a CPU.
+SMALL = LPACConfig(cnn_channels=8, cnn_features=8, gnn_layers=2, gnn_width=16, hops=2,
+                   mlp_hidden=(8,))  # fmt: skip
+SPEC = TrainSpec(epochs=2, batch_samples=4, bf16=False, seed=1)
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(autouse=True, scope="module")
+def single_threaded():
+    """One torch and one Numba thread: deterministic, and much faster on a busy 2-core machine
+    (OpenMP barriers of 2 threads on oversubscribed cores cost ~100x); restored afterwards."""
+    torch_threads, numba_threads = torch.get_num_threads(), numba.get_num_threads()
+    torch.set_num_threads(1)
+    numba.set_num_threads(1)
+    yield
+    torch.set_num_threads(torch_threads)
+    numba.set_num_threads(numba_threads)
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("train") / "data"
+    spec = GenerationSpec(worlds=4, seed=5, every=4, converged_samples=1, max_extra_steps=20,
+                          window_cells=WINDOW)  # fmt: skip
+    generate(root, SCENARIO, spec, progress=False)
+    return root
+
+
+def state_equal(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+# --------------------------------------------------------------------------- small pieces
+def test_split_worlds_disjoint_non_empty_and_seeded():
+    worlds = np.repeat(np.arange(10), 3)
+    for frac in (0.01, 0.1, 0.5, 0.99):
+        train, val = split_worlds(worlds, frac, seed=0)
+        assert train and val and not set(train) & set(val)
+        assert sorted(train + val) == list(range(10))
+    assert len(split_worlds(worlds, 0.3, 0)[1]) == 3
+    assert split_worlds(worlds, 0.3, 0) == split_worlds(worlds, 0.3, 0)
+    assert any(split_worlds(worlds, 0.3, 0) != split_worlds(worlds, 0.3, s) for s in range(1, 5))
+    train, val = split_worlds(np.array([4, 4, 9]), 0.5, 0)
+    assert sorted(train + val) == [4, 9] and len(val) == 1
+    with pytest.raises(ValueError, match="at least 2 worlds"):
+        split_worlds(np.array([3, 3, 3]), 0.1, 0)
+
+
+def test_action_normalisation():
+    rng = np.random.default_rng(0)
+    a = rng.normal([2.0, -1.0], [1.0, 3.0], size=(50, 4, 2))
+    mean, std = action_normalisation(a, symmetric=True)
+    np.testing.assert_array_equal(mean, [0.0, 0.0])
+    assert std == pytest.approx(np.sqrt((a**2).mean()))
+    mean, std = action_normalisation(a, symmetric=False)
+    flat = a.reshape(-1, 2)
+    np.testing.assert_allclose(mean, flat.mean(axis=0))
+    assert std == pytest.approx(np.sqrt(((flat - flat.mean(axis=0)) ** 2).mean()))
+    # one shared std: normalised actions have unit mean square over both components
+    assert (((flat - mean) / std) ** 2).mean() == pytest.approx(1.0)
+    # all-zero actions: std falls back to 1
+    assert action_normalisation(np.zeros((3, 2, 2)), True)[1] == 1.0
+
+
+def test_symmetric_normalisation_is_the_mean_over_all_eight_symmetries():
+    """Zero mean is exact for the 8-fold augmented data the network is trained on."""
+    from lpac_physics.policy.batching import apply_symmetry
+
+    a = torch.from_numpy(np.random.default_rng(1).normal(1.0, 1.0, size=(6, 2)))
+    z = torch.zeros(6, 4, 2, 2)
+    augmented = torch.cat([apply_symmetry(g, z, torch.zeros(6, 2), a)[2] for g in range(8)])
+    torch.testing.assert_close(augmented.mean(dim=0), torch.zeros(2, dtype=a.dtype))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"epochs": 0}, {"batch_samples": 0}, {"val_fraction": 0.0}, {"val_fraction": 1.0},
+     {"lr": 0.0}, {"weight_decay": -1.0}],
+)  # fmt: skip
+def test_train_spec_rejects_bad_values(kwargs: dict):
+    with pytest.raises(ValueError):
+        TrainSpec(**kwargs)
+
+
+def test_train_spec_defaults_are_the_papers():
+    s = TrainSpec()
+    assert s.lr == 1e-4 and s.weight_decay == 1e-3
+
+
+def test_collate_stacks_samples_as_one_graph(data_dir: Path):
+    data = load_dataset(data_dir)
+    samples = np.array([3, 0, len(data) - 1])
+    mean, std = np.array([0.5, -0.25]), 2.0
+    b = collate(data, samples, mean, std)
+    n = data.num_robots
+    assert b.maps.shape == (3 * n, 4, 32, 32) and b.maps.dtype == torch.float32
+    np.testing.assert_array_equal(b.maps.numpy(), data.maps(samples).reshape(3 * n, 4, 32, 32))
+    np.testing.assert_allclose(
+        b.positions.numpy(), (data.positions[samples] / 128.0).reshape(-1, 2), rtol=1e-6
+    )
+    np.testing.assert_allclose(
+        b.targets.numpy(), ((data.actions[samples] - mean) / std).reshape(-1, 2), rtol=1e-6
+    )
+    # edges: sample b's pairs (i, j) offset by b N, as (src j, dst i)
+    expected = np.concatenate([data.sample_edges(s) + k * n for k, s in enumerate(samples)])
+    np.testing.assert_array_equal(b.edge_index.numpy(), expected[:, ::-1].T)
+    torch.testing.assert_close(b.edge_weight, shift_operator(b.edge_index, 3 * n))
+
+
+def test_collate_applies_each_samples_symmetry(data_dir: Path):
+    from lpac_physics.policy.batching import apply_symmetry
+
+    data = load_dataset(data_dir)
+    samples = np.array([1, 2])
+    plain = collate(data, samples, np.zeros(2), 1.0)
+    sym = collate(data, samples, np.zeros(2), 1.0, symmetries=np.array([0, 5]))
+    n = data.num_robots
+    torch.testing.assert_close(sym.maps[:n], plain.maps[:n])
+    m, p, a = apply_symmetry(5, plain.maps[n:], plain.positions[n:].double(), plain.targets[n:])
+    torch.testing.assert_close(sym.maps[n:], m)
+    torch.testing.assert_close(sym.positions[n:], p.float())
+    torch.testing.assert_close(sym.targets[n:], a)
+    assert not torch.equal(sym.maps[n:], plain.maps[n:])
+
+
+# --------------------------------------------------------------------------- trainer
+@pytest.fixture(scope="module")
+def trained(data_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Trainer, list, Path]:
+    out = tmp_path_factory.mktemp("train") / "run"
+    trainer = Trainer(data_dir, out, SPEC, SMALL)
+    history = trainer.run(progress=False)
+    return trainer, history, out
+
+
+def test_trainer_writes_history_best_policy_and_curves(trained):
+    trainer, history, out = trained
+    assert [h["epoch"] for h in history] == [1, 2]
+    for h in history:
+        assert h["train_loss"] > 0 and h["val_loss"] > 0 and h["samples_per_s"] > 0
+    assert trainer.epoch == 2
+    assert trainer.best_val == min(h["val_loss"] for h in history)
+    policy = load_policy(out / BEST)
+    assert policy.model.config == SMALL
+    assert policy.action_std == pytest.approx(trainer.action_std)
+    assert policy.action_mean == (0.0, 0.0)  # symmetric augmentation
+    assert policy.info["best_val_loss"] == trainer.best_val
+    assert policy.info["train_worlds"] + policy.info["val_worlds"] == 4
+    # the kept weights reproduce the best validation loss
+    loss = evaluate_loss(policy.model, trainer.data, trainer.val_samples, trainer.action_mean,
+                         trainer.action_std, 4, False)  # fmt: skip
+    assert loss == pytest.approx(trainer.best_val, rel=1e-5)
+    rows = list(csv.DictReader((out / "losses.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [1, 2]
+    for r, h in zip(rows, history, strict=True):
+        assert float(r["train_loss"]) == pytest.approx(h["train_loss"])
+        assert float(r["val_loss"]) == pytest.approx(h["val_loss"])
+    assert (out / "losses.png").read_bytes()[:8] == PNG
+    assert (out / CHECKPOINT).is_file()
+    assert not list(out.glob("*.tmp"))
+
+
+def test_trainer_split_is_by_world(trained):
+    trainer, _, _ = trained
+    train_w = set(trainer.data.world[trainer.train_samples].tolist())
+    val_w = set(trainer.data.world[trainer.val_samples].tolist())
+    assert train_w == set(trainer.train_worlds) and val_w == set(trainer.val_worlds)
+    assert train_w and val_w and not train_w & val_w
+    assert len(trainer.train_samples) + len(trainer.val_samples) == len(trainer.data)
+
+
+def test_evaluate_loss_is_the_mse_of_normalised_actions(trained):
+    trainer, _, _ = trained
+    model, data = trainer.model, trainer.data
+    samples = trainer.val_samples
+    mean, std = np.array([0.1, -0.2]), 1.5
+    b = collate(data, samples, mean, std)
+    with torch.no_grad():
+        expected = float(((model.eval()(b.maps, b.positions, b.edge_index, b.edge_weight)
+                           - b.targets) ** 2).mean())  # fmt: skip
+    # batching does not change it (eval-mode BatchNorm); batch sizes chosen so that no batch is
+    # all edgeless samples (see test_collate_of_edgeless_samples)
+    for bs in (3, 100):
+        got = evaluate_loss(model, data, samples, mean, std, bs, False)
+        assert got == pytest.approx(expected, rel=1e-5)
+
+
+def test_trainer_default_architecture_gives_a_loadable_policy(data_dir: Path, tmp_path: Path):
+    spec = dataclasses.replace(SPEC, epochs=1, max_samples=4)
+    trainer = Trainer(data_dir, tmp_path / "run", spec)
+    history = trainer.run(progress=False)
+    assert len(history) == 1
+    policy = load_policy(tmp_path / "run" / BEST)
+    assert policy.model.config == LPACConfig()
+    assert policy.model.num_parameters() == 1_806_146
+    assert state_equal(policy.model, trainer.model)
+
+
+@pytest.mark.xfail(
+    reason="Trainer.policy() hard-codes window_cells=256 instead of the dataset's "
+    "manifest spec['window_cells'], so a policy trained on 64-cell crops is run on 256-cell ones",
+    raises=AssertionError,
+    strict=True,
+)
+def test_best_policy_records_the_datasets_map_window(trained):
+    _, _, out = trained
+    assert load_policy(out / BEST).window_cells == WINDOW
+
+
+def test_max_samples_caps_an_epoch(data_dir: Path, tmp_path: Path):
+    spec = dataclasses.replace(SPEC, epochs=1, max_samples=5, batch_samples=3)
+    trainer = Trainer(data_dir, tmp_path / "run", spec, SMALL)
+    assert len(trainer.train_samples) > 5
+    trainer.run(progress=False)
+    state = torch.load(tmp_path / "run" / CHECKPOINT, weights_only=True)
+    assert state["optimizer"]["state"][0]["step"].item() == 2  # ceil(5 / 3) optimiser steps
+
+
+def test_training_reduces_the_loss_with_a_larger_learning_rate(data_dir: Path, tmp_path: Path):
+    spec = TrainSpec(epochs=6, batch_samples=4, lr=3e-3, weight_decay=0.0, bf16=False, seed=2)
+    history = Trainer(data_dir, tmp_path / "run", spec, SMALL).run(progress=False)
+    assert history[-1]["train_loss"] < 0.8 * history[0]["train_loss"]
+
+
+def test_resume_continues_to_the_same_weights_as_a_straight_run(
+    data_dir: Path, tmp_path: Path, trained
+):
+    straight, straight_history, _ = trained
+    out = tmp_path / "resumed"
+    first = Trainer(data_dir, out, dataclasses.replace(SPEC, epochs=1), SMALL)
+    first.run(progress=False)
+    assert first.epoch == 1
+    second = Trainer(data_dir, out, SPEC, SMALL)  # more epochs: allowed to change
+    assert second.epoch == 1 and len(second.history) == 1
+    history = second.run(progress=False)
+    assert [h["epoch"] for h in history] == [1, 2]
+    assert state_equal(second.model, straight.model)
+    for a, b in zip(history, straight_history, strict=True):
+        assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-6)
+        assert a["val_loss"] == pytest.approx(b["val_loss"], rel=1e-6)
+    # a finished run resumed with the same epochs does nothing more
+    third = Trainer(data_dir, out, SPEC, SMALL)
+    assert third.run(progress=False) == history
+    assert state_equal(third.model, straight.model)
+
+
+def test_resume_in_the_middle_of_an_epoch(
+    data_dir: Path, tmp_path: Path, trained, monkeypatch: pytest.MonkeyPatch
+):
+    """With checkpoint_minutes = 0 a checkpoint follows every batch; interrupted before its third
+    optimiser step, a run resumes at batch 2 and ends with the straight run's weights."""
+    straight, _, _ = trained
+    out = tmp_path / "mid"
+    spec = dataclasses.replace(SPEC, checkpoint_minutes=0.0)
+    trainer = Trainer(data_dir, out, spec, SMALL)
+    calls = {"n": 0}
+    real = trainer.optimizer.step
+
+    def interrupt_at_third_step(*args, **kwargs):
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        calls["n"] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(trainer.optimizer, "step", interrupt_at_third_step)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.run(progress=False)
+    resumed = Trainer(data_dir, out, spec, SMALL)
+    assert resumed.epoch == 0 and resumed.batch_in_epoch == 2
+    assert resumed.running[1] == 2 * SPEC.batch_samples
+    resumed.run(progress=False)
+    assert state_equal(resumed.model, straight.model)
+
+
+@pytest.mark.xfail(
+    reason="edge_index_of fails on an empty pair list (negative-stride view; see "
+    "test_policy_model.py::test_edge_index_of_an_edgeless_graph): a batch of samples without "
+    "edges crashes collate, so training and evaluate_loss can crash",
+    raises=ValueError,
+    strict=True,
+)
+def test_collate_of_edgeless_samples(data_dir: Path):
+    data = load_dataset(data_dir)
+    edgeless = np.flatnonzero(np.diff(data.edge_ptr) == 0)
+    assert len(edgeless) >= 1  # robots out of range of each other at the start
+    b = collate(data, edgeless[:2], np.zeros(2), 1.0)
+    assert b.edge_index.shape == (2, 0) and b.edge_weight.shape == (0,)
+
+
+def test_corrupted_checkpoint_is_a_clear_error(data_dir: Path, tmp_path: Path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / CHECKPOINT).write_bytes(b"PK\x03\x04 broken checkpoint")
+    with pytest.raises(PolicyFileError, match="corrupted") as err:
+        Trainer(data_dir, out, SPEC, SMALL)
+    assert str(out / CHECKPOINT) in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("spec", "arch", "named"),
+    [
+        (dataclasses.replace(SPEC, lr=1e-3), SMALL, "lr"),
+        (dataclasses.replace(SPEC, batch_samples=2), SMALL, "batch_samples"),
+        (dataclasses.replace(SPEC, symmetries=False), SMALL, "symmetries"),
+        (SPEC, dataclasses.replace(SMALL, hops=1), "architecture"),
+    ],
+    ids=["lr", "batch", "symmetries", "architecture"],
+)
+def test_changed_settings_refuse_to_resume(
+    trained, data_dir: Path, tmp_path: Path, spec, arch, named
+):
+    _, _, out = trained
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / CHECKPOINT).write_bytes((out / CHECKPOINT).read_bytes())
+    with pytest.raises(ValueError, match="other settings") as err:
+        Trainer(data_dir, run, spec, arch)
+    assert named in str(err.value)
+
+
+@pytest.mark.xfail(
+    reason="Trainer does not compare the architecture's map_size_px with the dataset's map_px: "
+    "a mismatch fails in the first forward pass with torch's RuntimeError (mat1 and mat2 shapes "
+    "cannot be multiplied), which the CLI does not catch",
+    raises=RuntimeError,
+    strict=True,
+)
+def test_architecture_of_another_map_size_is_refused(tmp_path: Path):
+    root = tmp_path / "d16"
+    spec = GenerationSpec(worlds=2, seed=1, every=4, converged_samples=1, max_extra_steps=5,
+                          window_cells=WINDOW, map_px=16)  # fmt: skip
+    generate(root, SCENARIO.replace(**{"comm.range_m": 192.0}), spec, progress=False)
+    with pytest.raises(ValueError, match="map"):
+        Trainer(root, tmp_path / "t", dataclasses.replace(SPEC, epochs=1), SMALL).run(
+            progress=False
+        )
