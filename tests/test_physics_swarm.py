@@ -232,3 +232,20 @@ def test_a_whole_flight_raises_no_mujoco_warning():
     warnings = {i: int(w.number) for i, w in enumerate(swarm.data.warning) if w.number}
     assert warnings == {}
     assert (swarm.modes == Mode.LANDED).sum() + len(swarm.events) == 16
+
+
+def test_a_pile_up_is_reported_and_its_wrecks_are_parked():
+    grid = np.arange(5) * 2.0 + 40.0
+    starts = np.stack(np.meshgrid(grid, grid), -1).reshape(-1, 2)
+    swarm = MujocoSwarm(starts, (100.0, 100.0), 0.2, 5.0)
+    swarm.takeoff()
+    for _ in range(60):  # everyone rushes the centre at 3 m/s
+        towards = 44.0 - swarm.true_positions_m
+        swarm.step(3.0 * towards / (np.linalg.norm(towards, axis=1, keepdims=True) + 1e-9))
+    kinds = {e.kind for e in swarm.events}
+    print(f"pile-up of 25: {swarm.collisions} collisions, {len(swarm.events)} events {kinds}, "
+          f"modes {np.bincount(swarm.modes, minlength=6).tolist()}")  # fmt: skip
+    assert swarm.collisions > 10 and len(swarm.events) > 5 and kinds <= {"flip", "crash"}
+    assert {e.robot for e in swarm.events} == set(np.flatnonzero(swarm.modes >= Mode.EXCLUDED))
+    assert (swarm.modes == Mode.PARKED).sum() >= len(swarm.events) - 2
+    assert {i: int(w.number) for i, w in enumerate(swarm.data.warning) if w.number} == {}

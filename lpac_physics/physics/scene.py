@@ -23,6 +23,11 @@ QUADROTOR_XML = ASSETS_DIR / "quadrotor" / "quadrotor.xml"
 DRONE_BODY = "x500"
 HULL_GEOM = "hull"
 VISUAL_CLASSES = ("x500_visual", "x500_prop")
+# MjData arena (contacts, constraint rows, solver stack). MuJoCo's default grows with the model
+# (74 MiB at 128 drones, 353 MiB at 400) while 128 drones standing on the ground (512 contacts,
+# the densest ordinary case) use 0.9 MiB: 64 KiB per drone leaves ~9x headroom.
+ARENA_BASE_BYTES = 2 * 2**20
+ARENA_PER_DRONE_BYTES = 64 * 2**10
 
 
 @dataclass(frozen=True)
@@ -55,6 +60,7 @@ def build_swarm_spec(
     spec = mujoco.MjSpec()
     spec.modelname = f"x500_swarm_{len(p)}"
     spec.copy_during_attach = True
+    spec.memory = ARENA_BASE_BYTES + ARENA_PER_DRONE_BYTES * len(p)
     spec.option.timestep = timestep_s
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
     spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL

@@ -22,7 +22,9 @@ ground contact or altitude below min_altitude_m while covering), "left_world". T
 excluded: no more commands, motors off, its reported positions frozen where the event happened;
 the others carry on. Once it lies still on the ground it is PARKED: its hull stops colliding and
 a wrench holds its weight, so a wreck costs no contact work (nor keeps the ground in MuJoCo's
-broadphase) for the rest of the run. ``collisions`` counts drone-drone contact onsets.
+broadphase) for the rest of the run. ``collisions`` counts drone-drone collisions: contact onsets
+of a pair, a pair that touches again within COLLISION_DEBOUNCE_S counting once (bouncing hulls
+make and break contact every few milliseconds).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from lpac_physics.physics.scene import build_swarm_spec, compile_swarm
 
 GROUND_CHECK_M = 2.0  # m; ground collisions are computed while some com is below this
 PARK_SPEED = 0.05  # m/s and rad/s (norm of qvel); an excluded drone this still is parked
+COLLISION_DEBOUNCE_S = 1.0  # s; a pair touching again within this is the same collision
 
 
 class Mode(IntEnum):
@@ -122,7 +125,9 @@ class MujocoSwarm:
         self._any_on_ground = True
         self._ground_on = True
         self._vel_before = np.zeros((n, 3))
-        self._pairs: set[tuple[int, int]] = set()
+        self._touching = np.zeros(n, dtype=bool)
+        self._pair_seen: dict[tuple[int, int], int] = {}
+        self._debounce_ticks = round(COLLISION_DEBOUNCE_S / config.lowlevel_period_s)
         self.events: list[SwarmEvent] = []
         self.collisions = 0
         self.time_s = 0.0
@@ -311,7 +316,7 @@ class MujocoSwarm:
             self._measured = self.gps.fix(self._qpos[:, 0:2])
 
     def _contacts(self, vel_before: np.ndarray) -> None:
-        """Ground touches (crash checks) and drone-drone contact onsets (collisions)."""
+        """Ground touches (crash checks), drone-drone collisions, who touches anything (parking)."""
         d, lay = self.data, self.layout
         geoms = d.contact.geom[: d.ncon] if d.ncon else np.zeros((0, 2), dtype=np.int64)
         owner = lay.geom_drone[geoms]
@@ -326,10 +331,15 @@ class MujocoSwarm:
             bad = touched & (fast | (self.modes == Mode.COVER))
             self._exclude(np.flatnonzero(bad), "crash")
         both = (owner >= 0).all(axis=1)
-        if both.any() or self._pairs:
-            pairs = {(int(min(a, b)), int(max(a, b))) for a, b in owner[both]}
-            self.collisions += len(pairs - self._pairs)
-            self._pairs = pairs
+        self._touching = on_ground.copy()
+        if both.any():
+            self._touching[owner[both].ravel()] = True
+            for a, b in owner[both].tolist():
+                pair = (min(a, b), max(a, b))
+                last = self._pair_seen.get(pair)
+                if last is None or self.ticks - last > self._debounce_ticks:
+                    self.collisions += 1
+                self._pair_seen[pair] = self.ticks
 
     def _check_events(self) -> None:
         c = self.config
@@ -360,10 +370,11 @@ class MujocoSwarm:
         down &= z < c.vehicle.rest_height_m + AIRBORNE_M
         self.modes[down] = Mode.LANDED
         still = np.linalg.norm(self._qvel, axis=1) < PARK_SPEED
-        self._park(np.flatnonzero((self.modes == Mode.EXCLUDED) & self._on_ground & still))
+        self._park(np.flatnonzero((self.modes == Mode.EXCLUDED) & self._touching & still))
 
     def _park(self, robots: np.ndarray) -> None:
-        """Take wrecks at rest out of the collision model; the tick then holds their weight."""
+        """Take wrecks at rest (on the ground or on another drone) out of the collision model;
+        the tick then holds their weight where they lie."""
         if not len(robots):
             return
         hulls = self.layout.hull_geom_ids[robots]
@@ -372,6 +383,7 @@ class MujocoSwarm:
         self._qvel[robots] = 0.0
         self.modes[robots] = Mode.PARKED
         self._on_ground[robots] = False
+        self._touching[robots] = False
         self._any_on_ground = bool(self._on_ground.any())
 
     def _exclude(self, robots: np.ndarray, kind: str) -> None:
