@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from lpac_physics.cli import main
-from lpac_physics.config import CONTROLLER_NAMES, Scenario, load_scenario, schema_rows
+from lpac_physics.config import BASELINE_NAMES, Scenario, load_scenario, schema_rows
 
 SMALL_TOML = """\
 name = "small"
@@ -99,7 +99,7 @@ def test_run_writes_summary(small_run: Path) -> None:
     assert data["scenario"] == "small"
     assert data["seed"] == 0
     assert data["steps"] == STEPS
-    assert list(data["controllers"]) == list(CONTROLLER_NAMES)
+    assert list(data["controllers"]) == list(BASELINE_NAMES)
     for name, c in data["controllers"].items():
         cost = c["normalized_cost"]
         seen = c["observed_fraction"]
@@ -120,11 +120,11 @@ def test_run_writes_summary(small_run: Path) -> None:
 def test_run_writes_cost_csv(small_run: Path) -> None:
     with (small_run / "cost.csv").open(encoding="utf-8", newline="") as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ["step", *CONTROLLER_NAMES]
+    assert rows[0] == ["step", *BASELINE_NAMES]
     assert len(rows) == STEPS + 2
     assert [int(r[0]) for r in rows[1:]] == list(range(STEPS + 1))
     data = summary(small_run)["controllers"]
-    for j, name in enumerate(CONTROLLER_NAMES, start=1):
+    for j, name in enumerate(BASELINE_NAMES, start=1):
         column = [float(r[j]) for r in rows[1:]]
         np.testing.assert_allclose(column, data[name]["normalized_cost"], rtol=1e-9)
 
@@ -149,7 +149,7 @@ def test_run_prints_a_summary_table(
     out = tmp_path / "o"
     assert main(["run", str(files["small"]), "--steps", "1", "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    for name in CONTROLLER_NAMES:
+    for name in BASELINE_NAMES:
         assert name in text
     assert "summary.json" in text
     assert (out / "summary.json").is_file()
@@ -189,7 +189,7 @@ def test_seed_changes_the_result(files: dict[str, Path], small_run: Path, tmp_pa
     assert summary(out)["seed"] == 1
     assert load_scenario(out / "scenario.toml").seed == 1
     new, old = curves(out), curves(small_run)
-    for name in CONTROLLER_NAMES:
+    for name in BASELINE_NAMES:
         assert new[name][0] != old[name][0]
         assert new[name][2] != old[name][2]
 
@@ -240,7 +240,7 @@ def test_default_scenario_is_the_papers(tmp_path: Path) -> None:
     run_ok("--steps", "1", "--out", str(out))
     data = summary(out)
     assert data["scenario"] == "paper"
-    assert list(data["controllers"]) == list(CONTROLLER_NAMES)
+    assert list(data["controllers"]) == list(BASELINE_NAMES)
     for c in data["controllers"].values():
         pos = np.asarray(c["final_positions"])
         assert pos.shape == (32, 2)

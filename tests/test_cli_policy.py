@@ -246,12 +246,6 @@ def test_generate_into_a_dataset_of_other_settings(pipeline, capsys: pytest.Capt
     one_error_line(capsys, "other settings")
 
 
-@pytest.mark.xfail(
-    reason="load_policy puts torch's whole multi-line 'Weights only load failed ...' text "
-    "(with ANSI escapes and advice to use weights_only=False) into its error",
-    raises=AssertionError,
-    strict=True,
-)
 def test_pickled_module_is_refused_in_one_line(
     pipeline, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ):
@@ -263,13 +257,6 @@ def test_pickled_module_is_refused_in_one_line(
     assert "\x1b[" not in err
 
 
-@pytest.mark.xfail(
-    reason="edge_index_of cannot convert an edgeless graph (see test_policy_model.py::"
-    "test_edge_index_of_an_edgeless_graph): the LPAC controller crashes for a single robot or "
-    "when every robot is out of range",
-    raises=AssertionError,
-    strict=True,
-)
 def test_lpac_runs_a_single_robot(pipeline, tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     toml = tmp_path / "one.toml"
     toml.write_text(TINY_TOML.replace("count = 4", "count = 1"), encoding="utf-8")

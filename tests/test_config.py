@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from lpac_physics.config import (
+    BASELINE_NAMES,
     CONTROLLER_NAMES,
     ConfigError,
     Scenario,
@@ -69,7 +70,7 @@ def test_defaults_are_the_paper_setting() -> None:
     assert s.control.local_window_m == 256.0
     assert s.run.steps == 900
     assert s.run.controllers == ("clairvoyant", "centralized-cvt", "decentralized-cvt")
-    assert CONTROLLER_NAMES == s.run.controllers
+    assert BASELINE_NAMES == s.run.controllers
     assert load_scenario() == s
     assert from_dict({}) == s
 

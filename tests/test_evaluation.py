@@ -287,13 +287,6 @@ def test_lpac_controller_saturates_to_the_speed_limit(policy_path: Path):
     assert not capped.converged
 
 
-@pytest.mark.xfail(
-    reason="evaluate() sends each world as to_dict(scenario) and rebuilds it with from_dict, "
-    "which rejects the no-effect keys (world.size_m, ...) that to_dict always writes: "
-    "`lpac-physics eval` of a scenario with world.idf_file raises ConfigError",
-    raises=ValueError,
-    strict=True,
-)
 def test_evaluate_a_scenario_with_a_grid_file(tmp_path: Path):
     from lpac_physics.config import use_field_file
 

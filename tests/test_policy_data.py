@@ -49,6 +49,7 @@ CHUNK_ARRAYS = {
     "world_size": (np.float64, lambda s, n, p, e: ()),
     "resolution_m": (np.float64, lambda s, n, p, e: ()),
     "comm_range_m": (np.float64, lambda s, n, p, e: ()),
+    "grid_cells": (np.int64, lambda s, n, p, e: (2,)),
 }
 
 
@@ -388,26 +389,12 @@ def rectangular_idf(tmp_path: Path) -> Scenario:
     return use_field_file(base, "idf_file", str(grid))
 
 
-@pytest.mark.xfail(
-    reason="generate() sends each world as to_dict(scenario) and rebuilds it with from_dict, "
-    "which rejects the no-effect keys (world.size_m, ...) that to_dict always writes: any "
-    "scenario with world.idf_file / features_file / points_file raises ConfigError",
-    raises=ValueError,
-    strict=True,
-)
 def test_generate_from_a_grid_file(rectangular_idf: Scenario, tmp_path: Path):
     spec = GenerationSpec(worlds=1, window_cells=64, max_extra_steps=5)
     generate(tmp_path / "d", rectangular_idf, spec, progress=False)
     assert chunk_path(tmp_path / "d", 0).is_file()
 
 
-@pytest.mark.xfail(
-    reason="load_dataset rebuilds channels 1-3 with a square MapBuilder of "
-    "round(world_size / resolution) cells per side (world_size = the longer side): on a "
-    "non-square grid the boundary channel differs from what the controller builds at run time",
-    raises=AssertionError,
-    strict=True,
-)
 def test_rebuilt_context_channels_on_a_non_square_world(rectangular_idf: Scenario, tmp_path):
     from lpac_physics.policy.dataset import _manifest, expert_episode
 

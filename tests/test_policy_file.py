@@ -241,5 +241,5 @@ def test_pickled_code_is_refused(tmp_path: Path):
     """A file that needs unpickling arbitrary objects is not loaded (weights_only)."""
     path = tmp_path / "model.pt"
     torch.save(LPAC(CONFIG), path)  # a whole pickled module
-    with pytest.raises(PolicyFileError, match="not a readable policy file"):
+    with pytest.raises(PolicyFileError, match="not a weights-only policy file"):
         load_policy(path)

@@ -192,13 +192,6 @@ def test_importance_and_boundary_channels_equal_dense_reference(window, shape, r
         assert maps[6, BOUNDARY].max() == 0.0
 
 
-@pytest.mark.xfail(
-    reason="crop_origins centres crops at np.rint(p / res) (halves to even) while the sensor "
-    "footprint centres at floor(p / res + 0.5) (halves up, the reference's std::round): at a "
-    ".5 cell coordinate a robot's crop is one cell off its own footprint",
-    raises=AssertionError,
-    strict=True,
-)
 def test_crop_centre_rounds_like_the_sensor_footprint():
     from lpac_physics.sensing.footprint import nearest_cell
 

@@ -228,12 +228,6 @@ def test_edge_index_of_is_source_then_destination():
     assert ei.tolist() == [[1, 0, 2, 1], [0, 1, 1, 2]]
 
 
-@pytest.mark.xfail(
-    reason="edge_index_of: np.ascontiguousarray does not copy an empty (2, 0) view, whose "
-    "negative stride torch.from_numpy refuses; a single robot or all-isolated team crashes",
-    raises=ValueError,
-    strict=True,
-)
 def test_edge_index_of_an_edgeless_graph():
     single = graph_from_adjacency(np.zeros((1, 1), dtype=bool))
     assert edge_index_of(single.edges()).shape == (2, 0)

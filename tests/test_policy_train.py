@@ -229,12 +229,6 @@ def test_trainer_default_architecture_gives_a_loadable_policy(data_dir: Path, tm
     assert state_equal(policy.model, trainer.model)
 
 
-@pytest.mark.xfail(
-    reason="Trainer.policy() hard-codes window_cells=256 instead of the dataset's "
-    "manifest spec['window_cells'], so a policy trained on 64-cell crops is run on 256-cell ones",
-    raises=AssertionError,
-    strict=True,
-)
 def test_best_policy_records_the_datasets_map_window(trained):
     _, _, out = trained
     assert load_policy(out / BEST).window_cells == WINDOW
@@ -305,13 +299,6 @@ def test_resume_in_the_middle_of_an_epoch(
     assert state_equal(resumed.model, straight.model)
 
 
-@pytest.mark.xfail(
-    reason="edge_index_of fails on an empty pair list (negative-stride view; see "
-    "test_policy_model.py::test_edge_index_of_an_edgeless_graph): a batch of samples without "
-    "edges crashes collate, so training and evaluate_loss can crash",
-    raises=ValueError,
-    strict=True,
-)
 def test_collate_of_edgeless_samples(data_dir: Path):
     data = load_dataset(data_dir)
     edgeless = np.flatnonzero(np.diff(data.edge_ptr) == 0)
@@ -351,13 +338,6 @@ def test_changed_settings_refuse_to_resume(
     assert named in str(err.value)
 
 
-@pytest.mark.xfail(
-    reason="Trainer does not compare the architecture's map_size_px with the dataset's map_px: "
-    "a mismatch fails in the first forward pass with torch's RuntimeError (mat1 and mat2 shapes "
-    "cannot be multiplied), which the CLI does not catch",
-    raises=RuntimeError,
-    strict=True,
-)
 def test_architecture_of_another_map_size_is_refused(tmp_path: Path):
     root = tmp_path / "d16"
     spec = GenerationSpec(worlds=2, seed=1, every=4, converged_samples=1, max_extra_steps=5,

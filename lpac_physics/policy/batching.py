@@ -15,7 +15,7 @@ from lpac_physics.policy.maps import NEIGHBOUR_X, NEIGHBOUR_Y
 def edge_index_of(pairs: np.ndarray) -> torch.Tensor:
     """(2, E) (source j, destination i) from directed (i, j) pairs."""
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    return torch.from_numpy(np.ascontiguousarray(pairs[:, ::-1].T))
+    return torch.from_numpy(np.stack([pairs[:, 1], pairs[:, 0]]))
 
 
 @dataclass

@@ -12,7 +12,8 @@ Arrays of a chunk (S samples, N robots):
   edge_ptr   (S + 1,) int64            sample s owns edges[edge_ptr[s]:edge_ptr[s + 1]]
   edges      (E, 2) int32              directed (i, j) pairs, both directions
   steps      (S,) int32                control step of each sample (converged samples repeat)
-  world_size, resolution_m, comm_range_m (scalars, float64)
+  grid_cells (2,) int64                 (W, H) of the grid
+  world_size, resolution_m, comm_range_m (scalars, float64; world_size = the longer side)
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from lpac_physics.comm.graph import disk_graph
-from lpac_physics.config import Scenario, from_dict, to_dict
+from lpac_physics.config import Scenario, to_dict
 from lpac_physics.coverage.control_law import GoalSeekingLaw
 from lpac_physics.coverage.cvt import ClairvoyantCVT
 from lpac_physics.parallel import ParallelMap, SerialMap
@@ -82,7 +83,7 @@ class GenerationSpec:
 @dataclass(frozen=True)
 class WorldTask:
     index: int
-    scenario: dict
+    scenario: Scenario
     spec: GenerationSpec
     path: str
 
@@ -145,6 +146,7 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
         "steps": np.asarray(records["steps"], dtype=np.int32),
         "world_size": np.float64(max(field.size_m)),
         "resolution_m": np.float64(field.resolution_m),
+        "grid_cells": np.asarray(field.shape, dtype=np.int64),
         "comm_range_m": np.float64(scenario.comm.range_m),
     }
 
@@ -164,8 +166,7 @@ def _write_atomic_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 def generate_world(task: WorldTask) -> int:
     """Generates and writes one world's chunk; returns its number of samples."""
-    scenario = from_dict(task.scenario)
-    arrays = expert_episode(scenario, task.spec)
+    arrays = expert_episode(task.scenario, task.spec)
     _write_atomic_npz(Path(task.path), arrays)
     return len(arrays["steps"])
 
@@ -206,7 +207,7 @@ def generate(
         stale.unlink()
     missing = [w for w in range(spec.worlds) if not chunk_path(root, w).exists()]
     tasks = [
-        WorldTask(w, to_dict(scenario.replace(seed=world_seed(spec.seed, w))), spec,
+        WorldTask(w, scenario.replace(seed=world_seed(spec.seed, w)), spec,
                   str(chunk_path(root, w)))
         for w in missing
     ]  # fmt: skip
@@ -291,7 +292,7 @@ def load_chunk(path: Path) -> dict[str, np.ndarray]:
             "same settings to regenerate it"
         ) from None
     need = {"importance", "positions", "actions", "edge_ptr", "edges", "steps", "world_size",
-            "resolution_m", "comm_range_m"}  # fmt: skip
+            "resolution_m", "comm_range_m", "grid_cells"}  # fmt: skip
     if need - set(arrays):
         raise DatasetError(f"{path} lacks {sorted(need - set(arrays))}; regenerate it")
     return arrays
@@ -316,15 +317,14 @@ def load_dataset(root: str | Path, worlds: Sequence[int] | None = None) -> Exper
         edge_ptr.append(a["edge_ptr"][1:] + offset)
         offset += int(a["edge_ptr"][-1])
     first = parts[0][1]
-    grids = {(float(a["world_size"]), float(a["resolution_m"]), float(a["comm_range_m"]))
+    grids = {(tuple(a["grid_cells"].tolist()), float(a["resolution_m"]), float(a["comm_range_m"]))
              for _, a in parts}  # fmt: skip
     if len(grids) > 1:
         raise DatasetError(f"{root} mixes worlds of different sizes or ranges: {sorted(grids)}")
     spec = manifest["spec"]
-    cells = round(float(first["world_size"]) / float(first["resolution_m"]))
     builder = MapBuilder(
         MapSpec(int(spec["window_cells"]), int(spec["map_px"]), float(first["comm_range_m"])),
-        (cells, cells), float(first["resolution_m"]),
+        tuple(int(c) for c in first["grid_cells"]), float(first["resolution_m"]),
     )  # fmt: skip
     return ExpertData(
         importance=np.concatenate([a["importance"] for _, a in parts]),

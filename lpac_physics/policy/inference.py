@@ -8,9 +8,34 @@ from __future__ import annotations
 import copy
 
 import torch
-from torch.fx.experimental.optimization import fuse
+from torch import nn
 
 from lpac_physics.policy.model import LPAC
+
+
+def fold_batch_norm(sequential: nn.Sequential) -> nn.Sequential:
+    """A copy with every Conv2d -> BatchNorm2d (eval statistics) pair merged into one Conv2d:
+    w' = w g / sqrt(v + eps), b' = (b - m) g / sqrt(v + eps) + beta."""
+    layers: list[nn.Module] = []
+    modules = list(sequential)
+    i = 0
+    while i < len(modules):
+        layer = modules[i]
+        nxt = modules[i + 1] if i + 1 < len(modules) else None
+        if isinstance(layer, nn.Conv2d) and isinstance(nxt, nn.BatchNorm2d):
+            assert nxt.running_var is not None and nxt.running_mean is not None
+            scale = nxt.weight.detach() / torch.sqrt(nxt.running_var + nxt.eps)
+            conv = copy.deepcopy(layer)
+            with torch.no_grad():
+                conv.weight.mul_(scale[:, None, None, None])
+                bias = layer.bias.detach() if layer.bias is not None else torch.zeros_like(scale)
+                conv.bias = nn.Parameter((bias - nxt.running_mean) * scale + nxt.bias.detach())
+            layers.append(conv)
+            i += 2
+        else:
+            layers.append(copy.deepcopy(layer))
+            i += 1
+    return nn.Sequential(*layers)
 
 
 def cpu_has_fast_bf16() -> bool:
@@ -29,7 +54,7 @@ class InferenceModel:
     def __init__(self, model: LPAC, bf16: bool | None = None) -> None:
         self.model = copy.deepcopy(model).eval()
         self.bf16 = cpu_has_fast_bf16() if bf16 is None else bool(bf16)
-        cnn = fuse(self.model.cnn)
+        cnn = nn.Sequential(fold_batch_norm(self.model.cnn.features), self.model.cnn.head)
         self.dtype = torch.bfloat16 if self.bf16 else torch.float32
         self.cnn = cnn.to(self.dtype).to(memory_format=torch.channels_last)
 

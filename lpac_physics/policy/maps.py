@@ -1,6 +1,7 @@
 """The CNN's input maps: four ego-centric 32 x 32 channels per robot, built for all robots at once.
 
-Channels (the paper's perception module), for a robot at cell c = round(p / resolution):
+Channels (the paper's perception module), for a robot at cell c = round(p / resolution) (halves
+up, as the sensor footprint):
   0. local importance: its sensed-importance map (the field on the cells it has sensed, 0
      elsewhere and outside the world) cropped to cells [c - w/2, c + w/2) on both axes
      (w = ``window_cells``, 256 in the paper) and resampled to S x S (S = 32) by an antialiased
@@ -21,6 +22,7 @@ import numpy as np
 
 from lpac_physics.comm.graph import Graph
 from lpac_physics.policy import _kernels
+from lpac_physics.sensing.footprint import nearest_cell
 from lpac_physics.sensing.sensed import SensedMaps
 
 NUM_CHANNELS = 4
@@ -111,8 +113,7 @@ class MapBuilder:
 
     def crop_origins(self, positions_m: np.ndarray) -> np.ndarray:
         """(N, 2) int64 cell index of every crop's first cell."""
-        centre = np.rint(np.asarray(positions_m) / self.resolution_m).astype(np.int64)
-        return centre - self.spec.window_cells // 2
+        return nearest_cell(positions_m, self.resolution_m) - self.spec.window_cells // 2
 
     def build(self, sensed: SensedMaps, positions_m: np.ndarray, graph: Graph) -> np.ndarray:
         """All four channels for every robot."""

@@ -8,6 +8,7 @@ weights_only=True)`` (no pickled code): {"format", "version", "architecture", "m
 from __future__ import annotations
 
 import os
+import pickle
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,9 +81,15 @@ def load_policy(path: str | Path) -> Policy:
         raise FileNotFoundError(f"policy file not found: {path}")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for truncated or foreign files
+    except pickle.UnpicklingError:
         raise PolicyFileError(
-            f"{path} is not a readable policy file (corrupted or truncated?): {exc}"
+            f"{path} needs pickled code to load; it is not a weights-only policy file"
+        ) from None
+    except Exception as exc:  # torch raises several types for truncated or foreign files
+        first_line = (str(exc).strip().splitlines() or [""])[0]
+        raise PolicyFileError(
+            f"{path} is not a readable policy file (corrupted or truncated?): "
+            f"{type(exc).__name__}: {first_line}"
         ) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise PolicyFileError(f"{path} is not an lpac-physics policy (no {FORMAT!r} marker)")

@@ -144,6 +144,13 @@ class Trainer:
         self.architecture = architecture or LPACConfig()
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.data = load_dataset(self.data_dir)
+        self.window_cells = self.data.builder.spec.window_cells
+        map_px = self.data.builder.spec.size_px
+        if map_px != self.architecture.map_size_px:
+            raise ValueError(
+                f"{self.data_dir} has {map_px}px maps but the architecture expects "
+                f"{self.architecture.map_size_px}px; set map_size_px = {map_px}"
+            )
         self.train_worlds, self.val_worlds = split_worlds(
             self.data.world, spec.val_fraction, spec.seed
         )
@@ -235,7 +242,7 @@ class Trainer:
     def policy(self) -> Policy:
         return Policy(
             model=self.model,
-            window_cells=256,
+            window_cells=self.window_cells,
             action_mean=(float(self.action_mean[0]), float(self.action_mean[1])),
             action_std=self.action_std,
             info=self.info(),

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lpac_physics.config import Scenario, from_dict, to_dict, to_toml
+from lpac_physics.config import Scenario, to_dict, to_toml
 from lpac_physics.parallel import ParallelMap, SerialMap
 from lpac_physics.progress import Progress
 from lpac_physics.sim.outputs import write_text_atomic
@@ -33,13 +33,13 @@ EXPERT = "clairvoyant"
 @dataclass(frozen=True)
 class EvalTask:
     index: int
-    scenario: dict
+    scenario: Scenario
     path: str
 
 
 def evaluate_world(task: EvalTask) -> dict:
     """Every controller of the scenario on its world; writes and returns the curves."""
-    scenario = from_dict(task.scenario)
+    scenario = task.scenario
     world_rng, robots_rng = scenario_rngs(scenario.seed)
     field = build_field(scenario, world_rng)
     starts = initial_positions(scenario, field, robots_rng)
@@ -92,7 +92,7 @@ def evaluate(
             results[w] = json.loads(path.read_text())
         else:
             s = scenario.replace(seed=world_seed(seed, w))
-            tasks.append(EvalTask(w, to_dict(s), str(path)))
+            tasks.append(EvalTask(w, s, str(path)))
     start = time.perf_counter()
     run = parallel_map or SerialMap()
     with Progress(len(tasks), "eval", unit="world", enabled=progress) as bar:
