@@ -21,8 +21,10 @@ class PhysicsConfig:
     period and the control period (checked by :func:`check_rates`).
     """
 
-    physics_dt_s: float = 0.002  # s; 500 Hz, a tenth of the faster motor time constant
-    lowlevel_rate_hz: float = 250.0  # Hz; PX4's rate loop on a Pixhawk 6C runs at 250-400 Hz
+    physics_dt_s: float = 0.002  # s; 500 Hz: 6 steps per spin-up time constant, contacts stiff
+    # enough at MuJoCo's default solref (0.02 s >= 2 dt)
+    lowlevel_rate_hz: float = 250.0  # Hz; PX4's rate loop runs at the gyro rate, 250-1000 Hz
+    # (IMU_GYRO_RATEMAX, default 400 Hz); 250 Hz calls Python half as often as 500 Hz
     cruise_altitude_m: float = 20.0  # m; with CameraParams() a 64 m x 64 m footprint
     landing_speed_mps: float = 0.7  # m/s below landing_slow_altitude_m; PX4 MPC_LAND_SPEED 0.7
     landing_slow_altitude_m: float = 5.0  # m; PX4 MPC_LAND_ALT2 5
