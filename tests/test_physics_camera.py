@@ -74,13 +74,30 @@ def test_altitude_scales_the_footprint_and_tilt_moves_it():
     # pitch nose-down by 20 deg (positive about body y, as when flying towards +x): the belly
     # camera looks backwards, so the view shifts to -x, grows, and is a trapezoid wider at its
     # far (-x) edge
+    # (depth limit out of the way: the default one cuts the far edge, see the next test)
     pitch = Rotation.from_euler("y", 20, degrees=True).as_matrix()[None]
-    tilted = cells(*camera_footprints(p[:1] + np.array([0, 0, 10.0]), pitch, CAM, 1.0), 0)
+    deep = CameraParams(max_depth_m=100.0)
+    tilted = cells(*camera_footprints(p[:1] + np.array([0, 0, 10.0]), pitch, deep, 1.0), 0)
     xs = np.array([c for c, _ in tilted])
     assert xs.mean() < 500 - 5
     widths = {c: sum(1 for cc, _ in tilted if cc == c) for c in (xs.min() + 2, xs.max() - 2)}
     assert widths[xs.min() + 2] > widths[xs.max() - 2]
     assert len(tilted) > 64 * 64
+
+
+def test_the_default_depth_limit_bounds_tilted_footprints_at_cruise_altitude():
+    # without it a 27 deg tilt (a 5 m/s^2 acceleration) sees to near the horizon
+    p = np.array([[500.0, 500.0, 20.0]])
+    areas = {}
+    for camera in (CAM, CameraParams(max_depth_m=100.0)):
+        areas[camera.max_depth_m] = [
+            len(cells(*camera_footprints(p, Rotation.from_euler("y", deg, degrees=True)
+                                         .as_matrix()[None], camera, 1.0), 0))
+            for deg in range(0, 36, 1)
+        ]  # fmt: skip
+    print(f"cells vs tilt 0..35 deg: {areas}")
+    assert max(areas[CAM.max_depth_m]) <= 1.3 * 64 * 64
+    assert max(areas[100.0]) > 8 * 64 * 64
 
 
 def test_upside_down_or_far_cameras_see_nothing():

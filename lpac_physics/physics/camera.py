@@ -35,7 +35,12 @@ class CameraParams:
     """Square-frustum camera looking along body -z."""
 
     half_fov_tan: float = 1.6  # tan(half FOV) = 32 m / 20 m: a 64 m square at 20 m (paper's FOV)
-    max_depth_m: float = 100.0  # m along the optical axis; farther ground is not sensed
+    max_depth_m: float = 30.0  # m along the optical axis; farther ground is not sensed. 1.5 x
+    # the 20 m cruise altitude: tilted by the 27 deg of a 5 m/s^2 acceleration, the 116 deg
+    # frustum's far edge is 85 deg off vertical, and a 100 m limit let one 0.2 s period at
+    # take-off "sense" 150 m long footprints (83 % of the px4-demo world against 44 % for the
+    # kinematic square). With 30 m the footprint at 20 m stays within 1.29 x the level area at
+    # any pitch (5278 cells at 11 deg, 2650 at 27 deg; 35876 at 26 deg with 100 m)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.half_fov_tan) and self.half_fov_tan > 0):
@@ -44,11 +49,13 @@ class CameraParams:
             raise ValueError(f"CameraParams.max_depth_m must be > 0, got {self.max_depth_m}")
 
     @classmethod
-    def for_footprint(cls, side_m: float, altitude_m: float, max_depth_m: float = 100.0):
-        """The camera that sees a square of ``side_m`` when level at ``altitude_m``."""
+    def for_footprint(cls, side_m: float, altitude_m: float, max_depth_m: float | None = None):
+        """The camera that sees a square of ``side_m`` when level at ``altitude_m`` (depth limit
+        ``max_depth_m``, default the class default)."""
         if not (side_m > 0 and altitude_m > 0):
             raise ValueError(f"need side_m > 0 and altitude_m > 0, got {side_m}, {altitude_m}")
-        return cls(half_fov_tan=side_m / (2.0 * altitude_m), max_depth_m=max_depth_m)
+        depth = cls.max_depth_m if max_depth_m is None else max_depth_m
+        return cls(half_fov_tan=side_m / (2.0 * altitude_m), max_depth_m=depth)
 
     @property
     def fov_deg(self) -> float:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from lpac_physics.physics.camera import CameraParams
@@ -81,22 +82,63 @@ class Rates:
     ticks_per_gps: int
 
 
-def check_rates(config: PhysicsConfig, control_dt_s: float) -> Rates:
-    """The integer rate ratios, or a ValueError that says how to fix them."""
+_DEFAULT_NAMES = {
+    "physics_dt_s": "physics_dt_s",
+    "lowlevel_rate_hz": "lowlevel_rate_hz",
+    "gps.rate_hz": "gps.rate_hz",
+    "control_dt_s": "control dt",
+}
+
+
+def _fitting_rate(step_s: float, period_s: float, near_hz: float) -> float | None:
+    """The rate closest to ``near_hz`` whose period is a whole number of ``step_s`` and divides
+    ``period_s`` (None if there is none)."""
+    best = None
+    for m in range(1, 100_001):
+        tick = m * step_s
+        if tick > period_s * (1.0 + _RATIO_TOL):
+            break
+        ratio = period_s / tick
+        if abs(ratio - round(ratio)) <= _RATIO_TOL * max(1.0, ratio):
+            rate = 1.0 / tick
+            if best is None or abs(rate - near_hz) < abs(best - near_hz):
+                best = rate
+    return best
+
+
+def check_rates(
+    config: PhysicsConfig, control_dt_s: float, names: Mapping[str, str] | None = None
+) -> Rates:
+    """The integer rate ratios, or a ValueError that says how to fix them.
+
+    ``names`` renames the parameters in the messages (keys: physics_dt_s, lowlevel_rate_hz,
+    gps.rate_hz, control_dt_s), e.g. to the scenario keys that set them.
+    """
+    n = {**_DEFAULT_NAMES, **(names or {})}
+    dt, low, gps_key, ctl = (n["physics_dt_s"], n["lowlevel_rate_hz"], n["gps.rate_hz"],
+                             n["control_dt_s"])  # fmt: skip
     tick = config.lowlevel_period_s
+    fit = _fitting_rate(config.physics_dt_s, control_dt_s, config.lowlevel_rate_hz)
+    example = (
+        f", e.g. {low} = {fit:g}" if fit is not None
+        else f"; no rate fits both, so also pick a {dt} that divides {ctl} = {control_dt_s:g} s"
+    )  # fmt: skip
     sub = whole_ratio(
-        tick, config.physics_dt_s, "low-level period (1 / lowlevel_rate_hz)",
-        f"pick lowlevel_rate_hz so that 1/rate is a multiple of physics_dt_s = "
-        f"{config.physics_dt_s:g} s, e.g. {1.0 / (2 * config.physics_dt_s):g} Hz",
+        tick, config.physics_dt_s, f"low-level period (1 / {low})",
+        f"pick {low} so that 1/rate is a whole multiple of {dt} = {config.physics_dt_s:g} s"
+        f"{example}",
     )  # fmt: skip
     ticks = whole_ratio(
         control_dt_s, tick, "control period",
-        f"pick lowlevel_rate_hz so that control dt {control_dt_s:g} s is a multiple of its "
-        f"period, e.g. 250 Hz or 100 Hz for 0.2 s",
+        f"pick {low} so that {ctl} = {control_dt_s:g} s is a whole multiple of its period"
+        f"{example}",
     )  # fmt: skip
+    # suggest a GPS period that also divides the control period: round numbers (10 Hz, 5 Hz)
+    ks = [k for k in range(1, ticks + 1) if ticks % k == 0]
+    k = min(ks, key=lambda k: abs(1.0 / (k * tick) - config.gps.rate_hz))
     gps = whole_ratio(
-        config.gps.period_s, tick, "GPS period (1 / gps.rate_hz)",
-        f"pick gps.rate_hz so that 1/rate is a multiple of the low-level period {tick:g} s, "
-        f"e.g. 10 Hz or 5 Hz",
+        config.gps.period_s, tick, f"GPS period (1 / {gps_key})",
+        f"pick {gps_key} so that 1/rate is a whole multiple of the low-level period {tick:g} s, "
+        f"e.g. {gps_key} = {1.0 / (k * tick):g}",
     )  # fmt: skip
     return Rates(sub, ticks, gps)

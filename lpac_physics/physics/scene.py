@@ -18,7 +18,20 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
+
+def _assets_dir() -> Path:
+    """The top-level ``assets/`` folder: through the package's ``assets`` link (a checkout, an
+    editable install, or a wheel, which holds a copy), else next to the package (a checkout
+    whose link did not survive, e.g. without symlink support)."""
+    here = Path(__file__).resolve().parent
+    candidates = (here / "assets", here.parents[1] / "assets")
+    for folder in candidates:
+        if (folder / "quadrotor" / "quadrotor.xml").is_file():
+            return folder
+    return candidates[0]
+
+
+ASSETS_DIR = _assets_dir()
 QUADROTOR_XML = ASSETS_DIR / "quadrotor" / "quadrotor.xml"
 DRONE_BODY = "x500"
 HULL_GEOM = "hull"
@@ -57,6 +70,12 @@ def build_swarm_spec(
     if p.ndim != 2 or p.shape[1] != 2 or len(p) == 0:
         raise ValueError(f"positions_m must have shape (N, 2) with N >= 1, got {p.shape}")
     sx, sy = float(world_size_m[0]), float(world_size_m[1])
+    if not Path(quadrotor_xml).is_file():
+        raise FileNotFoundError(
+            f"quadrotor model not found: {quadrotor_xml}; the MuJoCo backend needs the "
+            "repository's assets/ folder: install from a checkout (pip install -e .) or from a "
+            "wheel built from one"
+        )
     spec = mujoco.MjSpec()
     spec.modelname = f"x500_swarm_{len(p)}"
     spec.copy_during_attach = True
