@@ -18,10 +18,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from lpac_physics.physics.camera import CameraParams
+from lpac_physics.physics.gps import GpsParams
+from lpac_physics.physics.params import PhysicsConfig, check_rates
+
 BASELINE_NAMES = ("clairvoyant", "centralized-cvt", "decentralized-cvt")
 CONTROLLER_NAMES = (*BASELINE_NAMES, "lpac")
 # "lpac:PATH" names a policy file other than the shipped one.
 POLICY_PREFIX = "lpac:"
+BACKENDS = ("kinematic", "mujoco")
 
 
 class ConfigError(ValueError):
@@ -105,6 +110,70 @@ class ControlConfig:
     )
 
 
+# The physics section's defaults are the physics layer's own (lpac_physics/physics), read here so
+# that each number is written once.
+_PHYSICS = PhysicsConfig()
+_GPS = GpsParams()
+_CAMERA = CameraParams()
+
+
+@dataclass(frozen=True)
+class PhysicsSection:
+    """The MuJoCo backend (``run.backend = "mujoco"``); the kinematic backend ignores it. Rates
+    and altitudes are cross-checked when the backend is mujoco. See ``physics_config``."""
+
+    dt_s: float = _spec(
+        _PHYSICS.physics_dt_s, "mujoco: physics time step; divides the low-level period",
+        unit="s", lo=0.0, lo_open=True, hi=0.1,
+    )  # fmt: skip
+    lowlevel_rate_hz: float = _spec(
+        _PHYSICS.lowlevel_rate_hz,
+        "mujoco: low-level controller rate; its period divides control.dt_s and the GPS period",
+        unit="Hz", lo=0.0, lo_open=True, hi=100000.0,
+    )  # fmt: skip
+    cruise_altitude_m: float = _spec(
+        _PHYSICS.cruise_altitude_m,
+        "mujoco: coverage altitude; level there, the camera sees sensor.fov_m x sensor.fov_m",
+        unit="m", lo=0.0, lo_open=True, hi=10000.0,
+    )  # fmt: skip
+    min_altitude_m: float = _spec(
+        _PHYSICS.min_altitude_m, "mujoco: a covering drone below this has crashed", unit="m",
+        lo=0.0,
+    )  # fmt: skip
+    crash_speed_mps: float = _spec(
+        _PHYSICS.crash_speed_mps, "mujoco: touching the ground faster than this is a crash",
+        unit="m/s", lo=0.0, lo_open=True,
+    )  # fmt: skip
+    geofence_margin_m: float = _spec(
+        _PHYSICS.geofence_margin_m,
+        "mujoco: speed towards a world edge is limited inside this band", unit="m", lo=0.0,
+    )  # fmt: skip
+    camera_max_depth_m: float = _spec(
+        _CAMERA.max_depth_m, "mujoco: the camera senses no ground farther along its axis",
+        unit="m", lo=0.0, lo_open=True,
+    )  # fmt: skip
+    gps_rate_hz: float = _spec(
+        _GPS.rate_hz, "mujoco: GPS fixes per second; the period is a whole number of ticks",
+        unit="Hz", lo=0.0, lo_open=True, hi=1000.0,
+    )  # fmt: skip
+    gps_noise_sigma_m: float = _spec(
+        _GPS.noise_sigma_m, "mujoco: white GPS noise per axis (the paper's noise study: 5-20 m)",
+        unit="m", lo=0.0,
+    )  # fmt: skip
+    gps_bias_sigma_m: float = _spec(
+        _GPS.bias_sigma_m, "mujoco: stationary std per axis of the slowly drifting GPS bias",
+        unit="m", lo=0.0,
+    )  # fmt: skip
+    gps_bias_time_constant_s: float = _spec(
+        _GPS.bias_time_constant_s, "mujoco: correlation time of the GPS bias", unit="s",
+        lo=0.0, lo_open=True,
+    )  # fmt: skip
+    gps_dropout_probability: float = _spec(
+        _GPS.dropout_probability,
+        "mujoco: probability that a fix is lost (the last one is kept)", lo=0.0, hi=0.99,
+    )  # fmt: skip
+
+
 @dataclass(frozen=True)
 class RunConfig:
     steps: int = _spec(900, "control steps per controller", lo=0, hi=10_000_000)
@@ -112,6 +181,10 @@ class RunConfig:
         BASELINE_NAMES, "controllers to run, in order ('lpac:PATH' = another policy file)",
         choices=CONTROLLER_NAMES,
     )
+    backend: str = _spec(
+        "kinematic", "robots: points at the control rate, or quadrotors in MuJoCo ([physics])",
+        choices=BACKENDS,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -125,6 +198,7 @@ class Scenario:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     comm: CommConfig = field(default_factory=CommConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
+    physics: PhysicsSection = field(default_factory=PhysicsSection)
     run: RunConfig = field(default_factory=RunConfig)
 
     def __post_init__(self) -> None:
@@ -194,6 +268,62 @@ def _check_scenario(s: Scenario) -> None:
             CONTROLLER_NAMES))  # fmt: skip
     if len(set(s.run.controllers)) != len(s.run.controllers):
         raise ConfigError(f"run.controllers = {list(s.run.controllers)} lists one twice")
+    if s.run.backend == "mujoco":
+        physics_config(s)
+
+
+# check_rates' parameter names -> the scenario keys that set them
+_RATE_KEYS = {
+    "physics_dt_s": "physics.dt_s",
+    "lowlevel_rate_hz": "physics.lowlevel_rate_hz",
+    "gps.rate_hz": "physics.gps_rate_hz",
+    "control_dt_s": "control.dt_s",
+}
+
+
+def physics_config(s: Scenario) -> PhysicsConfig:
+    """The ``PhysicsConfig`` of the scenario's MuJoCo backend, its rates and altitudes checked
+    (a ConfigError names the key and the fix). The camera is the one that sees the sensor's
+    ``fov_m`` square when level at the cruise altitude; every other parameter keeps the physics
+    layer's default."""
+    p = s.physics
+    if p.cruise_altitude_m <= p.min_altitude_m:
+        raise ConfigError(
+            f"physics.cruise_altitude_m = {p.cruise_altitude_m:g} must exceed "
+            f"physics.min_altitude_m = {p.min_altitude_m:g} (below it a covering drone has "
+            "crashed); raise the altitude or lower the minimum"
+        )
+    if p.cruise_altitude_m >= p.camera_max_depth_m:
+        raise ConfigError(
+            f"physics.cruise_altitude_m = {p.cruise_altitude_m:g} is not below "
+            f"physics.camera_max_depth_m = {p.camera_max_depth_m:g}: the camera would see no "
+            "ground; raise the depth limit or fly lower"
+        )
+    config = dataclasses.replace(
+        _PHYSICS,
+        physics_dt_s=p.dt_s,
+        lowlevel_rate_hz=p.lowlevel_rate_hz,
+        cruise_altitude_m=p.cruise_altitude_m,
+        min_altitude_m=p.min_altitude_m,
+        crash_speed_mps=p.crash_speed_mps,
+        geofence_margin_m=p.geofence_margin_m,
+        seed=s.seed,
+        gps=GpsParams(
+            rate_hz=p.gps_rate_hz,
+            noise_sigma_m=p.gps_noise_sigma_m,
+            bias_sigma_m=p.gps_bias_sigma_m,
+            bias_time_constant_s=p.gps_bias_time_constant_s,
+            dropout_probability=p.gps_dropout_probability,
+        ),
+        camera=CameraParams.for_footprint(
+            s.sensor.fov_m, p.cruise_altitude_m, max_depth_m=p.camera_max_depth_m
+        ),
+    )
+    try:
+        check_rates(config, s.control.dt_s, names=_RATE_KEYS)
+    except ValueError as err:
+        raise ConfigError(f'run.backend = "mujoco": {err}') from None
+    return config
 
 
 # --------------------------------------------------------------------------- loading
