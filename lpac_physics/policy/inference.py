@@ -1,6 +1,8 @@
 """A fast CPU copy of a trained network for control: BatchNorm folded into the convolutions and,
 where the CPU has native bfloat16 (AVX512-BF16 / AMX), the CNN run in bfloat16, channels-last.
-The graph filters and the MLP stay float32. ``tests`` bound its difference to the plain model.
+The graph filters and the MLP stay float32; each filter is one matmul of the stacked powers
+[X, SX, ..., S^K X] with the stacked H_k, S dense for swarms of up to 256 robots. The tests
+bound its difference to the plain model.
 """
 
 from __future__ import annotations
@@ -43,6 +45,10 @@ def cpu_has_fast_bf16() -> bool:
     return bool(mkldnn and torch.ops.mkldnn._is_mkldnn_bf16_supported())
 
 
+# Up to this many robots S is applied as a dense matrix (faster than gathers at swarm sizes).
+DENSE_SHIFT_MAX_NODES = 256
+
+
 class InferenceModel:
     """Callable like ``LPAC.forward`` (inference only).
 
@@ -57,6 +63,12 @@ class InferenceModel:
         cnn = nn.Sequential(fold_batch_norm(self.model.cnn.features), self.model.cnn.head)
         self.dtype = torch.bfloat16 if self.bf16 else torch.float32
         self.cnn = cnn.to(self.dtype).to(memory_format=torch.channels_last)
+        # Each graph filter as one matmul: [X, SX, ..., S^K X] (N, (K+1) F) @ stacked H_k.
+        self.stacked = [
+            (torch.cat([lin.weight.detach().T for lin in layer.lins]).contiguous(),
+             None if layer.bias is None else layer.bias.detach())
+            for layer in self.model.gnn
+        ]  # fmt: skip
 
     def __repr__(self) -> str:
         return f"InferenceModel(bf16={self.bf16}, config={self.model.config})"
@@ -75,4 +87,15 @@ class InferenceModel:
             ).float()
             if m.config.positions:
                 x = torch.cat([x, positions.float()], dim=1)
-            return m.act(x, edge_index, edge_weight)
+            n = x.shape[0]
+            if n > DENSE_SHIFT_MAX_NODES:
+                return m.act(x, edge_index, edge_weight)
+            shift = torch.zeros(n, n)
+            shift.index_put_((edge_index[1], edge_index[0]), edge_weight.float(), accumulate=True)
+            for weight, bias in self.stacked:
+                powers = [x]
+                for _ in range(m.config.hops):
+                    powers.append(shift @ powers[-1])
+                x = torch.cat(powers, dim=1) @ weight
+                x = torch.relu(x if bias is None else x + bias)
+            return m.mlp(x)
