@@ -416,9 +416,14 @@ def test_distributed_output_ignores_other_component(default_model: LPAC):
 
 
 # --------------------------------------------------------------------------- inference copy
-def test_inference_model_equals_the_plain_model_in_float32():
+@pytest.mark.parametrize("dense_up_to", [256, 0], ids=["dense-S", "edge-list-S"])
+def test_inference_model_equals_the_plain_model_in_float32(
+    dense_up_to: int, monkeypatch: pytest.MonkeyPatch
+):
+    from lpac_physics.policy import inference
     from lpac_physics.policy.inference import InferenceModel
 
+    monkeypatch.setattr(inference, "DENSE_SHIFT_MAX_NODES", dense_up_to)
     model = make_model(LPACConfig(), seed=17)
     graph = connected_random_graph(6, 3)[0]
     maps, pos = inputs(6, LPACConfig(), seed=18)
