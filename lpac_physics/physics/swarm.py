@@ -42,6 +42,7 @@ from lpac_physics.physics.gps import GpsReceivers
 from lpac_physics.physics.lowlevel import AIRBORNE_M, LowLevel
 from lpac_physics.physics.params import PhysicsConfig, check_rates
 from lpac_physics.physics.scene import build_swarm_spec, compile_swarm
+from lpac_physics.sensing.sensed import SensedMaps
 
 GROUND_CHECK_M = 2.0  # m; ground collisions are computed while some com is below this
 PARK_SPEED = 0.05  # m/s and rad/s (norm of qvel); an excluded drone this still is parked
@@ -244,6 +245,12 @@ class MujocoSwarm:
         robots, cols, lo, hi = camera_footprints(pose[:, 0:3], rot, self.config.camera,
                                                  resolution_m)  # fmt: skip
         return idx[robots], cols, lo, hi
+
+    def sense(self, sensed: SensedMaps, fov_m: float) -> None:
+        """Add the flying drones' camera footprints to ``sensed`` (the ``sim.backend.Backend``
+        interface). ``fov_m`` is not used: the camera (``config.camera``, built to see that
+        square when level at cruise altitude) projected from each drone's pose decides."""
+        sensed.add_footprints(*self.footprints(sensed.field.resolution_m))
 
     def takeoff(self, max_time_s: float = 60.0) -> None:
         """Run control periods with zero commands until no drone is taking off."""

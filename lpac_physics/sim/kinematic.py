@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from lpac_physics.sensing.sensed import SensedMaps
+
 # The reference keeps robots this far inside the world's edges.
 EDGE_MARGIN_M = 1e-4
 
@@ -12,8 +14,11 @@ class KinematicSwarm:
     """N point robots, p <- p + v dt with |v| <= max speed, kept inside [0, W] x [0, H].
 
     Positions are measured exactly. ``step`` rejects non-finite or wrongly shaped commands
-    (nothing moves in that case).
+    (nothing moves in that case). Points never collide, crash or leave the world: ``collisions``
+    stays 0 and ``events`` empty (the ``sim.backend.Backend`` interface).
     """
+
+    collisions = 0
 
     def __init__(
         self,
@@ -28,6 +33,7 @@ class KinematicSwarm:
         self._positions = self._clamp(np.array(positions_m, dtype=np.float64))
         self.time_s = 0.0
         self.steps = 0
+        self.events: list = []
 
     def __repr__(self) -> str:
         return (
@@ -46,6 +52,18 @@ class KinematicSwarm:
     @property
     def measured_positions_m(self) -> np.ndarray:
         return self._positions.copy()
+
+    @property
+    def active(self) -> np.ndarray:
+        """(N,) which robots are still in the run: all of them."""
+        return np.ones(self.num_robots, dtype=bool)
+
+    def takeoff(self) -> None:
+        """Nothing to do: points start where they cover."""
+
+    def sense(self, sensed: SensedMaps, fov_m: float) -> None:
+        """Every robot senses the ``fov_m`` square centred on it."""
+        sensed.sense_square(self._positions, fov_m)
 
     def _clamp(self, p: np.ndarray) -> np.ndarray:
         sx, sy = self.world_size_m

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,6 +33,7 @@ def write_run(
         "seed": scenario.seed,
         "steps": scenario.run.steps,
         "dt_s": scenario.control.dt_s,
+        "backend": scenario.run.backend,
         **extra,
         "controllers": {r.name: r.to_json() for r in results},
     }
@@ -52,17 +54,22 @@ def write_run(
 
 
 def summary_table(results: Sequence[ControllerResult]) -> str:
-    """Plain-text table: controller, final cost, ratio to clairvoyant, observed, wall time."""
+    """Plain-text table: controller, final cost, ratio to clairvoyant, observed, wall time,
+    real-time factor, collisions and events (robots lost)."""
     base = next((r for r in results if r.name == "clairvoyant"), None)
-    head = f"{'controller':<20}{'final cost':>12}{'/ clairvoyant':>15}{'observed':>10}{'wall s':>9}"
+    head = (
+        f"{'controller':<20}{'final cost':>12}{'/ clairvoyant':>15}{'observed':>10}{'wall s':>9}"
+        f"{'RTF':>9}{'collisions':>12}{'events':>8}"
+    )
     rows = [head, "-" * len(head)]
     for r in results:
         final = float(r.normalized_cost[-1])
         ratio = "-"
         if base is not None and base.normalized_cost[-1] > 0:
             ratio = f"{final / base.normalized_cost[-1]:.3f}"
+        rtf = f"{r.real_time_factor:.1f}x" if math.isfinite(r.real_time_factor) else "-"
         rows.append(
             f"{r.name:<20}{final:>12.4f}{ratio:>15}{r.observed_fraction[-1]:>10.3f}"
-            f"{r.wall_time_s:>9.2f}"
+            f"{r.wall_time_s:>9.2f}{rtf:>9}{r.collisions:>12}{len(r.events):>8}"
         )
     return "\n".join(rows)

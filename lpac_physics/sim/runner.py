@@ -1,9 +1,10 @@
-"""The run loop: one controller on one world from given starts, on the kinematic backend."""
+"""The run loop: one controller on one world from given starts, on the scenario's backend."""
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -12,8 +13,8 @@ from lpac_physics.config import Scenario
 from lpac_physics.coverage.voronoi import coverage_cost
 from lpac_physics.progress import Progress
 from lpac_physics.sensing.sensed import SensedMaps
+from lpac_physics.sim.backend import Backend, make_backend
 from lpac_physics.sim.controller import Controller
-from lpac_physics.sim.kinematic import KinematicSwarm
 from lpac_physics.sim.observation import Observation
 from lpac_physics.world.field import ImportanceField
 
@@ -25,10 +26,15 @@ class ControllerResult:
     Attributes:
       normalized_cost: (steps + 1,) J_t / J_0, step 0 included (1.0 throughout if J_0 = 0).
       observed_fraction: (steps + 1,) fraction of the world any robot has sensed.
-      final_positions_m: (N, 2).
+      final_positions_m: (N, 2) true positions.
       initial_cost: J_0.
       converged_step: first step after which the controller asked no robot to move, or None.
-      wall_time_s: time spent in the loop (controller, sensing, cost).
+      wall_time_s: time spent in the loop (takeoff, controller, backend, sensing, cost; not
+        building the backend).
+      real_time_factor: simulated seconds (takeoff included) per second of ``wall_time_s``.
+      collisions: robot-robot collisions (always 0 on the kinematic backend).
+      events: robots lost to the run (flip, crash, left_world), as JSON objects.
+      backend: "kinematic" or "mujoco".
     """
 
     name: str
@@ -38,6 +44,10 @@ class ControllerResult:
     initial_cost: float
     converged_step: int | None
     wall_time_s: float
+    real_time_factor: float = float("nan")
+    collisions: int = 0
+    events: tuple[dict[str, Any], ...] = ()
+    backend: str = "kinematic"
 
     def to_json(self) -> dict:
         return {
@@ -47,6 +57,10 @@ class ControllerResult:
             "wall_time_s": self.wall_time_s,
             "initial_cost": self.initial_cost,
             "converged_step": self.converged_step,
+            "backend": self.backend,
+            "real_time_factor": self.real_time_factor,
+            "collisions": self.collisions,
+            "events": list(self.events),
         }
 
 
@@ -58,25 +72,34 @@ def run_controller(
     steps: int,
     progress: bool | None = False,
 ) -> ControllerResult:
-    """Run ``controller`` for ``steps`` control steps from ``positions_m``.
+    """Run ``controller`` for ``steps`` control steps from ``positions_m`` on the scenario's
+    backend (``run.backend``).
 
-    Sensing happens at the start and after every move (the robot's footprint at its new position),
-    the cost is scored on the true positions.
+    The robots take off first (MuJoCo; nothing for points). Sensing happens then and after every
+    move (each robot's footprint where it truly is). Controllers get the measured positions
+    (GPS on MuJoCo), clipped to the world they know. The cost is scored on the true positions of
+    the robots still in the run: a robot lost to an event (``events``) stops counting, while its
+    teammates' controllers keep seeing its last position (with no robot left, the last
+    positions of all are scored).
     """
     positions_m = field.check_positions(positions_m, "initial positions")
-    c = scenario.control
-    swarm = KinematicSwarm(positions_m, field.size_m, c.dt_s, c.max_speed_mps)
-    sensed = SensedMaps(field, swarm.num_robots)
+    backend = make_backend(scenario, field, positions_m)
+    sensed = SensedMaps(field, backend.num_robots)
     fov = scenario.sensor.fov_m
     comm_range = scenario.comm.range_m
+    size = np.array(field.size_m, dtype=np.float64)
 
     def observe(step: int) -> Observation:
-        p = swarm.measured_positions_m
+        p = np.clip(backend.measured_positions_m, 0.0, size)
         return Observation(step, p, sensed, disk_graph(p, comm_range))
 
+    def cost() -> float:
+        return coverage_cost(field, scored_positions(backend, size))
+
     start = time.perf_counter()
-    sensed.sense_square(swarm.true_positions_m, fov)
-    j0 = coverage_cost(field, swarm.true_positions_m)
+    backend.takeoff()
+    backend.sense(sensed, fov)
+    j0 = cost()
     costs = np.empty(steps + 1)
     observed = np.empty(steps + 1)
     costs[0] = 1.0
@@ -86,20 +109,37 @@ def run_controller(
     controller.reset(obs)
     with Progress(steps, controller.name, enabled=progress) as bar:
         for t in range(steps):
-            swarm.step(controller.actions(obs))
+            backend.step(controller.actions(obs))
             if converged_step is None and controller.converged:
                 converged_step = t
-            sensed.sense_square(swarm.true_positions_m, fov)
-            costs[t + 1] = coverage_cost(field, swarm.true_positions_m) / j0 if j0 > 0 else 1.0
+            backend.sense(sensed, fov)
+            costs[t + 1] = cost() / j0 if j0 > 0 else 1.0
             observed[t + 1] = sensed.observed_fraction()
             obs = observe(t + 1)
             bar.advance()
+    wall = time.perf_counter() - start
     return ControllerResult(
         name=controller.name,
         normalized_cost=costs,
         observed_fraction=observed,
-        final_positions_m=swarm.true_positions_m,
+        final_positions_m=backend.true_positions_m,
         initial_cost=j0,
         converged_step=converged_step,
-        wall_time_s=time.perf_counter() - start,
+        wall_time_s=wall,
+        real_time_factor=backend.time_s / wall if wall > 0 else float("nan"),
+        collisions=int(backend.collisions),
+        events=tuple(e.to_json() for e in backend.events),
+        backend=scenario.run.backend,
     )
+
+
+def scored_positions(backend: Backend, size_m: np.ndarray) -> np.ndarray:
+    """True positions of the active robots (all robots' last positions, inside the world, if
+    none is active): what the coverage cost is scored on."""
+    active = backend.active
+    p = backend.true_positions_m
+    if active.all():
+        return p
+    if active.any():
+        return p[active]
+    return np.clip(p, 0.0, size_m)

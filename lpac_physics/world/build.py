@@ -21,6 +21,16 @@ def scenario_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
     return np.random.default_rng(world_seq), np.random.default_rng(robots_seq)
 
 
+def physics_rng(seed: int) -> np.random.Generator:
+    """The physics backend's stream (GPS noise): the third child of the scenario's SeedSequence.
+
+    ``SeedSequence.spawn`` numbers its children, so the first two children (``scenario_rngs``'
+    world and robot streams) are the same whether two or three are spawned: adding this stream
+    changes no world and no start.
+    """
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
+
+
 def world_seed(base_seed: int, index: int) -> int:
     """The scenario seed of world ``index`` of a family of random worlds (datasets, evaluations):
     independent streams for different (base_seed, index) pairs."""
