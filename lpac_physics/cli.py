@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from lpac_physics.config import (
+    BACKENDS,
     CONTROLLER_NAMES,
     ConfigError,
     Scenario,
@@ -28,6 +29,8 @@ def _scenario_with_overrides(args: argparse.Namespace) -> Scenario:
         changes["seed"] = args.seed
     if args.steps is not None:
         changes["run.steps"] = args.steps
+    if getattr(args, "backend", None) is not None:
+        changes["run.backend"] = args.backend
     if args.idf is not None:
         path = Path(args.idf).resolve()
         loaders.load_grid(path)  # fail now, with the file's own message
@@ -162,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
+    backend_help = "override run.backend: kinematic points or MuJoCo quadrotors"
     run = sub.add_parser("run", help="run controllers on a scenario (default: the paper's)")
     run.add_argument("scenario", nargs="?", help="scenario TOML; omitted = the paper's setting")
     run.add_argument(
@@ -173,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output folder (default runs/<scenario name>)")
     run.add_argument("--idf", help="importance grid file (.npy/.npz) replacing the world")
     run.add_argument("--positions", help="initial positions file (x,y per line)")
+    run.add_argument("--backend", choices=BACKENDS, help=backend_help)
     run.add_argument("--quiet", action="store_true", help="no progress bar or table")
     run.set_defaults(func=cmd_run)
 
@@ -218,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="base seed of the worlds (training data uses 0)")  # fmt: skip
     ev.add_argument("--out", help="output folder (default runs/eval-<scenario name>)")
     ev.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    ev.add_argument("--backend", choices=BACKENDS, help=backend_help)
     ev.add_argument("--quiet", action="store_true", help="no progress bar or table")
     ev.set_defaults(func=cmd_eval, seed=None, idf=None, positions=None)
 
