@@ -5,11 +5,14 @@ GPS on and camera footprints sensed into SensedMaps every control period, three 
   hover   zero commands at cruise altitude;
   moving  random 5 m/s commands, new every period;
   cvt     the decentralized CVT controller in the loop on the paper's 1024 m world (measured
-          positions in, its velocity commands out, coverage cost on the true positions).
+          positions in, its velocity commands out, coverage cost on the true positions);
+  lpac    the same with an LPAC policy (a freshly initialised network: the same cost per step
+          as a trained one), torch on --torch-threads threads.
 Takeoff and one warm-up period (Numba kernels) are run first and not timed. Also prints the
 MuJoCo model/data sizes and the max RSS.
 
 python benchmarks/physics_rtf.py [--periods 50] [--drones 8 32 128] [--numba-threads 1]
+                                 [--torch-threads 1] [--loads hover moving cvt lpac]
 
 Numba threads default to 1: on the 2-core machine shared with other jobs, the coverage core's
 parallel Voronoi kernel with 2 threads was measured at ~80 ms per call (a preempted thread holds
@@ -44,6 +47,19 @@ def spread_starts(rng: np.random.Generator, n: int, size_m: float, gap_m: float)
             return p
 
 
+def fresh_lpac(scenario: Scenario):
+    """An LPAC controller with an untrained network (torch is imported only for this load)."""
+    import torch
+
+    from lpac_physics.policy.controller import LPACController
+    from lpac_physics.policy.model import LPAC
+    from lpac_physics.policy.policy_file import Policy
+
+    torch.manual_seed(0)
+    c = scenario.control
+    return LPACController(Policy(LPAC()), scenario.comm.range_m, c.max_speed_mps)
+
+
 def run(load: str, n: int, periods: int, scenario: Scenario, field) -> tuple[float, MujocoSwarm]:
     rng = np.random.default_rng(n)
     size = field.size_m
@@ -51,10 +67,14 @@ def run(load: str, n: int, periods: int, scenario: Scenario, field) -> tuple[flo
                         scenario.control.max_speed_mps)  # fmt: skip
     swarm.takeoff()
     sensed = SensedMaps(field, n)
-    controller = make_controller("decentralized-cvt", scenario, field) if load == "cvt" else None
+    controller = None
+    if load == "cvt":
+        controller = make_controller("decentralized-cvt", scenario, field)
+    elif load == "lpac":
+        controller = fresh_lpac(scenario)
 
     def observe(step: int) -> Observation:
-        p = swarm.measured_positions_m
+        p = np.clip(swarm.measured_positions_m, 0.0, size)  # as the run loop does
         return Observation(step, p, sensed, disk_graph(p, scenario.comm.range_m))
 
     sensed.add_footprints(*swarm.footprints(field.resolution_m))
@@ -87,16 +107,24 @@ def main() -> None:
     parser.add_argument("--periods", type=int, default=50, help="timed control periods")
     parser.add_argument("--drones", type=int, nargs="+", default=[8, 32, 128])
     parser.add_argument("--numba-threads", type=int, default=1)
+    parser.add_argument("--torch-threads", type=int, default=1)
+    parser.add_argument("--loads", nargs="+", default=["hover", "moving", "cvt", "lpac"],
+                        choices=["hover", "moving", "cvt", "lpac"])  # fmt: skip
     args = parser.parse_args()
     numba.set_num_threads(args.numba_threads)
-    print(f"numba threads {numba.get_num_threads()}, periods {args.periods}")
+    if "lpac" in args.loads:
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
+    print(f"numba threads {numba.get_num_threads()}, torch threads {args.torch_threads}, "
+          f"periods {args.periods}")  # fmt: skip
     scenario = Scenario()
     field = build_field(scenario, scenario_rngs(scenario.seed)[0])
     MujocoSwarm(np.array([[5.0, 5.0]]), (20.0, 20.0), 0.2, 5.0).step(np.zeros((1, 2)))  # JIT
     print(f"{'drones':>6} {'load':>7} {'RTF':>8} {'ms/period':>10} {'events':>6} "
           f"{'collisions':>10}")  # fmt: skip
     for n in args.drones:
-        for load in ("hover", "moving", "cvt"):
+        for load in args.loads:
             rtf, swarm = run(load, n, args.periods, scenario, field)
             print(f"{n:>6} {load:>7} {rtf:>7.1f}x {1e3 * swarm.dt_s / rtf:>10.2f} "
                   f"{len(swarm.events):>6} {swarm.collisions:>10}")  # fmt: skip
