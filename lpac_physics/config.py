@@ -362,6 +362,15 @@ def resolve_paths(scenario: Scenario, base: Path) -> Scenario:
     return scenario.replace(**changes) if changes else scenario
 
 
+def from_toml(text: str) -> Scenario:
+    """A Scenario from TOML text (e.g. a stored ``to_toml``), validating every key."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"scenario is not valid TOML: {exc}") from None
+    return from_dict(data)
+
+
 def from_dict(data: dict[str, Any]) -> Scenario:
     """Build a Scenario from plain data (parsed TOML), validating every key."""
     scenario = _build(Scenario, data, "")

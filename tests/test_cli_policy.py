@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from lpac_physics.cli import main
+from lpac_physics.config import from_toml
 from lpac_physics.policy.dataset import load_chunk, load_dataset
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import load_policy
@@ -78,8 +79,9 @@ def test_generate_writes_the_dataset(pipeline):
     manifest = json.loads((data / "manifest.json").read_text())
     assert manifest["spec"]["worlds"] == 3 and manifest["spec"]["seed"] == 4
     assert manifest["spec"]["every"] == 4
-    assert manifest["scenario"]["robots"]["count"] == 4
-    assert manifest["scenario"]["world"]["size_m"] == 128.0
+    stored = from_toml(manifest["scenario"])
+    assert stored.robots.count == 4
+    assert stored.world.size_m == 128.0
     chunk = load_chunk(data / "world-000002.npz")
     assert chunk["steps"][:4].tolist() == [0, 4, 8, 12]
     assert chunk["positions"].shape[1:] == (4, 2)

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from lpac_physics.comm.graph import disk_graph
-from lpac_physics.config import Scenario
+from lpac_physics.config import Scenario, from_toml
 from lpac_physics.coverage.control_law import GoalSeekingLaw
 from lpac_physics.coverage.cvt import ClairvoyantCVT
 from lpac_physics.parallel import ProcessMap, SerialMap, make_parallel_map
@@ -135,7 +135,7 @@ def test_manifest_records_spec_and_scenario(dataset: Path):
     m = json.loads((dataset / MANIFEST).read_text())
     assert m["format"] == "lpac-physics/expert-data"
     assert m["spec"]["worlds"] == 2 and m["spec"]["every"] == 5 and m["spec"]["window_cells"] == 64
-    assert m["scenario"]["robots"]["count"] == 4
+    assert from_toml(m["scenario"]) == SCENARIO
     assert sorted(p.name for p in dataset.iterdir()) == [MANIFEST, "world-000000.npz",
                                                           "world-000001.npz"]  # fmt: skip
 
@@ -287,6 +287,21 @@ def test_resume_regenerates_only_the_missing_chunk(copy: Path, dataset: Path):
     assert not list(copy.glob("*.tmp"))
     # nothing missing: nothing generated
     assert generate(copy, SCENARIO, SPEC, progress=False)["generated"] == 0
+
+
+def test_a_manifest_written_before_a_schema_addition_still_resumes(copy: Path):
+    """Settings are compared resolved: a stored scenario lacking a key added later (here the
+    whole [physics] section and run.backend) equals the same scenario with the defaults."""
+    mpath = copy / MANIFEST
+    m = json.loads(mpath.read_text())
+    lines = m["scenario"].splitlines()
+    cut = lines.index("[physics]")
+    end = next((i for i in range(cut + 1, len(lines)) if lines[i].startswith("[")), len(lines))
+    older = [ln for ln in lines[:cut] + lines[end:] if not ln.startswith("backend")]
+    m["scenario"] = "\n".join(older)
+    mpath.write_text(json.dumps(m))
+    chunk_path(copy, 1).unlink()
+    assert generate(copy, SCENARIO, SPEC, progress=False)["generated"] == 1
 
 
 def test_more_worlds_in_the_same_folder_is_other_settings(copy: Path):

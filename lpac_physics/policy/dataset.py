@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from lpac_physics.comm.graph import disk_graph
-from lpac_physics.config import Scenario, to_dict
+from lpac_physics.config import ConfigError, Scenario, from_toml, to_toml
 from lpac_physics.coverage.control_law import GoalSeekingLaw
 from lpac_physics.coverage.cvt import ClairvoyantCVT
 from lpac_physics.parallel import ParallelMap, SerialMap
@@ -172,7 +172,17 @@ def generate_world(task: WorldTask) -> int:
 
 
 def _manifest(scenario: Scenario, spec: GenerationSpec) -> dict:
-    return {"format": FORMAT, "version": 1, "spec": asdict(spec), "scenario": to_dict(scenario)}
+    return {"format": FORMAT, "version": 1, "spec": asdict(spec), "scenario": to_toml(scenario)}
+
+
+def _same_settings(existing: dict, scenario: Scenario, spec: GenerationSpec) -> bool:
+    """Compared as resolved settings, so keys added to the schema later do not break resuming."""
+    if existing.get("spec") != json.loads(json.dumps(asdict(spec))):
+        return False
+    try:
+        return from_toml(existing["scenario"]) == scenario
+    except (ConfigError, KeyError, TypeError):
+        return False
 
 
 def generate(
@@ -193,7 +203,7 @@ def generate(
     mpath = root / MANIFEST
     if mpath.exists():
         existing = _read_manifest(root)
-        if existing != json.loads(json.dumps(manifest)):
+        if not _same_settings(existing, scenario, spec):
             raise DatasetError(
                 f"{root} holds a dataset generated with other settings; use a new folder, or the "
                 f"same settings to resume (see {mpath})"

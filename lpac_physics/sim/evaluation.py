@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lpac_physics.config import Scenario, to_dict, to_toml
+from lpac_physics.config import ConfigError, Scenario, from_toml, to_toml
 from lpac_physics.parallel import ParallelMap, SerialMap
 from lpac_physics.progress import Progress
 from lpac_physics.sim.outputs import write_text_atomic
@@ -56,6 +56,16 @@ def evaluate_world(task: EvalTask) -> dict:
     return out
 
 
+def _same_settings(stored: dict, scenario: Scenario, worlds: int, seed: int) -> bool:
+    """Compared as resolved settings, so keys added to the schema later do not break resuming."""
+    if stored.get("worlds") != worlds or stored.get("seed") != seed:
+        return False
+    try:
+        return from_toml(stored["scenario"]) == scenario
+    except (ConfigError, KeyError, TypeError):
+        return False
+
+
 def _world_path(root: Path, index: int) -> Path:
     return root / "worlds" / f"world-{index:06d}.json"
 
@@ -73,10 +83,10 @@ def evaluate(
         raise ValueError(f"--worlds must be >= 1, got {worlds}")
     root = Path(root)
     (root / "worlds").mkdir(parents=True, exist_ok=True)
-    settings = {"scenario": to_dict(scenario), "worlds": worlds, "seed": seed}
+    settings = {"scenario": to_toml(scenario), "worlds": worlds, "seed": seed}
     spath = root / "settings.json"
     if spath.exists():
-        if json.loads(spath.read_text()) != json.loads(json.dumps(settings)):
+        if not _same_settings(json.loads(spath.read_text()), scenario, worlds, seed):
             raise ValueError(
                 f"{root} holds an evaluation with other settings; use a new --out folder or the "
                 "same settings to resume it"
