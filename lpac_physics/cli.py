@@ -66,7 +66,10 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from lpac_physics.policy.dataset import GenerationSpec, generate
 
     scenario = _scenario_with_overrides(args)
-    spec = GenerationSpec(worlds=args.worlds, seed=args.seed_base, every=args.every)
+    spec = GenerationSpec(
+        worlds=args.worlds, seed=args.seed_base, every=args.every, driver=args.driver,
+        expert_mix=args.expert_mix,
+    )  # fmt: skip
     report = generate(args.out, scenario, spec, make_parallel_map(args.workers), _progress(args))
     if not args.quiet:
         print(
@@ -88,12 +91,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     architecture = LPACConfig(
         hops=args.hops, neighbour_maps=not args.no_neighbour_maps, positions=not args.no_positions
     )
+    if args.init and architecture == LPACConfig():
+        architecture = None  # take the initial policy's
     spec = TrainSpec(
         epochs=args.epochs, batch_samples=args.batch, lr=args.lr, weight_decay=args.weight_decay,
         symmetries=not args.no_symmetries, bf16=not args.fp32, seed=args.seed,
         max_samples=args.max_samples,
     )  # fmt: skip
-    trainer = Trainer(args.data, args.out, spec, architecture)
+    trainer = Trainer(args.data, args.out, spec, architecture, init_policy=args.init)
     if not args.quiet:
         print(
             f"training {trainer.model.num_parameters():,} parameters on "
@@ -192,12 +197,19 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--seed", dest="seed_base", type=int, default=0, help="base seed of worlds")
     gen.add_argument("--every", type=int, default=5, help="store a sample every N steps")
     gen.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    gen.add_argument(
+        "--driver", default="clairvoyant", metavar="CONTROLLER",
+        help="controller that moves the robots (lpac:PATH = DAgger-style data on the learner's "
+        "states); Clairvoyant always labels",
+    )  # fmt: skip
+    gen.add_argument("--expert-mix", type=float, default=0.0,
+                     help="with --driver: probability per step of executing the expert's action")
     gen.add_argument("--quiet", action="store_true", help="no progress bar or report")
     gen.set_defaults(func=cmd_generate, controller=None, seed=None, steps=None, idf=None,
                      positions=None)  # fmt: skip
 
     train = sub.add_parser("train", help="train an LPAC policy on expert data (resumable)")
-    train.add_argument("data", help="dataset folder written by `generate`")
+    train.add_argument("data", nargs="+", help="dataset folder(s) written by `generate`")
     train.add_argument("--out", required=True, help="training folder (resumed if it exists)")
     train.add_argument("--epochs", type=int, default=10)
     train.add_argument("--batch", type=int, default=16, help="samples (graphs) per step")
@@ -209,6 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--no-symmetries", action="store_true", help="no 8-fold augmentation")
     train.add_argument("--fp32", action="store_true", help="no bfloat16 autocast")
     train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--init", metavar="POLICY", help="start from this policy file's weights")
     train.add_argument("--max-samples", type=int, default=0, help="cap samples per epoch")
     train.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
     train.add_argument("--quiet", action="store_true", help="no progress bar or report")

@@ -30,7 +30,14 @@ from pathlib import Path
 import numpy as np
 
 from lpac_physics.comm.graph import disk_graph
-from lpac_physics.config import ConfigError, Scenario, from_toml, to_toml
+from lpac_physics.config import (
+    CONTROLLER_NAMES,
+    POLICY_PREFIX,
+    ConfigError,
+    Scenario,
+    from_toml,
+    to_toml,
+)
 from lpac_physics.coverage.control_law import GoalSeekingLaw
 from lpac_physics.coverage.cvt import ClairvoyantCVT
 from lpac_physics.parallel import ParallelMap, SerialMap
@@ -39,9 +46,12 @@ from lpac_physics.progress import Progress
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
 from lpac_physics.sim.observation import Observation
+from lpac_physics.sim.registry import make_controller
 from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed
+from lpac_physics.world.field import ImportanceField
 
 MANIFEST = "manifest.json"
+WORLD_ID_STRIDE = 1_000_000
 FORMAT = "lpac-physics/expert-data"
 
 
@@ -61,6 +71,12 @@ class GenerationSpec:
         extra steps ran out), so the policy learns to stop (reference: about 2 % of samples).
       max_extra_steps: how long past ``run.steps`` to wait for convergence.
       window_cells, map_px: CNN map geometry (paper: 256 -> 32).
+      driver: the controller that moves the robots ("clairvoyant": plain imitation data, the
+        paper's; "lpac:PATH": the learner, for DAgger-style data whose states the learner visits).
+        The labels are always the Clairvoyant expert's actions at the visited states (without the
+        expert's oscillation freeze when another controller drives, so no label is a stale 0).
+      expert_mix: with another driver, probability per step that the expert's action is executed
+        instead (DAgger's beta).
     """
 
     worlds: int
@@ -70,14 +86,22 @@ class GenerationSpec:
     max_extra_steps: int = 600
     window_cells: int = 256
     map_px: int = 32
+    driver: str = "clairvoyant"
+    expert_mix: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.expert_mix <= 1.0:
+            raise ValueError(f"expert_mix must be in [0, 1], got {self.expert_mix}")
         if self.worlds < 1:
             raise ValueError(f"worlds must be >= 1, got {self.worlds}")
         if self.every < 1:
             raise ValueError(f"every must be >= 1, got {self.every}")
         if self.seed < 0 or self.converged_samples < 0 or self.max_extra_steps < 0:
             raise ValueError("seed, converged_samples and max_extra_steps must be >= 0")
+        if self.driver not in CONTROLLER_NAMES and not self.driver.startswith(POLICY_PREFIX):
+            raise ValueError(
+                f"driver {self.driver!r} is not a controller; use clairvoyant or lpac:PATH"
+            )
 
 
 @dataclass(frozen=True)
@@ -100,7 +124,11 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
     c = scenario.control
     swarm = KinematicSwarm(starts, field.size_m, c.dt_s, c.max_speed_mps)
     sensed = SensedMaps(field, swarm.num_robots)
-    expert = ClairvoyantCVT(field, GoalSeekingLaw(c.max_speed_mps, c.dt_s, c.freeze_oscillating))
+    expert_drives = spec.driver == "clairvoyant"
+    freeze = c.freeze_oscillating and expert_drives
+    expert = ClairvoyantCVT(field, GoalSeekingLaw(c.max_speed_mps, c.dt_s, freeze))
+    driver = None if expert_drives else make_controller(spec.driver, scenario, field)
+    mix_rng = np.random.default_rng([scenario.seed, 7])
     builder = MapBuilder(
         MapSpec(spec.window_cells, spec.map_px, scenario.comm.range_m), field.shape,
         field.resolution_m,
@@ -124,15 +152,21 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
     sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
     obs = observe(0)
     expert.reset(obs)
-    last = scenario.run.steps + spec.max_extra_steps
+    if driver is not None:
+        driver.reset(obs)
+    last = scenario.run.steps + (spec.max_extra_steps if expert_drives else 0)
     for t in range(last + 1):
         u = expert.actions(obs)
         if t <= scenario.run.steps and t % spec.every == 0:
             record(t, obs, u)
         if t >= scenario.run.steps and (expert.converged or t == last):
-            if spec.converged_samples:
+            if spec.converged_samples and expert_drives:
                 record(t, obs, u, spec.converged_samples)
             break
+        if driver is not None:
+            u_driver = driver.actions(obs)
+            if mix_rng.random() >= spec.expert_mix:
+                u = u_driver
         swarm.step(u)
         sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
         obs = observe(t + 1)
@@ -213,6 +247,8 @@ def generate(
         with os.fdopen(fd, "w") as f:
             json.dump(manifest, f, indent=2)
         os.replace(tmp, mpath)
+    if spec.driver != "clairvoyant":  # fail here, not in every worker
+        make_controller(spec.driver, scenario, ImportanceField(np.zeros((1, 1))))
     for stale in root.glob("*.tmp"):
         stale.unlink()
     missing = [w for w in range(spec.worlds) if not chunk_path(root, w).exists()]
@@ -347,4 +383,37 @@ def load_dataset(root: str | Path, worlds: Sequence[int] | None = None) -> Exper
         ),
         world=np.concatenate([np.full(len(a["steps"]), w, dtype=np.int64) for w, a in parts]),
         builder=builder,
+    )
+
+
+def concat_datasets(parts: Sequence[ExpertData]) -> ExpertData:
+    """One dataset of several (e.g. expert data plus DAgger rounds); world ids of part k are
+    offset by k * WORLD_ID_STRIDE so that splits by world stay disjoint."""
+    if not parts:
+        raise DatasetError("no datasets given")
+    first = parts[0]
+    for p in parts[1:]:
+        if (p.builder.spec, p.builder.world_cells, p.num_robots) != (
+            first.builder.spec, first.builder.world_cells, first.num_robots
+        ):
+            raise DatasetError(
+                "datasets differ in map geometry, grid or robot count and cannot be combined: "
+                f"{first.builder} with {first.num_robots} robots vs {p.builder} with "
+                f"{p.num_robots}"
+            )
+    if len(parts) == 1:
+        return first
+    edge_ptr, offset = [np.zeros(1, dtype=np.int64)], 0
+    for p in parts:
+        edge_ptr.append(p.edge_ptr[1:] + offset)
+        offset += int(p.edge_ptr[-1])
+    return ExpertData(
+        importance=np.concatenate([p.importance for p in parts]),
+        positions=np.concatenate([p.positions for p in parts]),
+        actions=np.concatenate([p.actions for p in parts]),
+        edge_ptr=np.concatenate(edge_ptr),
+        edges=np.concatenate([p.edges for p in parts]),
+        world_size=np.concatenate([p.world_size for p in parts]),
+        world=np.concatenate([p.world + k * WORLD_ID_STRIDE for k, p in enumerate(parts)]),
+        builder=first.builder,
     )

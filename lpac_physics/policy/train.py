@@ -15,6 +15,7 @@ import math
 import os
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -22,9 +23,15 @@ import numpy as np
 import torch
 
 from lpac_physics.policy.batching import Batch, collate
-from lpac_physics.policy.dataset import ExpertData, load_dataset
+from lpac_physics.policy.dataset import ExpertData, concat_datasets, load_dataset
 from lpac_physics.policy.model import LPAC, LPACConfig
-from lpac_physics.policy.policy_file import Policy, PolicyFileError, check_state_dict, save_policy
+from lpac_physics.policy.policy_file import (
+    Policy,
+    PolicyFileError,
+    check_state_dict,
+    load_policy,
+    save_policy,
+)
 from lpac_physics.progress import Progress
 
 CHECKPOINT = "checkpoint.pt"
@@ -127,23 +134,36 @@ def evaluate_loss(
 
 
 class Trainer:
-    """Trains ``LPAC(architecture)`` on the dataset in ``data_dir``, writing to ``out_dir``:
-    ``checkpoint.pt`` (resume state), ``best.pt`` (policy file), ``losses.csv``, ``losses.png``.
+    """Trains ``LPAC(architecture)`` on the datasets in ``data_dir`` (one folder or several, e.g.
+    expert data plus DAgger rounds), writing to ``out_dir``: ``checkpoint.pt`` (resume state),
+    ``best.pt`` (policy file), ``losses.csv``, ``losses.png``. With ``init_policy`` the weights
+    and the action normalisation start from that policy file (its architecture is used).
     """
 
     def __init__(
         self,
-        data_dir: str | Path,
+        data_dir: str | Path | Sequence[str | Path],
         out_dir: str | Path,
         spec: TrainSpec,
         architecture: LPACConfig | None = None,
+        init_policy: str | Path | None = None,
     ) -> None:
-        self.data_dir = Path(data_dir)
+        dirs = [data_dir] if isinstance(data_dir, str | Path) else list(data_dir)
+        self.data_dirs = [Path(d) for d in dirs]
+        self.data_dir = self.data_dirs[0]
         self.out_dir = Path(out_dir)
         self.spec = spec
+        init = load_policy(init_policy) if init_policy is not None else None
+        if init is not None:
+            if architecture is not None and architecture != init.model.config:
+                raise ValueError(
+                    f"{init_policy} has architecture {init.model.config}, not the requested "
+                    f"{architecture}; leave the architecture options out when using --init"
+                )
+            architecture = init.model.config
         self.architecture = architecture or LPACConfig()
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.data = load_dataset(self.data_dir)
+        self.data = concat_datasets([load_dataset(d) for d in self.data_dirs])
         self.window_cells = self.data.builder.spec.window_cells
         map_px = self.data.builder.spec.size_px
         if map_px != self.architecture.map_size_px:
@@ -162,6 +182,11 @@ class Trainer:
         )
         torch.manual_seed(spec.seed)
         self.model = LPAC(self.architecture)
+        if init is not None:
+            self.model.load_state_dict(init.model.state_dict())
+            self.action_mean = np.asarray(init.action_mean, dtype=np.float64)
+            self.action_std = float(init.action_std)
+        self.init_policy = None if init_policy is None else str(init_policy)
         self.optimizer = torch.optim.Adam(
             self.model.parameters(), lr=spec.lr, weight_decay=spec.weight_decay
         )
@@ -178,7 +203,8 @@ class Trainer:
             "format": "lpac-physics/train-checkpoint",
             "spec": asdict(self.spec),
             "architecture": self.architecture.to_dict(),
-            "data_dir": str(self.data_dir),
+            "data_dirs": [str(d) for d in self.data_dirs],
+            "init_policy": self.init_policy,
             "train_worlds": self.train_worlds,
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -215,7 +241,7 @@ class Trainer:
             )
         if state["train_worlds"] != self.train_worlds:
             raise ValueError(
-                f"{path} was trained on other worlds than {self.data_dir} now splits into; "
+                f"{path} was trained on other worlds than the given datasets now split into; "
                 "resume with the same dataset or use a new output folder"
             )
         check_state_dict(self.model, state["model"], str(path))
@@ -250,7 +276,8 @@ class Trainer:
 
     def info(self) -> dict:
         return {
-            "dataset": str(self.data_dir),
+            "datasets": [str(d) for d in self.data_dirs],
+            "init_policy": self.init_policy,
             "train_worlds": len(self.train_worlds),
             "val_worlds": len(self.val_worlds),
             "train_samples": len(self.train_samples),
