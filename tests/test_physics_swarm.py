@@ -44,7 +44,9 @@ def test_kinematic_and_physics_agree_on_a_constant_velocity_leg():
         kinematic.step(cmd)
     lag = np.linalg.norm(swarm.true_positions_m - kinematic.true_positions_m, axis=1)
     print(f"physics trails the kinematic model by {lag.max():.2f} m after 10 s at <= 2.1 m/s")
-    assert lag.max() < 1.0  # the velocity loop's ~0.35 s lag x 2 m/s
+    # held commands are velocity requests: the reference restarts at the drone every period,
+    # so what the drone lost while speeding up (~0.25 s x 2 m/s) is not made up
+    assert lag.max() < 1.0
     np.testing.assert_allclose(swarm.measured_positions_m, swarm.true_positions_m, atol=0.25)
 
 
@@ -239,9 +241,12 @@ def test_a_pile_up_is_reported_and_its_wrecks_are_parked():
     starts = np.stack(np.meshgrid(grid, grid), -1).reshape(-1, 2)
     swarm = MujocoSwarm(starts, (100.0, 100.0), 0.2, 5.0)
     swarm.takeoff()
-    for _ in range(60):  # everyone rushes the centre at 3 m/s
+    for _ in range(60):  # everyone rushes the centre at the 5 m/s speed limit
+        # (commands at the limit in a steady direction are flown as velocities; at 3 m/s each
+        # command is a displacement from where the drone is, and the same rush only bumps,
+        # 60 times, without a wreck)
         towards = 44.0 - swarm.true_positions_m
-        swarm.step(3.0 * towards / (np.linalg.norm(towards, axis=1, keepdims=True) + 1e-9))
+        swarm.step(5.0 * towards / (np.linalg.norm(towards, axis=1, keepdims=True) + 1e-9))
     kinds = {e.kind for e in swarm.events}
     print(f"pile-up of 25: {swarm.collisions} collisions, {len(swarm.events)} events {kinds}, "
           f"modes {np.bincount(swarm.modes, minlength=6).tolist()}")  # fmt: skip

@@ -59,15 +59,16 @@ def _clip(x: float, lo: float, hi: float) -> float:
 
 @njit(cache=True, nogil=True)
 def lowlevel_tick(
-    qpos, qvel, modes, v_cmd, hold_xy, yaw_sp, integral, speeds, prm, rp_t, yaw_pat, alloc_t,
+    qpos, qvel, modes, ff, ref, hold_xy, yaw_sp, integral, speeds, prm, rp_t, yaw_pat, alloc_t,
     out, vel_out,
 ):  # fmt: skip
     """Setpoints, cascade, mixer, motor lag and world wrench for every drone.
 
-    Reads the free-joint state qpos (N, 7) = (p, q_wxyz), qvel (N, 6) = (v world, w body);
-    updates ``integral`` (N, 3) and ``speeds`` (N, 4) in place, writes ``out`` (N, 6) and the
-    velocities read, ``vel_out`` (N, 3). Returns the lowest com altitude (m) of the drones that
-    are not parked.
+    Reads the free-joint state qpos (N, 7) = (p, q_wxyz), qvel (N, 6) = (v world, w body) and,
+    for COVER drones, the horizontal reference ``ref`` (N, 2) and its feedforward velocity
+    ``ff`` (N, 2); advances ``ref`` by one tick of ``ff`` and updates ``integral`` (N, 3) and
+    ``speeds`` (N, 4) in place, writes ``out`` (N, 6) and the velocities read, ``vel_out``
+    (N, 3). Returns the lowest com altitude (m) of the drones that are not parked.
     """
     n_drones = qpos.shape[0]
     dt = prm[DT]
@@ -101,8 +102,13 @@ def lowlevel_tick(
         if mode == 0 or mode == 2:
             sx = _clip(prm[POS_XY_P] * (hold_xy[n, 0] - px), -prm[HOLD_SPEED], prm[HOLD_SPEED])
             sy = _clip(prm[POS_XY_P] * (hold_xy[n, 1] - py), -prm[HOLD_SPEED], prm[HOLD_SPEED])
+        elif mode == 1:  # cover: PX4's position loop on the reference, velocity feedforward
+            sx = ff[n, 0] + prm[POS_XY_P] * (ref[n, 0] - px)
+            sy = ff[n, 1] + prm[POS_XY_P] * (ref[n, 1] - py)
+            ref[n, 0] += ff[n, 0] * dt
+            ref[n, 1] += ff[n, 1] * dt
         else:
-            sx, sy = v_cmd[n, 0], v_cmd[n, 1]
+            sx, sy = 0.0, 0.0
         landing = mode == 2
         zs = prm[REST] - 1.0 if landing else prm[CRUISE]
         descent = prm[LAND_SPEED] if (landing and pz < prm[SLOW_ALT]) else prm[DESCENT]

@@ -7,15 +7,52 @@ Two implementations of the same maths: the NumPy one composes the readable modul
 hold the two equal to 1e-9.
 
 Phase setpoints (``modes`` as in ``swarm.Mode``): TAKEOFF and LANDING hold the horizontal point
-``hold_xy`` (velocity clip(k_xy (hold - p), +-2 m/s)); COVER takes the commands; the altitude
-setpoint is the cruise altitude except when landing (1 m below the rest height, so the descent
-speed limit sets the sink rate: the gains' descent limit, then landing_speed_mps below
-landing_slow_altitude_m). Integrators run only for flying drones 0.3 m above the rest height.
-Rotors of drones that are LANDED or EXCLUDED are commanded to 0; a PARKED drone (excluded and at
-rest, taken out of the collision model) gets a wrench that holds its weight, so it stays put.
+``hold_xy`` (velocity clip(k_xy (hold - p), +-2 m/s)); COVER follows the position reference set
+by :meth:`LowLevel.command` once per control period (below); the altitude setpoint is the cruise
+altitude except when landing (1 m below the rest height, so the descent speed limit sets the
+sink rate: the gains' descent limit, then landing_speed_mps below landing_slow_altitude_m).
+Integrators run only for flying drones 0.3 m above the rest height. Rotors of drones that are
+LANDED or EXCLUDED are commanded to 0; a PARKED drone (excluded and at rest, taken out of the
+collision model) gets a wrench that holds its weight, so it stays put.
+
+How a velocity command is flown (COVER). The coverage controllers are written for the kinematic
+world, p <- p + u dt, and close their loop on position with a deadbeat law,
+u = dir * min(v_max, d / dt): below the speed limit a command is the displacement u dt that
+ends at the goal, at the limit it is a direction to fly at full speed. Tracking u as a velocity
+setpoint (what this module did first) makes a loop of gain 1/dt = 5/s around the vehicle's
+~0.35 s velocity lag, which limit-cycles around the goal at ~1.5 m/s. So each command becomes a
+horizontal position reference with velocity feedforward, tracked as PX4's position controller
+does (``PositionControl::_positionControl``: vel_sp = vel_ff + K_p (pos_sp - pos), K_p =
+``gains.pos_xy_p``, MPC_XY_P), in front of the existing velocity loop:
+
+* target: the point the kinematic robot would reach, T = p_hat + u dt, from the drone's own
+  position estimate p_hat at the command time (the true position here, standing in for the
+  EKF, as everywhere in the tracker). The controller computed u from its GPS fix of the same
+  drone, so it has already corrected for wherever the drone lags; anchoring T at the previous
+  reference instead would add that lag a second time, and that loop (T_{k+1} - goal = lag_k)
+  is unstable: measured, the drone then swings +-13 m at up to 10 m/s around a goal;
+* displacement command (the default): the reference runs in a straight line from where it is
+  to T over the control period (speed at most the speed limit), and the feedforward is that
+  speed; where the target stops moving (a goal reached) the reference stops too, and the
+  position loop brings the drone to rest there instead of chasing the next 1/dt command;
+* velocity request: the same command as in the last period, or a command at the speed limit
+  whose direction is within HELD_ANGLE_DEG of the last one (also at the limit): the kinematic
+  robot would simply keep flying at u, so the reference restarts at the drone and moves at u
+  (feedforward u). This is what lets a held 5 m/s command reach 90 % in 1.1 s; a target only
+  u dt = 1 m ahead of the drone alone gives 4.4 s. GPS noise near a goal makes the law's
+  commands jump in direction, so they stay displacement commands and do not kick the drone at
+  full speed;
+* the reference also restarts at the drone when it is more than REANCHOR_M away from it (a
+  collision, the first command after takeoff).
+
+A command that ends at the goal then brings the drone to rest there (one overshoot by the
+braking distance when it arrives at full speed, 2.5 m at 5 m/s and 5 m/s^2), and a held 5 m/s
+command still cruises at 5 m/s.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -28,6 +65,9 @@ from lpac_physics.physics.tracker import VelocityTracker
 TAKEOFF, COVER, LANDING, PARKED = 0, 1, 2, 5  # swarm.Mode values the tick depends on
 AIRBORNE_M = 0.3  # m above the rest height: integrators run, a landing is not yet touched down
 HOLD_SPEED_MPS = 2.0  # m/s, speed limit of the position hold in takeoff and landing
+REANCHOR_M = 2.0  # m; a reference farther than this from its drone restarts at the drone
+HELD_ANGLE_DEG = 8.0  # deg; consecutive speed-limit commands this close in direction are held
+_AT_LIMIT = 1.0 - 1e-6  # a command this fraction of the speed limit or more is at the limit
 
 
 class LowLevel:
@@ -46,16 +86,63 @@ class LowLevel:
         self.tracker = VelocityTracker(config.vehicle, config.gains, num_drones)
         self.rotors = RotorBank(config.vehicle, num_drones)
         self._params = _kernel.pack_params(config, self.tracker)
+        # COVER reference: position (N, 2) m at the current tick and its velocity (N, 2) m/s
+        # (the feedforward), set by command(), advanced by every tick
+        self.ref_xy = np.zeros((num_drones, 2))
+        self.ff_xy = np.zeros((num_drones, 2))
+        self.last_cmd = np.full((num_drones, 2), np.nan)  # last COVER command (NaN: none yet)
+        self.held = np.zeros(num_drones, dtype=bool)  # the last command was a velocity request
+        self._cos_held = math.cos(math.radians(HELD_ANGLE_DEG))
+
+    def command(
+        self,
+        modes: np.ndarray,
+        position_xy: np.ndarray,
+        v_cmd: np.ndarray,
+        v_allowed: np.ndarray,
+        period_s: float,
+        speed_limit_mps: float,
+    ) -> None:
+        """Turn one control period's commands into the COVER reference (module docstring).
+
+        Args:
+          modes: (N,) phases; only COVER drones get a reference, the others restart theirs.
+          position_xy: (N, 2) horizontal position estimates (m) at the command time.
+          v_cmd: (N, 2) the controller's commands (m/s, already within the speed limit): they
+            decide between a displacement and a velocity request.
+          v_allowed: (N, 2) the commands as flown (after the geofence): they set the target.
+          period_s: the control period dt (s); the reference reaches its target after it.
+          speed_limit_mps: the commands' speed limit; the reference never moves faster.
+        """
+        cover = modes == COVER
+        speed, last = np.linalg.norm(v_cmd, axis=1), self.last_cmd
+        last_speed = np.linalg.norm(last, axis=1)
+        limit = speed_limit_mps * _AT_LIMIT
+        dot = np.einsum("ni,ni->n", v_cmd, last)
+        aligned = (speed >= limit) & (last_speed >= limit)
+        aligned &= dot >= self._cos_held * speed * last_speed
+        self.held = cover & ((v_cmd == last).all(axis=1) | aligned)
+        far = ~(np.linalg.norm(self.ref_xy - position_xy, axis=1) <= REANCHOR_M)  # NaN: far
+        restart = ~cover | self.held | far | np.isnan(last[:, 0])
+        start = np.where(restart[:, None], position_xy, self.ref_xy)
+        target = position_xy + np.where(cover[:, None], v_allowed, 0.0) * period_s
+        ff = (target - start) / period_s
+        norm = np.linalg.norm(ff, axis=1)
+        ff *= np.minimum(1.0, speed_limit_mps / np.maximum(norm, 1e-12))[:, None]
+        self.ref_xy[:] = start
+        self.ff_xy[:] = np.where(cover[:, None], ff, 0.0)
+        self.last_cmd[:] = np.where(cover[:, None], v_cmd, np.nan)
 
     def setpoints(
-        self, modes: np.ndarray, position_w: np.ndarray, v_cmd: np.ndarray, hold_xy: np.ndarray
+        self, modes: np.ndarray, position_w: np.ndarray, hold_xy: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Horizontal velocity (N, 2), altitude (N,), descent limit (N,), integrate mask (N,)."""
         c = self.config
         hold = (modes == TAKEOFF) | (modes == LANDING)
-        v_hold = np.clip(c.gains.pos_xy_p * (hold_xy - position_w[:, 0:2]), -HOLD_SPEED_MPS,
-                         HOLD_SPEED_MPS)  # fmt: skip
-        v_sp = np.where(hold[:, None], v_hold, v_cmd)
+        p_xy = position_w[:, 0:2]
+        v_hold = np.clip(c.gains.pos_xy_p * (hold_xy - p_xy), -HOLD_SPEED_MPS, HOLD_SPEED_MPS)
+        v_cover = self.ff_xy + c.gains.pos_xy_p * (self.ref_xy - p_xy)
+        v_sp = np.where(hold[:, None], v_hold, np.where((modes == COVER)[:, None], v_cover, 0.0))
         landing = modes == LANDING
         z_sp = np.where(landing, c.vehicle.rest_height_m - 1.0, c.cruise_altitude_m)
         slow = landing & (position_w[:, 2] < c.landing_slow_altitude_m)
@@ -68,20 +155,21 @@ class LowLevel:
         qpos: np.ndarray,
         qvel: np.ndarray,
         modes: np.ndarray,
-        v_cmd: np.ndarray,
         hold_xy: np.ndarray,
         yaw_sp: np.ndarray,
         out_wrench: np.ndarray,
         out_velocity: np.ndarray,
     ) -> float:
-        """Advance controller and motors by one tick; write world [force, torque] (N, 6).
+        """Advance controller, COVER reference and motors by one tick; write world
+        [force, torque] (N, 6).
 
         Args:
           qpos: (N, 7) free-joint positions (com in m, attitude quaternion w x y z).
           qvel: (N, 6) free-joint velocities (com velocity in the world frame, m/s; body rates
             in the body frame, rad/s), MuJoCo's layout.
-          modes: (N,) int8 phases; v_cmd: (N, 2) commands (m/s); hold_xy: (N, 2) hold points (m);
-          yaw_sp: (N,) heading setpoints (rad).
+          modes: (N,) int8 phases; hold_xy: (N, 2) hold points (m) of TAKEOFF and LANDING;
+          yaw_sp: (N,) heading setpoints (rad). COVER drones follow ``ref_xy`` / ``ff_xy``
+          (:meth:`command`); the reference advances by one tick of its feedforward.
           out_wrench: (N, 6) written in place (MuJoCo ``xfrc_applied`` rows).
           out_velocity: (N, 3) receives the com velocities read (for impact checks).
 
@@ -89,7 +177,7 @@ class LowLevel:
         """
         if self.use_kernel:
             return _kernel.lowlevel_tick(
-                qpos, qvel, modes, v_cmd, hold_xy, yaw_sp, self.tracker.integral,
+                qpos, qvel, modes, self.ff_xy, self.ref_xy, hold_xy, yaw_sp, self.tracker.integral,
                 self.rotors.speeds_radps, self._params, self.tracker.mixer.rp_t,
                 self.tracker.mixer.yaw_pattern, self.rotors.allocation_t, out_wrench,
                 out_velocity,
@@ -97,7 +185,9 @@ class LowLevel:
         position_w, velocity_w, rates_b = qpos[:, 0:3], qvel[:, 0:3], qvel[:, 3:6]
         rotation_wb = rotations_from_quaternions(qpos[:, 3:7])
         out_velocity[:] = velocity_w
-        v_sp, z_sp, descent, integrate = self.setpoints(modes, position_w, v_cmd, hold_xy)
+        v_sp, z_sp, descent, integrate = self.setpoints(modes, position_w, hold_xy)
+        cover = modes == COVER
+        self.ref_xy[cover] += self.ff_xy[cover] * self.dt_s
         w_cmd = self.tracker.rotor_commands(
             position_w, velocity_w, rotation_wb, rates_b, v_sp, z_sp, yaw_sp, self.dt_s,
             integrate, descent_max=descent,

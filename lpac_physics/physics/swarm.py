@@ -119,7 +119,6 @@ class MujocoSwarm:
         self.modes = np.full(n, Mode.TAKEOFF, dtype=np.int8)
         self._hold_xy = start.copy()
         self._yaw_sp = np.zeros(n)
-        self._v_cmd = np.zeros((n, 2))
         self._frozen_true = np.zeros((n, 2))
         self._frozen_measured = np.zeros((n, 2))
         self._on_ground = np.ones(n, dtype=bool)
@@ -279,7 +278,9 @@ class MujocoSwarm:
     def _advance(self, v_cmd: np.ndarray) -> None:
         start = time.perf_counter()
         cover = self.modes == Mode.COVER
-        self._v_cmd = np.where(cover[:, None], self._geofence(v_cmd), 0.0)
+        allowed = np.where(cover[:, None], self._geofence(v_cmd), 0.0)
+        self.lowlevel.command(self.modes, self._qpos[:, 0:2], v_cmd, allowed, self.dt_s,
+                              self.max_speed_mps)  # fmt: skip
         for _ in range(self.rates.ticks_per_control):
             self._tick()
         self.time_s += self.dt_s
@@ -307,8 +308,8 @@ class MujocoSwarm:
         """
         m, d = self.model, self.data
         min_z = self.lowlevel.tick(
-            self._qpos, self._qvel, self.modes, self._v_cmd, self._hold_xy, self._yaw_sp,
-            self._xfrc, self._vel_before,
+            self._qpos, self._qvel, self.modes, self._hold_xy, self._yaw_sp, self._xfrc,
+            self._vel_before,
         )  # fmt: skip
         near = min_z < GROUND_CHECK_M
         if near != self._ground_on:
