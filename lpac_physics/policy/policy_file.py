@@ -50,28 +50,37 @@ class Policy:
         return normalised * self.action_std + mean
 
 
-def save_policy(policy: Policy, path: str | Path) -> None:
-    """Writes atomically (temp file + rename), so an interrupted save never leaves half a file."""
-    path = Path(path)
+def save_atomic(obj: dict, path: Path) -> None:
+    """``torch.save`` to a temporary file and rename, so an interrupted save never leaves half a
+    file in place of the old one."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "format": FORMAT,
-        "version": VERSION,
-        "architecture": policy.model.config.to_dict(),
-        "maps": {"window_cells": int(policy.window_cells)},
-        "action_mean": [float(v) for v in policy.action_mean],
-        "action_std": float(policy.action_std),
-        "state_dict": {k: v.detach().cpu().clone() for k, v in policy.model.state_dict().items()},
-        "info": policy.info,
-    }
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     os.close(fd)
     try:
-        torch.save(payload, tmp)
+        torch.save(obj, tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def save_policy(policy: Policy, path: str | Path) -> None:
+    """Writes atomically (see ``save_atomic``)."""
+    save_atomic(
+        {
+            "format": FORMAT,
+            "version": VERSION,
+            "architecture": policy.model.config.to_dict(),
+            "maps": {"window_cells": int(policy.window_cells)},
+            "action_mean": [float(v) for v in policy.action_mean],
+            "action_std": float(policy.action_std),
+            "state_dict": {
+                k: v.detach().cpu().clone() for k, v in policy.model.state_dict().items()
+            },
+            "info": policy.info,
+        },
+        Path(path),
+    )
 
 
 def load_policy(path: str | Path) -> Policy:

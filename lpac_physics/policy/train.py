@@ -12,8 +12,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import math
-import os
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -30,6 +28,7 @@ from lpac_physics.policy.policy_file import (
     PolicyFileError,
     check_state_dict,
     load_policy,
+    save_atomic,
     save_policy,
 )
 from lpac_physics.progress import Progress
@@ -104,17 +103,6 @@ def _forward(model: LPAC, batch: Batch, bf16: bool) -> torch.Tensor:
         maps = batch.maps.contiguous(memory_format=torch.channels_last)
         out = model(maps, batch.positions, batch.edge_index, batch.edge_weight)
     return out.float()
-
-
-def _save_atomic(obj: dict, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def evaluate_loss(
@@ -254,7 +242,7 @@ class Trainer:
         self.history = list(state["history"])
 
     def _checkpoint(self) -> None:
-        _save_atomic(self._state(), self.out_dir / CHECKPOINT)
+        save_atomic(self._state(), self.out_dir / CHECKPOINT)
 
     # ----------------------------------------------------------------- training
     def _epoch_order(self, epoch: int) -> tuple[np.ndarray, np.ndarray]:
