@@ -1,10 +1,13 @@
-"""Closed-loop flight of the X500 model: takeoff, hover, velocity step response, landing."""
+"""Closed-loop flight of the X500 model: takeoff, hover, velocity step response, the CVT law's
+goal seeking (it must come to rest at its goal, with and without GPS noise), landing."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from lpac_physics.coverage.control_law import GoalSeekingLaw
+from lpac_physics.physics.gps import GpsParams
 from lpac_physics.physics.params import PhysicsConfig
 from lpac_physics.physics.swarm import Mode, MujocoSwarm
 
@@ -54,6 +57,8 @@ def test_hover_holds_position_within_10_cm_for_10_s():
 
 @pytest.mark.parametrize("direction", [(1.0, 0.0), (0.0, -1.0), (0.6, 0.8)])
 def test_velocity_step_of_5_mps_is_tracked(direction):
+    # a held command is a velocity request (lowlevel module docstring): the reference restarts
+    # at the drone every period and moves at the command, so this is the velocity loop's step
     swarm = airborne([[100.0, 100.0]], dt_s=0.02)
     for _ in range(100):
         swarm.step(np.zeros((1, 2)))
@@ -77,6 +82,70 @@ def test_velocity_step_of_5_mps_is_tracked(direction):
     assert steady <= 0.1
     assert max(cross) < 0.1
     assert abs(swarm.positions_3d_m[0, 2] - CRUISE) < 0.3
+    assert swarm.events == []
+
+
+GOAL_OFFSET_M = np.array([24.0, 18.0])  # 30 m, off the axes: the law's commands differ each step
+
+
+def seek_goals(starts, steps: int, **config) -> tuple[MujocoSwarm, dict[str, np.ndarray]]:
+    """Fly each drone to start + GOAL_OFFSET_M with the CVT law (u = dir min(5, d / 0.2 s)) on
+    its GPS fixes; per step: distance to the goal, to where the GPS reads the goal (goal minus
+    the receiver's bias) and horizontal speed, arrays (steps, N)."""
+    swarm = airborne(starts, **config)
+    goals = np.asarray(starts, float) + GOAL_OFFSET_M
+    law = GoalSeekingLaw(5.0, 0.2)
+    law.reset(len(goals))
+    rows = []
+    for _ in range(steps):
+        swarm.step(law(swarm.measured_positions_m, goals))
+        p = swarm.true_positions_m
+        rows.append((np.linalg.norm(p - goals, axis=1),
+                     np.linalg.norm(p + swarm.gps.bias_m - goals, axis=1),
+                     np.linalg.norm(swarm.true_velocities_mps[:, :2], axis=1)))  # fmt: skip
+    dist, seen, speed = (np.array(a) for a in zip(*rows, strict=True))
+    return swarm, {"dist": dist, "seen": seen, "speed": speed}
+
+
+def test_the_cvt_law_brings_a_drone_to_rest_at_its_goal():
+    # Tracking the law's |goal - p| / dt as a velocity set point made the drone circle its goal
+    # for good (after 20 s: up to 2.1 m away at up to 4.0 m/s); flown as a displacement it
+    # overshoots once by its braking distance (arriving at 5 m/s), swings back a few times
+    # (each return at the speed limit is again a velocity) and stops.
+    swarm, r = seek_goals([[50.0, 50.0]], 150, gps=GpsParams(noise_sigma_m=0.0, bias_sigma_m=0.0))
+    d, v = r["dist"][:, 0], r["speed"][:, 0]
+    t = 0.2 * np.arange(1, len(d) + 1)
+    arrive = t[np.argmax(d < 0.3)]
+    outside = np.flatnonzero(d >= 0.3)
+    settled = t[outside[-1] + 1] if outside[-1] + 1 < len(t) else np.inf
+    late = t >= 20.0
+    print(f"30 m goal, no GPS noise: within 0.3 m at {arrive:.1f} s (kinematic 6.0 s), largest "
+          f"overshoot {d[t >= arrive].max():.2f} m, settled (within 0.3 m for good) at "
+          f"{settled:.1f} s; after 20 s at most {d[late].max():.3f} m and {v[late].max():.3f} "
+          f"m/s; final {d[-1]:.4f} m, {v[-1]:.4f} m/s")  # fmt: skip
+    assert settled <= 20.0
+    assert d[late].max() < 0.3 and v[late].max() < 0.2
+    assert d[-1] < 0.05 and v[-1] < 0.02  # at rest, not cycling
+    assert swarm.events == []
+
+
+def test_with_gps_noise_a_drone_stays_near_its_goal():
+    # Default GPS (0.5 m white noise per axis at 10 Hz, 2 m drifting bias), four independent
+    # receivers. The law steers the GPS reading onto the goal, so the drone rests near goal -
+    # bias; each fix's white noise moves that aim by ~0.7 m per step, and the drone follows it.
+    # Measured (these four receivers, from 20 s to 60 s): at most 2.64 m from goal - bias (mean
+    # 0.77 m), speed mean 0.81 m/s, at most 3.2 m/s. With the velocity set points this replaced:
+    # at most 3.85 m (mean 1.31 m), speed mean 2.08 m/s, at most 4.9 m/s. A kinematic point with
+    # the same GPS jumps to goal - bias - noise every step: ~0.5 m away, apparent speed ~3.6 m/s.
+    starts = [[50.0, 50.0], [150.0, 50.0], [50.0, 150.0], [150.0, 150.0]]
+    swarm, r = seek_goals(starts, 300, seed=0)
+    seen, speed, dist = r["seen"][100:], r["speed"][100:], r["dist"][100:]
+    print(f"default GPS, 4 drones, t = 20..60 s: from goal - bias at most {seen.max():.2f} m "
+          f"(mean {seen.mean():.2f}); from the goal at most {dist.max():.2f} m with biases "
+          f"{np.linalg.norm(swarm.gps.bias_m, axis=1).round(2).tolist()} m; speed mean "
+          f"{speed.mean():.2f}, max {speed.max():.2f} m/s")  # fmt: skip
+    assert seen.max() < 3.0
+    assert speed.mean() < 1.2
     assert swarm.events == []
 
 
