@@ -8,7 +8,7 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -238,16 +238,61 @@ def test_missing_assets_are_a_clear_error(tmp_path: Path) -> None:
 def agreement(scenario: Scenario, steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Clairvoyant's normalised cost curves on the kinematic and the physics backend, same world
     and starts, GPS without noise or bias."""
+    runs = noise_free_runs(scenario, steps, ["clairvoyant"], level=False)
+    return tuple(runs["clairvoyant", k][0].normalized_cost for k in ("kinematic", "mujoco"))
+
+
+class RecordedSwarm(MujocoSwarm):
+    """A MujocoSwarm that the run loop builds and the test can look at afterwards."""
+
+    made: ClassVar[list[MujocoSwarm]] = []
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        RecordedSwarm.made.append(self)
+
+
+class LevelCameraSwarm(RecordedSwarm):
+    """Senses the fov square at each drone's true position, as a camera held level (on a gimbal)
+    would: the same flights, without the tilt of the body-fixed camera."""
+
+    def sense(self, sensed: Any, fov_m: float) -> None:
+        assert self.active.all()
+        sensed.sense_square(self.true_positions_m, fov_m)
+
+
+Runs = dict[tuple[str, str], tuple[Any, MujocoSwarm | None]]
+
+
+def noise_free_runs(scenario: Scenario, steps: int, names: list[str], level: bool = True) -> Runs:
+    """``names`` run on one world and starts on the kinematic backend, on MuJoCo ("mujoco") and,
+    with ``level``, on MuJoCo with a level camera ("level"); GPS without noise or bias.
+    (name, label) -> (ControllerResult, the MujocoSwarm it flew or None)."""
+    import lpac_physics.physics.swarm as swarm_module
+
     scenario = scenario.replace(**{"physics.gps_noise_sigma_m": 0.0,
                                    "physics.gps_bias_sigma_m": 0.0})  # fmt: skip
     field, starts = world_of(scenario)
-    curves = []
-    for backend in ("kinematic", "mujoco"):
-        s = scenario.replace(**{"run.backend": backend})
-        result = run_controller(make_controller("clairvoyant", s, field), s, field, starts, steps)
-        assert result.events == () and result.collisions == 0
-        curves.append(result.normalized_cost)
-    return curves[0], curves[1]
+    kinds = [("kinematic", "kinematic", None), ("mujoco", "mujoco", RecordedSwarm)]
+    kinds += [("level", "mujoco", LevelCameraSwarm)] if level else []
+    runs: Runs = {}
+    for name in names:
+        for label, backend, cls in kinds:
+            s = scenario.replace(**{"run.backend": backend})
+            with pytest.MonkeyPatch.context() as mp:
+                if cls is not None:
+                    mp.setattr(swarm_module, "MujocoSwarm", cls)
+                result = run_controller(make_controller(name, s, field), s, field, starts, steps)
+            assert result.events == () and result.collisions == 0, (name, label)
+            runs[name, label] = (result, RecordedSwarm.made.pop() if cls is not None else None)
+    return runs
+
+
+@pytest.fixture(scope="module")
+def px4_runs() -> Runs:
+    """Clairvoyant and C-CVT on the px4-demo world (250 m, 8 drones), 300 steps, noise-free GPS."""
+    scenario = load_scenario(ROOT / "scenarios" / "px4-demo.toml")
+    return noise_free_runs(scenario, 300, ["clairvoyant", "centralized-cvt"])
 
 
 def report(kinematic: np.ndarray, physics: np.ndarray) -> float:
@@ -258,10 +303,53 @@ def report(kinematic: np.ndarray, physics: np.ndarray) -> float:
     return rel
 
 
-def test_clairvoyant_on_physics_ends_within_5_percent_of_kinematic() -> None:
-    scenario = load_scenario(ROOT / "scenarios" / "px4-demo.toml")  # 250 m, 8 drones
-    kinematic, physics = agreement(scenario, 300)
+def test_clairvoyant_on_physics_ends_within_5_percent_of_kinematic(px4_runs: Runs) -> None:
+    kinematic = px4_runs["clairvoyant", "kinematic"][0].normalized_cost
+    physics = px4_runs["clairvoyant", "mujoco"][0].normalized_cost
     assert report(kinematic, physics) < 0.05
+
+
+def test_drones_come_to_rest_and_sense_what_the_points_sense(px4_runs: Runs) -> None:
+    # The drones stop at their goals (no circling), and along the way they fly over what the
+    # kinematic points cover: with a level camera the observed fraction is the kinematic one
+    # (measured at 300 and 600 steps: 0.886 against 0.879). The body-fixed camera sees more
+    # (0.966): tilted ~25 deg while the drones speed up and brake, its frustum reaches up to the
+    # 30 m depth limit ahead of or behind the drone. That is the camera, not the flight paths.
+    kinematic, camera, level = (px4_runs["clairvoyant", k][0] for k in ("kinematic", "mujoco",
+                                                                        "level"))  # fmt: skip
+    fractions = [r.observed_fraction[-1] for r in (kinematic, camera, level)]
+    swarm = px4_runs["clairvoyant", "mujoco"][1]
+    speed = np.linalg.norm(swarm.true_velocities_mps[:, :2], axis=1)
+    late = camera.observed_fraction[-1] - camera.observed_fraction[-101]
+    moved = np.linalg.norm(camera.final_positions_m - kinematic.final_positions_m, axis=1)
+    print(f"clairvoyant observed fraction: kinematic {fractions[0]:.4f}, mujoco {fractions[1]:.4f} "
+          f"(level camera {fractions[2]:.4f}); fastest drone at the end {speed.max():.4f} m/s; "
+          f"observed in the last 100 steps {late:.5f}; final positions at most {moved.max():.3f} "
+          f"m from the points'")  # fmt: skip
+    assert abs(fractions[2] / fractions[0] - 1.0) < 0.02
+    assert fractions[1] >= fractions[2]
+    assert speed.max() < 0.05
+    assert late == 0.0  # at rest: nothing new is seen
+    assert moved.max() < 0.5
+
+
+def test_centralized_cvt_against_clairvoyant_on_mujoco(px4_runs: Runs) -> None:
+    # In the kinematic world C-CVT ends ~15 % above Clairvoyant because its robots have sensed
+    # only 70 % of the field. The level-camera flights reproduce that. With the body-fixed camera
+    # C-CVT has sensed ~98 % of the field, i.e. nearly what Clairvoyant knows, and both are then
+    # Lloyd descents from the same starts that end in nearby local minima: C-CVT ended 1.9 %
+    # below Clairvoyant here (noise-free GPS; 1.8 % below with the default GPS, 600 steps).
+    # Which of the two ends lower is not robust; that they end close is.
+    cost = {k: r.normalized_cost[-1] for k, (r, _) in px4_runs.items()}
+    seen = {k: r.observed_fraction[-1] for k, (r, _) in px4_runs.items()}
+    for label in ("kinematic", "mujoco", "level"):
+        c, k = cost["centralized-cvt", label], cost["clairvoyant", label]
+        print(f"{label:9s} C-CVT {c:.4f} (observed {seen['centralized-cvt', label]:.3f}), "
+              f"clairvoyant {k:.4f}")  # fmt: skip
+    for label in ("kinematic", "level"):
+        assert cost["centralized-cvt", label] > 1.10 * cost["clairvoyant", label]
+    assert seen["centralized-cvt", "mujoco"] > 0.95
+    assert abs(cost["centralized-cvt", "mujoco"] / cost["clairvoyant", "mujoco"] - 1.0) < 0.05
 
 
 @pytest.mark.slow
