@@ -299,6 +299,52 @@ def test_resume_in_the_middle_of_an_epoch(
     assert state_equal(resumed.model, straight.model)
 
 
+def test_ctrl_c_writes_a_checkpoint_at_the_last_finished_batch(
+    data_dir: Path, tmp_path: Path, trained, monkeypatch: pytest.MonkeyPatch
+):
+    """No periodic checkpoint is due (checkpoint_minutes is large): Ctrl-C while the fourth
+    batch is collated still leaves a checkpoint after batch 3, and resuming from it ends with
+    the straight run's weights."""
+    import lpac_physics.policy.train as train_module
+
+    straight, _, _ = trained
+    out = tmp_path / "ctrl-c"
+    spec = dataclasses.replace(SPEC, checkpoint_minutes=1000.0)
+    trainer = Trainer(data_dir, out, spec, SMALL)
+    calls = {"n": 0}
+    real = train_module.collate
+
+    def interrupt_fourth(*args, **kwargs):
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        calls["n"] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, "collate", interrupt_fourth)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.run(progress=False)
+    monkeypatch.setattr(train_module, "collate", real)
+    resumed = Trainer(data_dir, out, spec, SMALL)
+    assert (resumed.epoch, resumed.batch_in_epoch) == (0, 3)
+    resumed.run(progress=False)
+    assert state_equal(resumed.model, straight.model)
+
+
+def test_a_real_sigint_waits_for_the_end_of_the_update():
+    import os
+    import signal
+
+    from lpac_physics.policy.train import deferred_interrupt
+
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with deferred_interrupt():
+            os.kill(os.getpid(), signal.SIGINT)
+            done.append("rest of the update")
+    assert done == ["rest of the update"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_collate_of_edgeless_samples(data_dir: Path):
     data = load_dataset(data_dir)
     edgeless = np.flatnonzero(np.diff(data.edge_ptr) == 0)

@@ -12,8 +12,10 @@ from __future__ import annotations
 import contextlib
 import csv
 import math
+import signal
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -90,6 +92,22 @@ def action_normalisation(actions: np.ndarray, symmetric: bool) -> tuple[np.ndarr
     mean = np.zeros(2) if symmetric else a.mean(axis=0)
     std = float(np.sqrt(((a - mean) ** 2).mean()))
     return mean, std if std > 0 else 1.0
+
+
+@contextlib.contextmanager
+def deferred_interrupt() -> Iterator[None]:
+    """Holds back Ctrl-C (SIGINT) until the block is done; a no-op outside the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
 
 
 def _autocast(enabled: bool) -> contextlib.AbstractContextManager:
@@ -277,6 +295,17 @@ class Trainer:
         }
 
     def run(self, progress: bool | None = None) -> list[dict]:
+        """Trains to ``spec.epochs``; on Ctrl-C writes a checkpoint at the last finished batch
+        and re-raises, so the next run resumes exactly there."""
+        self._consistent = True
+        try:
+            return self._run(progress)
+        except KeyboardInterrupt:
+            if self._consistent:
+                self._checkpoint()
+            raise
+
+    def _run(self, progress: bool | None) -> list[dict]:
         spec = self.spec
         bs = spec.batch_samples
         while self.epoch < spec.epochs:
@@ -293,22 +322,27 @@ class Trainer:
                     idx = slice(b * bs, (b + 1) * bs)
                     sym = None if symmetries is None else symmetries[idx]
                     batch = collate(self.data, order[idx], self.action_mean, self.action_std, sym)
-                    loss = torch.nn.functional.mse_loss(
-                        _forward(self.model, batch, spec.bf16), batch.targets
-                    )
-                    if not torch.isfinite(loss):
-                        raise FloatingPointError(
-                            f"training loss became {float(loss)} at epoch {self.epoch + 1}, "
-                            f"batch {b}; lower the learning rate"
+                    # Forward (BatchNorm statistics), step and counters change together: Ctrl-C
+                    # waits, and anything raised in between leaves no checkpoint of half a batch.
+                    with deferred_interrupt():
+                        self._consistent = False
+                        loss = torch.nn.functional.mse_loss(
+                            _forward(self.model, batch, spec.bf16), batch.targets
                         )
-                    self.optimizer.zero_grad(set_to_none=True)
-                    loss.backward()
-                    self.optimizer.step()
-                    total, count = self.running
-                    size = len(order[idx])
-                    self.running = (total + float(loss.detach()) * size, count + size)
-                    seen += size
-                    self.batch_in_epoch = b + 1
+                        if not torch.isfinite(loss):
+                            raise FloatingPointError(
+                                f"training loss became {float(loss)} at epoch {self.epoch + 1}, "
+                                f"batch {b}; lower the learning rate"
+                            )
+                        self.optimizer.zero_grad(set_to_none=True)
+                        loss.backward()
+                        self.optimizer.step()
+                        total, count = self.running
+                        size = len(order[idx])
+                        self.running = (total + float(loss.detach()) * size, count + size)
+                        seen += size
+                        self.batch_in_epoch = b + 1
+                        self._consistent = True
                     bar.advance()
                     if time.monotonic() - last_ckpt > 60 * spec.checkpoint_minutes:
                         self._checkpoint()
