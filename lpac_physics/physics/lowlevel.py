@@ -18,36 +18,39 @@ collision model) gets a wrench that holds its weight, so it stays put.
 How a velocity command is flown (COVER). The coverage controllers are written for the kinematic
 world, p <- p + u dt, and close their loop on position with a deadbeat law,
 u = dir * min(v_max, d / dt): below the speed limit a command is the displacement u dt that
-ends at the goal, at the limit it is a direction to fly at full speed. Tracking u as a velocity
-setpoint (what this module did first) makes a loop of gain 1/dt = 5/s around the vehicle's
-~0.35 s velocity lag, which limit-cycles around the goal at ~1.5 m/s. So each command becomes a
-horizontal position reference with velocity feedforward, tracked as PX4's position controller
-does (``PositionControl::_positionControl``: vel_sp = vel_ff + K_p (pos_sp - pos), K_p =
-``gains.pos_xy_p``, MPC_XY_P), in front of the existing velocity loop:
+ends at the goal, at the limit it is a direction to fly in at full speed. Tracking u as a
+velocity set point (what this module did first) closes a loop of gain 1/dt = 5/s around the
+vehicle's ~0.35 s velocity lag, and the drones circled their goals at ~1.8 m/s for good. So each
+command becomes a horizontal position reference with velocity feedforward, tracked as PX4's
+multicopter position controller tracks a position set point with a velocity feedforward
+(PX4-Autopilot ``src/modules/mc_pos_control/PositionControl/PositionControl.cpp``,
+``_positionControl``: vel_sp = vel_ff + K_p (pos_sp - pos); K_p = ``gains.pos_xy_p``, MPC_XY_P),
+in front of the existing velocity loop:
 
 * target: the point the kinematic robot would reach, T = p_hat + u dt, from the drone's own
   position estimate p_hat at the command time (the true position here, standing in for the
-  EKF, as everywhere in the tracker). The controller computed u from its GPS fix of the same
-  drone, so it has already corrected for wherever the drone lags; anchoring T at the previous
-  reference instead would add that lag a second time, and that loop (T_{k+1} - goal = lag_k)
-  is unstable: measured, the drone then swings +-13 m at up to 10 m/s around a goal;
-* displacement command (the default): the reference runs in a straight line from where it is
-  to T over the control period (speed at most the speed limit), and the feedforward is that
-  speed; where the target stops moving (a goal reached) the reference stops too, and the
-  position loop brings the drone to rest there instead of chasing the next 1/dt command;
+  EKF, as everywhere in the tracker; the controllers' GPS noise enters only through u, as it
+  does in the kinematic world). The controller computed u from a fix of the same drone, so it
+  has already corrected for wherever the drone lags; anchoring the target at the previous
+  reference instead (T = ref + u dt) corrects that lag a second time, and that loop
+  (ref_{k+1} - goal = lag_k) is unstable: measured, the drone then swings up to 13 m around its
+  goal at up to 10 m/s;
+* displacement (the default): the reference runs in a straight line from where it is to T over
+  the control period, no faster than the speed limit, with that speed as the feedforward. Where
+  the target stops moving (a goal reached) the reference stops, and the position loop brings the
+  drone to rest there instead of answering each 1/dt command;
 * velocity request: the same command as in the last period, or a command at the speed limit
-  whose direction is within HELD_ANGLE_DEG of the last one (also at the limit): the kinematic
-  robot would simply keep flying at u, so the reference restarts at the drone and moves at u
-  (feedforward u). This is what lets a held 5 m/s command reach 90 % in 1.1 s; a target only
-  u dt = 1 m ahead of the drone alone gives 4.4 s. GPS noise near a goal makes the law's
-  commands jump in direction, so they stay displacement commands and do not kick the drone at
-  full speed;
-* the reference also restarts at the drone when it is more than REANCHOR_M away from it (a
-  collision, the first command after takeoff).
+  whose direction is within HELD_ANGLE_DEG of the last one (also at the limit). The kinematic
+  robot would keep flying at u, so the reference restarts at the drone and moves at u
+  (feedforward u): a held 5 m/s command reaches 90 % in 1.1 s (as a displacement 1 m ahead of
+  the drone it takes 4.4 s). Near a goal, GPS noise turns the law's commands every step, so they
+  stay displacements and do not kick the drone at full speed;
+* the reference also restarts at the drone when it is more than REANCHOR_M away from it (after a
+  collision) and on the first command after takeoff.
 
-A command that ends at the goal then brings the drone to rest there (one overshoot by the
-braking distance when it arrives at full speed, 2.5 m at 5 m/s and 5 m/s^2), and a held 5 m/s
-command still cruises at 5 m/s.
+A drone that arrives at its goal at 5 m/s overshoots by its braking distance plus lag (~3 m at
+5 m/s^2) and comes back; the law's commands back are at the speed limit, so velocity requests,
+and it swings past a few more times (3.0, 2.5, 2.3, 1.5, 0.9 m) before it settles.
 """
 
 from __future__ import annotations

@@ -1,8 +1,12 @@
 """MujocoSwarm: N X500 quadrotors in MuJoCo, driven like ``KinematicSwarm`` by velocity commands.
 
-One control period (``dt_s``, 0.2 s) is ``ticks_per_control`` low-level ticks; each tick
-  1. reads every drone's state (qpos, qvel) and runs phase setpoints, tracker (velocity/altitude
-     -> rotor commands) and rotor model (``lowlevel``, one fused kernel call for all drones),
+One control period (``dt_s``, 0.2 s) starts by turning the commands into each covering drone's
+position reference (``LowLevel.command``: the motion the kinematic robot would make, flown as a
+position set point with velocity feedforward; see ``lowlevel``) and is ``ticks_per_control``
+low-level ticks; each tick
+  1. reads every drone's state (qpos, qvel) and runs phase setpoints (the reference advances),
+     tracker (velocity/altitude -> rotor commands) and rotor model (``lowlevel``, one fused
+     kernel call for all drones),
   2. writes each drone's rotor wrench (thrust, torques, rotor drag) into ``xfrc_applied``,
   3. ``mj_step(nstep = substeps)``: the wrench is held for the tick,
   4. looks at contacts (only when MuJoCo has any) and takes a GPS fix when one is due.
@@ -12,7 +16,7 @@ approximation is holding the world-frame wrench for 4 ms, over which the attitud
 ~0.004 rad at 1 rad/s.
 
 Phases per drone (``modes``): TAKEOFF (start: on the ground, climb to cruise altitude over the
-start point, position held), COVER (tracks the commands at cruise altitude), LANDING (descend over
+start point, position held), COVER (flies the commands at cruise altitude), LANDING (descend over
 the current point), LANDED (motors off), EXCLUDED (after an event, motors off). Takeoff happens
 on its own during the first ``step`` calls (commands to a drone still climbing are ignored);
 ``takeoff()`` runs it to completion first, ``land()`` brings everyone down.

@@ -4,6 +4,9 @@ A cascade in the style of PX4's multicopter position/attitude controllers, with 
 attitude loop (Lee, Leok, McClamroch, "Geometric tracking control of a quadrotor UAV on SE(3)",
 CDC 2010):
 
+0. horizontal set point (``lowlevel``): covering, v*_xy = v_ff + k_xy (p_ref - p) on the
+   position reference that ``LowLevel.command`` builds from the commands (PX4's position loop
+   with velocity feedforward); taking off and landing, a clipped hold of the start point;
 1. altitude hold: v_z* = clip(k_z (z* - z), -v_down, v_up);
 2. velocity PI with feedforward: a* = K_p (v* - v) + K_i int (v* - v) + a_ff, where
    a_ff,xy = (c_d / m) v*_xy compensates rotor drag at hover and a_ff,z = dv_z*/dt = -k_z v_z
@@ -40,7 +43,7 @@ class TrackerGains:
     vel_z_p: float = 4.0  # 1/s; MPC_Z_VEL_P_ACC 4.0
     vel_z_i: float = 2.0  # 1/s^2; MPC_Z_VEL_I_ACC 2.0
     pos_z_p: float = 1.0  # 1/s; MPC_Z_P 1.0
-    pos_xy_p: float = 0.95  # 1/s, position hold in takeoff/landing; MPC_XY_P 0.95
+    pos_xy_p: float = 0.95  # 1/s, horizontal position loop (reference, hold); MPC_XY_P 0.95
     integrator_max_mps2: float = 2.0  # m/s^2, anti-windup clamp on each integrator
     drag_feedforward: bool = True  # add the rotor-drag model at hover to the acceleration setpoint
     acc_xy_max_mps2: float = 5.0  # m/s^2; MPC_ACC_HOR_MAX 5.0
@@ -67,7 +70,8 @@ class TrackerGains:
 
 
 class VelocityTracker:
-    """Cascaded controller for N drones; its state is the velocity integrators (N, 3), m/s^2."""
+    """Cascaded controller for N drones from the velocity set point down (steps 1-5); its state
+    is the velocity integrators (N, 3), m/s^2."""
 
     def __init__(self, vehicle: VehicleParams, gains: TrackerGains, num_drones: int) -> None:
         self.vehicle = vehicle

@@ -31,6 +31,9 @@ class Backend(Protocol):
     what controllers get (GPS on the physics backend). ``active`` (N,) marks robots still in the
     run; a robot lost to an event (``events``) keeps its last position and ignores commands.
     ``time_s`` is simulated time, takeoff included; ``collisions`` counts robot-robot contacts.
+    A command u means what it means to the kinematic points, p <- p + u dt: the MuJoCo drones
+    fly it as that motion from where they are (``physics.lowlevel``), so the same controllers
+    run unchanged on both.
     """
 
     dt_s: float
