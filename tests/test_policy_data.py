@@ -8,10 +8,8 @@ import math
 import shutil
 from pathlib import Path
 
-import numba
 import numpy as np
 import pytest
-import torch
 
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario, from_toml
@@ -53,16 +51,7 @@ CHUNK_ARRAYS = {
 }
 
 
-@pytest.fixture(autouse=True, scope="module")
-def single_threaded():
-    """One torch and one Numba thread: deterministic, and much faster on a busy 2-core machine
-    (OpenMP barriers of 2 threads on oversubscribed cores cost ~100x); restored afterwards."""
-    torch_threads, numba_threads = torch.get_num_threads(), numba.get_num_threads()
-    torch.set_num_threads(1)
-    numba.set_num_threads(1)
-    yield
-    torch.set_num_threads(torch_threads)
-    numba.set_num_threads(numba_threads)
+pytestmark = pytest.mark.usefixtures("single_threaded")
 
 
 @pytest.fixture(scope="module")

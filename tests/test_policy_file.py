@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numba
 import numpy as np
 import pytest
 import torch
@@ -22,16 +21,7 @@ CONFIG = LPACConfig(map_size_px=12, cnn_channels=8, cnn_features=8, gnn_layers=2
                     hops=3, mlp_hidden=(8,))  # fmt: skip
 
 
-@pytest.fixture(autouse=True, scope="module")
-def single_threaded():
-    """One torch and one Numba thread: deterministic, and much faster on a busy 2-core machine
-    (OpenMP barriers of 2 threads on oversubscribed cores cost ~100x); restored afterwards."""
-    torch_threads, numba_threads = torch.get_num_threads(), numba.get_num_threads()
-    torch.set_num_threads(1)
-    numba.set_num_threads(1)
-    yield
-    torch.set_num_threads(torch_threads)
-    numba.set_num_threads(numba_threads)
+pytestmark = pytest.mark.usefixtures("single_threaded")
 
 
 def make_policy(config: LPACConfig = CONFIG, seed: int = 0) -> Policy:

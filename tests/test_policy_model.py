@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 
-import numba
 import numpy as np
 import pytest
 import torch
@@ -104,16 +103,7 @@ def expected_parameters(c: LPACConfig) -> int:
     return cnn + gnn + mlp
 
 
-@pytest.fixture(autouse=True, scope="module")
-def single_threaded():
-    """One torch and one Numba thread: deterministic, and much faster on a busy 2-core machine
-    (OpenMP barriers of 2 threads on oversubscribed cores cost ~100x); restored afterwards."""
-    torch_threads, numba_threads = torch.get_num_threads(), numba.get_num_threads()
-    torch.set_num_threads(1)
-    numba.set_num_threads(1)
-    yield
-    torch.set_num_threads(torch_threads)
-    numba.set_num_threads(numba_threads)
+pytestmark = pytest.mark.usefixtures("single_threaded")
 
 
 # --------------------------------------------------------------------------- parameters
