@@ -47,6 +47,7 @@ from lpac_physics.physics.lowlevel import AIRBORNE_M, LowLevel
 from lpac_physics.physics.params import PhysicsConfig, check_rates
 from lpac_physics.physics.scene import build_swarm_spec, compile_swarm
 from lpac_physics.sensing.sensed import SensedMaps
+from lpac_physics.sim.commands import checked_commands
 
 GROUND_CHECK_M = 2.0  # m; ground collisions are computed while some com is below this
 PARK_SPEED = 0.05  # m/s and rad/s (norm of qvel); an excluded drone this still is parked
@@ -197,20 +198,7 @@ class MujocoSwarm:
         Rejects non-finite or wrongly shaped commands (nothing moves then); speeds above the
         limit are scaled down to it.
         """
-        v = np.asarray(velocities_mps, dtype=np.float64)
-        if v.shape != (self.num_robots, 2):
-            raise ValueError(
-                f"velocity commands must have shape {(self.num_robots, 2)}, got {v.shape}"
-            )
-        if not np.isfinite(v).all():
-            k = int(np.argmin(np.isfinite(v).all(axis=1)))
-            raise ValueError(f"velocity command for robot {k} is not finite: {v[k].tolist()}")
-        speed = np.linalg.norm(v, axis=1)
-        over = speed > self.max_speed_mps
-        if over.any():
-            v = v.copy()
-            v[over] *= (self.max_speed_mps / speed[over])[:, None]
-        self._advance(v)
+        self._advance(checked_commands(velocities_mps, self.num_robots, self.max_speed_mps))
         self.steps += 1
 
     # --- extras ---------------------------------------------------------------------------------

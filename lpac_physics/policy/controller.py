@@ -11,6 +11,7 @@ from lpac_physics.policy.graph_filter import shift_operator
 from lpac_physics.policy.inference import InferenceModel
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.policy.policy_file import Policy
+from lpac_physics.sim.commands import saturate
 from lpac_physics.sim.observation import Observation
 
 
@@ -76,9 +77,6 @@ class LPACController:
             edge_index,
             edge_weight,
         )
-        u = self.policy.to_velocity(out).double().numpy()
-        speed = np.linalg.norm(u, axis=1)
-        over = speed > self.max_speed_mps
-        u[over] *= (self.max_speed_mps / speed[over])[:, None]
-        self._converged = bool(np.all(speed < 1e-6))
+        u = saturate(self.policy.to_velocity(out).double().numpy(), self.max_speed_mps)
+        self._converged = bool(np.all(np.linalg.norm(u, axis=1) < 1e-6))
         return u

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from lpac_physics.sensing.sensed import SensedMaps
+from lpac_physics.sim.commands import checked_commands
 
 # The reference keeps robots this far inside the world's edges.
 EDGE_MARGIN_M = 1e-4
@@ -73,19 +74,7 @@ class KinematicSwarm:
         return p
 
     def step(self, velocities_mps: np.ndarray) -> None:
-        v = np.asarray(velocities_mps, dtype=np.float64)
-        if v.shape != self._positions.shape:
-            raise ValueError(
-                f"velocity commands must have shape {self._positions.shape}, got {v.shape}"
-            )
-        if not np.isfinite(v).all():
-            k = int(np.argmin(np.isfinite(v).all(axis=1)))
-            raise ValueError(f"velocity command for robot {k} is not finite: {v[k].tolist()}")
-        speed = np.linalg.norm(v, axis=1)
-        over = speed > self.max_speed_mps
-        if over.any():
-            v = v.copy()
-            v[over] *= (self.max_speed_mps / speed[over])[:, None]
+        v = checked_commands(velocities_mps, self.num_robots, self.max_speed_mps)
         self._positions = self._clamp(self._positions + v * self.dt_s)
         self.time_s += self.dt_s
         self.steps += 1
