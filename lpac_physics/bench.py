@@ -28,7 +28,8 @@ STEP_KEYS = {
 }
 
 
-def _median_ms(fn, repeats: int) -> float:
+def median_ms(fn, repeats: int) -> float:
+    """Median wall time of ``fn()`` in ms over ``repeats`` calls, after one untimed call."""
     fn()
     times = []
     for _ in range(repeats):
@@ -70,10 +71,10 @@ def paper_setting(repeats: int = 200, scenario: Scenario | None = None) -> dict[
     field = build_field(scenario, world_rng)
     starts = initial_positions(scenario, field, robots_rng)
     figures = {
-        "ms_world_build": _median_ms(
+        "ms_world_build": median_ms(
             lambda: build_field(scenario, scenario_rngs(scenario.seed)[0]), max(5, repeats // 20)
         ),
-        "ms_cost": _median_ms(lambda: coverage_cost(field, starts), repeats),
+        "ms_cost": median_ms(lambda: coverage_cost(field, starts), repeats),
     }
     for name, key in STEP_KEYS.items():
         figures[key] = step_ms(name, scenario, field, starts, repeats)[0]
@@ -101,7 +102,7 @@ def scaling(repeats: int = 50) -> list[dict[str, float]]:
         build_ms = 1e3 * (time.perf_counter() - t)
         starts = initial_positions(scenario, field, robots_rng)
         row = {"robots": robots, "side": side, "ms_world_build": build_ms}
-        row["ms_cost"] = _median_ms(lambda f=field, p=starts: coverage_cost(f, p), repeats)
+        row["ms_cost"] = median_ms(lambda f=field, p=starts: coverage_cost(f, p), repeats)
         sensed = None
         for name, key in STEP_KEYS.items():
             row[key], sensed = step_ms(name, scenario, field, starts, repeats)

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lpac_physics.bench import _median_ms, step_ms
+from lpac_physics.bench import median_ms, step_ms
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario
 from lpac_physics.parallel import ProcessMap
@@ -49,12 +49,12 @@ def lpac_figures(repeats: int = 100, policy_path: str | None = None) -> dict[str
         sensed.sense_square(starts + k * np.array([2.0, 1.0]), scenario.sensor.fov_m)
     graph = disk_graph(starts, scenario.comm.range_m)
     builder = MapBuilder(MapSpec(comm_range_m=scenario.comm.range_m), field.shape, 1.0)
-    figures["ms_lpac_maps"] = _median_ms(lambda: builder.build(sensed, starts, graph), repeats)
+    figures["ms_lpac_maps"] = median_ms(lambda: builder.build(sensed, starts, graph), repeats)
     maps = torch.from_numpy(builder.build(sensed, starts, graph))
     pos = torch.from_numpy((starts / 1024.0).astype(np.float32))
     edge_index, edge_weight = graph_tensors(graph)
     fast = InferenceModel(policy.model)
-    figures["ms_lpac_network"] = _median_ms(lambda: fast(maps, pos, edge_index, edge_weight),
+    figures["ms_lpac_network"] = median_ms(lambda: fast(maps, pos, edge_index, edge_weight),
                                             repeats)  # fmt: skip
     plain = policy.model.eval()
 
@@ -62,7 +62,7 @@ def lpac_figures(repeats: int = 100, policy_path: str | None = None) -> dict[str
         with torch.inference_mode():
             plain(maps, pos, edge_index, edge_weight)
 
-    figures["ms_lpac_network_plain_fp32"] = _median_ms(plain_forward, repeats)
+    figures["ms_lpac_network_plain_fp32"] = median_ms(plain_forward, repeats)
     figures["lpac_network_bf16"] = float(fast.bf16)
     return figures
 
@@ -85,7 +85,7 @@ def train_figures(batches: int = 8, batch_samples: int = 16) -> dict[str, float]
     """Training samples (graphs of 32 robots) per second, bfloat16 autocast and float32."""
     from lpac_physics.policy.batching import Batch
     from lpac_physics.policy.graph_filter import shift_operator
-    from lpac_physics.policy.train import _forward
+    from lpac_physics.policy.train import training_forward
 
     n = 32 * batch_samples
     gen = torch.Generator().manual_seed(0)
@@ -102,11 +102,11 @@ def train_figures(batches: int = 8, batch_samples: int = 16) -> dict[str, float]
         opt = torch.optim.Adam(model.parameters(), lr=1e-4, weight_decay=1e-3)
 
         def step(model: LPAC = model, opt: torch.optim.Optimizer = opt, bf16: bool = bf16) -> None:
-            loss = torch.nn.functional.mse_loss(_forward(model, batch, bf16), batch.targets)
+            loss = torch.nn.functional.mse_loss(training_forward(model, batch, bf16), batch.targets)
             opt.zero_grad()
             loss.backward()
             opt.step()
 
-        ms = _median_ms(step, batches)
+        ms = median_ms(step, batches)
         figures[f"train_samples_per_s_{'bf16' if bf16 else 'fp32'}"] = batch_samples / (ms / 1e3)
     return figures

@@ -116,7 +116,8 @@ def _autocast(enabled: bool) -> contextlib.AbstractContextManager:
     return contextlib.nullcontext()
 
 
-def _forward(model: LPAC, batch: Batch, bf16: bool) -> torch.Tensor:
+def training_forward(model: LPAC, batch: Batch, bf16: bool) -> torch.Tensor:
+    """The network on a batch as training runs it (channels-last maps, optional bf16)."""
     with _autocast(bf16):
         maps = batch.maps.contiguous(memory_format=torch.channels_last)
         out = model(maps, batch.positions, batch.edge_index, batch.edge_weight)
@@ -133,7 +134,7 @@ def evaluate_loss(
     with torch.inference_mode():
         for start in range(0, len(samples), batch_samples):
             batch = collate(data, samples[start : start + batch_samples], mean, std)
-            err = (_forward(model, batch, bf16) - batch.targets) ** 2
+            err = (training_forward(model, batch, bf16) - batch.targets) ** 2
             total += float(err.sum())
             count += err.numel()
     return total / max(count, 1)
@@ -327,7 +328,7 @@ class Trainer:
                     with deferred_interrupt():
                         self._consistent = False
                         loss = torch.nn.functional.mse_loss(
-                            _forward(self.model, batch, spec.bf16), batch.targets
+                            training_forward(self.model, batch, spec.bf16), batch.targets
                         )
                         if not torch.isfinite(loss):
                             raise FloatingPointError(
