@@ -84,8 +84,8 @@ class GenerationSpec:
     every: int = 5
     converged_samples: int = 4
     max_extra_steps: int = 600
-    window_cells: int = 256
-    map_px: int = 32
+    window_cells: int = MapSpec.window_cells
+    map_px: int = MapSpec.size_px
     driver: str = "clairvoyant"
     expert_mix: float = 0.0
 

@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from lpac_physics.policy.graph_filter import GraphFilter
+from lpac_physics.policy.maps import MapSpec
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,7 @@ class LPACConfig:
       mlp_hidden: hidden widths of the action MLP (ReLU), then Linear -> 2.
     """
 
-    map_size_px: int = 32
+    map_size_px: int = MapSpec.size_px
     neighbour_maps: bool = True
     positions: bool = True
     cnn_channels: int = 32

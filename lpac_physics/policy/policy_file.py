@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from lpac_physics.policy.maps import MapSpec
 from lpac_physics.policy.model import LPAC, LPACConfig
 
 FORMAT = "lpac-physics/policy"
@@ -40,7 +41,7 @@ class Policy:
     """
 
     model: LPAC
-    window_cells: int = 256
+    window_cells: int = MapSpec.window_cells
     action_mean: tuple[float, float] = (0.0, 0.0)
     action_std: float = 1.0
     info: dict[str, Any] = field(default_factory=dict)
