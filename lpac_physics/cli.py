@@ -80,6 +80,12 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _training_bf16(precision: str) -> bool:
+    from lpac_physics.policy.inference import cpu_has_fast_bf16
+
+    return cpu_has_fast_bf16() if precision == "auto" else precision == "bf16"
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     import torch
 
@@ -95,7 +101,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         architecture = None  # take the initial policy's
     spec = TrainSpec(
         epochs=args.epochs, batch_samples=args.batch, lr=args.lr, weight_decay=args.weight_decay,
-        symmetries=not args.no_symmetries, bf16=not args.fp32, seed=args.seed,
+        symmetries=not args.no_symmetries, bf16=_training_bf16(args.precision), seed=args.seed,
         max_samples=args.max_samples,
     )  # fmt: skip
     trainer = Trainer(args.data, args.out, spec, architecture, init_policy=args.init)
@@ -219,7 +225,11 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--no-neighbour-maps", action="store_true", help="ablation: 2 channels")
     train.add_argument("--no-positions", action="store_true", help="ablation: no positions")
     train.add_argument("--no-symmetries", action="store_true", help="no 8-fold augmentation")
-    train.add_argument("--fp32", action="store_true", help="no bfloat16 autocast")
+    train.add_argument(
+        "--precision", choices=("auto", "bf16", "fp32"), default="auto",
+        help="bf16 = bfloat16 autocast; auto = bf16 only where the CPU runs it natively (AMX or "
+        "AVX512-BF16), where it is 2.5x faster; elsewhere it is emulated and ~7x slower",
+    )  # fmt: skip
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--init", metavar="POLICY", help="start from this policy file's weights")
     train.add_argument("--max-samples", type=int, default=0, help="cap samples per epoch")

@@ -61,7 +61,7 @@ def pipeline(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     gen = ["generate", str(toml), "--out", str(data), "--worlds", "3", "--every", "4"]
     assert main([*gen, "--seed", "4", "--workers", "1", "--quiet"]) == 0
     args = ["train", str(data), "--out", str(train), "--epochs", "1", "--max-samples", "4"]
-    assert main([*args, "--fp32", "--batch", "2", "--quiet"]) == 0
+    assert main([*args, "--precision", "fp32", "--batch", "2", "--quiet"]) == 0
     return {"dir": d, "toml": toml, "data": data, "train": train, "best": train / "best.pt"}
 
 
@@ -104,7 +104,8 @@ def test_train_writes_a_loadable_policy_and_curves(pipeline):
 
 def test_train_reports_what_it_does(pipeline, tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     args = ["train", str(pipeline["data"]), "--out", str(tmp_path / "t"), "--epochs", "1"]
-    assert main([*args, "--max-samples", "2", "--fp32", "--hops", "1", "--no-positions"]) == 0
+    args += ["--max-samples", "2", "--precision", "fp32", "--hops", "1", "--no-positions"]
+    assert main(args) == 0
     out = capsys.readouterr().out
     n = LPAC(LPACConfig(hops=1, positions=False)).num_parameters()
     assert f"training {n:,} parameters" in out
@@ -221,7 +222,8 @@ def test_train_on_a_folder_that_is_not_a_dataset(tmp_path: Path, capsys):
 
 def test_train_resume_with_other_settings(pipeline, capsys: pytest.CaptureFixture[str]):
     args = ["train", str(pipeline["data"]), "--out", str(pipeline["train"]), "--epochs", "1"]
-    assert main([*args, "--max-samples", "4", "--fp32", "--batch", "2", "--lr", "0.01"]) == 2
+    args += ["--max-samples", "4", "--precision", "fp32", "--batch", "2", "--lr", "0.01"]
+    assert main(args) == 2
     one_error_line(capsys, "other settings", "lr")
 
 
@@ -229,7 +231,8 @@ def test_train_with_a_corrupted_checkpoint(pipeline, tmp_path: Path, capsys):
     out = tmp_path / "t"
     out.mkdir()
     (out / "checkpoint.pt").write_bytes(b"broken")
-    assert main(["train", str(pipeline["data"]), "--out", str(out), "--fp32", "--quiet"]) == 2
+    args = ["train", str(pipeline["data"]), "--out", str(out), "--precision", "fp32", "--quiet"]
+    assert main(args) == 2
     one_error_line(capsys, "checkpoint.pt is corrupted")
 
 

@@ -49,8 +49,9 @@ class TrainSpec:
       lr, weight_decay: Adam's (paper: 1e-4, 1e-3).
       val_fraction: share of the worlds held out for validation.
       symmetries: augment each sample with a random one of the square's 8 symmetries.
-      bf16: run forward and backward under bfloat16 autocast (fast on CPUs with AMX/AVX512-BF16;
-        weights and optimiser stay float32).
+      bf16: run forward and backward under bfloat16 autocast (weights and optimiser stay float32).
+        Only worth it where the CPU has AMX or AVX512-BF16 (``cpu_has_fast_bf16``): there it was
+        2.5x faster than float32; on an AVX2-only CPU it was 7.5x slower (BENCHMARKS.md).
       seed: initialisation, split and shuffling.
       checkpoint_minutes: also checkpoint inside an epoch this often.
       max_samples: use at most this many samples per epoch (0 = all); for quick runs.
@@ -62,7 +63,7 @@ class TrainSpec:
     weight_decay: float = 1e-3
     val_fraction: float = 0.1
     symmetries: bool = True
-    bf16: bool = True
+    bf16: bool = False
     seed: int = 0
     checkpoint_minutes: float = 10.0
     max_samples: int = 0
