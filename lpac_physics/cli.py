@@ -16,6 +16,7 @@ from lpac_physics.config import (
     load_scenario,
     use_field_file,
 )
+from lpac_physics.viz.figures import FIGURE_FORMATS
 
 
 def _scenario_with_overrides(args: argparse.Namespace) -> Scenario:
@@ -43,14 +44,17 @@ def _scenario_with_overrides(args: argparse.Namespace) -> Scenario:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from lpac_physics.sim.experiment import run_scenario
+    from lpac_physics.sim.experiment import iter_scenario
     from lpac_physics.sim.outputs import summary_table, write_run
+    from lpac_physics.sim.runner import ControllerResult
 
     scenario = _scenario_with_overrides(args)
     out = Path(args.out) if args.out else Path("runs") / scenario.name
-    progress = False if args.quiet else None
-    results = run_scenario(scenario, progress=progress)
-    write_run(out, scenario, results)
+    results: list[ControllerResult] = []
+    # written after each controller, so Ctrl-C keeps the finished ones (complete = false)
+    for result in iter_scenario(scenario, progress=_progress(args)):
+        results.append(result)
+        write_run(out, scenario, results, complete=len(results) == len(scenario.run.controllers))
     if not args.quiet:
         print(summary_table(results))
         print(f"wrote {out}/summary.json, cost.csv, cost.png, scenario.toml")
@@ -135,6 +139,17 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(eval_table(report))
         print(f"wrote {out}/eval.json, eval.csv, cost.png, best_count.png, observed.png")
+    return 0
+
+
+def cmd_figures(args: argparse.Namespace) -> int:
+    from lpac_physics.viz.eval_curves import load_eval
+    from lpac_physics.viz.figures import write_eval_figures
+
+    curves = load_eval(args.eval_dir)
+    out = Path(args.out) if args.out else Path(args.eval_dir)
+    written = write_eval_figures(curves, out, args.format or ("png",))
+    print(f"wrote {', '.join(str(p) for p in written)}")
     return 0
 
 
@@ -249,6 +264,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--backend", choices=BACKENDS, help=backend_help)
     ev.add_argument("--quiet", action="store_true", help="no progress bar or table")
     ev.set_defaults(func=cmd_eval, seed=None, idf=None, positions=None)
+
+    fig = sub.add_parser("figures", help="the paper's figures from an `eval` folder")
+    fig.add_argument("eval_dir", metavar="EVAL_DIR", help="folder written by `eval` (eval.json)")
+    fig.add_argument("--out", help="where to write them (default: EVAL_DIR)")
+    fig.add_argument("--format", action="append", choices=FIGURE_FORMATS,
+                     help="file format (repeatable; default png)")  # fmt: skip
+    fig.set_defaults(func=cmd_figures)
 
     bench = sub.add_parser("bench", help="time the core operations at the paper's setting")
     bench.add_argument("--json", action="store_true", help="print one JSON object")

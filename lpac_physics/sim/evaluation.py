@@ -4,7 +4,8 @@ World w of an evaluation with seed S is the scenario with seed ``world_seed(S, w
 starts). Each world's curves are written to ``DIR/worlds/world-NNNNNN.json`` as soon as it is
 done, so an interrupted evaluation resumes with the worlds that are missing. ``DIR/eval.json``:
   controllers: name -> {ratio_to_clairvoyant, final_mean, final_std, mean_curve, std_curve,
-                        best_count_curve, observed_mean_curve, final_per_world}
+                        best_count_curve, observed_mean_curve, observed_std_curve,
+                        final_per_world}
 ``ratio_to_clairvoyant`` is final_mean / Clairvoyant's final_mean (null without Clairvoyant).
 ``best_count_curve[t]`` counts the worlds where the controller has the lowest cost at step t
 among the non-clairvoyant controllers (ties count for each); null for Clairvoyant itself.
@@ -142,6 +143,7 @@ def summarise(per_world: list[dict], scenario: Scenario, seed: int) -> dict:
             "std_curve": costs[n].std(axis=0).tolist(),
             "best_count_curve": best[n].tolist() if n in best else None,
             "observed_mean_curve": observed[n].mean(axis=0).tolist(),
+            "observed_std_curve": observed[n].std(axis=0).tolist(),
             "final_per_world": final.tolist(),
         }
     return {
@@ -156,7 +158,8 @@ def summarise(per_world: list[dict], scenario: Scenario, seed: int) -> dict:
 
 
 def write_outputs(root: Path, report: dict) -> None:
-    from lpac_physics.viz.figures import plot_curves
+    from lpac_physics.viz.eval_curves import EvalCurves
+    from lpac_physics.viz.figures import write_eval_figures
 
     write_text_atomic(root / "eval.json", json.dumps(report, indent=1) + "\n")
     c = report["controllers"]
@@ -166,16 +169,7 @@ def write_outputs(root: Path, report: dict) -> None:
         cells = (f"{c[n]['mean_curve'][t]:.8g},{c[n]['std_curve'][t]:.8g}" for n in names)
         lines.append(f"{t}," + ",".join(cells))
     write_text_atomic(root / "eval.csv", "\n".join(lines) + "\n")
-    title = f"{report['scenario']}: {report['worlds']} worlds (seed {report['seed']})"
-    dt = report["dt_s"]
-    plot_curves({n: np.array(c[n]["mean_curve"]) for n in names}, root / "cost.png", dt_s=dt,
-                title=title, std={n: np.array(c[n]["std_curve"]) for n in names})  # fmt: skip
-    counts = {n: np.array(c[n]["best_count_curve"]) for n in names if c[n]["best_count_curve"]}
-    if counts:
-        plot_curves(counts, root / "best_count.png", ylabel="worlds where best", dt_s=dt,
-                    title=title)  # fmt: skip
-    plot_curves({n: np.array(c[n]["observed_mean_curve"]) for n in names}, root / "observed.png",
-                ylabel="observed fraction of the world", dt_s=dt, title=title)  # fmt: skip
+    write_eval_figures(EvalCurves.from_report(report), root)
 
 
 def eval_table(report: dict) -> str:

@@ -1,12 +1,72 @@
-"""Static figures of run, evaluation and training outputs (matplotlib, headless)."""
+"""Static figures of run, evaluation and training outputs (matplotlib, headless), in the look of
+the paper's evaluation figures: mean lines with a +-1 std band, its colours and controller names.
+
+The evaluation figures (``write_eval_figures``) are the paper's three: normalised cost over time,
+the number of worlds where each controller is best, and the observed area over time.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from lpac_physics.config import POLICY_PREFIX
+from lpac_physics.viz.eval_curves import EvalCurves
+
+FIGURE_FORMATS = ("png", "pdf")
+EVAL_FIGURES = ("cost", "best_count", "observed")  # file stems, in this order
+
+# Serif text and a boxed, lightly gridded axis, as the paper's pgfplots figures.
+_PAPER_RC: dict[str, Any] = {
+    "font.family": "serif",
+    "font.serif": ["STIXGeneral", "DejaVu Serif"],
+    "mathtext.fontset": "stix",
+    "font.size": 10,
+    "axes.labelsize": 11,
+    "legend.fontsize": 9,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "legend.framealpha": 0.85,
+    "savefig.dpi": 150,
+}
+
+
+@dataclass(frozen=True)
+class CurveStyle:
+    label: str
+    color: str
+
+
+# The paper's names and colours (mSteelGray, mGreen, mDarkRed, mDarkBlue).
+_PAPER_STYLES = {
+    "clairvoyant": CurveStyle("Clairvoyant", "#6e7f80"),
+    "centralized-cvt": CurveStyle("Centralized CVT", "#2e8540"),
+    "decentralized-cvt": CurveStyle("Decentralized CVT", "#a31f1f"),
+    "lpac": CurveStyle("LPAC-K3", "#1f3d8a"),
+}
+_MORE_COLORS = ("#1f3d8a", "#d9822b", "#7b3fa0", "#169c9c", "#b8860b", "#c2185b", "#4d4d4d")
+
+
+def curve_styles(names: Sequence[str]) -> dict[str, CurveStyle]:
+    """The paper's style for its controllers; policy files and others get the next free colour
+    (LPAC's blue first) and a label that names the file."""
+    used = {_PAPER_STYLES[n].color for n in names if n in _PAPER_STYLES}
+    free = iter([c for c in _MORE_COLORS if c not in used] or _MORE_COLORS)
+    styles = {}
+    for name in names:
+        if name in _PAPER_STYLES:
+            styles[name] = _PAPER_STYLES[name]
+            continue
+        label = name
+        if name.startswith(POLICY_PREFIX):
+            label = f"LPAC ({'/'.join(Path(name[len(POLICY_PREFIX) :]).parts[-2:])})"
+        styles[name] = CurveStyle(label, next(free, _MORE_COLORS[-1]))
+    return styles
 
 
 def _pyplot() -> Any:
@@ -18,57 +78,129 @@ def _pyplot() -> Any:
     return plt
 
 
-def _save(fig: Any, path: Path) -> None:
-    """PNG written to a temporary name and renamed, so a figure is never half written."""
+@contextmanager
+def _figure(xlabel: str, ylabel: str, title: str, path: Path) -> Iterator[Any]:
+    """Axes in the paper's style; the figure is saved to ``path`` (format from its suffix)
+    under a temporary name and renamed, so a figure is never half written."""
+    plt = _pyplot()
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    fig.tight_layout()
-    fig.savefig(tmp, format="png")
-    _pyplot().close(fig)
-    tmp.replace(path)
-
-
-def _axes(xlabel: str, ylabel: str, title: str = "") -> tuple[Any, Any]:
-    fig, ax = _pyplot().subplots(figsize=(6.4, 4.0), dpi=120)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    if title:
-        ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    return fig, ax
+    with plt.rc_context(_PAPER_RC):
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        try:
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(ylabel)
+            if title:
+                ax.set_title(title, fontsize=10)
+            yield ax
+            fig.tight_layout()
+            tmp = path.with_name(path.name + ".tmp")
+            fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
+            tmp.replace(path)
+        finally:
+            plt.close(fig)
 
 
 def _step_label(dt_s: float | None) -> str:
-    return "control step" + (f" (dt = {dt_s:g} s)" if dt_s else "")
+    return "Time step" + (f" (dt = {dt_s:g} s)" if dt_s else "")
+
+
+def _line(ax: Any, y: np.ndarray, style: CurveStyle, std: np.ndarray | None = None) -> None:
+    """A thick mean line; with ``std`` the paper's band: a fill between thin dashed bounds."""
+    x = np.arange(len(y))
+    ax.plot(x, y, color=style.color, linewidth=1.8, label=style.label)
+    if std is not None:
+        lo, hi = y - std, y + std
+        ax.fill_between(x, lo, hi, color=style.color, alpha=0.18, linewidth=0)
+        for bound in (lo, hi):
+            ax.plot(x, bound, color=style.color, linewidth=0.6, linestyle="--", alpha=0.6)
+
+
+def _finish(ax: Any, steps: int, legend_loc: str) -> None:
+    ax.set_xlim(-0.01 * steps, steps)
+    ax.legend(loc=legend_loc)
 
 
 def plot_curves(
     curves: Mapping[str, np.ndarray],
     path: Path,
-    ylabel: str = "normalized coverage cost",
+    ylabel: str = "Normalized coverage cost",
     dt_s: float | None = None,
     title: str = "",
-    std: Mapping[str, np.ndarray] | None = None,
 ) -> None:
-    """One line per controller over control steps, with a +-1 std band where ``std`` has one."""
-    fig, ax = _axes(_step_label(dt_s), ylabel, title)
-    for name, curve in curves.items():
-        x = np.arange(len(curve))
-        (line,) = ax.plot(x, curve, label=name, linewidth=1.6)
-        if std is not None and name in std:
-            s = np.asarray(std[name])
-            ax.fill_between(x, curve - s, curve + s, color=line.get_color(), alpha=0.2)
-    ax.legend()
-    _save(fig, path)
+    """One line per controller over control steps (a run's ``cost.png``)."""
+    styles = curve_styles(list(curves))
+    with _figure(_step_label(dt_s), ylabel, title, path) as ax:
+        for name, curve in curves.items():
+            _line(ax, np.asarray(curve), styles[name])
+        _finish(ax, max(len(c) for c in curves.values()) - 1, "best")
+
+
+def plot_eval_cost(ev: EvalCurves, path: Path) -> None:
+    """Mean normalised cost over the worlds, with a +-1 std band (the paper's cost figure)."""
+    styles = curve_styles([c.name for c in ev.controllers])
+    with _figure(_step_label(ev.dt_s), "Normalized coverage cost", ev.title, path) as ax:
+        for c in ev.controllers:
+            _line(ax, c.cost_mean, styles[c.name], c.cost_std)
+        _finish(ax, ev.steps, "best")
+
+
+def plot_eval_best_count(ev: EvalCurves, path: Path) -> bool:
+    """Worlds where each ranked controller has the lowest cost, per step; False (nothing
+    written) when no controller is ranked (only Clairvoyant ran)."""
+    ranked = [c for c in ev.controllers if c.best_count is not None]
+    if not ranked:
+        return False
+    styles = curve_styles([c.name for c in ev.controllers])
+    ylabel = "Worlds with the best performance"
+    with _figure(_step_label(ev.dt_s), ylabel, ev.title, path) as ax:
+        for c in ranked:
+            assert c.best_count is not None
+            _line(ax, c.best_count, styles[c.name])
+        ax.set_ylim(-0.05 * ev.worlds, 1.05 * ev.worlds)
+        ax.yaxis.get_major_locator().set_params(integer=True)
+        _finish(ax, ev.steps, "best")
+    return True
+
+
+def plot_eval_observed(ev: EvalCurves, path: Path) -> None:
+    """Mean observed area in % of the world, with a +-1 std band where it was recorded."""
+    styles = curve_styles([c.name for c in ev.controllers])
+    ylabel = "Observed area (% of the world)"
+    with _figure(_step_label(ev.dt_s), ylabel, ev.title, path) as ax:
+        for c in ev.controllers:
+            std = None if c.observed_std is None else 100.0 * c.observed_std
+            _line(ax, 100.0 * c.observed_mean, styles[c.name], std)
+        _finish(ax, ev.steps, "best")
+
+
+def write_eval_figures(
+    ev: EvalCurves, out_dir: Path, formats: Sequence[str] = ("png",)
+) -> list[Path]:
+    """The three evaluation figures into ``out_dir`` as ``<stem>.<format>``; returns the files
+    written (no best-count figure when only Clairvoyant ran)."""
+    bad = sorted(set(formats) - set(FIGURE_FORMATS))
+    if bad:
+        raise ValueError(f"unknown figure format {bad[0]!r}; choose from {FIGURE_FORMATS}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for fmt in formats:
+        cost, best, observed = (out_dir / f"{stem}.{fmt}" for stem in EVAL_FIGURES)
+        plot_eval_cost(ev, cost)
+        written.append(cost)
+        if plot_eval_best_count(ev, best):
+            written.append(best)
+        plot_eval_observed(ev, observed)
+        written.append(observed)
+    return written
 
 
 def plot_losses(history: Sequence[Mapping[str, float]], path: Path) -> None:
     """Training and validation loss per epoch (log scale)."""
-    fig, ax = _axes("epoch", "MSE (normalised actions)", "training")
-    epochs = [h["epoch"] for h in history]
-    ax.plot(epochs, [h["train_loss"] for h in history], "o-", label="train")
-    ax.plot(epochs, [h["val_loss"] for h in history], "s-", label="validation")
-    if history and min(min(h["train_loss"], h["val_loss"]) for h in history) > 0:
-        ax.set_yscale("log")
-    ax.legend()
-    _save(fig, path)
+    with _figure("Epoch", "MSE (normalised actions)", "training", path) as ax:
+        epochs = [h["epoch"] for h in history]
+        ax.plot(epochs, [h["train_loss"] for h in history], "o-", label="train")
+        ax.plot(epochs, [h["val_loss"] for h in history], "s-", label="validation")
+        if history and min(min(h["train_loss"], h["val_loss"]) for h in history) > 0:
+            ax.set_yscale("log")
+        ax.legend()
