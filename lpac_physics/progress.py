@@ -27,6 +27,7 @@ class Progress:
         self.done = 0
         self._start = time.perf_counter()
         self._last_draw = 0.0
+        self._width = 0
 
     def __enter__(self) -> Progress:
         self._start = time.perf_counter()
@@ -34,7 +35,7 @@ class Progress:
 
     def __exit__(self, *exc: object) -> None:
         if self.enabled:
-            self._draw(force=True)
+            self._draw(force=True, finished=True)
             self.stream.write("\n")
             self.stream.flush()
 
@@ -43,20 +44,32 @@ class Progress:
         if self.enabled:
             self._draw()
 
-    def _draw(self, force: bool = False) -> None:
+    def _draw(self, force: bool = False, finished: bool = False) -> None:
         now = time.perf_counter()
         if not force and now - self._last_draw < 0.1:
             return
         self._last_draw = now
         elapsed = now - self._start
         rate = self.done / elapsed if elapsed > 0 else 0.0
-        left = (self.total - self.done) / rate if rate > 0 else float("nan")
-        frac = self.done / self.total if self.total else 1.0
+        frac = min(self.done / self.total, 1.0) if self.total else 1.0
         filled = int(24 * frac)
         bar = "#" * filled + "-" * (24 - filled)
-        eta = f"{left:5.1f}s" if left == left else "  ?  "
-        self.stream.write(
-            f"\r{self.label:>18} [{bar}] {self.done}/{self.total} "
-            f"{rate:7.1f} {self.unit}/s ETA {eta}"
-        )
+        if finished:
+            when = f"in {duration(elapsed)}"
+        elif rate > 0:
+            when = f"ETA {duration(max(self.total - self.done, 0) / rate)}"
+        else:
+            when = "ETA ?"
+        # padded so a shorter line overwrites the end of a longer one
+        line = f"{self.label:>18} [{bar}] {self.done}/{self.total} {rate:7.1f} {self.unit}/s {when}"
+        self.stream.write(f"\r{line:<{self._width}}")
+        self._width = max(self._width, len(line))
         self.stream.flush()
+
+
+def duration(seconds: float) -> str:
+    """4.2s, 3:07 (min:s) or 1:02:03 (h:min:s)."""
+    if seconds < 59.95:  # "60.0s" reads as 1:00
+        return f"{seconds:.1f}s"
+    m, s = divmod(round(seconds), 60)
+    return f"{m}:{s:02d}" if m < 60 else f"{m // 60}:{m % 60:02d}:{s:02d}"
