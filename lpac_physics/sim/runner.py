@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -64,6 +64,43 @@ class ControllerResult:
         }
 
 
+@dataclass(frozen=True)
+class RunStart:
+    """What an observer learns when a controller's run begins (before takeoff)."""
+
+    controller: str
+    scenario: Scenario
+    field: ImportanceField
+    steps: int
+    backend: Backend
+
+
+@dataclass(frozen=True)
+class StepState:
+    """The run after ``step`` control steps (0: after takeoff, before the first command).
+
+    ``backend`` and ``sensed`` are live objects the loop keeps mutating: an observer copies what
+    it needs before returning. ``observation`` is what the controller sees next (GPS positions,
+    the communication graph)."""
+
+    step: int
+    time_s: float
+    backend: Backend
+    sensed: SensedMaps
+    observation: Observation
+
+
+class StepObserver(Protocol):
+    """Watches a run without owning it (e.g. the Meshcat viewer): called on the loop's thread,
+    so it must return quickly and must not change the state it is shown."""
+
+    def on_start(self, run: RunStart) -> None: ...
+
+    def on_step(self, state: StepState) -> None: ...
+
+    def on_end(self, result: ControllerResult) -> None: ...
+
+
 def run_controller(
     controller: Controller,
     scenario: Scenario,
@@ -71,6 +108,7 @@ def run_controller(
     positions_m: np.ndarray,
     steps: int,
     progress: bool | None = False,
+    observer: StepObserver | None = None,
 ) -> ControllerResult:
     """Run ``controller`` for ``steps`` control steps from ``positions_m`` on the scenario's
     backend (``run.backend``).
@@ -80,7 +118,8 @@ def run_controller(
     (GPS on MuJoCo), clipped to the world they know. The cost is scored on the true positions of
     the robots still in the run: a robot lost to an event (``events``) stops counting, while its
     teammates' controllers keep seeing its last position (with no robot left, the last
-    positions of all are scored).
+    positions of all are scored). ``observer`` (optional) is shown the start, every step from
+    step 0 and the result.
     """
     positions_m = field.check_positions(positions_m, "initial positions")
     backend = make_backend(scenario, field, positions_m)
@@ -96,6 +135,8 @@ def run_controller(
     def cost() -> float:
         return coverage_cost(field, scored_positions(backend, size))
 
+    if observer is not None:
+        observer.on_start(RunStart(controller.name, scenario, field, steps, backend))
     start = time.perf_counter()
     backend.takeoff()
     backend.sense(sensed, fov)
@@ -107,6 +148,8 @@ def run_controller(
     converged_step = None
     obs = observe(0)
     controller.reset(obs)
+    if observer is not None:
+        observer.on_step(StepState(0, backend.time_s, backend, sensed, obs))
     with Progress(steps, controller.name, enabled=progress) as bar:
         for t in range(steps):
             backend.step(controller.actions(obs))
@@ -116,9 +159,11 @@ def run_controller(
             costs[t + 1] = cost() / j0 if j0 > 0 else 1.0
             observed[t + 1] = sensed.observed_fraction()
             obs = observe(t + 1)
+            if observer is not None:
+                observer.on_step(StepState(t + 1, backend.time_s, backend, sensed, obs))
             bar.advance()
     wall = time.perf_counter() - start
-    return ControllerResult(
+    result = ControllerResult(
         name=controller.name,
         normalized_cost=costs,
         observed_fraction=observed,
@@ -131,6 +176,9 @@ def run_controller(
         events=tuple(e.to_json() for e in backend.events),
         backend=scenario.run.backend,
     )
+    if observer is not None:
+        observer.on_end(result)
+    return result
 
 
 def scored_positions(backend: Backend, size_m: np.ndarray) -> np.ndarray:

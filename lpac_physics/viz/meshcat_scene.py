@@ -1,0 +1,160 @@
+"""Meshcat commands for a ``SceneSetup`` and a ``FrameUpdate`` (shared by the live viewer and
+the replay). Scene paths:
+
+  /meshcat/ground                 the importance field as a texture on a plane
+  /meshcat/border                 the world's edge
+  /meshcat/sensed/<tile>          the sensed area (each robot's colour), tile by tile
+  /meshcat/drones/d<i>            drone i's pose; ./body its drawing scale; ./body/<geom>
+  /meshcat/voronoi, links, footprints, trajectories
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from meshcat import commands as mc
+from meshcat import geometry as mg
+from meshcat.path import Path
+
+from lpac_physics.viz.frames import SENSED_Z_M, FrameUpdate, Lines, SceneSetup, Tile
+from lpac_physics.viz.scene_geometry import GeomShape
+
+ROOT = ("meshcat",)
+NEAREST_FILTER = 1003  # three.js NearestFilter: sensed pixels stay crisp when zoomed in
+
+
+def path(*parts: str) -> Path:
+    return Path(ROOT + tuple(parts))
+
+
+class _Placed(mg.Geometry):
+    """A three.js geometry given as a dict, placed by a fixed matrix (meshcat puts a geometry's
+    intrinsic transform in its object's matrix)."""
+
+    def __init__(self, data: dict[str, Any], matrix: np.ndarray) -> None:
+        super().__init__()
+        self.data, self.matrix = data, matrix
+
+    def intrinsic_transform(self) -> np.ndarray:
+        return self.matrix.T  # meshcat flattens it row by row; three.js reads columns
+
+    def lower(self, object_data: Any) -> dict[str, Any]:
+        return {"uuid": self.uuid, **self.data}
+
+
+def _rgb_hex(rgba: tuple[float, ...]) -> int:
+    r, g, b = (min(255, max(0, round(c * 255))) for c in rgba[:3])
+    return (r << 16) | (g << 8) | b
+
+
+_Y_TO_Z = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], float)  # R_x(90)
+
+
+def shape_object(shape: GeomShape) -> mg.Mesh:
+    """A MuJoCo geom as a Meshcat mesh, in the body frame. Capsules are drawn as cylinders of
+    their full length (the rounded ends are under a centimetre here)."""
+    m, s = shape.transform(), shape.size
+    if shape.kind == "box":
+        geom = _Placed({"type": "BoxGeometry", "width": 2 * s[0], "height": 2 * s[1],
+                        "depth": 2 * s[2]}, m)  # fmt: skip
+    elif shape.kind in ("cylinder", "capsule"):
+        length = 2 * s[1] + (2 * s[0] if shape.kind == "capsule" else 0.0)
+        geom = _Placed({"type": "CylinderGeometry", "radiusTop": s[0], "radiusBottom": s[0],
+                        "height": length, "radialSegments": 16}, m @ _Y_TO_Z)  # fmt: skip
+    elif shape.kind in ("sphere", "ellipsoid"):
+        radii = (s[0],) * 3 if shape.kind == "sphere" else s
+        geom = _Placed({"type": "SphereGeometry", "radius": 1.0, "widthSegments": 16,
+                        "heightSegments": 12}, m @ np.diag([*radii, 1.0]))  # fmt: skip
+    elif shape.kind == "mesh":
+        tri = mg.TriangularMeshGeometry(shape.vertices, shape.faces)
+        geom = _Placed(tri.lower({}), m)
+    else:
+        raise ValueError(f"unknown shape kind {shape.kind!r}")
+    material = mg.MeshLambertMaterial(color=_rgb_hex(shape.rgba), opacity=float(shape.rgba[3]))
+    return mg.Mesh(geom, material)
+
+
+def _plane(x0: float, y0: float, x1: float, y1: float, z: float) -> _Placed:
+    m = np.eye(4)
+    m[:3, 3] = [(x0 + x1) / 2, (y0 + y1) / 2, z]
+    return _Placed({"type": "PlaneGeometry", "width": x1 - x0, "height": y1 - y0,
+                    "widthSegments": 1, "heightSegments": 1}, m)  # fmt: skip
+
+
+def _texture(png: bytes, nearest: bool) -> mg.ImageTexture:
+    extra = {"magFilter": NEAREST_FILTER} if nearest else {}
+    return mg.ImageTexture(image=mg.PngImage(png), wrap=[1001, 1001], **extra)
+
+
+def lines_object(lines: Lines) -> mg.LineSegments:
+    pts = np.ascontiguousarray(lines.segments.reshape(-1, 3).T, dtype=np.float32)
+    if lines.vertex_colors is not None:
+        colors = np.ascontiguousarray(lines.vertex_colors.reshape(-1, 3).T, dtype=np.float32)
+        return mg.LineSegments(mg.PointsGeometry(pts, colors),
+                               mg.LineBasicMaterial(vertexColors=True))  # fmt: skip
+    return mg.LineSegments(mg.PointsGeometry(pts), mg.LineBasicMaterial(color=lines.color))
+
+
+def tile_object(tile: Tile) -> mg.Mesh:
+    material = mg.MeshBasicMaterial(map=_texture(tile.png, nearest=True), transparent=True)
+    material.properties["depthWrite"] = False
+    return mg.Mesh(_plane(*tile.bounds_m, SENSED_Z_M), material)
+
+
+def camera_commands(size_m: tuple[float, float]) -> list[Any]:
+    """Centre the world on the viewer's origin (the orbit controls turn about the origin) and
+    look at it from the south, above: the whole world in view."""
+    w, h = size_m
+    span = max(w, h)
+    shift = np.eye(4)
+    shift[:3, 3] = [-w / 2, -h / 2, 0.0]
+    cam = Path(("Cameras", "default", "rotated", "<object>"))
+    # the camera's parent frame is y-up (three.js): [0, up, back] is above and south of centre
+    return [
+        mc.SetTransform(shift, Path(ROOT)),
+        mc.SetProperty("position", [0.0, 0.62 * span, 0.55 * span], cam),
+        mc.SetProperty("near", span * 1e-3, cam),
+        mc.SetProperty("far", span * 10.0, cam),
+    ]
+
+
+def setup_commands(setup: SceneSetup) -> list[Any]:
+    """Commands that (re)build the scene for one run: drones at the origin until posed."""
+    w, h = setup.size_m
+    ground = mg.MeshBasicMaterial(map=_texture(setup.ground_png, nearest=False))
+    out: list[Any] = [
+        mc.Delete(Path(ROOT)),
+        *camera_commands(setup.size_m),
+        mc.SetProperty("visible", False, Path(("Grid",))),
+        mc.SetProperty("visible", False, Path(("Axes",))),
+        mc.SetObject(mg.Mesh(_plane(0.0, 0.0, w, h, 0.0), ground), path=path("ground")),
+    ]
+    corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32)
+    border = np.zeros((4, 2, 3), np.float32)
+    border[:, 0, :2], border[:, 1, :2] = corners, np.roll(corners, -1, axis=0)
+    out.append(mc.SetObject(lines_object(Lines(border, 0x000000)), path=path("border")))
+    scale = np.diag([setup.drone_scale] * 3 + [1.0])
+    objects = [shape_object(s) for s in setup.shapes]
+    for i in range(setup.num_robots):
+        out.append(mc.SetTransform(scale, path("drones", f"d{i}", "body")))
+        for shape, obj in zip(setup.shapes, objects, strict=True):
+            out.append(mc.SetObject(obj, path=path("drones", f"d{i}", "body", shape.name)))
+    return out
+
+
+def pose_commands(poses: np.ndarray) -> list[Any]:
+    return [mc.SetTransform(m, path("drones", f"d{i}")) for i, m in enumerate(poses)]
+
+
+def frame_commands(update: FrameUpdate, trail_name: str) -> list[Any]:
+    """The live view's commands for one update: layers replaced in place, the new trajectory
+    piece added as ``trajectories/<trail_name>``, changed tiles replaced."""
+    out = pose_commands(update.drone_poses)
+    for name in ("voronoi", "links", "footprints"):
+        out.append(mc.SetObject(lines_object(getattr(update, name)), path=path(name)))
+    if len(update.trail.segments):
+        out.append(mc.SetObject(lines_object(update.trail), path=path("trajectories",
+                                                                        trail_name)))
+    out.extend(mc.SetObject(tile_object(t), path=path("sensed", t.name)) for t in update.tiles)
+    return out

@@ -1,0 +1,184 @@
+"""The live Meshcat view: a loopback-only server process, a client, and the live frame sink.
+
+``MeshcatServer`` runs ``lpac_physics.viz.meshcat_server`` (HTTP/WebSocket and ZeroMQ on
+127.0.0.1 only) in its own process, so serving browsers costs the simulation nothing but the
+ZeroMQ round trips. ``LiveViewer`` is the ``FrameSink`` that sends each frame; it throttles
+itself so that drawing takes at most ``duty`` of the wall time (and at most one frame per
+``min_interval_s``), whatever the frame costs.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+from lpac_physics.sim.runner import ControllerResult, RunStart
+from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewStyle
+
+SERVER_START_TIMEOUT_S = 30.0
+REPLY_TIMEOUT_MS = 10_000
+TRAIL_PIECES_MERGED = 50  # trajectory pieces kept as separate objects before merging them
+
+
+class ViewerError(RuntimeError):
+    """The viewer's server could not be started or stopped answering."""
+
+
+class MeshcatServer:
+    """The loopback Meshcat server in a child process; ``web_url`` is what a browser opens."""
+
+    def __init__(self) -> None:
+        self.zmq_url = ""
+        self.web_url = ""
+        self._proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> MeshcatServer:
+        if self._proc is not None:
+            return self
+        cmd = [sys.executable, "-u", "-m", "lpac_physics.viz.meshcat_server"]
+        try:
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                    stdin=subprocess.DEVNULL, env=dict(os.environ))  # fmt: skip
+        except OSError as error:
+            raise ViewerError(f"could not start the Meshcat server ({' '.join(cmd)}): {error}") \
+                from error
+        self._proc = proc
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(
+            proc.stdout.readline().decode().strip() for _ in range(2)), daemon=True)  # fmt: skip
+        reader.start()
+        reader.join(SERVER_START_TIMEOUT_S)
+        urls = dict(line.split("=", 1) for line in lines if "=" in line)
+        if "zmq_url" not in urls or "web_url" not in urls:
+            self.close()
+            raise ViewerError(
+                f"the Meshcat server did not start within {SERVER_START_TIMEOUT_S:.0f} s "
+                f"(it printed {lines!r}); check that the viewer extra is installed: "
+                "pip install -c constraints.txt -e '.[viewer]'"
+            )
+        self.zmq_url, self.web_url = urls["zmq_url"], urls["web_url"]
+        return self
+
+    def close(self) -> None:
+        if self._proc is None:
+            return
+        self._proc.terminate()
+        try:
+            self._proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        if self._proc.stdout is not None:
+            self._proc.stdout.close()
+        self._proc = None
+
+    def __enter__(self) -> MeshcatServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class MeshcatClient:
+    """Sends Meshcat commands to a server's ZeroMQ socket (one request/reply each)."""
+
+    def __init__(self, zmq_url: str) -> None:
+        import zmq
+
+        self._context = zmq.Context.instance()
+        self._socket = self._context.socket(zmq.REQ)
+        self._socket.setsockopt(zmq.RCVTIMEO, REPLY_TIMEOUT_MS)
+        self._socket.setsockopt(zmq.LINGER, 0)
+        self._socket.connect(zmq_url)
+        self.zmq_url = zmq_url
+        self.commands_sent = 0
+
+    def send(self, commands: list[Any]) -> None:
+        import umsgpack
+        import zmq
+
+        for command in commands:
+            data = command.lower()
+            self._socket.send_multipart(
+                [data["type"].encode(), data["path"].encode(), umsgpack.packb(data)]
+            )
+            try:
+                self._socket.recv()
+            except zmq.Again:
+                raise ViewerError(
+                    f"the Meshcat server at {self.zmq_url} did not answer within "
+                    f"{REPLY_TIMEOUT_MS / 1000:.0f} s; was it stopped?"
+                ) from None
+        self.commands_sent += len(commands)
+
+    def scene_html(self) -> str:
+        """The server's current scene as one static HTML page (meshcat's ``get_scene``)."""
+        self._socket.send(b"get_scene")
+        return self._socket.recv().decode()
+
+    def close(self) -> None:
+        self._socket.close()
+
+
+class LiveViewer:
+    """The live ``FrameSink``: the scene is rebuilt for each controller's run, then updated in
+    place (layers replaced, trajectory pieces and changed sensed tiles added).
+
+    Args:
+      client: where commands go.
+      style: drawing options.
+      min_interval_s: at most one frame per this (wall) time.
+      duty: at most this fraction of wall time spent drawing: after a frame that took b
+        seconds the next waits b (1 - duty) / duty.
+    """
+
+    live = True
+
+    def __init__(
+        self, client: MeshcatClient, style: ViewStyle | None = None,
+        min_interval_s: float = 0.1, duty: float = 0.05,
+    ) -> None:  # fmt: skip
+        if not 0 < duty <= 1:
+            raise ValueError(f"duty must be in (0, 1], got {duty}")
+        self.client = client
+        self.style = style or ViewStyle()
+        self.min_interval_s = float(min_interval_s)
+        self.duty = float(duty)
+        self.next_due_s = 0.0
+        self.frames = 0
+        self._pieces = 0
+
+    def wants(self, step: int, steps: int, now_s: float) -> bool:
+        return now_s >= self.next_due_s or step == steps
+
+    def begin(self, run: RunStart, builder: FrameBuilder) -> None:
+        from lpac_physics.viz.meshcat_scene import setup_commands
+
+        self.client.send(setup_commands(builder.setup))
+        self._pieces = 0
+
+    def frame(self, update: FrameUpdate, snap: Snapshot, builder: FrameBuilder) -> None:
+        from meshcat import commands as mc
+
+        from lpac_physics.viz.meshcat_scene import frame_commands, lines_object, path
+
+        self._pieces += 1
+        commands = frame_commands(update, f"p{self._pieces}")
+        if self._pieces >= TRAIL_PIECES_MERGED:  # one object for the whole path so far
+            whole = builder.trail_between(snap.history, 0, snap.step)
+            commands += [mc.Delete(path("trajectories")),
+                         mc.SetObject(lines_object(whole), path=path("trajectories", "p0"))]
+            self._pieces = 0
+        self.client.send(commands)
+        self.frames += 1
+
+    def end(self, result: ControllerResult) -> None:
+        self.next_due_s = 0.0
+
+    def drew(self, busy_s: float) -> None:
+        wait = max(self.min_interval_s, busy_s * (1.0 - self.duty) / self.duty)
+        self.next_due_s = time.monotonic() + wait
