@@ -47,18 +47,37 @@ def cmd_run(args: argparse.Namespace) -> int:
     from lpac_physics.sim.experiment import iter_scenario
     from lpac_physics.sim.outputs import summary_table, write_run
     from lpac_physics.sim.runner import ControllerResult
+    from lpac_physics.viz.session import open_viz
 
     scenario = _scenario_with_overrides(args)
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     results: list[ControllerResult] = []
-    # written after each controller, so Ctrl-C keeps the finished ones (complete = false)
-    for result in iter_scenario(scenario, progress=_progress(args)):
-        results.append(result)
-        write_run(out, scenario, results, complete=len(results) == len(scenario.run.controllers))
+    with open_viz(args.viewer, args.record) as viz:
+        if viz is not None and viz.web_url and not args.quiet:
+            print(f"viewer: open {viz.web_url} (serving on this machine only)", flush=True)
+        observer = viz.observer if viz is not None else None
+        # written after each controller, so Ctrl-C keeps the finished ones (complete = false)
+        for result in iter_scenario(scenario, progress=_progress(args), observer=observer):
+            results.append(result)
+            write_run(out, scenario, results,
+                      complete=len(results) == len(scenario.run.controllers))  # fmt: skip
+        if viz is not None and viz.web_url and sys.stdin.isatty() and sys.stdout.isatty():
+            _hold_viewer(viz.web_url)
+    if viz is not None and viz.recorder is not None and not args.quiet:
+        print("replay: " + ", ".join(str(p) for p in viz.recorder.written))
     if not args.quiet:
         print(summary_table(results))
         print(f"wrote {out}/summary.json, cost.csv, cost.png, scenario.toml")
     return 0
+
+
+def _hold_viewer(url: str) -> None:
+    """Keep serving the last scene until Enter or Ctrl-C (interactive runs only)."""
+    print(f"run done; the viewer at {url} shows the last controller: Enter or Ctrl-C to quit")
+    try:
+        input()
+    except (KeyboardInterrupt, EOFError):
+        pass
 
 
 def _progress(args: argparse.Namespace) -> bool | None:
@@ -205,6 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--positions", help="initial positions file (x,y per line)")
     run.add_argument("--backend", choices=BACKENDS, help=backend_help)
     run.add_argument("--quiet", action="store_true", help="no progress bar or table")
+    run.add_argument("--viewer", choices=("meshcat",),
+                     help="live 3-D view in a browser (Meshcat, on 127.0.0.1 only)")
+    run.add_argument("--record", metavar="FILE.html",
+                     help="write a self-contained replay page (one per controller if several)")
     run.set_defaults(func=cmd_run)
 
     controller_help = (

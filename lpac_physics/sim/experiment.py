@@ -6,20 +6,25 @@ from collections.abc import Iterator
 
 from lpac_physics.config import Scenario
 from lpac_physics.sim.registry import make_controller
-from lpac_physics.sim.runner import ControllerResult, run_controller
+from lpac_physics.sim.runner import ControllerResult, StepObserver, run_controller
 from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
 
 
-def iter_scenario(scenario: Scenario, progress: bool | None = False) -> Iterator[ControllerResult]:
-    """Each controller's result as soon as it is done, so a caller can save it before the next."""
+def iter_scenario(
+    scenario: Scenario, progress: bool | None = False, observer: StepObserver | None = None
+) -> Iterator[ControllerResult]:
+    """Each controller's result as soon as it is done, so a caller can save it before the next.
+    ``observer`` (e.g. the viewer) watches every controller's run in turn."""
     world_rng, robots_rng = scenario_rngs(scenario.seed)
     field = build_field(scenario, world_rng)
     starts = initial_positions(scenario, field, robots_rng)
     for name in scenario.run.controllers:
         controller = make_controller(name, scenario, field)
         steps = scenario.run.steps
-        yield run_controller(controller, scenario, field, starts, steps, progress)
+        yield run_controller(controller, scenario, field, starts, steps, progress, observer)
 
 
-def run_scenario(scenario: Scenario, progress: bool | None = False) -> list[ControllerResult]:
-    return list(iter_scenario(scenario, progress))
+def run_scenario(
+    scenario: Scenario, progress: bool | None = False, observer: StepObserver | None = None
+) -> list[ControllerResult]:
+    return list(iter_scenario(scenario, progress, observer))

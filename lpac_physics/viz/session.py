@@ -1,0 +1,58 @@
+"""What ``run --viewer meshcat`` / ``--record FILE.html`` assemble: the server, the sinks and the
+observer, opened and closed together."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from lpac_physics.viz.observer import FrameSink, VizObserver
+
+if TYPE_CHECKING:
+    from lpac_physics.viz.replay import ReplayRecorder
+
+VIEWERS = ("meshcat",)
+
+
+@dataclass(frozen=True)
+class VizSession:
+    observer: VizObserver
+    web_url: str | None  # the live view's address (None without --viewer)
+    recorder: ReplayRecorder | None  # its ``written`` files; None without --record
+
+
+@contextmanager
+def open_viz(viewer: str | None, record: str | Path | None) -> Iterator[VizSession | None]:
+    """The live viewer and/or the replay recorder as one observer; None when neither is asked.
+    On exit the queued frames are drawn, replays written and the server stopped."""
+    if viewer is None and record is None:
+        yield None
+        return
+    if viewer is not None and viewer not in VIEWERS:
+        raise ValueError(f"unknown viewer {viewer!r}; choose one of {', '.join(VIEWERS)}")
+    try:
+        import meshcat  # noqa: F401
+    except ImportError as error:
+        raise RuntimeError(
+            "the viewer needs the meshcat package: pip install -c constraints.txt -e '.[viewer]'"
+        ) from error
+    from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatClient, MeshcatServer
+    from lpac_physics.viz.replay import ReplayRecorder
+
+    with ExitStack() as stack:
+        sinks: list[FrameSink] = []
+        url = None
+        recorder = ReplayRecorder(record) if record is not None else None
+        if viewer is not None:
+            server = stack.enter_context(MeshcatServer())
+            client = MeshcatClient(server.zmq_url)
+            stack.callback(client.close)
+            sinks.append(LiveViewer(client))
+            url = server.web_url
+        if recorder is not None:
+            sinks.append(recorder)
+        observer = stack.enter_context(VizObserver(sinks))
+        yield VizSession(observer, url, recorder)
