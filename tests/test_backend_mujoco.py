@@ -23,6 +23,7 @@ from lpac_physics.config import (
     load_scenario,
     physics_config,
 )
+from lpac_physics.coverage.voronoi import voronoi_cells
 from lpac_physics.physics.params import PhysicsConfig
 from lpac_physics.physics.scene import build_swarm_spec
 from lpac_physics.physics.swarm import MujocoSwarm
@@ -315,6 +316,11 @@ def test_drones_come_to_rest_and_sense_what_the_points_sense(px4_runs: Runs) -> 
     # (measured at 300 and 600 steps: 0.886 against 0.879). The body-fixed camera sees more
     # (0.966): tilted ~25 deg while the drones speed up and brake, its frustum reaches up to the
     # 30 m depth limit ahead of or behind the drone. That is the camera, not the flight paths.
+    # Each drone ends at its Voronoi centroid, as the points do, but not at the points' own
+    # positions to the centimetre: both are Lloyd descents to nearby CVTs of the same cost
+    # (0.481310 against 0.481314) on a flat valley of the cost, and which one is reached depends
+    # on the paths (at most 0.24 m apart before sub-limit commands that follow each other were
+    # flown as velocities, 0.82 m after).
     kinematic, camera, level = (px4_runs["clairvoyant", k][0] for k in ("kinematic", "mujoco",
                                                                         "level"))  # fmt: skip
     fractions = [r.observed_fraction[-1] for r in (kinematic, camera, level)]
@@ -322,15 +328,19 @@ def test_drones_come_to_rest_and_sense_what_the_points_sense(px4_runs: Runs) -> 
     speed = np.linalg.norm(swarm.true_velocities_mps[:, :2], axis=1)
     late = camera.observed_fraction[-1] - camera.observed_fraction[-101]
     moved = np.linalg.norm(camera.final_positions_m - kinematic.final_positions_m, axis=1)
+    field, _ = world_of(load_scenario(ROOT / "scenarios" / "px4-demo.toml"))
+    cells = voronoi_cells(field, camera.final_positions_m)
+    off_centroid = np.linalg.norm(cells.centroid_m - camera.final_positions_m, axis=1)
     print(f"clairvoyant observed fraction: kinematic {fractions[0]:.4f}, mujoco {fractions[1]:.4f} "
           f"(level camera {fractions[2]:.4f}); fastest drone at the end {speed.max():.4f} m/s; "
           f"observed in the last 100 steps {late:.5f}; final positions at most {moved.max():.3f} "
-          f"m from the points'")  # fmt: skip
+          f"m from the points' and {off_centroid.max():.4f} m from their centroids")  # fmt: skip
     assert abs(fractions[2] / fractions[0] - 1.0) < 0.02
     assert fractions[1] >= fractions[2]
     assert speed.max() < 0.05
     assert late == 0.0  # at rest: nothing new is seen
-    assert moved.max() < 0.5
+    assert off_centroid.max() < 0.01
+    assert moved.max() < 1.0
 
 
 def test_centralized_cvt_against_clairvoyant_on_mujoco(px4_runs: Runs) -> None:

@@ -85,6 +85,39 @@ def test_velocity_step_of_5_mps_is_tracked(direction):
     assert swarm.events == []
 
 
+def lpac_like_commands(steps: int, seed: int = 0) -> np.ndarray:
+    """Sub-limit commands that change every period, as a learned policy's do: speed 2.5 +- 1 m/s
+    (period 8 s) with 0.1 m/s of noise, heading turning 4 deg a period with 3 deg of jitter;
+    (steps, 2) m/s. Consecutive commands differ by 9 % (median) and 17 % (90th percentile)."""
+    rng = np.random.default_rng(seed)
+    t = 0.2 * np.arange(steps)
+    speed = 2.5 + np.sin(2 * np.pi * t / 8.0) + 0.1 * rng.standard_normal(steps)
+    heading = np.radians(np.cumsum(4.0 + 3.0 * rng.standard_normal(steps)))
+    return speed[:, None] * np.column_stack([np.cos(heading), np.sin(heading)])
+
+
+def test_varying_sub_limit_commands_are_tracked_one_period_behind():
+    # Flown as displacements (each re-anchored at the lagging drone) these lagged by 6 periods
+    # (1.2 s) and were 0.45 m/s off at that lag, 0.96 m/s one period behind (lowlevel docstring)
+    swarm = airborne([[200.0, 200.0]], gps=GpsParams(noise_sigma_m=0.0, bias_sigma_m=0.0))
+    u = lpac_like_commands(150)
+    flown = []
+    for k in range(len(u)):
+        before = swarm.true_positions_m[0]
+        swarm.step(u[k : k + 1])
+        flown.append((swarm.true_positions_m[0] - before) / 0.2)  # mean velocity of the period
+    v = np.array(flown)[10:]  # from 2 s on
+    errors = {lag: np.linalg.norm(v[lag:] - u[10 : len(u) - lag], axis=1) for lag in range(8)}
+    best = min(errors, key=lambda lag: errors[lag].mean())
+    e = errors[1]
+    print(f"LPAC-like commands: best lag {best} periods; one period behind |v - u| mean "
+          f"{e.mean():.3f}, 95th percentile {np.percentile(e, 95):.3f}, max {e.max():.3f} m/s; "
+          f"in step {errors[0].mean():.3f} m/s")  # fmt: skip
+    assert best <= 1
+    assert e.mean() < 0.2 and np.percentile(e, 95) < 0.4
+    assert swarm.events == []
+
+
 GOAL_OFFSET_M = np.array([24.0, 18.0])  # 30 m, off the axes: the law's commands differ each step
 
 

@@ -159,3 +159,25 @@ def test_the_target_uses_the_geofenced_command():
     p = np.array([[3.0, 50.0]])
     commanded(low, p, np.array([[-5.0, 0.0]]), allowed=np.array([[-1.0, 0.0]]))
     np.testing.assert_allclose(low.ref_xy + low.ff_xy * DT, [[2.8, 50.0]])
+
+
+def test_sub_limit_commands_that_follow_each_other_are_velocity_requests():
+    # drone 0: a velocity (u barely changes, the drone moved 0.4 m, so did its target);
+    # drone 1: a deadbeat law aimed at a fixed goal 0.8 m ahead, the drone slow (0.1 m): u
+    # changed by 12.5 % only, but by exactly -motion / dt, so the target stayed; drone 2: a
+    # change of 40 % (> FOLLOW_FRACTION); drone 3: the law's arrival, below the limit after a
+    # command at it
+    low = LowLevel(PhysicsConfig(), 4)
+    p0 = np.array([[10.0, 10.0], [20.0, 10.0], [30.0, 10.0], [40.0, 10.0]])
+    first = np.array([[2.0, 0.0], [4.0, 0.0], [2.0, 0.0], [VMAX, 0.0]])
+    commanded(low, p0, first)
+    p1 = p0 + np.array([[0.4, 0.0], [0.1, 0.0], [0.4, 0.0], [0.4, 0.0]])
+    second = np.array([[2.1, 0.2], [3.5, 0.0], [2.8, 0.0], [4.5, 0.0]])
+    before = low.ref_xy + low.ff_xy * DT  # where one period of ticks leaves each reference
+    low.ref_xy[:] = before
+    commanded(low, p1, second)
+    assert low.held.tolist() == [True, False, False, False]
+    np.testing.assert_array_equal(low.ref_xy[0], p1[0])  # restarted at the drone...
+    np.testing.assert_allclose(low.ff_xy[0], second[0])  # ...flying at u
+    np.testing.assert_array_equal(low.ref_xy[1:], before[1:])  # displacements run on
+    np.testing.assert_allclose(low.ref_xy[1] + low.ff_xy[1] * DT, p1[1] + second[1] * DT)

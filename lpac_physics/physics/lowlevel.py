@@ -39,12 +39,29 @@ in front of the existing velocity loop:
   the control period, no faster than the speed limit, with that speed as the feedforward. Where
   the target stops moving (a goal reached) the reference stops, and the position loop brings the
   drone to rest there instead of answering each 1/dt command;
-* velocity request: the same command as in the last period, or a command at the speed limit
-  whose direction is within HELD_ANGLE_DEG of the last one (also at the limit). The kinematic
-  robot would keep flying at u, so the reference restarts at the drone and moves at u
-  (feedforward u): a held 5 m/s command reaches 90 % in 1.1 s (as a displacement 1 m ahead of
-  the drone it takes 4.4 s). Near a goal, GPS noise turns the law's commands every step, so they
-  stay displacements and do not kick the drone at full speed;
+* velocity request: the same command as in the last period, a command at the speed limit
+  whose direction is within HELD_ANGLE_DEG of the last one (also at the limit), or a command
+  below the limit that follows the last one (also below it): it differs from it by at most
+  FOLLOW_FRACTION of its size, and its target T = p_hat + u dt moved by more than
+  TARGET_MOTION_FRACTION of the drone's own motion since then. The kinematic robot would keep
+  flying at u, so the reference restarts at the drone and moves at u (feedforward u): a held
+  5 m/s command reaches 90 % in 1.1 s (as a displacement 1 m ahead of the drone it takes
+  4.4 s). The target test is what tells a deadbeat law's final approach from a velocity: aimed
+  at a fixed goal, u_k - u_{k-1} = -(p_k - p_{k-1}) / dt exactly, so T does not move, and
+  flying those commands as velocities closes the 1/dt loop again. Near a goal, GPS noise turns
+  the law's commands every step, so they stay displacements and do not kick the drone;
+  a command below the limit after one at it (the law's arrival) is a displacement too.
+
+  Why sub-limit commands that follow each other must be velocities: as displacements the
+  target is re-anchored at a lagging drone every period, so the feedforward (T - ref) / dt is
+  u minus the lag over dt, about the drone's own mean velocity of the last period; only the
+  position loop (MPC_XY_P x the lag) speeds it up, a time constant of ~1.8 s instead of the
+  velocity loop's ~0.35 s. Measured on an LPAC-like sequence (2.5 +- 1 m/s, turning 4 deg a
+  period with 3 deg of jitter, ``tests/test_physics_flight.py``): the mean velocity over a
+  period best matched the command 6 periods (1.2 s) earlier, 0.45 m/s off on average; as
+  velocity requests it matches the command of the period before, 0.13 m/s off. With the
+  shipped LPAC policy on px4-demo (150 steps) the speed flown over the speed commanded (after
+  the geofence) went from 0.89 to 0.98;
 * the reference also restarts at the drone when it is more than REANCHOR_M away from it (after a
   collision) and on the first command after takeoff.
 
@@ -70,6 +87,11 @@ AIRBORNE_M = 0.3  # m above the rest height: integrators run, a landing is not y
 HOLD_SPEED_MPS = 2.0  # m/s, speed limit of the position hold in takeoff and landing
 REANCHOR_M = 2.0  # m; a reference farther than this from its drone restarts at the drone
 HELD_ANGLE_DEG = 8.0  # deg; consecutive speed-limit commands this close in direction are held
+# Sub-limit commands that follow a velocity (module docstring); both tuned on the flight tests:
+# a follow fraction of 0.5 takes more GPS noise near a goal for velocities (mean speed there
+# 1.02 m/s against 0.80), and with no target check the CVT-law drone does not come to rest.
+FOLLOW_FRACTION = 0.3  # |u_k - u_{k-1}| at most this fraction of |u_{k-1}|...
+TARGET_MOTION_FRACTION = 0.5  # ...and the target p + u dt moved more than this x the drone
 _AT_LIMIT = 1.0 - 1e-6  # a command this fraction of the speed limit or more is at the limit
 
 
@@ -95,6 +117,7 @@ class LowLevel:
         self.ff_xy = np.zeros((num_drones, 2))
         self.last_cmd = np.full((num_drones, 2), np.nan)  # last COVER command (NaN: none yet)
         self.held = np.zeros(num_drones, dtype=bool)  # the last command was a velocity request
+        self.last_xy = np.full((num_drones, 2), np.nan)  # position estimates at the last command
         self._cos_held = math.cos(math.radians(HELD_ANGLE_DEG))
 
     def command(
@@ -118,13 +141,20 @@ class LowLevel:
           speed_limit_mps: the commands' speed limit; the reference never moves faster.
         """
         cover = modes == COVER
-        speed, last = np.linalg.norm(v_cmd, axis=1), self.last_cmd
-        last_speed = np.linalg.norm(last, axis=1)
+        last = self.last_cmd
+        change = np.linalg.norm(v_cmd - last, axis=1)
+        moved = position_xy - self.last_xy
+        # the target T = p + u dt moved by T_k - T_{k-1}; zero for a deadbeat law's fixed goal
+        target_moved = np.linalg.norm(moved + (v_cmd - last) * period_s, axis=1)
+        speed, last_speed = np.linalg.norm(v_cmd, axis=1), np.linalg.norm(last, axis=1)
         limit = speed_limit_mps * _AT_LIMIT
         dot = np.einsum("ni,ni->n", v_cmd, last)
         aligned = (speed >= limit) & (last_speed >= limit)
         aligned &= dot >= self._cos_held * speed * last_speed
-        self.held = cover & ((v_cmd == last).all(axis=1) | aligned)
+        follow = (speed < limit) & (last_speed < limit) & (change <= FOLLOW_FRACTION * last_speed)
+        follow &= target_moved > TARGET_MOTION_FRACTION * np.linalg.norm(moved, axis=1)
+        self.held = cover & ((v_cmd == last).all(axis=1) | aligned | follow)
+        self.last_xy[:] = position_xy
         far = ~(np.linalg.norm(self.ref_xy - position_xy, axis=1) <= REANCHOR_M)  # NaN: far
         restart = ~cover | self.held | far | np.isnan(last[:, 0])
         start = np.where(restart[:, None], position_xy, self.ref_xy)
