@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from lpac_physics.config import Scenario, to_toml
+from lpac_physics.interrupts import deferred_interrupt
 from lpac_physics.sim.runner import ControllerResult
 
 
@@ -23,7 +24,15 @@ def write_text_atomic(path: Path, text: str) -> None:
 def write_run(
     out_dir: Path, scenario: Scenario, results: Sequence[ControllerResult], **extra: object
 ) -> None:
-    """Write every output of a ``run`` into ``out_dir`` (created if needed)."""
+    """Write every output of a ``run`` into ``out_dir`` (created if needed). Ctrl-C waits until
+    all are written, so they always describe the same controllers."""
+    with deferred_interrupt():
+        _write_run(out_dir, scenario, results, **extra)
+
+
+def _write_run(
+    out_dir: Path, scenario: Scenario, results: Sequence[ControllerResult], **extra: object
+) -> None:
     from lpac_physics.viz.figures import plot_curves
 
     out_dir.mkdir(parents=True, exist_ok=True)

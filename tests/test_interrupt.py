@@ -1,0 +1,178 @@
+"""Ctrl-C on a real process: `run`, `eval`, `generate` and `train` exit with 130 and one line,
+and what they wrote before it is intact (and resumed where the command resumes).
+
+Each command runs in its own session and gets SIGINT on its whole process group, as a terminal's
+Ctrl-C does (worker processes included), once its first output file exists."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from lpac_physics.cli import main
+
+SCENARIO = """\
+name = "interrupt"
+[world]
+size_m = 256.0
+num_features = 8
+[robots]
+count = 8
+[sensor]
+fov_m = 32.0
+[comm]
+range_m = 96.0
+[control]
+local_window_m = 128.0
+"""
+INTERRUPTED = "lpac-physics: interrupted\n"
+
+
+def command() -> list[str]:
+    script = Path(sys.executable).parent / "lpac-physics"
+    return [str(script)] if script.is_file() else [sys.executable, "-m", "lpac_physics.cli"]
+
+
+def interrupt_when(args: list[str], ready: Callable[[], bool]) -> subprocess.CompletedProcess:
+    """Runs ``lpac-physics ARGS``, sends Ctrl-C as soon as ``ready()``, returns how it ended."""
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(
+        [*command(), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True, env=env,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 180
+        while not ready():
+            if proc.poll() is not None or time.monotonic() > deadline:
+                out, err = proc.communicate(timeout=5) if proc.poll() is not None else ("", "")
+                pytest.fail(f"ended (rc {proc.returncode}) before it could be interrupted: {err}")
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def assert_interrupted(ended: subprocess.CompletedProcess) -> None:
+    assert ended.returncode == 130, ended.stderr
+    assert ended.stderr == INTERRUPTED  # one line: no traceback, also none from workers
+
+
+@pytest.fixture(scope="module")
+def scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("scenario") / "interrupt.toml"
+    path.write_text(SCENARIO, encoding="utf-8")
+    return path
+
+
+def test_run_keeps_the_controllers_that_finished(scenario: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    steps = 1500  # ~1 s per controller here: Ctrl-C lands while the second one runs
+    ended = interrupt_when(
+        ["run", str(scenario), "--steps", str(steps), "--out", str(out), "--quiet"],
+        lambda: (out / "summary.json").exists(),
+    )
+    assert_interrupted(ended)
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert summary["complete"] is False
+    done = list(summary["controllers"])
+    assert 1 <= len(done) < 3 and done[0] == "clairvoyant"
+    for c in summary["controllers"].values():
+        assert len(c["normalized_cost"]) == steps + 1
+    header, *rows = (out / "cost.csv").read_text(encoding="utf-8").splitlines()
+    assert header == "step," + ",".join(done) and len(rows) == steps + 1
+    assert (out / "cost.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "scenario.toml").is_file()
+
+
+def test_eval_with_workers_keeps_finished_worlds_and_resumes(
+    scenario: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "eval"
+    args = ["eval", str(scenario), "--worlds", "4", "--steps", "400", "--out", str(out)]
+    worlds = out / "worlds"
+    ended = interrupt_when(
+        [*args, "--workers", "2", "--quiet"], lambda: any(worlds.glob("world-*.json"))
+    )
+    assert_interrupted(ended)
+    kept = {p.name: p.stat().st_mtime_ns for p in worlds.glob("world-*.json")}
+    assert 1 <= len(kept) < 4
+    for name in kept:
+        assert len(json.loads((worlds / name).read_text())["controllers"]) == 3
+    assert not (out / "eval.json").exists()
+    # the rerun computes only the missing worlds
+    assert main([*args, "--workers", "1", "--quiet"]) == 0
+    after = {p.name: p.stat().st_mtime_ns for p in worlds.glob("world-*.json")}
+    assert len(after) == 4
+    assert all(after[name] == mtime for name, mtime in kept.items())
+    assert json.loads((out / "eval.json").read_text())["worlds"] == 4
+
+
+def test_generate_keeps_whole_chunks(scenario: Path, tmp_path: Path) -> None:
+    out = tmp_path / "data"
+    ended = interrupt_when(
+        ["generate", str(scenario), "--worlds", "30", "--out", str(out), "--workers", "1",
+         "--quiet"],
+        lambda: any(out.glob("world-*.npz")),
+    )  # fmt: skip
+    assert_interrupted(ended)
+    chunks = sorted(out.glob("world-*.npz"))
+    assert 1 <= len(chunks) < 30
+    for chunk in chunks:
+        with np.load(chunk) as arrays:
+            assert len(arrays["steps"]) > 0
+    assert (out / "manifest.json").is_file()
+
+
+def test_train_checkpoints_on_ctrl_c(scenario: Path, tmp_path: Path) -> None:
+    data, out = tmp_path / "data", tmp_path / "train"
+    assert main(["generate", str(scenario), "--worlds", "3", "--out", str(data), "--workers", "1",
+                 "--quiet"]) == 0  # fmt: skip
+    ended = interrupt_when(
+        ["train", str(data), "--out", str(out), "--epochs", "1000", "--threads", "1", "--quiet"],
+        lambda: (out / "checkpoint.pt").exists(),
+    )
+    assert_interrupted(ended)
+    state = torch.load(out / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert state["format"] == "lpac-physics/train-checkpoint"
+    assert (state["epoch"], state["batch_in_epoch"]) >= (1, 0)
+
+
+def test_ctrl_c_while_run_outputs_are_written_waits_for_all_of_them(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SIGINT in the middle of write_run (here: while the plot is drawn) is raised only after
+    summary.json, cost.csv, cost.png and scenario.toml are all written."""
+    from lpac_physics.config import Scenario
+    from lpac_physics.sim import outputs
+    from lpac_physics.sim.experiment import run_scenario
+    from lpac_physics.viz import figures
+
+    scenario = Scenario().replace(**{"world.size_m": 64.0, "robots.count": 3, "run.steps": 2,
+                                     "run.controllers": ("clairvoyant",)})  # fmt: skip
+    results = run_scenario(scenario)
+    plot = figures.plot_curves
+
+    def plot_then_interrupt(*args: object, **kwargs: object) -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+        plot(*args, **kwargs)
+
+    monkeypatch.setattr(figures, "plot_curves", plot_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        outputs.write_run(tmp_path, scenario, results)
+    for name in ("scenario.toml", "summary.json", "cost.csv", "cost.png"):
+        assert (tmp_path / name).is_file(), name
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
