@@ -7,6 +7,7 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from lpac_physics.config import (
     BACKENDS,
@@ -204,6 +205,118 @@ def cmd_schema(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mavlink_common(args: argparse.Namespace, scenario: Scenario) -> dict[str, Any]:
+    """The bridge/driver settings both commands share: home (default: the scenario's GeoJSON
+    origin if it has one, else PX4 SITL's), bind, port offset, signing key."""
+    from lpac_physics.mavlink import px4
+    from lpac_physics.mavlink.codec import load_signing_key
+    from lpac_physics.mavlink.frames import GeoOrigin
+
+    if args.home:
+        home = GeoOrigin.parse(args.home)
+    elif scenario.world.geo_origin_lat_lon:
+        home = GeoOrigin(*scenario.world.geo_origin_lat_lon, px4.DEFAULT_HOME[2])
+    else:
+        home = GeoOrigin(*px4.DEFAULT_HOME)
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    return {"home": home, "bind": args.bind, "port_offset": args.port_offset, "signing_key": key}
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from lpac_physics.mavlink.config import ServeConfig
+    from lpac_physics.mavlink.server import ServerStats, build_server
+
+    scenario = load_scenario(args.scenario)
+    config = ServeConfig(speed=args.speed, gcs=not args.no_gcs,
+                         duration_s=args.duration or float("inf"),
+                         **_mavlink_common(args, scenario))  # fmt: skip
+    server = build_server(scenario, config)
+    live = not args.quiet and sys.stderr.isatty()
+
+    def status(stats: ServerStats) -> None:
+        sys.stderr.write("\r" + stats.line()[:160].ljust(160))
+        sys.stderr.flush()
+
+    with server:
+        if not args.quiet:
+            first, last = config.api_ports(0), config.api_ports(server.swarm.num_robots - 1)
+            print(f"serving {server.swarm.num_robots} PX4 vehicles (system ids 1-"
+                  f"{server.swarm.num_robots}) on {config.bind}:{first[0]}-{last[0]}, sending to "
+                  f"{config.remote_host}:{first[1]}-{last[1]}; speed {config.speed:g}x; Ctrl-C "
+                  "stops", flush=True)  # fmt: skip
+        try:
+            server.run(on_status=status if live else None)
+        except KeyboardInterrupt:
+            pass
+        stats = server.stats()
+    if live:
+        sys.stderr.write("\n")
+    if args.stats:
+        Path(args.stats).write_text(json.dumps(stats.to_json(), indent=1) + "\n")
+    if not args.quiet:
+        print(stats.line())
+    return 0
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    from lpac_physics.mavlink.config import FlyConfig
+    from lpac_physics.mavlink.driver import fly_scenario
+    from lpac_physics.sim.outputs import summary_table, write_run
+
+    scenario = load_scenario(args.scenario)
+    if args.seed is not None:
+        scenario = scenario.replace(seed=args.seed)
+    config = FlyConfig(vehicles=args.vehicles, ready_timeout_s=args.ready_timeout,
+                       **_mavlink_common(args, scenario))  # fmt: skip
+    steps = scenario.run.steps if args.steps is None else args.steps
+    result, driver = fly_scenario(scenario, args.controller, config, steps,
+                                  progress=False if args.quiet else None)  # fmt: skip
+    done = len(result.normalized_cost) - 1
+    scenario = scenario.replace(**{"run.steps": done, "run.controllers": (args.controller,)})
+    out = Path(args.out) if args.out else Path("runs") / f"fly-{scenario.name}"
+    write_run(out, scenario, [result], flown_by="mavlink", vehicles=args.vehicles,
+              late_commands=driver.late_commands, interrupted=driver.interrupted)  # fmt: skip
+    if not args.quiet:
+        print(summary_table([result]))
+        print(f"wrote {out}/summary.json, cost.csv, cost.png, scenario.toml")
+    return 130 if driver.interrupted else 0
+
+
+def _add_mavlink_parsers(sub: argparse._SubParsersAction) -> None:
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("scenario", help="scenario TOML (its world, robots and rates)")
+        p.add_argument("--bind", default="127.0.0.1",
+                       help="local address (default 127.0.0.1: this machine only)")
+        p.add_argument("--port-offset", type=int, default=0,
+                       help="added to every PX4 SITL port (14540/14580/18570/14550)")
+        p.add_argument("--home", metavar="LAT,LON,ALT",
+                       help="geodetic position of the world origin (default PX4 SITL's "
+                       "47.397742,8.545594,488, or the scenario's world.geo_origin_lat_lon)")
+        p.add_argument("--signing-key", metavar="FILE",
+                       help="MAVLink 2 signing key (64 hex digits); unsigned input is ignored")
+        p.add_argument("--quiet", action="store_true", help="no progress or report")
+
+    serve = sub.add_parser("serve", help="MuJoCo drones as PX4 vehicles on MAVLink (UDP)")
+    common(serve)
+    serve.add_argument("--speed", type=float, default=1.0, help="times real time (default 1)")
+    serve.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    serve.add_argument("--no-gcs", action="store_true", help="no GCS link (ports 18570+i)")
+    serve.add_argument("--stats", metavar="FILE", help="write the link counters as JSON")
+    serve.set_defaults(func=cmd_serve)
+
+    fly = sub.add_parser("fly", help="fly PX4 vehicles in offboard with a coverage controller")
+    common(fly)
+    fly.add_argument("--vehicles", type=int, required=True,
+                     help="N vehicles: system ids 1..N, listened for on 14540+i")
+    fly.add_argument("--controller", default="decentralized-cvt",
+                     help=f"{', '.join(CONTROLLER_NAMES)} or lpac:PATH")
+    fly.add_argument("--steps", type=int, help="control steps (default run.steps)")
+    fly.add_argument("--seed", type=int, help="override the scenario's seed (its world)")
+    fly.add_argument("--out", help="output folder (default runs/fly-<scenario name>)")
+    fly.add_argument("--ready-timeout", type=float, default=60.0,
+                     help="wall seconds to wait for the vehicles at each stage")
+    fly.set_defaults(func=cmd_fly)
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lpac-physics", description="LPAC multi-robot coverage control."
@@ -308,6 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     schema = sub.add_parser("schema", help="print the scenario schema as a Markdown table")
     schema.set_defaults(func=cmd_schema)
+    _add_mavlink_parsers(sub)
     return parser
 
 

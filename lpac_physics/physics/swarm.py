@@ -34,6 +34,7 @@ make and break contact every few milliseconds).
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -218,6 +219,11 @@ class MujocoSwarm:
         return self._qvel[:, 0:3].copy()
 
     @property
+    def body_rates_radps(self) -> np.ndarray:
+        """(N, 3) angular velocities in each drone's body frame (rad/s)."""
+        return self._qvel[:, 3:6].copy()
+
+    @property
     def active(self) -> np.ndarray:
         """(N,) drones that are flying (taking off, covering or landing)."""
         return self.modes <= Mode.LANDING
@@ -254,6 +260,42 @@ class MujocoSwarm:
         self.modes[flying] = Mode.LANDING
         self._run_until(Mode.LANDING, max_time_s, "land")
 
+    # --- per-drone control (the MAVLink bridge) --------------------------------------------------
+    def set_phases(self, robots: np.ndarray, mode: Mode) -> None:
+        """Put drones into TAKEOFF (from LANDED or LANDING: climb back to cruise altitude),
+        LANDING (from TAKEOFF or COVER) or LANDED (motors off; only drones already LANDED or on
+        the ground), holding each drone's current point; ValueError for any other change."""
+        robots = np.asarray(robots, dtype=np.int64).reshape(-1)
+        allowed = {Mode.TAKEOFF: (Mode.LANDED, Mode.LANDING),
+                   Mode.LANDING: (Mode.TAKEOFF, Mode.COVER),
+                   Mode.LANDED: (Mode.LANDED, Mode.TAKEOFF)}.get(Mode(mode))  # fmt: skip
+        if allowed is None:
+            raise ValueError(f"set_phases: mode must be TAKEOFF, LANDING or LANDED, got {mode!r}")
+        ok = np.isin(self.modes[robots], allowed)
+        if mode == Mode.LANDED:
+            ok &= self._on_ground[robots] | (self.modes[robots] == Mode.LANDED)
+        if not ok.all():
+            k = int(robots[np.argmin(ok)])
+            raise ValueError(
+                f"robot {k} cannot go from {Mode(self.modes[k]).name} to {Mode(mode).name}"
+            )
+        self._hold_xy[robots] = self._qpos[robots, 0:2]
+        self.modes[robots] = mode
+
+    def set_yaw_setpoints(self, yaw_rad: np.ndarray) -> None:
+        """(N,) heading setpoints (rad, world frame, from x towards y) of every drone."""
+        yaw = np.asarray(yaw_rad, dtype=np.float64)
+        if yaw.shape != (self.num_robots,) or not np.isfinite(yaw).all():
+            raise ValueError(f"yaw setpoints must be {self.num_robots} finite values")
+        self._yaw_sp[:] = yaw
+
+    def step_slices(self, velocities_mps: np.ndarray, slices: int) -> Iterator[None]:
+        """``step`` run in ``slices`` equal runs of low-level ticks, yielding after each (the
+        MAVLink bridge streams telemetry between them); the period ends with the last yield."""
+        v = checked_commands(velocities_mps, self.num_robots, self.max_speed_mps)
+        yield from self._advance_slices(v, slices)
+        self.steps += 1
+
     def _run_until(self, mode: Mode, max_time_s: float, verb: str) -> None:
         zero = np.zeros((self.num_robots, 2))
         end = self.time_s + max_time_s
@@ -268,17 +310,29 @@ class MujocoSwarm:
 
     # --- one control period ---------------------------------------------------------------------
     def _advance(self, v_cmd: np.ndarray) -> None:
+        for _ in self._advance_slices(v_cmd, 1):
+            pass
+
+    def _advance_slices(self, v_cmd: np.ndarray, slices: int) -> Iterator[None]:
+        ticks, rest = divmod(self.rates.ticks_per_control, slices)
+        if slices < 1 or rest:
+            raise ValueError(f"slices = {slices} must divide the {self.rates.ticks_per_control} "
+                             "low-level ticks of a control period")  # fmt: skip
         start = time.perf_counter()
         cover = self.modes == Mode.COVER
         allowed = np.where(cover[:, None], self._geofence(v_cmd), 0.0)
         self.lowlevel.command(self.modes, self._qpos[:, 0:2], v_cmd, allowed, self.dt_s,
                               self.max_speed_mps)  # fmt: skip
-        for _ in range(self.rates.ticks_per_control):
-            self._tick()
-        self.time_s += self.dt_s
-        self._check_events()
-        self._update_phases()
-        self.wall_time_s += time.perf_counter() - start
+        for k in range(slices):
+            for _ in range(ticks):
+                self._tick()
+            if k == slices - 1:
+                self.time_s += self.dt_s
+                self._check_events()
+                self._update_phases()
+            self.wall_time_s += time.perf_counter() - start
+            yield
+            start = time.perf_counter()
 
     def _geofence(self, v: np.ndarray) -> np.ndarray:
         """Limit speed towards each world edge to sqrt(2 a (d - margin)), d the edge distance."""

@@ -1,0 +1,121 @@
+"""MAVLink 2 framing over UDP datagrams with pymavlink: decode with error accounting, encode
+from one system/component, optional signing (a 32-byte key shared with the peers)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+# Signing timestamps count 10 us units since 2015-01-01 00:00 UTC (MAVLink's signing spec).
+_SIGNING_EPOCH_S = 1420070400.0
+KEY_HELP = "make one with: python -c 'import secrets; print(secrets.token_hex(32))' > KEYFILE"
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """A MAVLink signing key from a file: 64 hexadecimal digits (whitespace ignored) or 32 raw
+    bytes; a ValueError saying how to make one otherwise."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as err:
+        raise ValueError(f"signing key {path}: {err.strerror}; {KEY_HELP}") from None
+    text = raw.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(raw) == 32:
+        return raw
+    raise ValueError(f"signing key {path}: need 64 hex digits or 32 raw bytes; {KEY_HELP}")
+
+
+def signing_timestamp() -> int:
+    return int((time.time() - _SIGNING_EPOCH_S) * 1e5)
+
+
+@dataclass
+class RxCounters:
+    """What one endpoint received and what it threw away (and why)."""
+
+    datagrams: int = 0
+    messages: int = 0
+    malformed: int = 0  # bad prefix, length, CRC or payload
+    unsigned: int = 0  # signing on, message not signed
+    bad_signature: int = 0  # signed with another key, or replayed
+    unknown: int = 0  # a message id this dialect does not know
+
+
+class Codec:
+    """One MAVLink 2 endpoint: ``decode(datagram)`` -> messages, ``encode(message)`` -> bytes.
+
+    Args:
+      system, component: our ids in outgoing messages.
+      key: signing key; with it every outgoing message is signed and only correctly signed
+        incoming messages are accepted (the rest are counted).
+      link_id: the signing link id of our outgoing stream.
+    """
+
+    def __init__(self, system: int, component: int, key: bytes | None = None,
+                 link_id: int = 0) -> None:  # fmt: skip
+        self.mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+        self.mav.robust_parsing = True
+        self.rx = RxCounters()
+        self.signed = key is not None
+        if key is not None:
+            if len(key) != 32:
+                raise ValueError(f"signing key must be 32 bytes, got {len(key)}")
+            s = self.mav.signing
+            s.secret_key = key
+            s.link_id = link_id & 0xFF
+            s.timestamp = signing_timestamp()
+            s.sign_outgoing = True
+            s.allow_unsigned_callback = _reject_unsigned
+
+    def encode(self, message: mavlink.MAVLink_message) -> bytes:
+        return message.pack(self.mav)
+
+    def decode(self, datagram: bytes) -> list[mavlink.MAVLink_message]:
+        """Every valid message in one datagram; anything else is counted and dropped."""
+        self.rx.datagrams += 1
+        out: list[mavlink.MAVLink_message] = []
+        try:
+            parsed = self.mav.parse_buffer(datagram) or []
+        except Exception:  # pymavlink raises on some garbage even when robust; never fatal here
+            parsed = []
+            self.rx.malformed += 1
+        for m in parsed:
+            if isinstance(m, mavlink.MAVLink_bad_data):
+                self._count_bad(m)
+            elif isinstance(m, mavlink.MAVLink_unknown):
+                self.rx.unknown += 1
+            else:
+                out.append(m)
+        self._reset_parser()  # a datagram is whole: a partial frame left over is garbage
+        self.rx.messages += len(out)
+        return out
+
+    def _count_bad(self, m: mavlink.MAVLink_bad_data) -> None:
+        if "signature" in str(m.reason):
+            data = bytes(m.data)
+            signed = len(data) > 2 and data[0] == mavlink.PROTOCOL_MARKER_V2 and data[2] & 1
+            if signed:
+                self.rx.bad_signature += 1
+            else:
+                self.rx.unsigned += 1
+        else:
+            self.rx.malformed += 1
+
+    def _reset_parser(self) -> None:
+        m = self.mav
+        m.buf = bytearray()
+        m.buf_index = 0
+        m.expected_length = mavlink.HEADER_LEN_V1 + 2
+        m.have_prefix_error = False
+
+
+_reject_unsigned: Callable[[mavlink.MAVLink, int], bool] = lambda mav, msg_id: False  # noqa: E731
