@@ -1,0 +1,298 @@
+"""The viewer without a browser: the run-loop hook, the drone's shapes, the overlays against
+brute force, the observer's threading, the replay page and the server's bind address."""
+
+from __future__ import annotations
+
+import base64
+import json
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lpac_physics.config import Scenario, load_scenario
+from lpac_physics.sensing.sensed import SensedMaps
+from lpac_physics.sim.registry import make_controller
+from lpac_physics.sim.runner import ControllerResult, RunStart, StepState, run_controller
+from lpac_physics.viz import overlays
+from lpac_physics.viz.scene_geometry import drone_shapes
+from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+
+umsgpack = pytest.importorskip("umsgpack")  # the viewer extra (meshcat) brings it
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "px4-demo.toml"
+
+
+def small_run(steps: int = 12, backend: str = "kinematic") -> tuple:
+    scenario = load_scenario(SCENARIO).replace(
+        **{"run.steps": steps, "run.backend": backend, "run.controllers": ("centralized-cvt",)}
+    )
+    world_rng, robots_rng = scenario_rngs(scenario.seed)
+    field = build_field(scenario, world_rng)
+    return scenario, field, initial_positions(scenario, field, robots_rng)
+
+
+def run_with(observer: object | None, scenario: Scenario, field, starts) -> ControllerResult:
+    controller = make_controller("centralized-cvt", scenario, field)
+    return run_controller(controller, scenario, field, starts, scenario.run.steps,
+                          observer=observer)  # fmt: skip
+
+
+class Recording:
+    """A StepObserver that keeps what it is shown."""
+
+    def __init__(self) -> None:
+        self.starts: list[RunStart] = []
+        self.steps: list[int] = []
+        self.positions: list[np.ndarray] = []
+        self.results: list[ControllerResult] = []
+
+    def on_start(self, run: RunStart) -> None:
+        self.starts.append(run)
+
+    def on_step(self, state: StepState) -> None:
+        self.steps.append(state.step)
+        self.positions.append(state.backend.true_positions_m)
+
+    def on_end(self, result: ControllerResult) -> None:
+        self.results.append(result)
+
+
+def test_observer_sees_every_step_and_changes_nothing() -> None:
+    scenario, field, starts = small_run(steps=10)
+    seen = Recording()
+    watched = run_with(seen, scenario, field, starts)
+    alone = run_with(None, scenario, field, starts)
+    assert [s.steps for s in seen.starts] == [10] and seen.starts[0].controller == "centralized-cvt"
+    assert seen.steps == list(range(11))
+    assert seen.results == [watched]
+    np.testing.assert_array_equal(seen.positions[-1], watched.final_positions_m)
+    np.testing.assert_array_equal(watched.final_positions_m, alone.final_positions_m)
+    np.testing.assert_array_equal(watched.normalized_cost, alone.normalized_cost)
+
+
+def test_drone_shapes_are_the_mjcf_visual_geoms() -> None:
+    shapes = {s.name: s for s in drone_shapes()}
+    assert "hull" not in shapes  # the collision box is not drawn
+    assert {"plate", "arm_0", "prop_0", "leg_l", "skid_r"} <= set(shapes)
+    assert len(shapes) == 13
+    assert shapes["plate"].kind == "box" and shapes["plate"].size == pytest.approx((0.07, 0.07,
+                                                                                    0.025))
+    arm = shapes["arm_0"]  # fromto 0 0 0.03 -> 0.174 -0.174 0.03: compiled to centre + half length
+    assert arm.kind == "capsule"
+    assert arm.pos_m == pytest.approx((0.087, -0.087, 0.03))
+    assert arm.size[1] == pytest.approx(np.hypot(0.174, 0.174) / 2)
+    axis = arm.transform()[:3, 2]  # the capsule's z axis lies along the arm
+    assert abs(axis @ np.array([1, -1, 0]) / np.sqrt(2)) == pytest.approx(1.0)
+    assert shapes["prop_0"].rgba[0] == pytest.approx(0.8)
+
+
+def test_rasterized_runs_equal_the_dense_mask() -> None:
+    _, field, _ = small_run()
+    sensed = SensedMaps(field, 3)
+    rng = np.random.default_rng(0)
+    sensed.sense_square(rng.uniform(0, 250, (3, 2)), 64.0)
+    sensed.sense_square(rng.uniform(0, 250, (3, 2)), 40.0)  # several runs per column
+    union = sensed.union
+    got = overlays.rasterize_runs(union.runs[0], union.counts[0], field.shape[1])
+    np.testing.assert_array_equal(got, union.dense(0))
+
+
+def test_sensed_overlay_credits_the_nearest_robot_and_reports_changed_tiles() -> None:
+    _, field, _ = small_run()
+    p = np.array([[40.0, 40.0], [200.0, 60.0], [120.0, 200.0]])
+    sensed = SensedMaps(field, 3)
+    sensed.sense_square(p, 64.0)
+    overlay = overlays.SensedOverlay(field.shape, field.resolution_m, 3, max_px=1024, tile_px=64)
+    tiles = overlay.update(sensed.union.runs[0], sensed.union.counts[0], p, np.ones(3, bool))
+    dense = sensed.union.dense(0)
+    np.testing.assert_array_equal(overlay.owner >= 0, dense)
+    cells = np.argwhere(dense)
+    nearest = np.argmin(((cells[:, None, :] + 0.5 - p[None]) ** 2).sum(axis=2), axis=1)
+    np.testing.assert_array_equal(overlay.owner[dense], nearest)
+    assert set(tiles) == {tuple(t) for t in np.unique(cells // 64, axis=0)}
+    # nothing new: no tile changes; new cells only touch their own tiles
+    assert overlay.update(sensed.union.runs[0], sensed.union.counts[0], p, np.ones(3, bool)) == []
+    sensed.sense_square(np.array([[240.0, 240.0]]).repeat(3, 0), 8.0)
+    again = overlay.update(sensed.union.runs[0], sensed.union.counts[0], p, np.ones(3, bool))
+    assert again == [(3, 3)]
+    image = overlay.tile_image(0, 0)
+    assert image.shape == (64, 64, 4)  # row 0 at the top (largest y): cell (10, 10) is row 53
+    assert image[63 - 10, 10, 3] > 0 and image[0, 0, 3] == 0 and image[63, 0, 3] == 0
+
+
+def test_voronoi_segments_are_equidistant_boundaries() -> None:
+    rng = np.random.default_rng(1)
+    p = rng.uniform(0, 100, (12, 2))
+    seg = overlays.voronoi_segments(p, (100.0, 100.0), 0.5)
+    assert len(seg) >= 12 and np.allclose(seg[:, :, 2], 0.5)
+    for t in (0.0, 0.5, 1.0):  # every point of a boundary is equidistant to its two nearest
+        q = seg[:, 0, :2] * (1 - t) + seg[:, 1, :2] * t
+        d = np.sort(np.linalg.norm(q[:, None, :] - p[None], axis=2), axis=1)
+        np.testing.assert_allclose(d[:, 0], d[:, 1], atol=1e-3)
+    assert (seg[:, :, :2] >= -1e-6).all() and (seg[:, :, :2] <= 100 + 1e-6).all()
+    assert len(overlays.voronoi_segments(p[:1], (100.0, 100.0), 0.0)) == 0
+
+
+def test_a_level_cameras_footprint_is_the_square() -> None:
+    from lpac_physics.physics.camera import CameraParams
+
+    p = np.array([[50.0, 60.0, 20.0], [10.0, 10.0, 20.0]])
+    level = np.tile([1.0, 0, 0, 0], (2, 1))
+    cam = overlays.camera_footprint_segments(p, level, CameraParams.for_footprint(64, 20), 0.0)
+    square = overlays.square_footprint_segments(p, 64.0, 0.0)
+    key = lambda s: sorted(map(tuple, np.round(s.reshape(-1, 3), 3)))  # noqa: E731
+    assert len(cam) == 8 and key(cam) == key(square)
+
+
+def test_observer_records_a_replay_per_controller(tmp_path: Path) -> None:
+    from lpac_physics.viz.observer import VizObserver
+    from lpac_physics.viz.replay import ReplayRecorder, replay_path
+
+    scenario, field, starts = small_run(steps=30)
+    recorder = ReplayRecorder(tmp_path / "run.html", max_keyframes=11)
+    with VizObserver([recorder]) as observer:
+        run_with(observer, scenario, field, starts)
+    assert recorder.written == [tmp_path / "run.html"]
+    html = (tmp_path / "run.html").read_text()
+    block = html.split('<script id="lpac-commands" type="application/json">')[1]
+    commands = [umsgpack.unpackb(base64.b64decode(c))
+                for c in json.loads(block.split("</script>")[0])]  # fmt: skip
+    kinds = [c["type"] for c in commands]
+    assert kinds[0] == "delete" and kinds[-1] == "set_animation" and "set_object" in kinds
+    paths = {c["path"] for c in commands if c["type"] == "set_object"}
+    assert {"/meshcat/ground", "/meshcat/voronoi/s0", "/meshcat/voronoi/s30"} <= paths
+    assert sum(p.startswith("/meshcat/drones/d7/body/") for p in paths) == 13
+    # no address to fetch (the XHTML namespace is a name, not a fetch; the browser test
+    # checks that loading the page requests nothing)
+    for scheme in ("http://", "https://", "src=\"//"):
+        assert html.replace("http://www.w3.org/1999/xhtml", "").count(scheme) == 0
+    names = ("clairvoyant", "lpac:/tmp/my policy.pt")
+    assert replay_path(Path("a/r.html"), names[1], names) == Path("a/r-lpac_tmp_my_policy.pt.html")
+    assert replay_path(Path("a/r.html"), "x", ("x",)) == Path("a/r.html")
+    with pytest.raises(ValueError, match="html"):
+        ReplayRecorder(tmp_path / "run.txt")
+
+
+def test_recorded_frames_keep_step_order_and_visibility() -> None:
+    from lpac_physics.viz.frames import FrameBuilder
+    from lpac_physics.viz.observer import VizObserver
+    from lpac_physics.viz.replay import ReplayRecorder
+
+    class Keep(ReplayRecorder):
+        def __init__(self) -> None:
+            super().__init__("unused.html", max_keyframes=5)
+            self.steps: list[int] = []
+            self.trail_lengths: list[int] = []
+
+        def frame(self, update, snap, builder: FrameBuilder) -> None:
+            self.steps.append(update.step)
+            self.trail_lengths.append(len(update.trail.segments))
+            super().frame(update, snap, builder)
+
+        def end(self, result: ControllerResult) -> None:
+            self.animation = self._animation(50.0).lower()
+
+    scenario, field, starts = small_run(steps=20)
+    keep = Keep()
+    with VizObserver([keep]) as observer:
+        run_with(observer, scenario, field, starts)
+    assert keep.steps == [0, 5, 10, 15, 20]
+    n = 8
+    assert keep.trail_lengths == [0] + [5 * n] * 4  # every step's segment, once
+    clips = {a["path"]: a["clip"] for a in keep.animation["animations"]}
+    pose = clips["/meshcat/drones/d0"]["tracks"]
+    assert [k["time"] for k in pose[0]["keys"]] == keep.steps
+    vis = clips["/meshcat/voronoi/s5"]["tracks"][0]
+    assert [(k["time"], k["value"]) for k in vis["keys"]] == [(0, False), (5, True), (10, False)]
+    assert [(k["time"], k["value"]) for k in clips["/meshcat/voronoi/s20"]["tracks"][0]["keys"]] \
+        == [(0, False), (20, True)]
+
+
+def test_viewer_draws_mujoco_poses() -> None:
+    from lpac_physics.viz.frames import FrameBuilder, ViewStyle
+    from lpac_physics.viz.observer import VizObserver
+
+    class Last:
+        live = False
+        style = ViewStyle()
+
+        def wants(self, step: int, steps: int, now_s: float) -> bool:
+            return step == steps
+
+        def begin(self, run: RunStart, builder: FrameBuilder) -> None:
+            self.backend = run.backend
+
+        def frame(self, update, snap, builder) -> None:
+            self.update = update
+
+        def end(self, result: ControllerResult) -> None:
+            self.result = result
+
+        def drew(self, busy_s: float) -> None:
+            pass
+
+    scenario, field, starts = small_run(steps=3, backend="mujoco")
+    last = Last()
+    with VizObserver([last]) as observer:
+        run_with(observer, scenario, field, starts)
+    poses = last.update.drone_poses
+    np.testing.assert_allclose(poses[:, :3, 3], last.backend.positions_3d_m)
+    assert (poses[:, 2, 3] > 15).all()  # at cruise altitude, not the kinematic drawing height
+    assert len(last.update.footprints.segments) >= 3 * 8
+
+
+def test_a_failing_sink_stops_drawing_and_is_reported() -> None:
+    from lpac_physics.viz.observer import VizObserver
+    from lpac_physics.viz.replay import ReplayRecorder
+
+    class Broken(ReplayRecorder):
+        def frame(self, update, snap, builder) -> None:
+            raise OSError("disk full")
+
+    scenario, field, starts = small_run(steps=5)
+    observer = VizObserver([Broken("x.html")])
+    result = run_with(observer, scenario, field, starts)  # the run itself finishes
+    assert len(result.normalized_cost) == 6
+    with pytest.raises(RuntimeError, match="viewer failed: disk full"):
+        observer.close()
+
+
+def listening_addresses(pid: int) -> list[str]:
+    """Local addresses of the TCP sockets process ``pid`` listens on (from /proc)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = fd.readlink().as_posix()
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    out = []
+    for table, width in (("tcp", 8), ("tcp6", 32)):
+        for line in Path(f"/proc/net/{table}").read_text().splitlines()[1:]:
+            cols = line.split()
+            if cols[3] == "0A" and cols[9] in inodes:  # 0A: LISTEN
+                addr = cols[1].split(":")[0]
+                raw = bytes.fromhex(addr)
+                if width == 8:
+                    out.append(socket.inet_ntop(socket.AF_INET, raw[::-1]))
+                else:
+                    words = b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4))
+                    out.append(socket.inet_ntop(socket.AF_INET6, words))
+    return out
+
+
+def test_server_listens_on_loopback_only() -> None:
+    from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
+
+    with MeshcatServer() as server:
+        assert server.web_url.startswith("http://127.0.0.1:")
+        assert server.zmq_url.startswith("tcp://127.0.0.1:")
+        addresses = listening_addresses(server._proc.pid)
+        assert len(addresses) == 2 and set(addresses) == {"127.0.0.1"}
+        client = MeshcatClient(server.zmq_url)
+        assert "MeshCat" in client.scene_html()
+        client.close()
+    assert server._proc is None

@@ -1,0 +1,157 @@
+"""The viewer in a real browser: headless Chromium (Debian's, installed if missing) renders the
+live view and a recorded replay with WebGL on the CPU (SwiftShader). Each test screenshots the
+page with the drones and with the drones hidden, and checks the difference is where the
+drones project, so a blank page, a missing drone or a misplaced camera all fail."""
+
+from __future__ import annotations
+
+import socket
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+from browser import ensure_chromium, screenshot
+from test_viewer import run_with, small_run
+
+pytest.importorskip("meshcat")
+pytestmark = pytest.mark.browser
+
+SIZE = (900, 600)
+FOV_DEG = 75.0  # Meshcat's default camera (vertical field of view)
+HIDE_DRONES = 'viewer.set_property(["meshcat", "drones"], "visible", false);'
+
+
+@pytest.fixture(scope="module")
+def chromium() -> Path:
+    return ensure_chromium()
+
+
+@pytest.fixture(scope="module")
+def kinematic_run() -> tuple:
+    scenario, field, starts = small_run(steps=20)
+    return scenario, field, starts
+
+
+def project(points_m: np.ndarray, size_m: tuple[float, float]) -> np.ndarray:
+    """Pixel (column, row) of world points in the viewer's initial camera
+    (``meshcat_scene.camera_commands``: above and south of the centre, z up)."""
+    w, h = size_m
+    span = max(w, h)
+    centre = np.array([w / 2, h / 2, 0.0])
+    eye = centre + np.array([0.0, -0.55 * span, 0.62 * span])
+    f = (centre - eye) / np.linalg.norm(centre - eye)
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = points_m - eye
+    t = np.tan(np.radians(FOV_DEG / 2))
+    cols = SIZE[0] / 2 * (1 + (d @ r) / (d @ f) / (t * SIZE[0] / SIZE[1]))
+    rows = SIZE[1] / 2 * (1 - (d @ u) / (d @ f) / t)
+    return np.stack([cols, rows], axis=1)
+
+
+def check_drones_drawn(shown: np.ndarray, hidden: np.ndarray, where_m: np.ndarray,
+                       size_m: tuple[float, float]) -> None:  # fmt: skip
+    """Not blank, and hiding the drones changes pixels at each drone's projection only."""
+    assert shown.std() > 20 and len(np.unique(shown.reshape(-1, 3), axis=0)) > 200
+    changed = np.abs(shown.astype(int) - hidden.astype(int)).sum(axis=2) > 40
+    assert changed.any(), "hiding the drones changed nothing: no drone was drawn"
+    px = project(where_m, size_m)
+    near = np.zeros_like(changed)
+    for c, r in px:
+        assert 0 <= c < SIZE[0] and 0 <= r < SIZE[1], f"drone off screen at {(c, r)}"
+        r0, c0 = int(r), int(c)
+        window = changed[max(r0 - 12, 0) : r0 + 13, max(c0 - 12, 0) : c0 + 13]
+        assert window.sum() >= 4, f"no drone drawn near pixel {(c0, r0)}"
+        near[max(r0 - 30, 0) : r0 + 31, max(c0 - 30, 0) : c0 + 31] = True
+    assert changed[~near].sum() <= 0.02 * changed.sum(), "pixels changed away from the drones"
+
+
+def test_live_view_shows_the_drones(chromium: Path, kinematic_run: tuple, tmp_path: Path) -> None:
+    from meshcat import commands as mc
+
+    from lpac_physics.viz.meshcat_scene import path
+    from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatClient, MeshcatServer
+    from lpac_physics.viz.observer import VizObserver
+
+    scenario, field, starts = kinematic_run
+    with MeshcatServer() as server:
+        client = MeshcatClient(server.zmq_url)
+        live = LiveViewer(client)
+        with VizObserver([live]) as observer:
+            result = run_with(observer, scenario, field, starts)
+        assert live.frames >= 2  # the first step and the last at least
+        shown = screenshot(server.web_url, tmp_path / "live.png", SIZE)
+        client.send([mc.SetProperty("visible", False, path("drones"))])
+        hidden = screenshot(server.web_url, tmp_path / "live-hidden.png", SIZE)
+        client.close()
+    where = np.column_stack([result.final_positions_m, np.full(8, 20.0)])
+    check_drones_drawn(shown, hidden, where, field.size_m)
+
+
+class NoInternet:
+    """A local HTTP proxy that only records what the browser asks it for."""
+
+    # Chromium's own background services (time, updates, sign-in): not the page's requests
+    BROWSER_HOSTS = ("clients2.google.com", "update.googleapis.com", "redirector.gvt1.com",
+                     "accounts.google.com")  # fmt: skip
+
+    def __init__(self) -> None:
+        self.requests: list[str] = []
+        self._server = socket.create_server(("127.0.0.1", 0))
+        self.port = self._server.getsockname()[1]
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                conn, _ = self._server.accept()
+            except OSError:
+                return
+            with conn:
+                conn.settimeout(2.0)
+                try:
+                    self.requests.append(conn.recv(400).decode(errors="replace").split("\r\n")[0])
+                except OSError:
+                    pass
+
+    def page_requests(self) -> list[str]:
+        return [r for r in self.requests if not any(h in r for h in self.BROWSER_HOSTS)]
+
+    def flags(self) -> tuple[str, ...]:
+        return (f"--proxy-server=http://127.0.0.1:{self.port}", "--proxy-bypass-list=<-loopback>")
+
+    def close(self) -> None:
+        self._server.close()
+
+
+def test_replay_opens_offline_and_shows_the_drones(
+    chromium: Path, kinematic_run: tuple, tmp_path: Path
+) -> None:
+    from lpac_physics.viz.observer import VizObserver
+    from lpac_physics.viz.replay import ReplayRecorder
+
+    scenario, field, starts = kinematic_run
+    recorder = ReplayRecorder(tmp_path / "replay.html")
+    with VizObserver([recorder]) as observer:
+        result = run_with(observer, scenario, field, starts)
+    page = recorder.written[0]
+    html = page.read_text()
+    hidden_page = tmp_path / "replay-hidden.html"
+    hidden_page.write_text(html.replace("viewer.gui.open();", HIDE_DRONES + "\nviewer.gui.open();"))
+    proxy = NoInternet()
+    try:
+        # 20 steps at 10x real time: a 0.4 s animation, over (clamped at the end) well within
+        shown = screenshot(page.as_uri(), tmp_path / "replay.png", SIZE, extra=proxy.flags())
+        assert proxy.page_requests() == [], "the replay page fetched something"
+        hidden = screenshot(hidden_page.as_uri(), tmp_path / "replay-hidden.png", SIZE)
+        # the check can fail: a page that loads a remote image is seen by the proxy
+        fetching = tmp_path / "fetching.html"
+        fetching.write_text('<html><body><img src="http://example.com/a.png"></body></html>')
+        screenshot(fetching.as_uri(), tmp_path / "fetching.png", (200, 200), 1000, proxy.flags())
+        assert any("example.com" in r for r in proxy.page_requests())
+    finally:
+        proxy.close()
+    where = np.column_stack([result.final_positions_m, np.full(8, 20.0)])
+    check_drones_drawn(shown, hidden, where, field.size_m)
