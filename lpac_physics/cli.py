@@ -196,12 +196,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_schema(args: argparse.Namespace) -> int:
-    from lpac_physics.config import schema_rows
+    from lpac_physics.schema_doc import schema_markdown, update_block
 
-    print("| key | type | default | unit / allowed | meaning |")
-    print("| --- | --- | --- | --- | --- |")
-    for row in schema_rows():
-        print("| " + " | ".join(f"`{c}`" if i in (0, 2) else c for i, c in enumerate(row)) + " |")
+    table = schema_markdown()
+    if args.update is None:
+        print(table, end="")
+    else:
+        changed = update_block(Path(args.update), table)
+        print(f"{args.update}: schema table {'updated' if changed else 'already current'}")
     return 0
 
 
@@ -420,6 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(func=cmd_bench)
 
     schema = sub.add_parser("schema", help="print the scenario schema as a Markdown table")
+    schema.add_argument("--update", metavar="README",
+                        help="rewrite the table between the file's schema markers instead")
     schema.set_defaults(func=cmd_schema)
     _add_mavlink_parsers(sub)
     return parser

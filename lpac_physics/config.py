@@ -441,6 +441,9 @@ def _unknown_key(dotted: str, valid: Iterable[str]) -> ConfigError:
     section, _, key = dotted.rpartition(".")
     close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
     hint = f"; did you mean '{section + '.' if section else ''}{close[0]}'?" if close else ""
+    if not close:  # a right key in the wrong section, e.g. count under [world]
+        elsewhere = [k for k, *_ in schema_rows() if k.rpartition(".")[2] == key]
+        hint = f"; did you mean '{elsewhere[0]}'?" if elsewhere else ""
     where = section or "scenario"
     return ConfigError(f"unknown key '{dotted}'{hint} (valid keys in {where}: {', '.join(valid)})")
 

@@ -153,7 +153,7 @@ def test_styles_follow_the_paper_and_name_policy_files() -> None:
     names = [*BASELINE_NAMES, "lpac", "lpac:runs/train/best.pt", "lpac:/tmp/other/p.pt"]
     styles = curve_styles(names)
     assert [styles[n].label for n in names] == [
-        "Clairvoyant", "Centralized CVT", "Decentralized CVT", "LPAC-K3",
+        "Clairvoyant", "Centralized CVT", "Decentralized CVT", "LPAC-K3 (shipped)",
         "LPAC (train/best.pt)", "LPAC (other/p.pt)",
     ]  # fmt: skip
     assert len({s.color for s in styles.values()}) == len(names)

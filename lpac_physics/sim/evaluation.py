@@ -27,6 +27,7 @@ from lpac_physics.sim.outputs import write_text_atomic
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
 from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed
+from lpac_physics.world.field import ImportanceField
 
 EXPERT = "clairvoyant"
 
@@ -82,6 +83,8 @@ def evaluate(
     """Runs (or resumes) the evaluation into ``root``; returns the eval.json content."""
     if worlds < 1:
         raise ValueError(f"--worlds must be >= 1, got {worlds}")
+    for name in scenario.run.controllers:  # a bad name or policy file fails here, not per world
+        make_controller(name, scenario, ImportanceField(np.zeros((1, 1))))
     root = Path(root)
     (root / "worlds").mkdir(parents=True, exist_ok=True)
     settings = {"scenario": to_toml(scenario), "worlds": worlds, "seed": seed}

@@ -18,8 +18,9 @@ def iter_scenario(
     world_rng, robots_rng = scenario_rngs(scenario.seed)
     field = build_field(scenario, world_rng)
     starts = initial_positions(scenario, field, robots_rng)
-    for name in scenario.run.controllers:
-        controller = make_controller(name, scenario, field)
+    # all made first, so a bad policy file fails before the first run, not after it
+    controllers = [make_controller(name, scenario, field) for name in scenario.run.controllers]
+    for controller in controllers:
         steps = scenario.run.steps
         yield run_controller(controller, scenario, field, starts, steps, progress, observer)
 
