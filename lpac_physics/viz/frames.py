@@ -45,8 +45,8 @@ class ViewStyle:
     """
 
     drone_scale: float | None = None
-    overlay_max_px: int = 1024
-    tile_px: int = 128
+    overlay_max_px: int = 512
+    tile_px: int = 64
     ground_max_px: int = 1024
 
     def __post_init__(self) -> None:

@@ -28,6 +28,24 @@ def path(*parts: str) -> Path:
     return Path(ROOT + tuple(parts))
 
 
+def _as_ext(obj: object) -> object:
+    import msgpack
+    import umsgpack
+
+    if isinstance(obj, umsgpack.Ext):  # meshcat's packed numpy arrays
+        return msgpack.ExtType(obj.type, obj.data)
+    raise TypeError(f"cannot pack {type(obj).__name__} for Meshcat")
+
+
+def pack(lowered: dict[str, Any]) -> bytes:
+    """A lowered Meshcat command (``command.lower()``) as msgpack bytes, by the C ``msgpack``:
+    the same bytes as meshcat's pure-Python ``umsgpack``, ~30x faster (packing was most of a
+    live frame's cost)."""
+    import msgpack
+
+    return msgpack.packb(lowered, default=_as_ext)
+
+
 class _Placed(mg.Geometry):
     """A three.js geometry given as a dict, placed by a fixed matrix (meshcat puts a geometry's
     intrinsic transform in its object's matrix)."""

@@ -98,14 +98,13 @@ class MeshcatClient:
         self.commands_sent = 0
 
     def send(self, commands: list[Any]) -> None:
-        import umsgpack
         import zmq
+
+        from lpac_physics.viz.meshcat_scene import pack
 
         for command in commands:
             data = command.lower()
-            self._socket.send_multipart(
-                [data["type"].encode(), data["path"].encode(), umsgpack.packb(data)]
-            )
+            self._socket.send_multipart([data["type"].encode(), data["path"].encode(), pack(data)])
             try:
                 self._socket.recv()
             except zmq.Again:
@@ -182,3 +181,4 @@ class LiveViewer:
     def drew(self, busy_s: float) -> None:
         wait = max(self.min_interval_s, busy_s * (1.0 - self.duty) / self.duty)
         self.next_due_s = time.monotonic() + wait
+

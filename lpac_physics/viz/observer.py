@@ -4,9 +4,12 @@
 in the run's history (one (N, 3) copy); only when a sink wants a frame does it copy the rest
 (attitudes, the team's sensed runs, the links) into a ``Snapshot`` and queue it. A worker
 thread builds the frames (``FrameBuilder``) and hands them to the sinks (the live viewer, a
-replay recorder), so drawing never blocks the simulation. The live viewer asks for a frame only
+replay recorder), so drawing never blocks the simulation; only the scene's setup (textures,
+drone geometry) is done before the loop starts. The live viewer asks for a frame only
 when the worker is idle and its throttle allows (it spends at most a fixed fraction of wall
-time drawing), so frames are dropped, never queued up; a recorder asks for fixed steps.
+time drawing), so frames are dropped, never queued up. A recorder asks for fixed steps; its
+snapshots are kept and drawn after the loop (``on_end``), so recording costs the loop only
+the copies.
 """
 
 from __future__ import annotations
@@ -96,6 +99,8 @@ class VizObserver:
         self._queue: queue.Queue = queue.Queue()
         self._idle = threading.Event()
         self._idle.set()
+        self._started = threading.Event()
+        self._deferred: list[tuple] = []  # snapshots for the non-live sinks, drawn at on_end
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
         self._history = np.zeros((1, 0, 3))
@@ -114,21 +119,37 @@ class VizObserver:
         self._history = np.zeros((run.steps + 1, n, 3))
         alt = self.altitude_m
         self._altitude = run.scenario.physics.cruise_altitude_m if alt is None else alt
+        # the scene is built before the loop starts (textures, drone geometry: the costly,
+        # one-off part), so it never competes with the simulation
+        self._started.clear()
+        self._deferred = []
         self._put(("start", run))
+        while self._error is None and not self._started.wait(0.1):
+            pass
 
     def on_step(self, state: StepState) -> None:
         p = drawn_positions(state, self._altitude)
         self._history[state.step] = p
         now = time.monotonic()
-        last = state.step == self._steps
-        free = self._idle.is_set() or last
-        wanted = tuple(s for s in self.sinks
-                       if (free or not s.live) and s.wants(state.step, self._steps, now))
-        if wanted:
+        free = self._idle.is_set() or state.step == self._steps
+        live = tuple(s for s in self.sinks if s.live and free and s.wants(state.step,
+                                                                            self._steps, now))
+        later = tuple(s for s in self.sinks if not s.live and s.wants(state.step, self._steps,
+                                                                      now))  # fmt: skip
+        if not (live or later):
+            return
+        snap = capture(state, p, self._history)
+        if live:
             self._idle.clear()
-            self._put(("frame", capture(state, p, self._history), wanted))
+            self._put(("frame", snap, live))
+        if later:
+            self._deferred.append(("frame", snap, later))
 
     def on_end(self, result: ControllerResult) -> None:
+        # recorded frames are drawn once the loop is over: a replay never slows the run
+        for item in self._deferred:
+            self._put(item)
+        self._deferred = []
         self._put(("end", result))
 
     # --- lifetime -----------------------------------------------------------------------------
@@ -158,28 +179,28 @@ class VizObserver:
         while (item := self._queue.get()) is not None:
             if self._error is not None:
                 continue
+            start = time.monotonic()
             try:
-                start = time.monotonic()
                 if item[0] == "start":
                     run = item[1]
                     for k, sink in enumerate(self.sinks):
                         builders[k] = FrameBuilder(run, sink.style)
                         sink.begin(run, builders[k])
+                    self._started.set()
                 elif item[0] == "frame":
                     _, snap, wanted = item
                     for k, sink in enumerate(self.sinks):
                         if sink in wanted:
+                            t = time.monotonic()
                             sink.frame(builders[k].update(snap), snap, builders[k])
+                            sink.drew(time.monotonic() - t)  # its throttle: frames only
                     self.frames_drawn += 1
                 else:
                     for sink in self.sinks:
                         sink.end(item[1])
-                busy = time.monotonic() - start
-                self.busy_s += busy
-                for sink in self.sinks:
-                    sink.drew(busy)
             except BaseException as error:  # reported by close()
                 self._error = error
             finally:
+                self.busy_s += time.monotonic() - start
                 if self._queue.empty():
                     self._idle.set()

@@ -96,6 +96,7 @@ class SensedOverlay:
         self._sample_rows = np.minimum(np.arange(px[1]) * self.stride + self.stride // 2,
                                        self.shape_cells[1] - 1)  # fmt: skip
         self._palette = np.vstack([np.zeros((1, 4), np.uint8), robot_palette(num_robots, alpha)])
+        self._previous: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def pixel_m(self) -> float:
@@ -106,18 +107,30 @@ class SensedOverlay:
     ) -> list[tuple[int, int]]:
         """Credit pixels newly inside the union mask (runs (W, R, 2), counts (W,)) to the
         nearest active robot; returns the tiles (tx, ty) that changed."""
-        cols = self._sample_cols
-        mask = rasterize_runs(runs[cols], counts[cols], self.shape_cells[1])[:, self._sample_rows]
-        fresh = mask & (self.owner == UNSENSED)
-        px, py = np.nonzero(fresh)
+        # only pixel columns whose sampled grid column gained runs since the last update
+        sampled_runs, sampled_counts = runs[self._sample_cols], counts[self._sample_cols]
+        prev = self._previous
+        if prev is None or prev[0].shape != sampled_runs.shape:
+            changed = np.ones(len(sampled_counts), dtype=bool)
+        else:
+            changed = (sampled_counts != prev[1]) | (sampled_runs != prev[0]).any(axis=(1, 2))
+        self._previous = (sampled_runs, sampled_counts)
+        cols = np.flatnonzero(changed)
         idx = np.flatnonzero(active)
-        if len(px) == 0 or len(idx) == 0:
+        if len(cols) == 0 or len(idx) == 0:
             return []
+        mask = rasterize_runs(sampled_runs[cols], sampled_counts[cols], self.shape_cells[1])
+        fresh = mask[:, self._sample_rows] & (self.owner[cols] == UNSENSED)
+        pc, py = np.nonzero(fresh)
+        if len(pc) == 0:
+            return []
+        px = cols[pc]
         centres = (np.stack([px, py], axis=1) + 0.5) * self.pixel_m
         _, nearest = cKDTree(positions_m[idx, :2]).query(centres)
         self.owner[px, py] = idx[nearest]
-        tiles = np.unique(np.stack([px, py], axis=1) // self.tile_px, axis=0)
-        return [(int(tx), int(ty)) for tx, ty in tiles]
+        hit = np.zeros(self.tiles, dtype=bool)
+        hit[px // self.tile_px, py // self.tile_px] = True
+        return [(int(tx), int(ty)) for tx, ty in np.argwhere(hit)]
 
     def tile_bounds_m(self, tx: int, ty: int) -> tuple[float, float, float, float]:
         """(x0, y0, x1, y1) of a tile in metres (edge tiles stop at the world's edge)."""

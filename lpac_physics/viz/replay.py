@@ -171,9 +171,9 @@ class ReplayRecorder:
 
 def replay_html(commands: list[Any], title: str) -> str:
     """A page that runs the Meshcat viewer on ``commands`` (in order), controls opened."""
-    import umsgpack
+    from lpac_physics.viz.meshcat_scene import pack
 
-    packed = [base64.b64encode(umsgpack.packb(c.lower())).decode("ascii") for c in commands]
+    packed = [base64.b64encode(pack(c.lower())).decode("ascii") for c in commands]
     data = json.dumps(packed)
     safe_title = re.sub(r"[<>&\"]", "_", title)
     return f"""<!DOCTYPE html>

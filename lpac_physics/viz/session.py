@@ -35,9 +35,11 @@ def open_viz(viewer: str | None, record: str | Path | None) -> Iterator[VizSessi
         raise ValueError(f"unknown viewer {viewer!r}; choose one of {', '.join(VIEWERS)}")
     try:
         import meshcat  # noqa: F401
+        import msgpack  # noqa: F401
     except ImportError as error:
         raise RuntimeError(
-            "the viewer needs the meshcat package: pip install -c constraints.txt -e '.[viewer]'"
+            f"the viewer needs the {error.name} package: "
+            "pip install -c constraints.txt -e '.[viewer]'"
         ) from error
     from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatClient, MeshcatServer
     from lpac_physics.viz.replay import ReplayRecorder

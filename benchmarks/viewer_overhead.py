@@ -1,0 +1,149 @@
+"""What the Meshcat viewer costs the simulation: the same run without and with it, in one process.
+
+Each case runs one controller on one scenario (same seed, world and starts) several times,
+alternating: no viewer, live viewer (``--viewer meshcat``), replay recorder (``--record``), in
+turn, so that the machine's load drifts over all variants alike. The figure is the run loop's
+wall time (``ControllerResult.wall_time_s``: takeoff, controller, backend, sensing, cost and the
+observer's calls, while the drawing thread competes for the interpreter and the cores); the
+viewer's own drawing time and the time to finish drawing after the loop are printed too.
+``--browser`` keeps a headless Chromium (Debian's) connected to the live view during the live
+runs, as a person watching would (it renders with SwiftShader on the CPU, so on a small machine
+it competes for the cores as well). Also prints the CPU steal time (/proc/stat, as vmstat's "st").
+
+python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32] [--browser]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+import numba
+
+from lpac_physics.config import Scenario, load_scenario
+from lpac_physics.sim.registry import make_controller
+from lpac_physics.sim.runner import run_controller
+from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    scenario: str
+    backend: str
+    steps: int
+    controller: str = "centralized-cvt"
+
+
+CASES = {
+    "mujoco-8": Case("mujoco-8", "px4-demo.toml", "mujoco", 600),  # 250 m, 8 X500s, 120 s
+    "mujoco-16": Case("mujoco-16", "quickstart.toml", "mujoco", 150),
+    "kinematic-32": Case("kinematic-32", "paper.toml", "kinematic", 900),  # 1024 m, 32 robots
+}
+
+
+def steal_ticks() -> tuple[int, int]:
+    """(steal, total) CPU ticks since boot, all CPUs (the first line of /proc/stat)."""
+    fields = [int(v) for v in Path("/proc/stat").read_text().split("\n")[0].split()[1:]]
+    return fields[7], sum(fields[:8])
+
+
+def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Path,
+            browser: bool) -> dict[str, float]:  # fmt: skip
+    from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatClient, MeshcatServer
+    from lpac_physics.viz.observer import VizObserver
+    from lpac_physics.viz.replay import ReplayRecorder
+
+    controller = make_controller(case.controller, scenario, field)
+    if variant == "none":
+        r = run_controller(controller, scenario, field, starts, case.steps)
+        return {"loop_s": r.wall_time_s, "draw_s": 0.0, "drain_s": 0.0, "frames": 0}
+    server = chrome = None
+    if variant == "live":
+        server = MeshcatServer().start()
+        client = MeshcatClient(server.zmq_url)
+        sink = LiveViewer(client)
+        if browser:
+            chrome = subprocess.Popen(
+                ["/usr/bin/chromium", "--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
+                 "--use-gl=angle", "--use-angle=swiftshader", "--window-size=900,600",
+                 server.web_url], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            )  # fmt: skip
+            time.sleep(3.0)  # page loaded and connected before the run starts
+    else:
+        sink = ReplayRecorder(tmp / f"{case.name}.html")
+    observer = VizObserver([sink])
+    try:
+        r = run_controller(controller, scenario, field, starts, case.steps, observer=observer)
+        t = time.perf_counter()
+        observer.close()
+        drain = time.perf_counter() - t
+    finally:
+        if chrome is not None:
+            chrome.terminate()
+            chrome.wait()
+        if server is not None:
+            client.close()
+            server.close()
+    frames = sink.frames if variant == "live" else case.steps
+    return {"loop_s": r.wall_time_s, "draw_s": observer.busy_s, "drain_s": drain,
+            "frames": frames if variant == "live" else observer.frames_drawn}  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--cases", nargs="+", default=["mujoco-8", "kinematic-32"],
+                        choices=sorted(CASES))  # fmt: skip
+    parser.add_argument("--variants", nargs="+", default=["none", "live", "record"],
+                        choices=["none", "live", "record"])  # fmt: skip
+    parser.add_argument("--browser", action="store_true", help="Chromium watches the live runs")
+    parser.add_argument("--numba-threads", type=int, default=1)
+    args = parser.parse_args()
+    numba.set_num_threads(args.numba_threads)
+    steal0, total0 = steal_ticks()
+    print(f"{time.strftime('%Y-%m-%d %H:%M')}, repeats {args.repeats}, browser {args.browser}")
+    with TemporaryDirectory() as tmp:
+        for name in args.cases:
+            case = CASES[name]
+            scenario = load_scenario(ROOT / "scenarios" / case.scenario).replace(
+                **{"run.steps": case.steps, "run.backend": case.backend}
+            )
+            world_rng, robots_rng = scenario_rngs(scenario.seed)
+            field = build_field(scenario, world_rng)
+            starts = initial_positions(scenario, field, robots_rng)
+            # warm-up: Numba kernels, MuJoCo, the viewer's imports
+            warm = Case(case.name, case.scenario, case.backend, 2, case.controller)
+            for variant in args.variants:
+                one_run(scenario, field, starts, warm, variant, Path(tmp), False)
+            runs: dict[str, list[dict[str, float]]] = {v: [] for v in args.variants}
+            for _ in range(args.repeats):
+                for variant in args.variants:
+                    runs[variant].append(one_run(scenario, field, starts, case, variant,
+                                                 Path(tmp), args.browser))  # fmt: skip
+            plain = [r["loop_s"] for r in runs.get("none", [])] or [float("nan")]
+            base, base_min = statistics.median(plain), min(plain)
+            print(f"\n{case.name}: {case.scenario} on {case.backend}, {case.controller}, "
+                  f"{case.steps} steps, robots {scenario.robots.count}")
+            for variant, rs in runs.items():
+                med = {k: statistics.median(r[k] for r in rs) for k in rs[0]}
+                each = " ".join(f"{r['loop_s']:.2f}" for r in rs)
+                fastest = min(r["loop_s"] for r in rs)
+                print(f"  {variant:>6}: loop median {med['loop_s']:6.2f} s "
+                      f"{100 * (med['loop_s'] / base - 1):+5.1f} %, fastest {fastest:.2f} s "
+                      f"{100 * (fastest / base_min - 1):+5.1f} % (runs {each})  drawing "
+                      f"{med['draw_s']:5.2f} s  after the loop {med['drain_s']:4.2f} s  "
+                      f"frames {med['frames']:.0f}")
+    steal1, total1 = steal_ticks()
+    print(f"\nCPU steal during the benchmark: {100 * (steal1 - steal0) / (total1 - total0):.1f} %")
+
+
+if __name__ == "__main__":
+    main()
