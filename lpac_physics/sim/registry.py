@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from lpac_physics.config import CONTROLLER_NAMES, POLICY_PREFIX, Scenario
+from lpac_physics.config import CONTROLLER_NAMES, POLICY_PREFIX, Scenario, position_noise_m
 from lpac_physics.coverage.control_law import GoalSeekingLaw
 from lpac_physics.coverage.cvt import CentralizedCVT, ClairvoyantCVT, DecentralizedCVT
 from lpac_physics.sim.controller import Controller
@@ -15,9 +15,10 @@ from lpac_physics.world.field import ImportanceField
 SHIPPED_POLICY = Path(__file__).resolve().parents[2] / "controllers" / "lpac-k3" / "policy.pt"
 
 
-def _law(s: Scenario) -> GoalSeekingLaw:
+def _law(s: Scenario, path_cycles: bool = False) -> GoalSeekingLaw:
     c = s.control
-    return GoalSeekingLaw(c.max_speed_mps, c.dt_s, c.freeze_oscillating)
+    return GoalSeekingLaw(c.max_speed_mps, c.dt_s, c.freeze_oscillating, position_noise_m(s),
+                          path_cycles)  # fmt: skip
 
 
 def lpac_controller(path: str | Path, scenario: Scenario, name: str = "lpac") -> Controller:
@@ -41,7 +42,7 @@ def lpac_controller(path: str | Path, scenario: Scenario, name: str = "lpac") ->
 _FACTORIES: dict[str, Callable[[Scenario, ImportanceField], Controller]] = {
     "clairvoyant": lambda s, f: ClairvoyantCVT(f, _law(s)),
     "centralized-cvt": lambda s, f: CentralizedCVT(_law(s)),
-    "decentralized-cvt": lambda s, f: DecentralizedCVT(_law(s), s.control.local_window_m),
+    "decentralized-cvt": lambda s, f: DecentralizedCVT(_law(s, True), s.control.local_window_m),
     "lpac": lambda s, f: lpac_controller(SHIPPED_POLICY, s),
 }
 assert tuple(_FACTORIES) == CONTROLLER_NAMES
