@@ -63,8 +63,10 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
 
     controller = make_controller(case.controller, scenario, field)
     if variant == "none":
+        cpu = time.thread_time()
         r = run_controller(controller, scenario, field, starts, case.steps)
-        return {"loop_s": r.wall_time_s, "draw_s": 0.0, "drain_s": 0.0, "frames": 0}
+        return {"loop_s": r.wall_time_s, "cpu_s": time.thread_time() - cpu, "draw_s": 0.0,
+                "frames_s": 0.0, "drain_s": 0.0, "frames": 0}  # fmt: skip
     server = chrome = None
     if variant == "live":
         server = MeshcatServer().start()
@@ -81,7 +83,9 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         sink = ReplayRecorder(tmp / f"{case.name}.html")
     observer = VizObserver([sink])
     try:
+        cpu = time.thread_time()
         r = run_controller(controller, scenario, field, starts, case.steps, observer=observer)
+        cpu = time.thread_time() - cpu
         t = time.perf_counter()
         observer.close()
         drain = time.perf_counter() - t
@@ -92,9 +96,10 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         if server is not None:
             client.close()
             server.close()
-    frames = sink.frames if variant == "live" else case.steps
-    return {"loop_s": r.wall_time_s, "draw_s": observer.busy_s, "drain_s": drain,
-            "frames": frames if variant == "live" else observer.frames_drawn}  # fmt: skip
+    live = variant == "live"
+    return {"loop_s": r.wall_time_s, "cpu_s": cpu, "draw_s": observer.busy_s,
+            "frames_s": sink.frames_s if live else 0.0, "drain_s": drain,
+            "frames": sink.frames if live else observer.frames_drawn}  # fmt: skip
 
 
 def main() -> None:
@@ -138,9 +143,11 @@ def main() -> None:
                 fastest = min(r["loop_s"] for r in rs)
                 print(f"  {variant:>6}: loop median {med['loop_s']:6.2f} s "
                       f"{100 * (med['loop_s'] / base - 1):+5.1f} %, fastest {fastest:.2f} s "
-                      f"{100 * (fastest / base_min - 1):+5.1f} % (runs {each})  drawing "
-                      f"{med['draw_s']:5.2f} s  after the loop {med['drain_s']:4.2f} s  "
-                      f"frames {med['frames']:.0f}")
+                      f"{100 * (fastest / base_min - 1):+5.1f} % (runs {each})")
+                print(f"          loop thread CPU {med['cpu_s']:5.2f} s; drawing: all "
+                      f"{med['draw_s']:5.2f} s, live frames {med['frames_s']:5.2f} s "
+                      f"({100 * med['frames_s'] / med['loop_s']:.1f} % of the loop), "
+                      f"after the loop {med['drain_s']:4.2f} s; frames {med['frames']:.0f}")
     steal1, total1 = steal_ticks()
     print(f"\nCPU steal during the benchmark: {100 * (steal1 - steal0) / (total1 - total0):.1f} %")
 

@@ -82,9 +82,11 @@ def test_live_view_shows_the_drones(chromium: Path, kinematic_run: tuple, tmp_pa
         with VizObserver([live]) as observer:
             result = run_with(observer, scenario, field, starts)
         assert live.frames >= 2  # the first step and the last at least
-        shown = screenshot(server.web_url, tmp_path / "live.png", SIZE)
+        # the page gets the scene over its WebSocket in real time: a generous budget for a
+        # loaded machine (virtual time runs ahead only while the page is idle)
+        shown = screenshot(server.web_url, tmp_path / "live.png", SIZE, budget_ms=8000)
         client.send([mc.SetProperty("visible", False, path("drones"))])
-        hidden = screenshot(server.web_url, tmp_path / "live-hidden.png", SIZE)
+        hidden = screenshot(server.web_url, tmp_path / "live-hidden.png", SIZE, budget_ms=8000)
         client.close()
     where = np.column_stack([result.final_positions_m, np.full(8, 20.0)])
     check_drones_drawn(shown, hidden, where, field.size_m)

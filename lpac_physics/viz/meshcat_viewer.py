@@ -149,6 +149,7 @@ class LiveViewer:
         self.duty = float(duty)
         self.next_due_s = 0.0
         self.frames = 0
+        self.frames_s = 0.0  # time spent drawing frames (setup excluded)
         self._pieces = 0
 
     def wants(self, step: int, steps: int, now_s: float) -> bool:
@@ -179,6 +180,7 @@ class LiveViewer:
         self.next_due_s = 0.0
 
     def drew(self, busy_s: float) -> None:
+        self.frames_s += busy_s
         wait = max(self.min_interval_s, busy_s * (1.0 - self.duty) / self.duty)
         self.next_due_s = time.monotonic() + wait
 
