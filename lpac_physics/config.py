@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lpac_physics.physics.camera import CameraParams
+from lpac_physics.physics.camera import MOUNTS, CameraParams
 from lpac_physics.physics.gps import GpsParams
 from lpac_physics.physics.params import PhysicsConfig, check_rates
 
@@ -151,6 +151,12 @@ class PhysicsSection:
     camera_max_depth_m: float = _spec(
         _CAMERA.max_depth_m, "mujoco: the camera senses no ground farther along its axis",
         unit="m", lo=0.0, lo_open=True,
+    )  # fmt: skip
+    camera_mount: str = _spec(
+        _CAMERA.mount,
+        "mujoco: the camera on a nadir gimbal (footprint: the fov square at the drone's "
+        "altitude) or fixed to the airframe (tilting moves and stretches it)",
+        choices=MOUNTS,
     )  # fmt: skip
     gps_rate_hz: float = _spec(
         _GPS.rate_hz, "mujoco: GPS fixes per second; the period is a whole number of ticks",
@@ -316,7 +322,8 @@ def physics_config(s: Scenario) -> PhysicsConfig:
             dropout_probability=p.gps_dropout_probability,
         ),
         camera=CameraParams.for_footprint(
-            s.sensor.fov_m, p.cruise_altitude_m, max_depth_m=p.camera_max_depth_m
+            s.sensor.fov_m, p.cruise_altitude_m, max_depth_m=p.camera_max_depth_m,
+            mount=p.camera_mount,
         ),
     )
     try:

@@ -239,7 +239,7 @@ def test_missing_assets_are_a_clear_error(tmp_path: Path) -> None:
 def agreement(scenario: Scenario, steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Clairvoyant's normalised cost curves on the kinematic and the physics backend, same world
     and starts, GPS without noise or bias."""
-    runs = noise_free_runs(scenario, steps, ["clairvoyant"], level=False)
+    runs = noise_free_runs(scenario, steps, ["clairvoyant"], body=False)
     return tuple(runs["clairvoyant", k][0].normalized_cost for k in ("kinematic", "mujoco"))
 
 
@@ -253,33 +253,26 @@ class RecordedSwarm(MujocoSwarm):
         RecordedSwarm.made.append(self)
 
 
-class LevelCameraSwarm(RecordedSwarm):
-    """Senses the fov square at each drone's true position, as a camera held level (on a gimbal)
-    would: the same flights, without the tilt of the body-fixed camera."""
-
-    def sense(self, sensed: Any, fov_m: float) -> None:
-        assert self.active.all()
-        sensed.sense_square(self.true_positions_m, fov_m)
-
-
 Runs = dict[tuple[str, str], tuple[Any, MujocoSwarm | None]]
 
 
-def noise_free_runs(scenario: Scenario, steps: int, names: list[str], level: bool = True) -> Runs:
-    """``names`` run on one world and starts on the kinematic backend, on MuJoCo ("mujoco") and,
-    with ``level``, on MuJoCo with a level camera ("level"); GPS without noise or bias.
+def noise_free_runs(scenario: Scenario, steps: int, names: list[str], body: bool = True) -> Runs:
+    """``names`` run on one world and starts on the kinematic backend, on MuJoCo with the
+    default gimbal camera ("mujoco") and, with ``body``, on MuJoCo with the camera fixed to the
+    airframe ("body"); GPS without noise or bias.
     (name, label) -> (ControllerResult, the MujocoSwarm it flew or None)."""
     import lpac_physics.physics.swarm as swarm_module
 
     scenario = scenario.replace(**{"physics.gps_noise_sigma_m": 0.0,
                                    "physics.gps_bias_sigma_m": 0.0})  # fmt: skip
     field, starts = world_of(scenario)
-    kinds = [("kinematic", "kinematic", None), ("mujoco", "mujoco", RecordedSwarm)]
-    kinds += [("level", "mujoco", LevelCameraSwarm)] if level else []
+    kinds = [("kinematic", "kinematic", None, "gimbal"),
+             ("mujoco", "mujoco", RecordedSwarm, "gimbal")]  # fmt: skip
+    kinds += [("body", "mujoco", RecordedSwarm, "body")] if body else []
     runs: Runs = {}
     for name in names:
-        for label, backend, cls in kinds:
-            s = scenario.replace(**{"run.backend": backend})
+        for label, backend, cls, mount in kinds:
+            s = scenario.replace(**{"run.backend": backend, "physics.camera_mount": mount})
             with pytest.MonkeyPatch.context() as mp:
                 if cls is not None:
                     mp.setattr(swarm_module, "MujocoSwarm", cls)
@@ -312,31 +305,34 @@ def test_clairvoyant_on_physics_ends_within_5_percent_of_kinematic(px4_runs: Run
 
 def test_drones_come_to_rest_and_sense_what_the_points_sense(px4_runs: Runs) -> None:
     # The drones stop at their goals (no circling), and along the way they fly over what the
-    # kinematic points cover: with a level camera the observed fraction is the kinematic one
-    # (measured at 300 and 600 steps: 0.886 against 0.879). The body-fixed camera sees more
-    # (0.966): tilted ~25 deg while the drones speed up and brake, its frustum reaches up to the
-    # 30 m depth limit ahead of or behind the drone. That is the camera, not the flight paths.
+    # kinematic points cover: with the gimbal camera the observed fraction is the kinematic one
+    # (before the gimbal, a level camera monkeypatched in gave 0.886 against 0.879 at 300 and
+    # 600 steps). The body-fixed camera sees more (0.966): tilted ~25 deg while the drones speed
+    # up and brake, its frustum reaches up to the 30 m depth limit ahead of or behind the drone.
+    # That is the camera, not the flight paths.
     # Each drone ends at its Voronoi centroid, as the points do, but not at the points' own
     # positions to the centimetre: both are Lloyd descents to nearby CVTs of the same cost
     # (0.481310 against 0.481314) on a flat valley of the cost, and which one is reached depends
     # on the paths (at most 0.24 m apart before sub-limit commands that follow each other were
     # flown as velocities, 0.82 m after).
-    kinematic, camera, level = (px4_runs["clairvoyant", k][0] for k in ("kinematic", "mujoco",
-                                                                        "level"))  # fmt: skip
-    fractions = [r.observed_fraction[-1] for r in (kinematic, camera, level)]
+    kinematic, gimbal, body = (px4_runs["clairvoyant", k][0] for k in ("kinematic", "mujoco",
+                                                                       "body"))  # fmt: skip
+    fractions = [r.observed_fraction[-1] for r in (kinematic, gimbal, body)]
     swarm = px4_runs["clairvoyant", "mujoco"][1]
+    assert swarm.config.camera.mount == "gimbal"
     speed = np.linalg.norm(swarm.true_velocities_mps[:, :2], axis=1)
-    late = camera.observed_fraction[-1] - camera.observed_fraction[-101]
-    moved = np.linalg.norm(camera.final_positions_m - kinematic.final_positions_m, axis=1)
+    late = gimbal.observed_fraction[-1] - gimbal.observed_fraction[-101]
+    moved = np.linalg.norm(gimbal.final_positions_m - kinematic.final_positions_m, axis=1)
     field, _ = world_of(load_scenario(ROOT / "scenarios" / "px4-demo.toml"))
-    cells = voronoi_cells(field, camera.final_positions_m)
-    off_centroid = np.linalg.norm(cells.centroid_m - camera.final_positions_m, axis=1)
-    print(f"clairvoyant observed fraction: kinematic {fractions[0]:.4f}, mujoco {fractions[1]:.4f} "
-          f"(level camera {fractions[2]:.4f}); fastest drone at the end {speed.max():.4f} m/s; "
-          f"observed in the last 100 steps {late:.5f}; final positions at most {moved.max():.3f} "
-          f"m from the points' and {off_centroid.max():.4f} m from their centroids")  # fmt: skip
-    assert abs(fractions[2] / fractions[0] - 1.0) < 0.02
-    assert fractions[1] >= fractions[2]
+    cells = voronoi_cells(field, gimbal.final_positions_m)
+    off_centroid = np.linalg.norm(cells.centroid_m - gimbal.final_positions_m, axis=1)
+    print(f"clairvoyant observed fraction: kinematic {fractions[0]:.4f}, mujoco (gimbal) "
+          f"{fractions[1]:.4f}, body-fixed camera {fractions[2]:.4f}; fastest drone at the end "
+          f"{speed.max():.4f} m/s; observed in the last 100 steps {late:.5f}; final positions at "
+          f"most {moved.max():.3f} m from the points' and {off_centroid.max():.4f} m from their "
+          f"centroids")  # fmt: skip
+    assert abs(fractions[1] / fractions[0] - 1.0) < 0.02
+    assert fractions[2] > 1.05 * fractions[1]
     assert speed.max() < 0.05
     assert late == 0.0  # at rest: nothing new is seen
     assert off_centroid.max() < 0.01
@@ -345,21 +341,21 @@ def test_drones_come_to_rest_and_sense_what_the_points_sense(px4_runs: Runs) -> 
 
 def test_centralized_cvt_against_clairvoyant_on_mujoco(px4_runs: Runs) -> None:
     # In the kinematic world C-CVT ends ~15 % above Clairvoyant because its robots have sensed
-    # only 70 % of the field. The level-camera flights reproduce that. With the body-fixed camera
-    # C-CVT has sensed ~98 % of the field, i.e. nearly what Clairvoyant knows, and both are then
-    # Lloyd descents from the same starts that end in nearby local minima: C-CVT ended 1.9 %
-    # below Clairvoyant here (noise-free GPS; 1.8 % below with the default GPS, 600 steps).
-    # Which of the two ends lower is not robust; that they end close is.
+    # only 70 % of the field; the gimbal camera's flights reproduce that. With the body-fixed
+    # camera C-CVT has sensed ~98 % of the field, i.e. nearly what Clairvoyant knows, and both
+    # are then Lloyd descents from the same starts that end in nearby local minima: C-CVT ended
+    # 1.9 % below Clairvoyant there (noise-free GPS; 1.8 % below with the default GPS, 600
+    # steps). Which of the two ends lower is not robust; that they end close is.
     cost = {k: r.normalized_cost[-1] for k, (r, _) in px4_runs.items()}
     seen = {k: r.observed_fraction[-1] for k, (r, _) in px4_runs.items()}
-    for label in ("kinematic", "mujoco", "level"):
+    for label in ("kinematic", "mujoco", "body"):
         c, k = cost["centralized-cvt", label], cost["clairvoyant", label]
         print(f"{label:9s} C-CVT {c:.4f} (observed {seen['centralized-cvt', label]:.3f}), "
               f"clairvoyant {k:.4f}")  # fmt: skip
-    for label in ("kinematic", "level"):
+    for label in ("kinematic", "mujoco"):
         assert cost["centralized-cvt", label] > 1.10 * cost["clairvoyant", label]
-    assert seen["centralized-cvt", "mujoco"] > 0.95
-    assert abs(cost["centralized-cvt", "mujoco"] / cost["clairvoyant", "mujoco"] - 1.0) < 0.05
+    assert seen["centralized-cvt", "body"] > 0.95
+    assert abs(cost["centralized-cvt", "body"] / cost["clairvoyant", "body"] - 1.0) < 0.05
 
 
 @pytest.mark.slow

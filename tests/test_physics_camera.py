@@ -10,11 +10,13 @@ from scipy.spatial.transform import Rotation
 from lpac_physics.physics.camera import (
     CameraParams,
     camera_footprints,
+    camera_rotations,
+    gimbal_rotations,
     rotations_from_quaternions,
 )
 from lpac_physics.sensing.footprint import square_footprints
 
-CAM = CameraParams()
+CAM = CameraParams(mount="body")  # the tests below project from the rotations given
 
 
 def cells(robots, cols, lo, hi, robot: int) -> set[tuple[int, int]]:
@@ -134,3 +136,51 @@ def test_quaternion_rotations_match_scipy():
     np.testing.assert_allclose(
         rotations_from_quaternions(q), Rotation.from_quat(xyzw).as_matrix(), atol=1e-12
     )
+
+
+def tilts() -> np.ndarray:
+    """Body rotations (7, 3, 3): level, pitched and rolled 10 to 35 deg, and a mix with yaw."""
+    eulers = [(0, 0, 0), (0, 20, 0), (0, -35, 0), (25, 0, 0), (-10, 15, 0), (20, 30, 0),
+              (0, 27, 0)]  # fmt: skip
+    return Rotation.from_euler("xyz", eulers, degrees=True).as_matrix()
+
+
+def test_a_gimbal_camera_sees_the_level_footprint_whatever_the_tilt():
+    # at cruise altitude, yaw 0 (the tracker's yaw hold): the paper's 64 m square, cell for cell
+    n = len(tilts())
+    p = np.column_stack([np.full(n, 500.3), np.full(n, 400.7), np.full(n, 20.0)])
+    gimbal = CameraParams(mount="gimbal")
+    got = camera_footprints(p, gimbal_rotations(tilts()), gimbal, 1.0)
+    want = square_footprints(p[:, :2], 64.0, 1.0)
+    for k in range(n):
+        assert cells(*got, k) == cells(*want, k), k
+    # with a heading the square turns with the body (its area stays 64 x 64 m)
+    yawed = Rotation.from_euler("zyx", [[30, 20, 5]], degrees=True).as_matrix()
+    turned = cells(*camera_footprints(p[:1], gimbal_rotations(yawed), gimbal, 1.0), 0)
+    assert turned != cells(*want, 0) and abs(len(turned) / 64**2 - 1) < 0.02
+
+
+def test_a_body_fixed_camera_footprint_changes_with_tilt():
+    n = len(tilts())
+    p = np.column_stack([np.full(n, 500.3), np.full(n, 400.7), np.full(n, 20.0)])
+    body = CameraParams(mount="body")
+    rot = camera_rotations(tilts(), body)
+    np.testing.assert_array_equal(rot, tilts())
+    got = camera_footprints(p, rot, body, 1.0)
+    level = cells(*got, 0)
+    areas = [len(cells(*got, k)) for k in range(n)]
+    print(f"body-fixed camera cells at the tilts {areas} (level {64 * 64})")
+    assert level == cells(*square_footprints(p[:1, :2], 64.0, 1.0), 0)
+    assert all(cells(*got, k) != level for k in range(1, n))
+
+
+def test_gimbal_rotations_keep_only_the_heading():
+    rng = np.random.default_rng(6)
+    yaw = rng.uniform(-180, 180, 20)
+    euler = np.column_stack([yaw, rng.uniform(-40, 40, (20, 2))])  # intrinsic z, then y, x
+    body = Rotation.from_euler("ZYX", euler, degrees=True).as_matrix()
+    want = Rotation.from_euler("z", yaw[:, None], degrees=True).as_matrix()
+    np.testing.assert_allclose(gimbal_rotations(body), want, atol=1e-12)
+    assert camera_rotations(body, CameraParams()) is not body  # the default is the gimbal
+    with pytest.raises(ValueError, match="mount"):
+        CameraParams(mount="belly")

@@ -17,6 +17,16 @@ footprint equal ``square_footprints`` (round half up) cell for cell.
 
 Level at altitude h the footprint is the square of side 2 t h; the defaults (t = 1.6) give 64 m at
 the 20 m cruise altitude, a field of view of 2 atan(1.6) = 115.99 degrees.
+
+Mounts (``CameraParams.mount``): "gimbal" (the default) holds the camera nadir-pointing, its image
+axes turning with the body's heading only (``gimbal_rotations``), so the footprint is the square
+at the drone's altitude whatever its roll and pitch; "body" fixes it to the airframe, so tilting
+moves and stretches the footprint. The default is the gimbal because survey builds of the
+X500 class carry one (Holybro's X500 V2 kit has a gimbal mount; PX4 drives 2- and 3-axis gimbals
+through the MAVLink gimbal protocol v2), and because the paper's sensor is a square of fixed
+size: with the body-fixed camera the px4-demo drones, tilted up to ~25 deg while accelerating
+and braking, saw ~10 % more of the world than the kinematic square (0.966 of it against 0.879),
+which put C-CVT level with Clairvoyant instead of the paper's ~15 % above it.
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 _EPS = 1e-12  # |normal_y| below this is a constraint on x alone
+MOUNTS = ("gimbal", "body")
 _VERTEX_TOL_M = 1e-7  # m; slack when testing polygon vertices against the five constraints
 
 
@@ -41,21 +52,34 @@ class CameraParams:
     # take-off "sense" 150 m long footprints (83 % of the px4-demo world against 44 % for the
     # kinematic square). With 30 m the footprint at 20 m stays within 1.29 x the level area at
     # any pitch (5278 cells at 11 deg, 2650 at 27 deg; 35876 at 26 deg with 100 m)
+    mount: str = "gimbal"  # "gimbal": nadir-pointing, heading with the body; "body": fixed to
+    # the airframe (module docstring)
 
     def __post_init__(self) -> None:
+        if self.mount not in MOUNTS:
+            raise ValueError(
+                f"CameraParams.mount must be one of {', '.join(MOUNTS)}, got {self.mount!r}"
+            )
         if not (math.isfinite(self.half_fov_tan) and self.half_fov_tan > 0):
             raise ValueError(f"CameraParams.half_fov_tan must be > 0, got {self.half_fov_tan}")
         if not self.max_depth_m > 0:
             raise ValueError(f"CameraParams.max_depth_m must be > 0, got {self.max_depth_m}")
 
     @classmethod
-    def for_footprint(cls, side_m: float, altitude_m: float, max_depth_m: float | None = None):
+    def for_footprint(
+        cls,
+        side_m: float,
+        altitude_m: float,
+        max_depth_m: float | None = None,
+        mount: str | None = None,
+    ) -> CameraParams:
         """The camera that sees a square of ``side_m`` when level at ``altitude_m`` (depth limit
-        ``max_depth_m``, default the class default)."""
+        ``max_depth_m`` and ``mount``, default the class defaults)."""
         if not (side_m > 0 and altitude_m > 0):
             raise ValueError(f"need side_m > 0 and altitude_m > 0, got {side_m}, {altitude_m}")
         depth = cls.max_depth_m if max_depth_m is None else max_depth_m
-        return cls(half_fov_tan=side_m / (2.0 * altitude_m), max_depth_m=depth)
+        return cls(half_fov_tan=side_m / (2.0 * altitude_m), max_depth_m=depth,
+                   mount=cls.mount if mount is None else mount)  # fmt: skip
 
     @property
     def fov_deg(self) -> float:
@@ -76,6 +100,23 @@ def rotations_from_quaternions(q_wxyz: np.ndarray) -> np.ndarray:
         ],
         axis=1,
     )
+
+
+def gimbal_rotations(rotations_wb: np.ndarray) -> np.ndarray:
+    """Camera-to-world rotations (N, 3, 3) of a nadir gimbal on bodies ``rotations_wb``: a turn
+    about world z by the body's heading, the angle of its x axis projected on the ground."""
+    rot = np.asarray(rotations_wb, dtype=np.float64)
+    heading = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+    c, s = np.cos(heading), np.sin(heading)
+    out = np.zeros_like(rot)
+    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = c, -s, s, c
+    out[:, 2, 2] = 1.0
+    return out
+
+
+def camera_rotations(rotations_wb: np.ndarray, camera: CameraParams) -> np.ndarray:
+    """Camera-to-world rotations (N, 3, 3) for the body rotations and the camera's mount."""
+    return gimbal_rotations(rotations_wb) if camera.mount == "gimbal" else rotations_wb
 
 
 def ground_halfplanes(

@@ -42,7 +42,11 @@ import mujoco
 import numpy as np
 from scipy.spatial import cKDTree
 
-from lpac_physics.physics.camera import camera_footprints, rotations_from_quaternions
+from lpac_physics.physics.camera import (
+    camera_footprints,
+    camera_rotations,
+    rotations_from_quaternions,
+)
 from lpac_physics.physics.gps import GpsReceivers
 from lpac_physics.physics.lowlevel import AIRBORNE_M, LowLevel
 from lpac_physics.physics.params import PhysicsConfig, check_rates
@@ -234,11 +238,12 @@ class MujocoSwarm:
         return self.time_s / self.wall_time_s if self.wall_time_s > 0 else float("nan")
 
     def footprints(self, resolution_m: float) -> tuple[np.ndarray, ...]:
-        """Camera footprints of the flying drones at their true poses: (robots, cols, lo, hi)
-        for ``SensedMaps.add_footprints`` (see ``camera.camera_footprints``)."""
+        """Camera footprints of the flying drones at their true poses, the camera on its mount
+        (``config.camera.mount``: a nadir gimbal or the airframe): (robots, cols, lo, hi) for
+        ``SensedMaps.add_footprints`` (see ``camera.camera_footprints``)."""
         idx = np.flatnonzero(self.active)
         pose = self._qpos[idx]
-        rot = rotations_from_quaternions(pose[:, 3:7])
+        rot = camera_rotations(rotations_from_quaternions(pose[:, 3:7]), self.config.camera)
         robots, cols, lo, hi = camera_footprints(pose[:, 0:3], rot, self.config.camera,
                                                  resolution_m)  # fmt: skip
         return idx[robots], cols, lo, hi
