@@ -21,12 +21,13 @@ the 20 m cruise altitude, a field of view of 2 atan(1.6) = 115.99 degrees.
 Mounts (``CameraParams.mount``): "gimbal" (the default) holds the camera nadir-pointing, its image
 axes turning with the body's heading only (``gimbal_rotations``), so the footprint is the square
 at the drone's altitude whatever its roll and pitch; "body" fixes it to the airframe, so tilting
-moves and stretches the footprint. The default is the gimbal because survey builds of the
-X500 class carry one (Holybro's X500 V2 kit has a gimbal mount; PX4 drives 2- and 3-axis gimbals
-through the MAVLink gimbal protocol v2), and because the paper's sensor is a square of fixed
-size: with the body-fixed camera the px4-demo drones, tilted up to ~25 deg while accelerating
-and braking, saw ~10 % more of the world than the kinematic square (0.966 of it against 0.879),
-which put C-CVT level with Clairvoyant instead of the paper's ~15 % above it.
+moves and stretches the footprint. The default is the gimbal because mapping and survey builds
+of PX4 multicopters carry a stabilised camera (PX4 user guide, "Gimbal Configuration",
+docs.px4.io/main/en/advanced/gimbal_control: the mount driver, MNT_MODE_IN / MNT_MODE_OUT, over
+MAVLink gimbal protocol v2), and because the paper's sensor is a square of fixed size: with the
+body-fixed camera the px4-demo drones, tilted up to ~25 deg while accelerating and braking, saw
+~10 % more of the world than the kinematic square (0.966 of it against 0.879), which put C-CVT
+level with Clairvoyant instead of the paper's ~15 % above it (13.5 % with the gimbal).
 """
 
 from __future__ import annotations
