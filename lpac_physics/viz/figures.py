@@ -147,15 +147,14 @@ def plot_eval_cost(ev: EvalCurves, path: Path) -> None:
 def plot_eval_best_count(ev: EvalCurves, path: Path) -> bool:
     """Worlds where each ranked controller has the lowest cost, per step; False (nothing
     written) when no controller is ranked (only Clairvoyant ran)."""
-    ranked = [c for c in ev.controllers if c.best_count is not None]
+    ranked = [(c.name, c.best_count) for c in ev.controllers if c.best_count is not None]
     if not ranked:
         return False
     styles = curve_styles([c.name for c in ev.controllers])
     ylabel = "Worlds with the best performance"
     with _figure(_step_label(ev.dt_s), ylabel, ev.title, path) as ax:
-        for c in ranked:
-            assert c.best_count is not None
-            _line(ax, c.best_count, styles[c.name])
+        for name, counts in ranked:
+            _line(ax, counts, styles[name])
         ax.set_ylim(-0.05 * ev.worlds, 1.05 * ev.worlds)
         ax.yaxis.get_major_locator().set_params(integer=True)
         _finish(ax, ev.steps, "best")
