@@ -237,6 +237,13 @@ class MujocoSwarm:
         """Simulated seconds per wall second spent in this object's stepping."""
         return self.time_s / self.wall_time_s if self.wall_time_s > 0 else float("nan")
 
+    def camera_pose(self, robot: int) -> tuple[np.ndarray, np.ndarray]:
+        """Camera centre (3,) m and camera-to-world rotation (3, 3) of drone ``robot``, on its
+        mount: what ``footprints`` projects, and what ``render.GroundRenderer.render`` takes."""
+        pose = self._qpos[robot]
+        rot = rotations_from_quaternions(pose[None, 3:7])
+        return pose[0:3].copy(), camera_rotations(rot, self.config.camera)[0]
+
     def footprints(self, resolution_m: float) -> tuple[np.ndarray, ...]:
         """Camera footprints of the flying drones at their true poses, the camera on its mount
         (``config.camera.mount``: a nadir gimbal or the airframe): (robots, cols, lo, hi) for
