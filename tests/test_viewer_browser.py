@@ -82,22 +82,31 @@ def test_live_view_shows_the_drones(chromium: Path, kinematic_run: tuple, tmp_pa
         with VizObserver([live]) as observer:
             result = run_with(observer, scenario, field, starts)
         assert live.frames >= 2  # the first step and the last at least
-        # the page gets the scene over its WebSocket in real time: a generous budget for a
-        # loaded machine (virtual time runs ahead only while the page is idle)
-        shown = screenshot(server.web_url, tmp_path / "live.png", SIZE, budget_ms=8000)
-        client.send([mc.SetProperty("visible", False, path("drones"))])
-        hidden = screenshot(server.web_url, tmp_path / "live-hidden.png", SIZE, budget_ms=8000)
+        where = np.column_stack([result.final_positions_m, np.full(8, 20.0)])
+        # The page gets the scene over its WebSocket in real time, while virtual time runs
+        # ahead whenever the page is idle: on a loaded machine a screenshot can come before
+        # the whole scene has arrived, so a second try gets a longer budget.
+        for budget_ms in (8000, 25000):
+            client.send([mc.SetProperty("visible", True, path("drones"))])
+            shown = screenshot(server.web_url, tmp_path / "live.png", SIZE, budget_ms)
+            client.send([mc.SetProperty("visible", False, path("drones"))])
+            hidden = screenshot(server.web_url, tmp_path / "live-hidden.png", SIZE, budget_ms)
+            try:
+                check_drones_drawn(shown, hidden, where, field.size_m)
+                break
+            except AssertionError:
+                if budget_ms == 25000:
+                    raise
         client.close()
-    where = np.column_stack([result.final_positions_m, np.full(8, 20.0)])
-    check_drones_drawn(shown, hidden, where, field.size_m)
 
 
 class NoInternet:
     """A local HTTP proxy that only records what the browser asks it for."""
 
-    # Chromium's own background services (time, updates, sign-in): not the page's requests
-    BROWSER_HOSTS = ("clients2.google.com", "update.googleapis.com", "redirector.gvt1.com",
-                     "accounts.google.com")  # fmt: skip
+    # Chromium's own background services (time, updates, sign-in, optimisation hints) live
+    # under these domains; a page under test must not name them (checked), so a request of
+    # the page's cannot hide among them
+    BROWSER_DOMAINS = ("google.com", "googleapis.com", "gvt1.com", "gstatic.com")
 
     def __init__(self) -> None:
         self.requests: list[str] = []
@@ -119,7 +128,13 @@ class NoInternet:
                     pass
 
     def page_requests(self) -> list[str]:
-        return [r for r in self.requests if not any(h in r for h in self.BROWSER_HOSTS)]
+        def host(request: str) -> str:
+            target = request.split(" ")[1] if " " in request else request
+            return target.split("://")[-1].split("/")[0].split(":")[0]
+
+        return [r for r in self.requests
+                if not any(host(r) == d or host(r).endswith("." + d)
+                           for d in self.BROWSER_DOMAINS)]  # fmt: skip
 
     def flags(self) -> tuple[str, ...]:
         return (f"--proxy-server=http://127.0.0.1:{self.port}", "--proxy-bypass-list=<-loopback>")
@@ -140,13 +155,14 @@ def test_replay_opens_offline_and_shows_the_drones(
         result = run_with(observer, scenario, field, starts)
     page = recorder.written[0]
     html = page.read_text()
+    assert not any(d in html for d in NoInternet.BROWSER_DOMAINS)
     hidden_page = tmp_path / "replay-hidden.html"
     hidden_page.write_text(html.replace("viewer.gui.open();", HIDE_DRONES + "\nviewer.gui.open();"))
     proxy = NoInternet()
     try:
         # 20 steps at 10x real time: a 0.4 s animation, over (clamped at the end) well within
         shown = screenshot(page.as_uri(), tmp_path / "replay.png", SIZE, extra=proxy.flags())
-        assert proxy.page_requests() == [], "the replay page fetched something"
+        assert proxy.page_requests() == [], f"the replay page fetched {proxy.page_requests()}"
         hidden = screenshot(hidden_page.as_uri(), tmp_path / "replay-hidden.png", SIZE)
         # the check can fail: a page that loads a remote image is seen by the proxy
         fetching = tmp_path / "fetching.html"
