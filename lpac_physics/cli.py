@@ -229,7 +229,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from lpac_physics.mavlink.server import ServerStats, build_server
 
     scenario = load_scenario(args.scenario)
-    config = ServeConfig(speed=args.speed, gcs=not args.no_gcs,
+    config = ServeConfig(speed=args.speed, gcs=not args.no_gcs, first_instance=args.instance,
                          duration_s=args.duration or float("inf"),
                          **_mavlink_common(args, scenario))  # fmt: skip
     server = build_server(scenario, config)
@@ -242,10 +242,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     with server:
         if not args.quiet:
             first, last = config.api_ports(0), config.api_ports(server.swarm.num_robots - 1)
-            print(f"serving {server.swarm.num_robots} PX4 vehicles (system ids 1-"
-                  f"{server.swarm.num_robots}) on {config.bind}:{first[0]}-{last[0]}, sending to "
-                  f"{config.remote_host}:{first[1]}-{last[1]}; speed {config.speed:g}x; Ctrl-C "
-                  "stops", flush=True)  # fmt: skip
+            ids = server.system_ids
+            print(f"serving {len(ids)} PX4 vehicles (system ids {ids[0]}-{ids[-1]}) on "
+                  f"{config.bind}:{first[0]}-{last[0]}, sending to {config.remote_host}:"
+                  f"{first[1]}-{last[1]}; speed {config.speed:g}x; Ctrl-C stops",
+                  flush=True)  # fmt: skip
         try:
             server.run(on_status=status if live else None)
         except KeyboardInterrupt:
@@ -303,6 +304,8 @@ def _add_mavlink_parsers(sub: argparse._SubParsersAction) -> None:
     serve.add_argument("--speed", type=float, default=1.0, help="times real time (default 1)")
     serve.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     serve.add_argument("--no-gcs", action="store_true", help="no GCS link (ports 18570+i)")
+    serve.add_argument("--instance", type=int, default=0,
+                       help="PX4 instance of the first drone (system id instance + 1, ports +i)")
     serve.add_argument("--stats", metavar="FILE", help="write the link counters as JSON")
     serve.set_defaults(func=cmd_serve)
 

@@ -3,6 +3,7 @@ from one system/component, optional signing (a 32-byte key shared with the peers
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -50,6 +51,19 @@ class RxCounters:
     unknown: int = 0  # a message id this dialect does not know
 
 
+class _MAVLink(mavlink.MAVLink):
+    """pymavlink's MAVLink with the signature checked before the replay timestamp is stored:
+    pymavlink stores the timestamp of any signed frame first, so one forged frame with a
+    timestamp far ahead would make every genuine frame after it look replayed."""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        assert key is not None
+        if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        return super().check_signature(msgbuf, srcSystem, srcComponent)
+
+
 class Codec:
     """One MAVLink 2 endpoint: ``decode(datagram)`` -> messages, ``encode(message)`` -> bytes.
 
@@ -62,7 +76,7 @@ class Codec:
 
     def __init__(self, system: int, component: int, key: bytes | None = None,
                  link_id: int = 0) -> None:  # fmt: skip
-        self.mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
+        self.mav = _MAVLink(None, srcSystem=system, srcComponent=component)
         self.mav.robust_parsing = True
         self.rx = RxCounters()
         self.signed = key is not None

@@ -28,14 +28,16 @@ def _check_offset(offset: int) -> None:
 class ServeConfig:
     """How ``serve`` exposes the drones.
 
-    Vehicle i (system id i + 1) binds API_LOCAL_PORT + offset + i and sends to
-    API_REMOTE_PORT + offset + i on ``remote_host`` until a client talks to it, then to that
-    client; the same with the GCS ports when ``gcs`` is on.
+    Vehicle i is PX4 SITL instance j = first_instance + i: system id j + 1, binds
+    API_LOCAL_PORT + offset + j and sends to API_REMOTE_PORT + offset + j on ``remote_host``
+    until a client talks to it, then to that client; the same with the GCS ports when ``gcs``
+    is on.
     """
 
     bind: str = "127.0.0.1"
     remote_host: str = "127.0.0.1"
     port_offset: int = 0
+    first_instance: int = 0
     speed: float = 1.0  # simulated seconds per wall second
     home: GeoOrigin = field(default_factory=lambda: GeoOrigin(*px4.DEFAULT_HOME))  # world 0,0,0
     gcs: bool = True
@@ -46,6 +48,9 @@ class ServeConfig:
         _check_bind(self.bind)
         _check_bind(self.remote_host)
         _check_offset(self.port_offset)
+        if not 0 <= self.first_instance <= 254:
+            raise ValueError(f"--instance {self.first_instance}: need 0-254 (system id = "
+                             "instance + 1)")  # fmt: skip
         if not (math.isfinite(self.speed) and 0.01 <= self.speed <= 1000.0):
             raise ValueError(f"--speed {self.speed!r}: give a factor in [0.01, 1000] "
                              "(1 = real time)")  # fmt: skip
@@ -55,10 +60,12 @@ class ServeConfig:
             raise ValueError("signing key must be 32 bytes")
 
     def api_ports(self, i: int) -> tuple[int, int]:
-        return px4.API_LOCAL_PORT + self.port_offset + i, px4.API_REMOTE_PORT + self.port_offset + i
+        j = self.port_offset + self.first_instance + i
+        return px4.API_LOCAL_PORT + j, px4.API_REMOTE_PORT + j
 
     def gcs_ports(self, i: int) -> tuple[int, int]:
-        return px4.GCS_LOCAL_PORT + self.port_offset + i, px4.GCS_REMOTE_PORT + self.port_offset
+        j = self.port_offset + self.first_instance + i
+        return px4.GCS_LOCAL_PORT + j, px4.GCS_REMOTE_PORT + self.port_offset
 
 
 @dataclass(frozen=True)

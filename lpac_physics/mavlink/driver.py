@@ -178,6 +178,7 @@ class OffboardDriver:
         self.late_commands = 0
         self._selector: selectors.BaseSelector | None = None
         self._last_stream = -math.inf
+        self._last_heartbeat = -math.inf
         self._u = np.zeros((config.vehicles, 2))
         self._streaming = False  # stream self._u even before the vehicles show offboard
         self.interrupted = False
@@ -215,6 +216,12 @@ class OffboardDriver:
             for key, _ in self._selector.select(max(0.0, end - time.perf_counter())):
                 key.data.receive()
             now = time.perf_counter()
+            if now - self._last_heartbeat >= 1.0:  # a client announces itself, as MAVSDK does
+                self._last_heartbeat = now
+                hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS,
+                                                       mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+                for link in self.alive:
+                    link.send(hb)
             if now - self._last_stream >= 1.0 / self.config.setpoint_rate_hz:
                 self._last_stream = now
                 for link in self.alive:

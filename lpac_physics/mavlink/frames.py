@@ -53,10 +53,26 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def attitude_ned_frd(q_enu_flu: np.ndarray) -> np.ndarray:
-    """(N, 4) body-FLU-in-ENU attitudes (MuJoCo) -> body-FRD-in-NED (PX4), w >= 0."""
-    q = quat_multiply(quat_multiply(Q_NED_ENU, q_enu_flu), Q_FLU_FRD)
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0, -q, q)
+    """(N, 4) body-FLU-in-ENU attitudes (MuJoCo) -> body-FRD-in-NED (PX4), w >= 0.
+
+    Q_NED_ENU * q * Q_FLU_FRD multiplied out (``quat_multiply`` is the reference in tests)."""
+    w, x, y, z = np.asarray(q_enu_flu, dtype=np.float64).T
+    q = np.empty((len(w), 4))
+    q[:, 0], q[:, 1], q[:, 2], q[:, 3] = -(w + z), -(x + y), y - x, z - w
+    q /= np.sqrt((q * q).sum(axis=1, keepdims=True))
+    return np.where(q[:, :1] < 0, -q, q)
+
+
+def rotation_matrices(q: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices of unit w x y z quaternions (body -> parent)."""
+    w, x, y, z = np.asarray(q, dtype=np.float64).T
+    r = np.empty((len(w), 3, 3))
+    r[:, 0, 0], r[:, 0, 1] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z)
+    r[:, 0, 2], r[:, 1, 0] = 2 * (x * z + w * y), 2 * (x * y + w * z)
+    r[:, 1, 1], r[:, 1, 2] = 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    r[:, 2, 0], r[:, 2, 1] = 2 * (x * z - w * y), 2 * (y * z + w * x)
+    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
 
 
 def euler_zyx(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -66,6 +66,7 @@ class ServerStats:
     tx_bytes: int
     tx_errors: int
     late_slices: int  # slices that ended behind their wall-clock time by more than a period
+    handler_errors: int = 0  # messages whose handling raised (dropped, counted)
 
     @property
     def real_time_factor(self) -> float:
@@ -78,6 +79,7 @@ class ServerStats:
             "wrong_target": self.wrong_target, "bad_values": self.bad_values,
             "tx_messages": self.tx_messages, "tx_bytes": self.tx_bytes,
             "tx_errors": self.tx_errors, "late_slices": self.late_slices,
+            "handler_errors": self.handler_errors,
         }  # fmt: skip
 
     def line(self) -> str:
@@ -91,7 +93,7 @@ class ServerStats:
 
 
 class MavlinkServer:
-    """Every drone of ``swarm`` as a PX4 vehicle (system id = index + 1).
+    """Every drone of ``swarm`` as a PX4 vehicle (system id = instance + 1).
 
     Args:
       swarm: a ``physics.MujocoSwarm`` (``FlyableSwarm``); its drones are put on the ground,
@@ -105,7 +107,10 @@ class MavlinkServer:
         self.swarm = swarm
         self.config = config
         n = swarm.num_robots
-        self.system_ids = np.arange(1, n + 1)
+        self.system_ids = np.arange(1, n + 1) + config.first_instance
+        if self.system_ids[-1] > 255:
+            raise ValueError(f"{n} vehicles from instance {config.first_instance} need system "
+                             f"ids up to {self.system_ids[-1]}; at most 255")  # fmt: skip
         self.params = ParamStore(px4.px4_params(cruise_altitude_m, max_speed_mps),
                                  self.system_ids)  # fmt: skip
         self.vehicles = Vehicles(swarm, self.system_ids, self.params, swarm.dt_s)
@@ -121,6 +126,8 @@ class MavlinkServer:
         self._time_s = 0.0
         self._wall_s = 0.0
         self.late_slices = 0
+        self.handler_errors = 0
+        self.last_handler_error = ""
 
     # --- sockets ---------------------------------------------------------------------------------
     def open(self) -> MavlinkServer:
@@ -213,7 +220,7 @@ class MavlinkServer:
                 tx[2] += e.tx_errors
         r = self.vehicles.rejected
         return ServerStats(self._time_s, self._wall_s, rx, r.wrong_target, r.bad_values, *tx,
-                           self.late_slices)  # fmt: skip
+                           self.late_slices, self.handler_errors)  # fmt: skip
 
     def _serve_until(self, deadline: float) -> None:
         """Answer incoming datagrams until the wall clock reaches ``deadline`` (at least once)."""
@@ -236,10 +243,14 @@ class MavlinkServer:
             except OSError:  # e.g. ICMP port unreachable reported on a later call
                 continue
             messages = e.codec.decode(data)
-            if messages:
-                e.remote = addr  # answer whoever talks to us (PX4 does the same)
+            if addr != e.remote and any(m.get_type() == "HEARTBEAT" for m in messages):
+                e.remote = addr  # answer the client that announces itself (heartbeat, 1 Hz)
             for m in messages:
-                self._dispatch(group, k, e, m)
+                try:
+                    self._dispatch(group, k, e, m)
+                except Exception as err:  # a field no handler expected: drop it, keep serving
+                    self.handler_errors += 1
+                    self.last_handler_error = f"{m.get_type()}: {err!r}"
 
     # --- messages --------------------------------------------------------------------------------
     def _dispatch(self, group: int, k: int, e: Endpoint, m: mavlink.MAVLink_message) -> None:

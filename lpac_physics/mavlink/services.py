@@ -74,7 +74,7 @@ def mission(m: mavlink.MAVLink_message) -> list[mavlink.MAVLink_message]:
     mission_type = int(getattr(m, "mission_type", 0))
     if mission_type not in _MISSION_TYPES:
         return [mavlink.MAVLink_mission_ack_message(
-            *sender, mavlink.MAV_MISSION_UNSUPPORTED_MISSION_TYPE, mission_type)]  # fmt: skip
+            *sender, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)]  # fmt: skip
     kind = m.get_type()
     if kind == "MISSION_REQUEST_LIST":
         return [mavlink.MAVLink_mission_count_message(*sender, 0, mission_type)]

@@ -22,6 +22,7 @@ from lpac_physics.mavlink.frames import (
     enu_to_ned,
     euler_zyx,
     rates_flu_to_frd,
+    rotation_matrices,
 )
 from lpac_physics.mavlink.vehicle import FlyableSwarm, Vehicles
 
@@ -44,6 +45,7 @@ class Snapshot:
     yaw: np.ndarray
     rates_frd: np.ndarray
     accel_frd: np.ndarray  # specific force, m/s^2
+    velocity_frd: np.ndarray
     lat_deg: np.ndarray
     lon_deg: np.ndarray
     alt_m: np.ndarray
@@ -117,12 +119,15 @@ class Telemetry:
         acc_ned = enu_to_ned((vel_enu - self._last_v) / dt) if dt > 0 else np.zeros_like(p)
         self._last_v, self._last_t = vel_enu, time_s
         acc_ned[:, 2] -= GRAVITY_MPS2  # specific force = a - g, g = +9.8 down
-        accel = _rotate_to_body(q, acc_ned)
+        rot = rotation_matrices(q)
+        accel = np.einsum("nji,nj->ni", rot, acc_ned)
+        vel_ned = enu_to_ned(vel_enu)
+        vel_body = np.einsum("nji,nj->ni", rot, vel_ned)
         lat, lon, alt = self.origin.to_geodetic(est)
         flat, flon, _ = self.origin.to_geodetic(np.column_stack([fix, p[:, 2]]))
         return Snapshot(
-            time_s, est, enu_to_ned(est - v.state.home), enu_to_ned(vel_enu), q, roll, pitch,
-            yaw, rates, accel, lat, lon, alt, flat, flon, v.landed_state(), v.system_status(),
+            time_s, est, enu_to_ned(est - v.state.home), vel_ned, q, roll, pitch, yaw, rates,
+            accel, vel_body, lat, lon, alt, flat, flon, v.landed_state(), v.system_status(),
         )  # fmt: skip
 
     # --- messages of vehicle k -------------------------------------------------------------------
@@ -210,8 +215,7 @@ class Telemetry:
         return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, throttle, s.alt_m[k], -v[2])
 
     def odometry(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        p, q, r = s.position_ned[k], s.quaternion[k], s.rates_frd[k]
-        v_body = _rotate_to_body(s.quaternion[k : k + 1], s.velocity_ned[k : k + 1])[0]
+        p, q, r, v_body = s.position_ned[k], s.quaternion[k], s.rates_frd[k], s.velocity_frd[k]
         return mavlink.MAVLink_odometry_message(
             s.time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, p[0], p[1],
             p[2], list(q), v_body[0], v_body[1], v_body[2], r[0], r[1], r[2], _NAN21, _NAN21,
@@ -249,18 +253,7 @@ def _e7(deg: float) -> int:
 
 
 def _cm(v: float) -> int:
-    return int(np.clip(round(float(v) * 100.0), -32768, 32767))
-
-
-def _rotate_to_body(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(N, 3) vectors of the parent frame in the body frame of attitudes q (N, 4): R(q)^T v."""
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    rot = np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], axis=-2)  # fmt: skip
-    return np.einsum("nji,nj->ni", rot, v)
+    return min(max(round(float(v) * 100.0), -32768), 32767)
 
 
 class StreamSchedule:
@@ -274,7 +267,7 @@ class StreamSchedule:
         rates = np.array([default_rates_hz.get(int(m), 0.0) for m in self.ids])
         self.default_interval_s = np.where(rates > 0, 1.0 / np.where(rates > 0, rates, 1), np.inf)
         self.interval_s = np.tile(self.default_interval_s, (num_vehicles, 1))
-        self.next_s = np.zeros_like(self.interval_s)
+        self.next_s = np.where(np.isfinite(self.interval_s), 0.0, np.inf)
 
     def knows(self, msg_id: int) -> bool:
         return msg_id in self._column
@@ -294,6 +287,10 @@ class StreamSchedule:
         else:
             return False
         self.interval_s[vehicle, i] = value
+        if not np.isfinite(value):
+            self.next_s[vehicle, i] = np.inf
+        elif not np.isfinite(self.next_s[vehicle, i]):
+            self.next_s[vehicle, i] = 0.0  # a stream switched on is due at once
         return True
 
     def interval_us(self, vehicle: int, msg_id: int) -> int:
@@ -301,7 +298,7 @@ class StreamSchedule:
         if i is None:
             return 0
         v = self.interval_s[vehicle, i]
-        return -1 if not np.isfinite(v) else int(v * 1e6)
+        return -1 if not np.isfinite(v) else round(v * 1e6)
 
     def due(self, now_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(vehicles, message ids) due at ``now_s``; their next times move on by one interval

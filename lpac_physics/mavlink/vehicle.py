@@ -22,7 +22,7 @@ from typing import Protocol
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from lpac_physics.mavlink.frames import ned_to_enu, yaw_ned_to_enu
+from lpac_physics.mavlink.frames import ned_to_enu, wrap_pi, yaw_ned_to_enu
 from lpac_physics.mavlink.params import ParamStore
 from lpac_physics.mavlink.px4 import AutoMode, MainMode, OffboardLossAction
 from lpac_physics.physics.params import Rates
@@ -32,6 +32,14 @@ R = mavlink  # MAV_RESULT_* and friends
 ARM_FORCE_MAGIC = 21196.0
 RTL_ARRIVED_M = 1.0  # m from home: return -> land
 CLIMB_MPS = 0.2  # m/s up: an offboard setpoint that climbs (takes off from the ground)
+# deg/s; the heading commanded to the swarm turns towards the setpoint no faster than this, as
+# PX4's attitude loop limits yaw rate (MC_YAWRATE_MAX); the swarm's SO(3) tracker has no such
+# limit, and its attitude error vanishes at a 180 deg yaw error (the drone then stops steering)
+YAW_SLEW_DEG_S = 90.0
+# m/s^2; position targets (offboard, Hold, Return) are approached on this braking profile, below
+# PX4's MPC_ACC_HOR (3) because the swarm's velocity tracker lags by ~0.35 s
+BRAKE_MPS2 = 1.5
+NEAR_M = 1.0  # m; closer than this a target is one displacement away
 # type_mask bits of SET_POSITION_TARGET_LOCAL_NED (1 = ignore)
 _POS_XY, _POS_Z, _VEL_XY, _VEL_Z, _ACC, _YAW, _YAW_RATE = 0x3, 0x4, 0x18, 0x20, 0x1C0, 0x400, 0x800
 _FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
@@ -95,7 +103,8 @@ class FleetState:
     setpoint_climbs: np.ndarray
     setpoint_raw: np.ndarray  # (N, 6) the NED x y z vx vy vz last received (for telemetry)
     setpoint_mask: np.ndarray
-    yaw_sp: np.ndarray  # rad
+    yaw_sp: np.ndarray  # rad, the setpoint
+    yaw_cmd: np.ndarray  # rad, what the swarm is told (slewed towards yaw_sp)
     yaw_rate: np.ndarray  # rad/s, ENU (counter-clockwise)
     hold_xy: np.ndarray  # (N, 2) where Hold holds
     home: np.ndarray  # (N, 3) home = local origin (start on the ground)
@@ -110,7 +119,7 @@ class FleetState:
             setpoint_at_s=np.full(n, -np.inf), setpoint_kind=np.zeros(n, int),
             setpoint_velocity=np.zeros((n, 2)), setpoint_position=np.zeros((n, 2)),
             setpoint_climbs=np.zeros(n, bool), setpoint_raw=np.zeros((n, 6)),
-            setpoint_mask=np.full(n, 0xFFF), yaw_sp=np.full(n, 0.5 * np.pi),
+            setpoint_mask=np.full(n, 0xFFF), yaw_sp=np.zeros(n), yaw_cmd=np.zeros(n),
             yaw_rate=np.zeros(n), hold_xy=np.array(home_enu[:, 0:2], dtype=float),
             home=np.array(home_enu, dtype=float),
         )  # fmt: skip
@@ -272,29 +281,43 @@ class Vehicles:
             self._offboard_lost(k, now_s, estimate)
         offboard = s.main_mode == MainMode.OFFBOARD
         auto = s.main_mode == MainMode.AUTO
-        p = estimate[:, 0:2]
+        # a client's position targets are in its frame, the estimate's; Hold and Return fly
+        # on the drone's own (true) position, as PX4's EKF-smoothed estimate would
+        p_est, p_true = estimate[:, 0:2], self.swarm.positions_3d_m[:, 0:2]
         u = np.zeros((len(modes), 2))
         vel = offboard & (s.setpoint_kind == Setpoint.VELOCITY)
         u[vel] = s.setpoint_velocity[vel]
+        to_target = offboard & (s.setpoint_kind == Setpoint.POSITION)
+        u[to_target] = self._go_to(s.setpoint_position[to_target] - p_est[to_target])
         goal = np.full((len(modes), 2), np.nan)
-        goal[offboard & (s.setpoint_kind == Setpoint.POSITION)] = s.setpoint_position[
-            offboard & (s.setpoint_kind == Setpoint.POSITION)]  # fmt: skip
         hold = auto & (s.sub_mode == AutoMode.LOITER)
         goal[hold] = s.hold_xy[hold]
         rtl = auto & (s.sub_mode == AutoMode.RTL)
         goal[rtl] = s.home[rtl, 0:2]
         has_goal = ~np.isnan(goal[:, 0])
-        u[has_goal] = (goal[has_goal] - p[has_goal]) / self.dt_s
-        home_dist = np.linalg.norm(s.home[:, 0:2] - p, axis=1)
+        u[has_goal] = self._go_to(goal[has_goal] - p_true[has_goal])
+        home_dist = np.linalg.norm(s.home[:, 0:2] - p_true, axis=1)
         arrived = rtl & (modes == Mode.COVER) & (home_dist < RTL_ARRIVED_M)
         if arrived.any():
             self.swarm.set_phases(np.flatnonzero(arrived), Mode.LANDING)
         climb = offboard & s.armed & (modes == Mode.LANDED) & s.setpoint_climbs
         if climb.any():
             self.swarm.set_phases(np.flatnonzero(climb), Mode.TAKEOFF)
-        s.yaw_sp = s.yaw_sp + s.yaw_rate * self.dt_s
-        self.swarm.set_yaw_setpoints(s.yaw_sp)
+        s.yaw_sp = wrap_pi(s.yaw_sp + s.yaw_rate * self.dt_s)
+        turn = math.radians(YAW_SLEW_DEG_S) * self.dt_s
+        s.yaw_cmd = wrap_pi(s.yaw_cmd + np.clip(wrap_pi(s.yaw_sp - s.yaw_cmd), -turn, turn))
+        self.swarm.set_yaw_setpoints(s.yaw_cmd)
         return u
+
+    def _go_to(self, d: np.ndarray) -> np.ndarray:
+        """Velocities (M, 2) that bring drones to offsets ``d`` (M, 2) and stop there: within
+        NEAR_M, d / dt (the swarm flies it as that displacement and stops); farther, no faster
+        than a BRAKE_MPS2 braking profile to NEAR_M allows, so a far target is not overshot
+        at full speed."""
+        dist = np.linalg.norm(d, axis=1, keepdims=True)
+        brake = np.sqrt(2.0 * BRAKE_MPS2 * np.maximum(dist - NEAR_M, 0.0))
+        speed = np.where(dist <= NEAR_M, dist / self.dt_s, np.minimum(dist / self.dt_s, brake))
+        return np.where(dist > 0, d / np.maximum(dist, 1e-12) * speed, 0.0)
 
     def after_period(self, now_s: float, estimate: np.ndarray) -> None:
         """Phase changes of the period just flown: takeoff done -> Hold, landed -> auto-disarm,
@@ -303,7 +326,7 @@ class Vehicles:
         done = (s.main_mode == MainMode.AUTO) & (s.sub_mode == AutoMode.TAKEOFF)
         done &= modes == Mode.COVER
         s.sub_mode[done] = AutoMode.LOITER
-        s.hold_xy[done] = estimate[done, 0:2]
+        s.hold_xy[done] = self.swarm.positions_3d_m[done, 0:2]
         s.flew |= s.armed & (modes != Mode.LANDED)
         down = s.armed & s.flew & (modes == Mode.LANDED)
         s.landed_at_s[down & np.isnan(s.landed_at_s)] = now_s
@@ -363,7 +386,7 @@ class Vehicles:
             if mode == Mode.LANDING:
                 self.swarm.set_phases(here, Mode.TAKEOFF)
         elif main == MainMode.AUTO and sub == AutoMode.LOITER:
-            s.hold_xy[k] = estimate[k, 0:2]
+            s.hold_xy[k] = self.swarm.positions_3d_m[k, 0:2]
             if mode == Mode.LANDING:
                 self.swarm.set_phases(here, Mode.TAKEOFF)
         elif main == MainMode.AUTO and sub == AutoMode.TAKEOFF:
@@ -374,7 +397,7 @@ class Vehicles:
                 self.swarm.set_phases(here, Mode.TAKEOFF)
             elif mode != Mode.TAKEOFF:  # already up: PX4 goes on to Hold
                 sub = AutoMode.LOITER
-                s.hold_xy[k] = estimate[k, 0:2]
+                s.hold_xy[k] = self.swarm.positions_3d_m[k, 0:2]
                 if mode == Mode.LANDING:
                     self.swarm.set_phases(here, Mode.TAKEOFF)
         elif main == MainMode.AUTO and sub == AutoMode.LAND:

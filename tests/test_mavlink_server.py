@@ -1,0 +1,555 @@
+"""``serve`` over real UDP on 127.0.0.1 with pymavlink as the client: MAVSDK's offboard velocity
+example step by step, the offboard-loss failsafe, offboard refused before a setpoint stream,
+fuzzed and malformed input, link services (parameters, missions, message intervals, PING) and
+message signing. One server with six drones (one or two per test, so tests do not interfere)
+runs at --speed 4 in a thread; every wait is in the vehicles' simulated time (time_boot_ms).
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.generator.mavcrc import x25crc
+
+from lpac_physics.config import load_scenario
+from lpac_physics.mavlink import px4
+from lpac_physics.mavlink.config import ServeConfig
+from lpac_physics.mavlink.params import float_as_int, int_as_float
+from lpac_physics.mavlink.server import MavlinkServer, build_server
+from lpac_physics.physics.swarm import Mode
+
+SCENARIO = "scenarios/px4-demo.toml"
+SPEED = 4.0
+OFFBOARD = px4.custom_mode(px4.MainMode.OFFBOARD)
+HOLD = px4.custom_mode(px4.MainMode.AUTO, px4.AutoMode.LOITER)
+LAND = px4.custom_mode(px4.MainMode.AUTO, px4.AutoMode.LAND)
+VEL_YAW = 0x9C7  # MAVSDK's velocity-in-NED mask (yaw used)
+VEL_BODY = 0x5C7  # MAVSDK's body velocity mask (yaw rate used)
+POSITION = 0xDF8  # position only
+
+
+def free_offset(rng: np.random.Generator, vehicles: int, first_instance: int = 0) -> int:
+    """A port offset whose API ports (both ends) and GCS ports are free on 127.0.0.1."""
+    for _ in range(50):
+        off = int(rng.integers(1000, 20000))
+        ports = [p + off + first_instance + i for i in range(vehicles)
+                 for p in (px4.API_LOCAL_PORT, px4.API_REMOTE_PORT, px4.GCS_LOCAL_PORT)]
+        ports.append(px4.GCS_REMOTE_PORT + off)
+        socks = []
+        try:
+            for p in ports:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return off
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port range on 127.0.0.1")
+
+
+@contextmanager
+def served(robots: int, speed: float = SPEED, seed: int = 0, **config: object) -> Iterator[
+        tuple[MavlinkServer, ServeConfig]]:  # fmt: skip
+    """A MavlinkServer on the px4-demo world with ``robots`` drones, running in a thread."""
+    scenario = load_scenario(SCENARIO).replace(**{"robots.count": robots, "seed": seed})
+    rng = np.random.default_rng(seed + 17 * robots + int(time.time() * 1e3) % 1000)
+    config.setdefault("gcs", False)
+    cfg = ServeConfig(speed=speed, port_offset=free_offset(rng, robots), **config)
+    server = build_server(scenario, cfg)
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            server.run(stop)
+        except BaseException as err:  # surfaced by the test, not lost in the thread
+            errors.append(err)
+
+    with server:
+        thread = threading.Thread(target=run, daemon=True)
+        thread.start()
+        try:
+            yield server, cfg
+        finally:
+            stop.set()
+            thread.join(10)
+    assert not errors, errors
+    assert not thread.is_alive()
+
+
+class Client:
+    """What a MAVSDK client does, in pymavlink: listens where the vehicle sends (14540 + i),
+    keeps the latest message of each type, streams a setpoint at 20 Hz while one is set."""
+
+    def __init__(self, cfg: ServeConfig, instance: int, key: bytes | None = None) -> None:
+        port = px4.API_REMOTE_PORT + cfg.port_offset + instance
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=245, source_component=190
+        )
+        if key is not None:
+            self.conn.setup_signing(key, sign_outgoing=True)
+        self.sysid = instance + 1
+        self.last: dict[str, mavlink.MAVLink_message] = {}
+        self.counts: dict[str, int] = {}
+        self.texts: list[str] = []
+        self.acks: dict[int, int] = {}
+        self.setpoint: tuple[int, int, tuple[float, ...]] | None = None
+        self._sent = 0.0
+        self._heartbeat = 0.0
+        self._confirmation = 0
+
+    def close(self) -> None:
+        self.conn.close()
+
+    @property
+    def mav(self) -> mavlink.MAVLink:
+        return self.conn.mav
+
+    def pump(self) -> None:
+        while True:
+            m = self.conn.recv_msg()
+            if m is None:
+                break
+            if m.get_srcSystem() != self.sysid or m.get_srcComponent() != 1:
+                continue
+            kind = m.get_type()
+            self.last[kind] = m
+            self.counts[kind] = self.counts.get(kind, 0) + 1
+            if kind == "STATUSTEXT":
+                self.texts.append(m.text)
+            elif kind == "COMMAND_ACK":
+                self.acks[m.command] = m.result
+        if time.perf_counter() - self._heartbeat > 1.0:  # MAVSDK's 1 Hz GCS heartbeat
+            self._heartbeat = time.perf_counter()
+            self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        if self.setpoint is not None and time.perf_counter() - self._sent > 0.05:
+            self._sent = time.perf_counter()
+            frame, mask, v = self.setpoint
+            self.mav.set_position_target_local_ned_send(0, self.sysid, 1, frame, mask, *v)
+
+    @property
+    def sim_s(self) -> float:
+        times = [self.last[k].time_boot_ms for k in ("ATTITUDE", "LOCAL_POSITION_NED")
+                 if k in self.last]  # fmt: skip
+        return max(times, default=-1000) / 1000.0
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.last["HEARTBEAT"].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def mode(self) -> int:
+        return self.last["HEARTBEAT"].custom_mode
+
+    def velocity(self, vn: float, ve: float, vd: float, yaw_deg: float) -> None:
+        nan = float("nan")
+        self.setpoint = (mavlink.MAV_FRAME_LOCAL_NED, VEL_YAW,
+                         (nan, nan, nan, vn, ve, vd, nan, nan, nan, math.radians(yaw_deg), nan))
+
+    def command(self, cmd: int, *p: float, timeout_s: float = 5.0) -> int:
+        """COMMAND_LONG, retried every 0.5 s as MAVSDK does, until its ACK."""
+        args = [*p, *[0.0] * (7 - len(p))]
+        self.acks.pop(cmd, None)
+        end = time.perf_counter() + timeout_s
+        while time.perf_counter() < end:
+            self.mav.command_long_send(self.sysid, 1, cmd, self._confirmation, *args)
+            self._confirmation = (self._confirmation + 1) % 256
+            until = time.perf_counter() + 0.5
+            while time.perf_counter() < until:
+                self.pump()
+                if cmd in self.acks:
+                    return self.acks[cmd]
+                time.sleep(0.002)
+        raise AssertionError(f"no COMMAND_ACK for command {cmd} within {timeout_s} s")
+
+    def set_mode(self, main: int, sub: int = 0) -> int:
+        return self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, main, sub)
+
+
+def wait(clients: list[Client], cond: Callable[[], bool], what: str,
+         timeout_s: float = 30.0) -> None:  # fmt: skip
+    end = time.perf_counter() + timeout_s
+    while time.perf_counter() < end:
+        for c in clients:
+            c.pump()
+        try:
+            if cond():
+                return
+        except KeyError:  # a message not received yet
+            pass
+        time.sleep(0.002)
+    raise AssertionError(f"timed out waiting for: {what}")
+
+
+def sleep_sim(clients: list[Client], seconds: float) -> None:
+    wait(clients, lambda: clients[0].sim_s >= 0, "telemetry")
+    end = clients[0].sim_s + seconds
+    wait(clients, lambda: clients[0].sim_s >= end, f"{seconds} simulated s",
+         timeout_s=10 + 3 * seconds)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def six():
+    with served(6) as s:
+        yield s
+
+
+@pytest.fixture
+def client_factory(six):
+    made: list[Client] = []
+
+    def make(instance: int, key: bytes | None = None) -> Client:
+        c = Client(six[1], instance, key)
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        c.close()
+
+
+def _yaw_deg(c: Client) -> float:
+    return math.degrees(c.last["ATTITUDE"].yaw)
+
+
+def test_mavsdk_offboard_velocity_example(six, client_factory):
+    server, cfg = six
+    c = client_factory(0)
+    wait([c], lambda: c.last["HEARTBEAT"] is not None, "heartbeat", 10)
+    hb = c.last["HEARTBEAT"]
+    assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and not c.armed
+    # what MAVSDK asks for on connect
+    assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                     mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == mavlink.MAV_RESULT_ACCEPTED
+    wait([c], lambda: "AUTOPILOT_VERSION" in c.last, "AUTOPILOT_VERSION")
+    caps = c.last["AUTOPILOT_VERSION"].capabilities
+    assert caps & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    assert caps & mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    assert not caps & mavlink.MAV_PROTOCOL_CAPABILITY_FTP
+    assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                     mavlink.MAVLINK_MSG_ID_HOME_POSITION) == mavlink.MAV_RESULT_ACCEPTED
+    # "wait for global position ok and home position ok"
+    wait([c], lambda: "HOME_POSITION" in c.last and "GLOBAL_POSITION_INT" in c.last
+         and c.last["SYS_STATUS"].onboard_control_sensors_health & px4.SENSORS == px4.SENSORS,
+         "position and home ok")  # fmt: skip
+    home = c.last["HOME_POSITION"]
+    lat, lon, _ = cfg.home.to_geodetic(np.array([[*server.vehicles.state.home[0, 0:2], 0.0]]))
+    assert (home.latitude, home.longitude) == (round(lat[0] * 1e7), round(lon[0] * 1e7))
+    # -- Arming
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    wait([c], lambda: c.armed, "armed heartbeat")
+    # -- Setting initial setpoint, -- Starting offboard
+    c.velocity(0, 0, 0, 0)
+    sleep_sim([c], 0.3)
+    assert c.set_mode(px4.MainMode.OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
+    t_ack = time.perf_counter()
+    wait([c], lambda: c.mode == OFFBOARD, "OFFBOARD in the heartbeat", 3)
+    assert time.perf_counter() - t_ack < 1.0  # sent right after the ACK, not a second later
+    # -- Go up 2 m/s: the drone climbs to the coverage altitude
+    c.velocity(0, 0, -2, 0)
+    wait([c], lambda: c.last["EXTENDED_SYS_STATE"].landed_state
+         == mavlink.MAV_LANDED_STATE_IN_AIR, "in air", 30)  # fmt: skip
+    assert c.last["GLOBAL_POSITION_INT"].relative_alt > 15000
+    # four legs of 4 s at 2 m/s, turning to the yaw given (deg, NED)
+    legs = [((2, 0), 90), ((-2, 0), 270), ((0, -2), 90), ((0, 2), 0)]
+    for (vn, ve), yaw in legs:
+        c.velocity(vn, ve, 0, yaw)
+        start = c.last["LOCAL_POSITION_NED"]
+        sleep_sim([c], 4.0)
+        lp = c.last["LOCAL_POSITION_NED"]
+        assert (lp.vx, lp.vy) == pytest.approx((vn, ve), abs=0.4), (vn, ve)
+        assert (lp.x - start.x) * vn + (lp.y - start.y) * ve > 4.0  # moved that way
+        assert math.remainder(_yaw_deg(c) - yaw, 360) == pytest.approx(0, abs=8)
+        assert lp.z < -15  # the altitude is held
+    # -- Turn to face South, then fly "forward" in the body frame: that is south
+    c.velocity(0, 0, 0, 180)
+    sleep_sim([c], 3.0)
+    assert abs(math.remainder(_yaw_deg(c) - 180, 360)) < 8
+    nan = float("nan")
+    c.setpoint = (mavlink.MAV_FRAME_BODY_NED, VEL_BODY, (nan,) * 3 + (2.0, 0.0, 0.0) + (nan,) * 4
+                  + (0.0,))  # fmt: skip
+    sleep_sim([c], 4.0)
+    lp = c.last["LOCAL_POSITION_NED"]
+    assert (lp.vx, lp.vy) == pytest.approx((-2.0, 0.0), abs=0.4)
+    # a position setpoint in LOCAL_NED (about home): the drone goes there and stops
+    c.setpoint = (mavlink.MAV_FRAME_LOCAL_NED, POSITION, (10.0, 10.0, -20.0) + (nan,) * 8)
+    sleep_sim([c], 10.0)
+    lp = c.last["LOCAL_POSITION_NED"]
+    assert (lp.x, lp.y) == pytest.approx((10.0, 10.0), abs=1.0)
+    assert math.hypot(lp.vx, lp.vy) < 1.0  # it chases the estimate's residual GPS noise
+    # -- Stopping offboard: MAVSDK switches to Hold
+    assert c.set_mode(px4.MainMode.AUTO, px4.AutoMode.LOITER) == mavlink.MAV_RESULT_ACCEPTED
+    c.setpoint = None
+    wait([c], lambda: c.mode == HOLD, "Hold")
+    sleep_sim([c], 3.0)
+    lp = c.last["LOCAL_POSITION_NED"]
+    assert math.hypot(lp.vx, lp.vy) < 0.6 and c.last["HEARTBEAT"].system_status == 4
+    # -- Landing, then PX4 disarms on its own
+    assert c.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
+    wait([c], lambda: c.mode == LAND, "Land mode")
+    wait([c], lambda: c.last["EXTENDED_SYS_STATE"].landed_state
+         == mavlink.MAV_LANDED_STATE_ON_GROUND, "on the ground", 40)  # fmt: skip
+    wait([c], lambda: not c.armed, "auto disarm", 10)
+    assert any("Disarmed" in t for t in c.texts)
+    assert server.swarm.modes[0] == Mode.LANDED and not server.swarm.events
+
+
+def _take_off(clients: list[Client]) -> None:
+    for c in clients:
+        wait([c], lambda c=c: "HEARTBEAT" in c.last, "heartbeat", 10)
+        assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+        nan = float("nan")
+        assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, nan, nan, nan, nan) == 0
+    wait(clients, lambda: all(c.mode == HOLD and c.last["EXTENDED_SYS_STATE"].landed_state
+                              == mavlink.MAV_LANDED_STATE_IN_AIR for c in clients),
+         "takeoff done: Hold in the air", 40)  # fmt: skip
+
+
+def test_offboard_loss_failsafe_holds_or_lands(six, client_factory):
+    hold, land = client_factory(1), client_factory(2)
+    _take_off([hold, land])
+    # vehicle 2 lands on offboard loss (COM_OBL_RC_ACT = 4), as PARAM_SET echoes
+    land.mav.param_set_send(land.sysid, 1, b"COM_OBL_RC_ACT", int_as_float(4),
+                            mavlink.MAV_PARAM_TYPE_INT32)  # fmt: skip
+    wait([land], lambda: land.last["PARAM_VALUE"].param_id == "COM_OBL_RC_ACT"
+         and float_as_int(land.last["PARAM_VALUE"].param_value) == 4, "param echo")  # fmt: skip
+    for c in (hold, land):
+        c.velocity(0, 1.5, 0, 90)
+    sleep_sim([hold, land], 0.5)
+    for c in (hold, land):
+        assert c.set_mode(px4.MainMode.OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
+    sleep_sim([hold, land], 3.0)
+    assert hold.last["LOCAL_POSITION_NED"].vy == pytest.approx(1.5, abs=0.4)
+    for c in (hold, land):
+        c.setpoint = None  # the stream stops
+    lost_at = hold.sim_s
+    wait([hold, land], lambda: hold.mode == HOLD and land.mode == LAND, "failsafe modes", 10)
+    # COM_OF_LOSS_T (1 s) after the last setpoint, checked at the next 0.2 s boundary
+    assert hold.sim_s - lost_at < 1.0 + 0.2 + 0.3
+    assert all(c.last["HEARTBEAT"].system_status == mavlink.MAV_STATE_CRITICAL
+               for c in (hold, land))  # fmt: skip
+    assert any("offboard signal lost" in t for t in hold.texts)
+    at_loss = hold.last["LOCAL_POSITION_NED"]
+    sleep_sim([hold, land], 6.0)
+    lp = hold.last["LOCAL_POSITION_NED"]
+    assert math.hypot(lp.vx, lp.vy) < 0.75 and lp.z < -15  # braked from 1.5 m/s
+    assert math.hypot(lp.x - at_loss.x, lp.y - at_loss.y) < 4.0  # and held near there
+    assert land.last["EXTENDED_SYS_STATE"].landed_state in (
+        mavlink.MAV_LANDED_STATE_LANDING, mavlink.MAV_LANDED_STATE_ON_GROUND)
+    # a new mode clears the failsafe
+    assert hold.set_mode(px4.MainMode.AUTO, px4.AutoMode.LOITER) == mavlink.MAV_RESULT_ACCEPTED
+    wait([hold], lambda: hold.last["HEARTBEAT"].system_status == mavlink.MAV_STATE_ACTIVE,
+         "failsafe cleared")  # fmt: skip
+
+
+def test_offboard_is_refused_before_setpoints_stream(six, client_factory):
+    server, _ = six
+    c = client_factory(3)
+    wait([c], lambda: "HEARTBEAT" in c.last, "heartbeat", 10)
+    assert c.set_mode(px4.MainMode.OFFBOARD) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    wait([c], lambda: any("Offboard" in t for t in c.texts), "why, in a STATUSTEXT")
+    c.mav.set_mode_send(c.sysid, 1, OFFBOARD)  # MAVROS's way: refused the same
+    sleep_sim([c], 0.5)
+    assert c.mode != OFFBOARD
+    c.velocity(0, 0, 0, 0)
+    sleep_sim([c], 0.5)
+    assert c.set_mode(px4.MainMode.OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
+    wait([c], lambda: c.mode == OFFBOARD, "offboard")
+    assert server.swarm.modes[3] == Mode.LANDED  # disarmed: nothing flies
+
+
+def _frame(msg_id: int, payload: bytes, crc_extra: int, sysid: int = 245, seq: int = 0) -> bytes:
+    """A MAVLink 2 frame with any payload and a correct CRC."""
+    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, seq, sysid, 190,
+                         msg_id & 0xFFFF, msg_id >> 16)  # fmt: skip
+    crc = x25crc(header[1:] + payload + bytes([crc_extra])).crc
+    return header + payload + struct.pack("<H", crc)
+
+
+def test_fuzzed_and_malformed_input_neither_crashes_nor_moves(six, client_factory):
+    server, cfg = six
+    rng = np.random.default_rng(1234)
+    c = client_factory(4)
+    wait([c], lambda: "HEARTBEAT" in c.last, "heartbeat", 10)
+    before = server.swarm.positions_3d_m[4:6].copy()
+    stats0 = server.stats()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    target = ("127.0.0.1", cfg.api_ports(4)[0])
+    mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    classes = sorted(mavlink.mavlink_map.items())
+    sent = 0
+    try:
+        for _ in range(1500):  # random bytes, and MAVLink-looking garbage
+            data = rng.bytes(int(rng.integers(0, 300)))
+            if rng.random() < 0.5:
+                data = b"\xfd" + data
+            sock.sendto(data, target)
+            sent += 1
+        for i in range(1500):  # any message id, random payload, correct CRC
+            msg_id, cls = classes[int(rng.integers(len(classes)))]
+            payload = rng.bytes(int(rng.integers(1, cls.unpacker.size + 1)))
+            sock.sendto(_frame(msg_id, payload, cls.crc_extra, seq=i % 256), target)
+        arm = mavlink.MAVLink_command_long_message(5, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav)
+        bad_crc = bytearray(arm)
+        bad_crc[-1] ^= 0x55
+        long = bytearray(arm + b"\x00" * 3)
+        long[1] += 3  # claims a longer payload than the CRC was computed over
+        bad = [bytes(bad_crc), arm[:-4], bytes(long)]  # bad CRC, cut, wrong length
+        nan, inf = float("nan"), float("inf")
+        msgs = [
+            # wrong target system / component
+            mavlink.MAVLink_command_long_message(99, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_command_long_message(5, 77, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 6, 1, 1, VEL_YAW, 0, 0, 0, 3, 0, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_set_mode_message(99, 1, OFFBOARD),
+            # non-finite fields
+            mavlink.MAVLink_command_long_message(5, 1, 400, 0, nan, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_command_long_message(5, 1, 400, 0, inf, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_command_long_message(5, 1, 176, 0, 1, nan, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 5, 1, 1, VEL_YAW, 0, 0, 0, nan, 1, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 5, 1, 1, POSITION, inf, 0, 0, 0, 0, 0, 0, 0, 0, nan, 0),
+            mavlink.MAVLink_command_long_message(5, 1, 511, 0, nan, inf, 0, 0, 0, 0, 0),
+            # out-of-range enums and values
+            mavlink.MAVLink_command_long_message(5, 1, 176, 0, 1, 99, 200, 0, 0, 0, 0),
+            mavlink.MAVLink_command_long_message(5, 1, 400, 0, 7, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_command_long_message(5, 1, 65000, 0, 0, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_command_long_message(5, 1, 512, 0, 1e9, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 5, 1, 77, VEL_YAW, 0, 0, 0, 3, 0, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 5, 1, 1, 0xFFF, 0, 0, 0, 3, 0, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_set_mode_message(5, 0, 0xFFFFFFFF),
+            mavlink.MAVLink_mission_request_list_message(5, 1, 99),
+            mavlink.MAVLink_param_set_message(5, 1, b"COM_OBL_RC_ACT", int_as_float(99),
+                                              mavlink.MAV_PARAM_TYPE_INT32),
+            mavlink.MAVLink_param_request_read_message(5, 1, b"\xff\xfe", 30000),
+        ]
+        frames = bad + [m.pack(mav) for m in msgs]
+        for f in frames:
+            sock.sendto(f, target)
+        sock.sendto(b"".join(frames), target)  # all in one datagram too
+    finally:
+        sock.close()
+    sleep_sim([c], 2.0)
+    # alive and answering
+    c.mav.ping_send(123, 7, 0, 0)
+    wait([c], lambda: "PING" in c.last and c.last["PING"].seq == 7, "PING reply")
+    assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 242) == mavlink.MAV_RESULT_ACCEPTED
+    # nothing moved, nothing armed, no mode changed
+    assert server.swarm.modes[4:6].tolist() == [Mode.LANDED, Mode.LANDED]
+    assert np.abs(server.swarm.positions_3d_m[4:6] - before).max() < 1e-3
+    assert not c.armed and c.mode == HOLD
+    assert server.params.column("COM_OBL_RC_ACT")[4] == 0
+    s = server.stats()
+    assert s.rx.malformed - stats0.rx.malformed > 500
+    assert s.wrong_target - stats0.wrong_target >= 2 * 4  # two copies of the four
+    assert s.bad_values - stats0.bad_values >= 2 * 8
+    assert c.acks[176] == mavlink.MAV_RESULT_DENIED or 176 not in c.acks
+
+
+def test_link_services_params_missions_intervals(six, client_factory):
+    server, cfg = six
+    c = client_factory(5)
+    wait([c], lambda: "HEARTBEAT" in c.last and "GLOBAL_POSITION_INT" in c.last, "telemetry")
+    # geodetic and local positions about home (the drone's start on the ground)
+    gp, lp = c.last["GLOBAL_POSITION_INT"], c.last["LOCAL_POSITION_NED"]
+    start = server.vehicles.state.home[5:6]
+    est = cfg.home.to_enu(np.array([gp.lat * 1e-7]), np.array([gp.lon * 1e-7]),
+                          np.array([gp.alt * 1e-3]))  # fmt: skip
+    assert np.linalg.norm(est[0, 0:2] - start[0, 0:2]) < 10.0  # the GPS error, no more
+    assert math.hypot(lp.x, lp.y) < 10.0 and abs(lp.z) < 0.5
+    # parameters
+    c.mav.param_request_list_send(c.sysid, 1)
+    n = len(server.params)
+    wait([c], lambda: c.counts.get("PARAM_VALUE", 0) >= n, "all PARAM_VALUEs")
+    assert c.last["PARAM_VALUE"].param_count == n
+    c.mav.param_request_read_send(c.sysid, 1, b"MIS_TAKEOFF_ALT", -1)
+    wait([c], lambda: c.last["PARAM_VALUE"].param_id == "MIS_TAKEOFF_ALT", "param read")
+    assert c.last["PARAM_VALUE"].param_value == pytest.approx(20.0)
+    c.mav.param_set_send(c.sysid, 1, b"MPC_XY_CRUISE", 3.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    wait([c], lambda: c.last["PARAM_VALUE"].param_id == "MPC_XY_CRUISE"
+         and c.last["PARAM_VALUE"].param_value == 3.0, "param set echo")  # fmt: skip
+    # empty mission, fence and rally lists
+    for mission_type in (0, 1, 2):
+        c.mav.mission_request_list_send(c.sysid, 1, mission_type)
+        wait([c], lambda t=mission_type: "MISSION_COUNT" in c.last
+             and c.last["MISSION_COUNT"].mission_type == t, f"mission count {mission_type}")
+        assert c.last["MISSION_COUNT"].count == 0
+    # message intervals: ATTITUDE at 10 Hz, off, back to PX4's 100 Hz
+    att = mavlink.MAVLINK_MSG_ID_ATTITUDE
+
+    def attitude_rate(interval_us: float) -> float:
+        assert c.command(511, att, interval_us) == mavlink.MAV_RESULT_ACCEPTED
+        sleep_sim([c], 0.3)
+        c.counts["ATTITUDE"], t0 = 0, c.last["LOCAL_POSITION_NED"].time_boot_ms
+        sleep_sim([c], 2.0)
+        return c.counts["ATTITUDE"] / ((c.last["LOCAL_POSITION_NED"].time_boot_ms - t0) / 1e3)
+
+    assert attitude_rate(100000) == pytest.approx(10.0, rel=0.2)
+    assert attitude_rate(-1) == 0.0
+    assert attitude_rate(0) == pytest.approx(100.0, rel=0.2)
+    assert c.command(510, att) == mavlink.MAV_RESULT_ACCEPTED
+    wait([c], lambda: "MESSAGE_INTERVAL" in c.last, "MESSAGE_INTERVAL")
+    assert c.last["MESSAGE_INTERVAL"].interval_us == 10000
+    # anything else: UNSUPPORTED, promptly
+    assert c.command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500) == mavlink.MAV_RESULT_UNSUPPORTED
+    assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, px4.MainMode.POSCTL) == (
+        mavlink.MAV_RESULT_DENIED)  # no RC here
+
+
+def test_signing_ignores_and_counts_unsigned_and_foreign_commands():
+    rng = np.random.default_rng(99)
+    key = rng.bytes(32)
+    with served(1, speed=4.0, signing_key=key, gcs=True) as (server, cfg):
+        good = Client(cfg, 0, key)
+        gcs = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{px4.GCS_REMOTE_PORT + cfg.port_offset}", source_system=255)
+        gcs.setup_signing(key, sign_outgoing=True)
+        try:
+            wait([good], lambda: "HEARTBEAT" in good.last, "signed heartbeat", 10)
+            assert good.conn.mav.signing.goodsig_count > 0  # the vehicle signs what it sends
+            hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+            assert hb is not None and hb.get_srcSystem() == 1  # the GCS link is up too
+            target = ("127.0.0.1", cfg.api_ports(0)[0])
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            arm = mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+            unsigned = mavlink.MAVLink(None, 245, 190)
+            foreign = mavlink.MAVLink(None, 245, 190)
+            foreign.signing.secret_key = rng.bytes(32)
+            foreign.signing.sign_outgoing = True
+            foreign.signing.timestamp = good.conn.mav.signing.timestamp
+            for _ in range(5):
+                sock.sendto(arm.pack(unsigned), target)
+                sock.sendto(arm.pack(foreign), target)
+            replay = arm.pack(good.conn.mav)
+            sock.sendto(replay, target)  # the first copy is accepted and arms
+            sleep_sim([good], 1.0)
+            assert good.armed
+            assert good.command(400, 0) == mavlink.MAV_RESULT_ACCEPTED  # signed: obeyed
+            wait([good], lambda: not good.armed, "disarmed")
+            sock.sendto(replay, target)  # a replayed signed message is refused
+            sock.close()
+            sleep_sim([good], 1.0)
+            assert not good.armed
+            s = server.stats()
+            assert s.rx.unsigned == 5 and s.rx.bad_signature == 5 + 1
+        finally:
+            good.close()
+            gcs.close()

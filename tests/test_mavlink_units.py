@@ -1,0 +1,215 @@
+"""The bridge's pieces without sockets: frames and geodesy, PX4 mode encoding, parameters
+(bytewise integers), stream schedules, the codec and signing keys, and the swarm methods the
+bridge added (sliced stepping equals ``step``, per-drone phases, yaw setpoints)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from lpac_physics.mavlink import px4
+from lpac_physics.mavlink.codec import Codec, load_signing_key
+from lpac_physics.mavlink.config import FlyConfig, ServeConfig
+from lpac_physics.mavlink.frames import (
+    Q_FLU_FRD,
+    Q_NED_ENU,
+    GeoOrigin,
+    attitude_ned_frd,
+    enu_to_ned,
+    euler_zyx,
+    quat_multiply,
+    rotation_matrices,
+    yaw_enu_to_ned,
+)
+from lpac_physics.mavlink.params import ParamStore, float_as_int, int_as_float
+from lpac_physics.mavlink.telemetry import StreamSchedule
+from lpac_physics.physics.swarm import Mode, MujocoSwarm
+
+STARTS = np.array([[40.0, 40.0], [60.0, 40.0]])
+WORLD = (200.0, 200.0)
+
+
+def _quat(axis: tuple[float, float, float], angle_deg: float) -> np.ndarray:
+    a = math.radians(angle_deg) / 2
+    return np.array([[math.cos(a), *(math.sin(a) * np.array(axis))]])
+
+
+@pytest.mark.parametrize(
+    ("axis", "angle", "roll", "pitch", "yaw"),
+    [
+        ((0, 0, 1), 0.0, 0.0, 0.0, 90.0),  # facing east (ENU x) is NED yaw 90
+        ((0, 0, 1), 90.0, 0.0, 0.0, 0.0),  # facing north
+        ((0, 0, 1), 30.0, 0.0, 0.0, 60.0),
+        ((0, 1, 0), 10.0, 0.0, -10.0, 90.0),  # nose down about FLU y (left) = negative pitch
+        ((1, 0, 0), 10.0, 10.0, 0.0, 90.0),  # left side up about FLU x = right wing down, roll +
+    ],
+)
+def test_attitudes_convert_to_ned_frd_euler_angles(axis, angle, roll, pitch, yaw):
+    r, p, y = np.degrees(euler_zyx(attitude_ned_frd(_quat(axis, angle))))
+    assert (r[0], p[0], y[0]) == pytest.approx((roll, pitch, yaw), abs=1e-9)
+
+
+def test_attitude_conversion_is_the_quaternion_product():
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(20, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    ref = quat_multiply(quat_multiply(Q_NED_ENU, q), Q_FLU_FRD)
+    ref *= np.sign(ref[:, :1])
+    assert attitude_ned_frd(q) == pytest.approx(ref, abs=1e-12)
+    r = rotation_matrices(q)
+    v = rng.normal(size=(20, 3))
+    # R v = q v q*, checked through the quaternion product
+    qv = quat_multiply(quat_multiply(q, np.column_stack([np.zeros(20), v])), q * [1, -1, -1, -1])
+    assert np.einsum("nij,nj->ni", r, v) == pytest.approx(qv[:, 1:], abs=1e-12)
+
+
+def test_enu_ned_and_yaw_maps_are_involutions():
+    v = np.array([[1.0, 2.0, 3.0]])
+    assert enu_to_ned(v).tolist() == [[2.0, 1.0, -3.0]]
+    assert enu_to_ned(enu_to_ned(v)).tolist() == v.tolist()
+    assert yaw_enu_to_ned(0.0) == pytest.approx(math.pi / 2)
+    assert yaw_enu_to_ned(yaw_enu_to_ned(0.3)) == pytest.approx(0.3)
+
+
+def test_geodetic_round_trip_and_scale():
+    home = GeoOrigin(*px4.DEFAULT_HOME)
+    p = np.array([[0.0, 0.0, 0.0], [250.0, 0.0, 20.0], [0.0, 1000.0, -5.0], [-3e3, 4e3, 0.0]])
+    lat, lon, alt = home.to_geodetic(p)
+    assert lat[0] == home.lat_deg and lon[0] == home.lon_deg and alt[1] == 508.0
+    # 1000 m north is 1000 / (R pi / 180) degrees of latitude
+    assert lat[2] - home.lat_deg == pytest.approx(1000.0 / (6371000.0 * math.pi / 180), rel=1e-6)
+    assert lon[1] > home.lon_deg and lat[1] == pytest.approx(home.lat_deg, abs=1e-6)
+    assert home.to_enu(lat, lon, alt) == pytest.approx(p, abs=1e-6)
+
+
+@pytest.mark.parametrize("bad", ["1,2", "a,b,c", "91,0,0", "0,181,0", "0,0,nan"])
+def test_bad_home_is_one_clear_error(bad):
+    with pytest.raises(ValueError, match=r"home|altitude"):
+        GeoOrigin.parse(bad)
+
+
+def test_custom_mode_encoding_is_px4s():
+    assert px4.custom_mode(px4.MainMode.OFFBOARD) == 0x00060000
+    hold = px4.custom_mode(px4.MainMode.AUTO, px4.AutoMode.LOITER)
+    assert hold == 0x03040000
+    assert px4.split_custom_mode(hold) == (4, 3)
+
+
+def test_integer_parameters_travel_bytewise_and_bad_sets_echo_the_old_value():
+    store = ParamStore(px4.px4_params(20.0, 5.0), np.array([1, 2]))
+    assert store.column("MAV_SYS_ID").tolist() == [1, 2]
+    i = store.find("COM_OBL_RC_ACT", -1)
+    msg = store.message(1, i)
+    assert msg.param_type == mavlink.MAV_PARAM_TYPE_INT32 and float_as_int(msg.param_value) == 0
+    assert store.set(1, "COM_OBL_RC_ACT", int_as_float(4), mavlink.MAV_PARAM_TYPE_INT32) == i
+    assert store.column("COM_OBL_RC_ACT").tolist() == [0, 4]
+    store.set(1, "COM_OBL_RC_ACT", int_as_float(99), mavlink.MAV_PARAM_TYPE_INT32)  # not a choice
+    store.set(1, "COM_OBL_RC_ACT", 4.0, mavlink.MAV_PARAM_TYPE_REAL32)  # wrong type
+    store.set(1, "MIS_TAKEOFF_ALT", float("nan"), mavlink.MAV_PARAM_TYPE_REAL32)
+    store.set(1, "MAV_SYS_ID", int_as_float(7), mavlink.MAV_PARAM_TYPE_INT32)  # read-only
+    assert store.column("COM_OBL_RC_ACT").tolist() == [0, 4]
+    assert store.column("MIS_TAKEOFF_ALT").tolist() == [20.0, 20.0]
+    assert store.column("MAV_SYS_ID").tolist() == [1, 2]
+    assert store.set(0, "NO_SUCH_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32) is None
+
+
+def test_stream_schedule_follows_rates_and_set_message_interval():
+    s = StreamSchedule(2, px4.API_RATES_HZ)
+    att = mavlink.MAVLINK_MSG_ID_ATTITUDE
+    assert s.interval_us(0, att) == 10000
+    assert s.set_interval(1, att, 100000) and s.interval_us(1, att) == 100000
+    assert s.set_interval(1, att, -1) and s.interval_us(1, att) == -1
+    assert s.set_interval(1, att, 0) and s.interval_us(1, att) == 10000
+    assert not s.set_interval(1, 99999, 1000) and not s.set_interval(1, att, float("nan"))
+    assert not s.set_interval(0, att, -5)
+    s.set_interval(1, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 500000)  # 2 Hz
+    counts = np.zeros((2, len(s.ids)), dtype=int)
+    for step in range(1, 1000):  # 10 s in 10 ms slices, the first at 0.01 s
+        rows, ids = s.due(step * 0.01)
+        for r, m in zip(rows, ids, strict=True):
+            counts[r, np.searchsorted(s.ids, m)] += 1
+    col = {int(m): i for i, m in enumerate(s.ids)}
+    assert counts[0, col[att]] == 999 and counts[0, col[mavlink.MAVLINK_MSG_ID_HEARTBEAT]] == 10
+    assert counts[1, col[mavlink.MAVLINK_MSG_ID_HEARTBEAT]] == 20
+    assert counts[0, col[mavlink.MAVLINK_MSG_ID_HOME_POSITION]] == 5
+    assert counts[0, col[mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION]] == 0  # on request only
+
+
+def test_codec_counts_what_it_drops_and_signing_rejects_unsigned_and_foreign(tmp_path):
+    rng = np.random.default_rng(5)
+    key = rng.bytes(32)
+    plain, signer = Codec(245, 190), Codec(245, 190, key)
+    vehicle = Codec(1, 1, key)
+    hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+    frame = signer.encode(hb)
+    assert [m.get_type() for m in vehicle.decode(frame)] == ["HEARTBEAT"]
+    assert vehicle.decode(frame) == []  # replayed: its timestamp is not newer
+    assert vehicle.decode(plain.encode(hb)) == []
+    assert vehicle.decode(Codec(245, 190, rng.bytes(32)).encode(hb)) == []
+    bad_crc = bytearray(signer.encode(hb))
+    bad_crc[-15] ^= 0xFF
+    assert vehicle.decode(bytes(bad_crc)) == [] and vehicle.decode(rng.bytes(200)) == []
+    rx = vehicle.rx
+    assert (rx.messages, rx.unsigned, rx.bad_signature) == (1, 1, 2) and rx.malformed >= 2
+    hexkey = tmp_path / "key"
+    hexkey.write_text(key.hex() + "\n")
+    assert load_signing_key(hexkey) == key
+    hexkey.write_text("not a key")
+    with pytest.raises(ValueError, match="token_hex"):
+        load_signing_key(hexkey)
+    with pytest.raises(ValueError, match="token_hex"):
+        load_signing_key(tmp_path / "missing")
+
+
+def test_configs_reject_bad_values_with_the_fix():
+    with pytest.raises(ValueError, match=r"0\.0\.0\.0"):
+        ServeConfig(bind="localhost:1")
+    with pytest.raises(ValueError, match="speed"):
+        ServeConfig(speed=0.0)
+    with pytest.raises(ValueError, match="port offset"):
+        ServeConfig(port_offset=60000)
+    with pytest.raises(ValueError, match="vehicles"):
+        FlyConfig(vehicles=0)
+    c = ServeConfig(port_offset=10, first_instance=2)
+    assert c.api_ports(1) == (14593, 14553) and c.gcs_ports(1) == (18583, 14560)
+
+
+def test_sliced_step_is_step():
+    a = MujocoSwarm(STARTS, WORLD, 0.2, 5.0)
+    b = MujocoSwarm(STARTS, WORLD, 0.2, 5.0)
+    a.takeoff()
+    b.takeoff()
+    u = np.array([[3.0, 1.0], [-2.0, 0.5]])
+    for _ in range(3):
+        a.step(u)
+        for _ in b.step_slices(u, 25):
+            pass
+    assert np.array_equal(a.positions_3d_m, b.positions_3d_m)
+    assert a.steps == b.steps and a.time_s == b.time_s and a.ticks == b.ticks
+    with pytest.raises(ValueError, match="divide"):
+        next(iter(b.step_slices(u, 7)))
+
+
+def test_per_drone_phases_and_yaw():
+    swarm = MujocoSwarm(STARTS, WORLD, 0.2, 5.0)
+    swarm.set_phases(np.array([0, 1]), Mode.LANDED)  # on the ground: motors off
+    for _ in range(10):
+        swarm.step(np.zeros((2, 2)))
+    assert swarm.positions_3d_m[:, 2].max() < 0.5 and (swarm.modes == Mode.LANDED).all()
+    swarm.set_phases(np.array([1]), Mode.TAKEOFF)
+    with pytest.raises(ValueError, match="cannot go from LANDED to LANDING"):
+        swarm.set_phases(np.array([0]), Mode.LANDING)
+    with pytest.raises(ValueError, match="TAKEOFF, LANDING or LANDED"):
+        swarm.set_phases(np.array([0]), Mode.COVER)
+    swarm.set_yaw_setpoints(np.array([0.0, 1.0]))
+    for _ in range(60):
+        swarm.step(np.zeros((2, 2)))
+    assert swarm.modes.tolist() == [Mode.LANDED, Mode.COVER]
+    _, _, yaw = euler_zyx(attitude_ned_frd(swarm.quaternions_wxyz))
+    assert float(yaw_enu_to_ned(yaw[1])) == pytest.approx(1.0, abs=0.05)
+    assert swarm.positions_3d_m[0, 2] < 0.5 and swarm.positions_3d_m[1, 2] > 15.0
+    with pytest.raises(ValueError, match="finite"):
+        swarm.set_yaw_setpoints(np.array([0.0, np.nan]))
