@@ -144,6 +144,12 @@ def test_a_level_cameras_footprint_is_the_square() -> None:
     square = overlays.square_footprint_segments(p, 64.0, 0.0)
     key = lambda s: sorted(map(tuple, np.round(s.reshape(-1, 3), 3)))  # noqa: E731
     assert len(cam) == 8 and key(cam) == key(square)
+    tilted = np.tile([np.cos(0.2), np.sin(0.2), 0, 0], (2, 1))  # rolled 0.4 rad
+    on_gimbal = CameraParams.for_footprint(64, 20, mount="gimbal")
+    on_body = CameraParams.for_footprint(64, 20, mount="body")
+    drawn = overlays.camera_footprint_segments(p, tilted, on_gimbal, 0.0)
+    assert key(drawn) == key(square)  # a gimbal keeps the footprint square under a tilt
+    assert key(overlays.camera_footprint_segments(p, tilted, on_body, 0.0)) != key(square)
 
 
 def test_observer_records_a_replay_per_controller(tmp_path: Path) -> None:

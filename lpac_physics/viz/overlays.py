@@ -8,11 +8,15 @@ world points (m). Everything is vectorised over robots; nothing here knows Meshc
 from __future__ import annotations
 
 import io
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import QhullError, Voronoi, cKDTree
 
 from lpac_physics.world.field import ImportanceField
+
+if TYPE_CHECKING:
+    from lpac_physics.physics.camera import CameraParams
 
 UNSENSED = -1
 
@@ -190,17 +194,18 @@ def square_footprint_segments(positions_m: np.ndarray, side_m: float, z_m: float
 
 
 def camera_footprint_segments(
-    positions_m: np.ndarray, quats_wxyz: np.ndarray, camera: object, z_m: float
+    positions_m: np.ndarray, quats_wxyz: np.ndarray, camera: CameraParams, z_m: float
 ) -> np.ndarray:
-    """Outlines of each camera's ground footprint (the same five half-planes the sensor uses:
-    ``physics.camera``), its vertices ordered by angle about their mean."""
+    """Outlines of each camera's ground footprint (the same mount and five half-planes the
+    sensor uses: ``physics.camera``), its vertices ordered by angle about their mean."""
     from lpac_physics.physics.camera import (
+        camera_rotations,
         footprint_vertices,
         ground_halfplanes,
         rotations_from_quaternions,
     )
 
-    rot = rotations_from_quaternions(quats_wxyz)
+    rot = camera_rotations(rotations_from_quaternions(quats_wxyz), camera)
     vertices, valid = footprint_vertices(*ground_halfplanes(positions_m, rot, camera))
     return _closed_outlines(vertices, valid, z_m)
 
