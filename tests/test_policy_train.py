@@ -324,7 +324,7 @@ def test_a_real_sigint_waits_for_the_end_of_the_update():
     import os
     import signal
 
-    from lpac_physics.policy.train import deferred_interrupt
+    from lpac_physics.interrupts import deferred_interrupt
 
     done = []
     with pytest.raises(KeyboardInterrupt):

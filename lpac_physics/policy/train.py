@@ -12,16 +12,15 @@ from __future__ import annotations
 import contextlib
 import csv
 import math
-import signal
-import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from lpac_physics.interrupts import deferred_interrupt
 from lpac_physics.policy.batching import Batch, collate
 from lpac_physics.policy.dataset import ExpertData, concat_datasets, load_dataset
 from lpac_physics.policy.model import LPAC, LPACConfig
@@ -93,22 +92,6 @@ def action_normalisation(actions: np.ndarray, symmetric: bool) -> tuple[np.ndarr
     mean = np.zeros(2) if symmetric else a.mean(axis=0)
     std = float(np.sqrt(((a - mean) ** 2).mean()))
     return mean, std if std > 0 else 1.0
-
-
-@contextlib.contextmanager
-def deferred_interrupt() -> Iterator[None]:
-    """Holds back Ctrl-C (SIGINT) until the block is done; a no-op outside the main thread."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if caught:
-        raise KeyboardInterrupt
 
 
 def _autocast(enabled: bool) -> contextlib.AbstractContextManager:
