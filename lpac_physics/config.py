@@ -335,9 +335,8 @@ def physics_config(s: Scenario) -> PhysicsConfig:
 
 def position_noise_m(s: Scenario) -> float:
     """White noise per axis (m) of the positions the scenario's controllers get: the GPS's on
-    the MuJoCo backend (its freeze tests, ``GoalSeekingLaw``), 0 for the kinematic points. A
-    noise-free GPS gives 0 too: those drones come to rest at their goals (within 1 mm on
-    px4-demo), and a floor for how still a drone holds froze Clairvoyant 0.17 m short."""
+    the MuJoCo backend (D-CVT's freeze uses it, ``GoalSeekingLaw``), 0 for the kinematic points
+    and for a noise-free GPS (the reference's freeze test then)."""
     return s.physics.gps_noise_sigma_m if s.run.backend == "mujoco" else 0.0
 
 

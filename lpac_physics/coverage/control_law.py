@@ -11,11 +11,12 @@ SAME_POSITION_M = 1e-4
 # ...and a goal closer than this needs no motion (the reference's kEps).
 AT_GOAL_M = 1e-10
 OSCILLATION_WINDOW = 6
-# With noisy positions (position_noise_m > 0, module docstring of GoalSeekingLaw):
-FREEZE_NOISE_SIGMAS = 2.0  # a goal this many noise sigmas from the fix counts as reached: 86 %
-# of the fixes of a robot sitting on its goal are that close (2D Gaussian)
-PATH_TOLERANCE_STEPS = 0.5  # commanded-path points closer than this x (v_max dt) coincide at
-# most: a robot commanded faster than half the speed limit never looks stopped
+# With noisy positions (position_noise_m > 0, see GoalSeekingLaw): commanded-path points closer
+# than min(FREEZE_NOISE_SIGMAS x noise, PATH_TOLERANCE_STEPS x v_max dt) coincide. 2 sigma: 86 %
+# of the fixes of a robot at rest lie that close to it (2D Gaussian); half a full-speed step: a
+# robot commanded faster than half the speed limit, in any steady direction, never looks stopped.
+FREEZE_NOISE_SIGMAS = 2.0
+PATH_TOLERANCE_STEPS = 0.5
 
 
 class GoalSeekingLaw:
@@ -28,28 +29,26 @@ class GoalSeekingLaw:
 
     That test needs exact positions: GPS fixes (white noise ``position_noise_m`` per axis) never
     coincide within 0.1 mm, nor does a flying quadrotor hold still that well, so on the MuJoCo
-    backend it never fired, and D-CVT drones chased goals that jump as they move for the whole
-    run. With ``position_noise_m`` > 0 the same count (more than two of the last six, the
-    current one included) runs on noise-robust signals instead of the measured positions:
+    backend it never fired and D-CVT drones chased goals that jump as they move for the whole
+    run. With ``position_noise_m`` > 0 the same count runs on the commanded path instead: the
+    points the law's own displacements u dt lead to, i.e. the kinematic robot's positions, which
+    carry no noise. A robot that stops or cycles revisits them; they coincide within
+    ``path_tolerance_m`` = SAME_POSITION_M + min(FREEZE_NOISE_SIGMAS x noise,
+    PATH_TOLERANCE_STEPS x v_max dt). A robot resting at its goal is commanded the difference of
+    successive fixes' noise, so its path stays within ~1.4 sigma; a frozen one is commanded
+    nothing, so its path stays put and it stays frozen, as in the reference. With exact
+    positions (0, the kinematic world) only the reference's test runs, so kinematic runs are
+    unchanged.
 
-    * the goal seen from the fix: within ``deadband_m`` = SAME_POSITION_M + FREEZE_NOISE_SIGMAS
-      x noise the fix cannot tell the robot from its goal, so it has stopped as far as its
-      sensor can tell;
-    * with ``path_cycles`` (D-CVT), the commanded path, the points the law's own displacements
-      u dt lead to (the kinematic robot's positions, with no noise in them): a robot that stops
-      or cycles revisits them. They coincide within ``path_tolerance_m`` = SAME_POSITION_M +
-      min(FREEZE_NOISE_SIGMAS x noise, PATH_TOLERANCE_STEPS x v_max dt); the cap keeps a robot
-      commanded at more than half the speed limit, in any steady direction, from looking
-      stopped. D-CVT needs it: its goal depends on what the robot itself has sensed and on its
-      neighbours, so it moves as the robot moves and the robot cycles, which is what the
-      reference's freeze stops. Clairvoyant's and C-CVT's goals settle with the Lloyd descent,
-      and there the test would take a drone's braking overshoot (it reverses once) for a cycle:
-      measured on px4-demo with the default GPS, Clairvoyant froze short of its goals and ended
-      at 0.5055 against 0.4840 without it (0.4838 with the goal test alone).
-
-    A frozen robot is commanded nothing, so its commanded path stays put and it stays frozen, as
-    in the reference. With exact positions (0, the kinematic world) only the reference's test
-    runs, so kinematic runs are unchanged.
+    Measured on MuJoCo, px4-demo, 300 steps (``sim.registry`` gives the noise to D-CVT only):
+    D-CVT with the default GPS (0.5 m) froze all 8 drones by step 243 and ended at 0.589
+    (0.583 with no freeze; the points' D-CVT, which freezes, 0.609); with 5 m noise all 8 by
+    step 114, 0.615 (0.584). On Clairvoyant the path test takes a drone's braking overshoot (it
+    reverses once) for a cycle and froze drones short of their goals, 0.506 against 0.484 with
+    the default GPS; so Clairvoyant and C-CVT keep the reference's test, which on noisy fixes
+    never fires (Clairvoyant then ends at 0.484, the points at 0.481). A deadband test (goal
+    within 2 sigma of the fix) was tried and dropped: with 5 m noise it froze robots whose goals
+    were still forming near them early on (D-CVT 0.842, C-CVT 0.729 against 0.502).
     """
 
     def __init__(
@@ -58,7 +57,6 @@ class GoalSeekingLaw:
         dt_s: float,
         freeze_oscillating: bool = True,
         position_noise_m: float = 0.0,
-        path_cycles: bool = False,
     ) -> None:
         if not (math.isfinite(position_noise_m) and position_noise_m >= 0):
             raise ValueError(
@@ -69,14 +67,12 @@ class GoalSeekingLaw:
         self.dt_s = float(dt_s)
         self.freeze_oscillating = freeze_oscillating
         self.position_noise_m = float(position_noise_m)
-        self.path_cycles = path_cycles
-        noise = FREEZE_NOISE_SIGMAS * self.position_noise_m
-        self.deadband_m = SAME_POSITION_M + noise
         step = PATH_TOLERANCE_STEPS * self.max_speed_mps * self.dt_s
-        self.path_tolerance_m = SAME_POSITION_M + min(noise, step)
+        self.path_tolerance_m = SAME_POSITION_M + min(
+            FREEZE_NOISE_SIGMAS * self.position_noise_m, step
+        )
         self._history: np.ndarray | None = None
         self._path: np.ndarray | None = None
-        self._near: np.ndarray | None = None
         self._last_step = np.zeros((0, 2))
         self._seen = 0
         self.moving = np.zeros(0, dtype=bool)
@@ -85,47 +81,42 @@ class GoalSeekingLaw:
         return (
             f"GoalSeekingLaw(max_speed_mps={self.max_speed_mps}, dt_s={self.dt_s}, "
             f"freeze_oscillating={self.freeze_oscillating}, "
-            f"position_noise_m={self.position_noise_m}, path_cycles={self.path_cycles})"
+            f"position_noise_m={self.position_noise_m})"
         )
 
     def reset(self, num_robots: int) -> None:
         self._history = np.full((OSCILLATION_WINDOW, num_robots, 2), np.nan)
         self._path = np.full((OSCILLATION_WINDOW, num_robots, 2), np.nan)
-        self._near = np.zeros((OSCILLATION_WINDOW, num_robots), dtype=bool)
         self._last_step = np.zeros((num_robots, 2))
         self._seen = 0
         self.moving = np.zeros(num_robots, dtype=bool)
 
-    def frozen(self, positions_m: np.ndarray, goals_m: np.ndarray | None = None) -> np.ndarray:
-        """Record ``positions_m`` (and, with noisy positions, ``goals_m`` and the last commanded
-        displacement) and return which robots are frozen, (N,) bool."""
+    def frozen(self, positions_m: np.ndarray) -> np.ndarray:
+        """Record ``positions_m`` (and the commanded path) and return which robots are frozen,
+        (N,) bool."""
         if self._history is None or self._history.shape[1] != len(positions_m):
             self.reset(len(positions_m))
-        assert self._history is not None and self._path is not None and self._near is not None
+        assert self._history is not None and self._path is not None
         slot = self._seen % OSCILLATION_WINDOW
         self._history[slot] = positions_m
-        noisy = self.position_noise_m > 0 and goals_m is not None
+        noisy = self.position_noise_m > 0
         if noisy:
             previous = self._path[(self._seen - 1) % OSCILLATION_WINDOW]
             start = np.zeros_like(positions_m) if self._seen == 0 else previous
             self._path[slot] = start + self._last_step
-            self._near[slot] = np.linalg.norm(goals_m - positions_m, axis=1) <= self.deadband_m
         self._seen += 1
         window = min(OSCILLATION_WINDOW, self._seen - 1)
         if not self.freeze_oscillating or window < 2:
             return np.zeros(len(positions_m), dtype=bool)
         recent = (self._seen - 1 - np.arange(window)) % OSCILLATION_WINDOW
-        if not noisy:
-            dist = np.linalg.norm(self._history[recent] - positions_m[None], axis=2)
-            return (dist < SAME_POSITION_M).sum(axis=0) > 2
-        frozen = self._near[recent].sum(axis=0) > 2
-        if self.path_cycles:
-            path = np.linalg.norm(self._path[recent] - self._path[slot][None], axis=2)
-            frozen |= (path < self.path_tolerance_m).sum(axis=0) > 2
-        return frozen
+        if noisy:
+            dist = np.linalg.norm(self._path[recent] - self._path[slot][None], axis=2)
+            return (dist < self.path_tolerance_m).sum(axis=0) > 2
+        dist = np.linalg.norm(self._history[recent] - positions_m[None], axis=2)
+        return (dist < SAME_POSITION_M).sum(axis=0) > 2
 
     def __call__(self, positions_m: np.ndarray, goals_m: np.ndarray) -> np.ndarray:
-        frozen = self.frozen(positions_m, goals_m)
+        frozen = self.frozen(positions_m)
         delta = goals_m - positions_m
         dist = np.linalg.norm(delta, axis=1)
         self.moving = (dist >= AT_GOAL_M) & ~frozen

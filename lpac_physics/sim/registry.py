@@ -15,10 +15,12 @@ from lpac_physics.world.field import ImportanceField
 SHIPPED_POLICY = Path(__file__).resolve().parents[2] / "controllers" / "lpac-k3" / "policy.pt"
 
 
-def _law(s: Scenario, path_cycles: bool = False) -> GoalSeekingLaw:
+def _law(s: Scenario, noisy_freeze: bool = False) -> GoalSeekingLaw:
+    """The CVT law; ``noisy_freeze`` (D-CVT) gives it the positions' noise, so its freeze works
+    on GPS fixes too (``GoalSeekingLaw`` docstring: measured, it hurts Clairvoyant and C-CVT)."""
     c = s.control
-    return GoalSeekingLaw(c.max_speed_mps, c.dt_s, c.freeze_oscillating, position_noise_m(s),
-                          path_cycles)  # fmt: skip
+    noise = position_noise_m(s) if noisy_freeze else 0.0
+    return GoalSeekingLaw(c.max_speed_mps, c.dt_s, c.freeze_oscillating, noise)
 
 
 def lpac_controller(path: str | Path, scenario: Scenario, name: str = "lpac") -> Controller:
