@@ -102,7 +102,7 @@ def test_eval_with_workers_keeps_finished_worlds_and_resumes(
     scenario: Path, tmp_path: Path
 ) -> None:
     out = tmp_path / "eval"
-    args = ["eval", str(scenario), "--worlds", "4", "--steps", "400", "--out", str(out)]
+    args = ["eval", str(scenario), "--worlds", "4", "--steps", "300", "--out", str(out)]
     worlds = out / "worlds"
     ended = interrupt_when(
         [*args, "--workers", "2", "--quiet"], lambda: any(worlds.glob("world-*.json"))
@@ -139,7 +139,9 @@ def test_generate_keeps_whole_chunks(scenario: Path, tmp_path: Path) -> None:
 
 def test_train_checkpoints_on_ctrl_c(scenario: Path, tmp_path: Path) -> None:
     data, out = tmp_path / "data", tmp_path / "train"
-    assert main(["generate", str(scenario), "--worlds", "3", "--out", str(data), "--workers", "1",
+    short = tmp_path / "short.toml"  # 100 steps: a small dataset, quick epochs
+    short.write_text(scenario.read_text(encoding="utf-8") + "[run]\nsteps = 100\n")
+    assert main(["generate", str(short), "--worlds", "3", "--out", str(data), "--workers", "1",
                  "--quiet"]) == 0  # fmt: skip
     ended = interrupt_when(
         ["train", str(data), "--out", str(out), "--epochs", "1000", "--threads", "1", "--quiet"],
