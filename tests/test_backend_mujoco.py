@@ -307,7 +307,7 @@ def test_drones_come_to_rest_and_sense_what_the_points_sense(px4_runs: Runs) -> 
     # The drones stop at their goals (no circling), and along the way they fly over what the
     # kinematic points cover: with the gimbal camera the observed fraction is the kinematic one
     # (before the gimbal, a level camera monkeypatched in gave 0.886 against 0.879 at 300 and
-    # 600 steps). The body-fixed camera sees more (0.966): tilted ~25 deg while the drones speed
+    # 600 steps). The body-fixed camera sees more (0.972): tilted ~25 deg while the drones speed
     # up and brake, its frustum reaches up to the 30 m depth limit ahead of or behind the drone.
     # That is the camera, not the flight paths.
     # Each drone ends at its Voronoi centroid, as the points do, but not at the points' own

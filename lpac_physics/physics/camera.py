@@ -26,7 +26,7 @@ of PX4 multicopters carry a stabilised camera (PX4 user guide, "Gimbal Configura
 docs.px4.io/main/en/advanced/gimbal_control: the mount driver, MNT_MODE_IN / MNT_MODE_OUT, over
 MAVLink gimbal protocol v2), and because the paper's sensor is a square of fixed size: with the
 body-fixed camera the px4-demo drones, tilted up to ~25 deg while accelerating and braking, saw
-~10 % more of the world than the kinematic square (0.966 of it against 0.879), which put C-CVT
+~10 % more of the world than the kinematic square (0.972 of it against 0.879), which put C-CVT
 level with Clairvoyant instead of the paper's ~15 % above it (13.5 % with the gimbal).
 """
 
