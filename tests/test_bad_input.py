@@ -99,7 +99,9 @@ def test_a_missing_scenario_file_is_named(
 def test_a_missing_dataset_is_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     missing = tmp_path / "no-data"
     assert main(["train", str(missing), "--out", str(tmp_path / "t"), "--quiet"]) == 2
-    assert str(missing) in one_error_line(capsys)
+    err = one_error_line(capsys)
+    assert str(missing) in err and "lpac-physics generate --out" in err
+    assert not (tmp_path / "t").exists(), "a failed train must not leave an empty output folder"
 
 
 def test_a_key_in_the_wrong_section_gets_its_section(

@@ -279,7 +279,10 @@ def _read_manifest(root: Path) -> dict:
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
-        raise DatasetError(f"{root} is not a dataset: {MANIFEST} is missing") from None
+        raise DatasetError(
+            f"{root} is not a dataset: {MANIFEST} is missing; pass a folder written by "
+            "`lpac-physics generate --out DIR`"
+        ) from None
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{path} is not valid JSON ({exc}); regenerate the dataset") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:

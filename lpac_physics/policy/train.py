@@ -153,7 +153,6 @@ class Trainer:
                 )
             architecture = init.model.config
         self.architecture = architecture or LPACConfig()
-        self.out_dir.mkdir(parents=True, exist_ok=True)
         self.data = concat_datasets([load_dataset(d) for d in self.data_dirs])
         self.window_cells = self.data.builder.spec.window_cells
         map_px = self.data.builder.spec.size_px
@@ -178,6 +177,7 @@ class Trainer:
             self.action_mean = np.asarray(init.action_mean, dtype=np.float64)
             self.action_std = float(init.action_std)
         self.init_policy = None if init_policy is None else str(init_policy)
+        self.out_dir.mkdir(parents=True, exist_ok=True)  # only once the inputs are known good
         self.optimizer = torch.optim.Adam(
             self.model.parameters(), lr=spec.lr, weight_decay=spec.weight_decay
         )
