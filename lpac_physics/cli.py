@@ -133,7 +133,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(
             f"training {trainer.model.num_parameters():,} parameters on "
             f"{len(trainer.train_samples)} samples ({len(trainer.train_worlds)} worlds), "
-            f"validating on {len(trainer.val_samples)}; resuming at epoch {trainer.epoch + 1}"
+            f"validating on {len(trainer.val_samples)}"
+            + (
+                f"; resuming at epoch {trainer.epoch + 1}, batch {trainer.batch_in_epoch}"
+                if trainer.epoch or trainer.batch_in_epoch
+                else ""
+            )
         )
     history = trainer.run(_progress(args))
     if not args.quiet:

@@ -109,10 +109,13 @@ def test_train_reports_what_it_does(pipeline, tmp_path: Path, capsys: pytest.Cap
     out = capsys.readouterr().out
     n = LPAC(LPACConfig(hops=1, positions=False)).num_parameters()
     assert f"training {n:,} parameters" in out
-    assert "epoch   1: train " in out and "best policy: " in out
+    assert "epoch   1: train " in out and "best policy: " in out and "resuming" not in out
     assert load_policy(tmp_path / "t" / "best.pt").model.config == LPACConfig(
         hops=1, positions=False
     )
+    args[args.index("--epochs") + 1] = "2"
+    assert main(args) == 0
+    assert "; resuming at epoch 2, batch 0" in capsys.readouterr().out
 
 
 def test_eval_with_clairvoyant_and_the_trained_policy(pipeline, tmp_path: Path):
