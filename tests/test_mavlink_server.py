@@ -61,15 +61,18 @@ def free_offset(rng: np.random.Generator, vehicles: int, first_instance: int = 0
 
 
 @contextmanager
-def served(robots: int, speed: float = SPEED, seed: int = 0, **config: object) -> Iterator[
-        tuple[MavlinkServer, ServeConfig]]:  # fmt: skip
-    """A MavlinkServer on the px4-demo world with ``robots`` drones, running in a thread."""
+def served(robots: int, speed: float = SPEED, seed: int = 0, stop: threading.Event | None = None,
+           **config: object) -> Iterator[tuple[MavlinkServer, ServeConfig]]:  # fmt: skip
+    """A MavlinkServer on the px4-demo world with ``robots`` drones, running in a thread until
+    the context ends (or ``stop`` is set)."""
     scenario = load_scenario(SCENARIO).replace(**{"robots.count": robots, "seed": seed})
-    rng = np.random.default_rng(seed + 17 * robots + int(time.time() * 1e3) % 1000)
+    if "port_offset" not in config:
+        rng = np.random.default_rng(seed + 17 * robots + int(time.time() * 1e3) % 1000)
+        config["port_offset"] = free_offset(rng, robots)
     config.setdefault("gcs", False)
-    cfg = ServeConfig(speed=speed, port_offset=free_offset(rng, robots), **config)
+    cfg = ServeConfig(speed=speed, **config)
     server = build_server(scenario, cfg)
-    stop = threading.Event()
+    stop = stop if stop is not None else threading.Event()
     errors: list[BaseException] = []
 
     def run() -> None:

@@ -79,7 +79,7 @@ class FlyConfig:
     home: GeoOrigin = field(default_factory=lambda: GeoOrigin(*px4.DEFAULT_HOME))
     signing_key: bytes | None = None
     ready_timeout_s: float = 60.0  # wall seconds to wait for every vehicle to be ready
-    lost_after_s: float = 3.0  # wall seconds without a heartbeat: the vehicle is gone
+    lost_after_s: float = 3.0  # wall seconds without any message: the vehicle is gone
     setpoint_rate_hz: float = 20.0  # wall-clock rate of the proof-of-life stream
     lead_s: float = 0.04  # simulated s before a control boundary that a command is computed
 

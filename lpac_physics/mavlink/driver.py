@@ -57,6 +57,7 @@ class VehicleView:
 
     system_id: int
     heartbeat_wall_s: float = -math.inf
+    seen_wall_s: float = -math.inf  # any message: a vehicle that streams is alive
     armed: bool = False
     custom_mode: int = 0
     system_status: int = 0
@@ -120,6 +121,7 @@ class VehicleLink:
 
     def _update(self, m: mavlink.MAVLink_message) -> None:
         v, kind = self.view, m.get_type()
+        v.seen_wall_s = time.perf_counter()
         if kind == "HEARTBEAT":
             v.heartbeat_wall_s = time.perf_counter()
             v.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -228,8 +230,8 @@ class OffboardDriver:
                     if link.view.custom_mode == OFFBOARD or self._streaming:
                         link.velocity(self._u[link.index])
             for link in self.alive:
-                if now - link.view.heartbeat_wall_s > self.config.lost_after_s and math.isfinite(
-                        link.view.heartbeat_wall_s):  # fmt: skip
+                seen = link.view.seen_wall_s
+                if math.isfinite(seen) and now - seen > self.config.lost_after_s:
                     self._lose(link, "link_lost")
             if now >= end:
                 return

@@ -1,0 +1,95 @@
+"""``fly`` against ``serve`` over UDP on 127.0.0.1: the px4-demo world flown by eight bridged
+drones ends near the in-process ``run`` of the same scenario; a vehicle that drops out is lost
+and the others fly on and land."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+from test_mavlink_server import SCENARIO, free_offset, served
+
+from lpac_physics.cli import main
+from lpac_physics.config import load_scenario
+from lpac_physics.mavlink.config import FlyConfig
+from lpac_physics.mavlink.driver import OffboardDriver
+from lpac_physics.physics.swarm import Mode
+from lpac_physics.sim.experiment import run_scenario
+from lpac_physics.sim.registry import make_controller
+from lpac_physics.world.build import build_field, scenario_rngs
+
+STEPS = 150  # 30 simulated s: most of the cost decrease of px4-demo (0.48 after 150 of 600)
+# |fly - run| of the final normalised cost. Not equal: the driver scores and steers on the
+# reported (GPS-filtered) positions, computes each command 0.04 s before it is applied, its
+# sensing is the fov square at reported positions (run: the camera footprint), and UDP timing
+# is not reproducible. Measured 0.013 apart (0.471 against 0.484); a bridge that mis-converted a
+# frame or lost commands ends far away (NED/ENU swapped, the drones fly off the world).
+TOLERANCE = 0.05
+
+
+@pytest.mark.slow
+def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
+    off = free_offset(np.random.default_rng(8), 8)
+    stats = tmp_path / "serve.json"
+    server = subprocess.Popen(
+        [sys.executable, "-m", "lpac_physics.cli", "serve", SCENARIO, "--speed", "3",
+         "--port-offset", str(off), "--no-gcs", "--quiet", "--stats", str(stats)],
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        rc = main(["fly", SCENARIO, "--vehicles", "8", "--port-offset", str(off), "--steps",
+                   str(STEPS), "--controller", "clairvoyant", "--out", str(tmp_path / "fly"),
+                   "--quiet"])  # fmt: skip
+    finally:
+        server.send_signal(signal.SIGINT)
+        _, err = server.communicate(timeout=60)
+    assert rc == 0 and server.returncode == 0, err
+    summary = json.loads((tmp_path / "fly" / "summary.json").read_text())
+    assert summary["flown_by"] == "mavlink" and summary["vehicles"] == 8
+    assert summary["steps"] == STEPS and not summary["interrupted"]
+    fly = summary["controllers"]["clairvoyant"]
+    assert len(fly["normalized_cost"]) == STEPS + 1 and fly["events"] == []
+    assert summary["late_commands"] <= STEPS // 20
+    rows = (tmp_path / "fly" / "cost.csv").read_text().splitlines()
+    assert len(rows) == STEPS + 2
+    served_stats = json.loads(stats.read_text())
+    assert served_stats["rx"]["malformed"] == 0 and served_stats["wrong_target"] == 0
+    assert served_stats["bad_values"] == 0 and served_stats["handler_errors"] == 0
+    scenario = load_scenario(SCENARIO).replace(
+        **{"run.steps": STEPS, "run.controllers": ("clairvoyant",)}
+    )
+    (ref,) = run_scenario(scenario)
+    assert fly["normalized_cost"][-1] == pytest.approx(ref.normalized_cost[-1], abs=TOLERANCE)
+    assert fly["normalized_cost"][-1] < 0.6  # and it did cover
+
+
+def test_fly_keeps_going_when_a_vehicle_drops_out():
+    """Vehicles 0 and 1 on one bridge, vehicle 2 (instance 2) on another that stops mid-flight."""
+    off = free_offset(np.random.default_rng(3), 3)
+    scenario = load_scenario(SCENARIO).replace(**{"robots.count": 3})
+    field = build_field(scenario, scenario_rngs(scenario.seed)[0])
+    controller = make_controller("decentralized-cvt", scenario, field)
+    stop_b = threading.Event()
+    config = FlyConfig(vehicles=3, port_offset=off, lost_after_s=1.0, ready_timeout_s=60.0)
+    with served(2, port_offset=off) as (a, _), \
+            served(1, seed=5, port_offset=off, first_instance=2, stop=stop_b):  # fmt: skip
+        with OffboardDriver(scenario, field, controller, config) as driver:
+            driver.connect()
+            driver.take_off()
+            driver.start_offboard()
+            timer = threading.Timer(1.0, stop_b.set)
+            timer.start()
+            try:
+                result = driver.cover(60)
+            finally:
+                timer.cancel()
+                driver.land()
+        assert [e["robot"] for e in result.events] == [2]
+        assert result.events[0]["kind"] == "link_lost"
+        assert len(result.normalized_cost) == 61 and result.normalized_cost[-1] < 1.0
+        assert (a.swarm.modes == Mode.LANDED).all() and not a.vehicles.state.armed.any()
