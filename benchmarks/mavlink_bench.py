@@ -7,9 +7,10 @@ Vehicle 0 is armed, taken off and put in offboard; then for --seconds of wall ti
   - messages lost on loopback: gaps in each vehicle's MAVLink sequence numbers,
   - the server's real-time factor, late slices and CPU use (its rusage over the window),
 and measures setpoint-to-actuation latency on vehicle 0: velocity steps of +-2 m/s east sent at
-random instants; the latency is the simulated time from the send (the latest ATTITUDE seen) to
-the first ATTITUDE whose roll or pitch has moved by 1 deg, against the control period (0.2 s)
-at whose boundaries the bridge applies setpoints.
+random instants, timed in simulated time from the send (the latest ATTITUDE seen) to the first
+POSITION_TARGET_LOCAL_NED (streamed at 100 Hz) that flies the step (applied) and to the first
+ATTITUDE tilted by 1 deg (the drone responds), against the control period (0.2 s) at whose
+boundaries the bridge applies setpoints.
 
 python benchmarks/mavlink_bench.py [--vehicles 32] [--seconds 30] [--gcs] [--json]
 """
@@ -178,6 +179,9 @@ def main() -> None:
             time.sleep(0.05)
             listen.poll()
         _command(listen, mavlink.MAV_CMD_DO_SET_MODE, 1, px4.MainMode.OFFBOARD)
+        # the flown setpoint at 100 Hz on vehicle 0, to time when the bridge applies a step
+        _command(listen, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                 mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 10000)
         # the measured window
         rng = np.random.default_rng(0)
         cpu0 = _cpu_s(server.pid)
@@ -193,7 +197,7 @@ def main() -> None:
                 att = listen.v0["ATTITUDE"]
                 _velocity(listen, ve)
                 last_sp = now
-                latencies.append(_actuation(listen, att, lambda v=ve: _velocity(listen, v)))
+                latencies.append(_actuation(listen, att, ve, lambda v=ve: _velocity(listen, v)))
                 next_step = time.perf_counter() + 1.5 + rng.random()
             if now - last_sp > 0.05:
                 _velocity(listen, ve)
@@ -210,7 +214,7 @@ def main() -> None:
     rates = {
         mavlink.mavlink_map[m].msgname: c / wall / n for m, c in sorted(listen.counts.items())
     }
-    lat = np.array(latencies)
+    lat = np.array(latencies).reshape(-1, 2)
     figures = {
         "vehicles": n,
         "wall_s": wall,
@@ -221,9 +225,12 @@ def main() -> None:
         "messages_lost": int(listen.lost.sum()),
         "server_tx_errors": stats["tx_errors"],
         "server_cpu_fraction": cpu / wall,
-        "latency_mean_s": float(lat.mean()) if len(lat) else math.nan,
-        "latency_max_s": float(lat.max()) if len(lat) else math.nan,
+        "applied_latency_mean_s": float(np.nanmean(lat[:, 0])),
+        "applied_latency_max_s": float(np.nanmax(lat[:, 0])),
+        "tilt_latency_mean_s": float(np.nanmean(lat[:, 1])),
+        "tilt_latency_max_s": float(np.nanmax(lat[:, 1])),
         "latency_samples": len(lat),
+        "latency_missed": int(np.isnan(lat).any(axis=1).sum()),
         "control_period_s": 0.2,
         "rates_hz_per_vehicle": rates,
     }
@@ -239,22 +246,27 @@ def main() -> None:
         print(f"{name:>26}: {hz:7.2f}  (PX4 {names.get(name, 0):g})")
 
 
-def _actuation(listen: Listener, before: mavlink.MAVLink_message, keep) -> float:
+def _actuation(listen: Listener, before: mavlink.MAVLink_message, ve: float,
+               keep) -> tuple[float, float]:  # fmt: skip
     """Simulated seconds from ``before`` (the latest ATTITUDE when the step was sent) to the
-    first ATTITUDE whose roll or pitch has moved by 1 deg: the tilt that starts the step."""
+    first POSITION_TARGET_LOCAL_NED flying the new east velocity ``ve`` (the bridge applied it)
+    and to the first ATTITUDE whose roll or pitch has moved by 1 deg (the drone responds)."""
     end = time.perf_counter() + 5.0
     last = time.perf_counter()
-    while time.perf_counter() < end:
+    applied = tilted = math.nan
+    while time.perf_counter() < end and (math.isnan(applied) or math.isnan(tilted)):
         listen.poll()
-        att = listen.v0["ATTITUDE"]
+        att, target = listen.v0["ATTITUDE"], listen.v0["POSITION_TARGET_LOCAL_NED"]
+        if math.isnan(applied) and target.time_boot_ms > before.time_boot_ms and target.vy == ve:
+            applied = (target.time_boot_ms - before.time_boot_ms) / 1000.0
         tilt = math.hypot(att.roll - before.roll, att.pitch - before.pitch)
-        if att.time_boot_ms > before.time_boot_ms and tilt > math.radians(1.0):
-            return (att.time_boot_ms - before.time_boot_ms) / 1000.0
+        if math.isnan(tilted) and att.time_boot_ms > before.time_boot_ms and tilt > 0.0175:
+            tilted = (att.time_boot_ms - before.time_boot_ms) / 1000.0
         if time.perf_counter() - last > 0.05:
             keep()
             last = time.perf_counter()
         time.sleep(0.0002)
-    return math.nan
+    return applied, tilted
 
 
 def _cpu_s(pid: int) -> float:

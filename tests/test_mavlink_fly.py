@@ -68,6 +68,7 @@ def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
     assert fly["normalized_cost"][-1] < 0.6  # and it did cover
 
 
+@pytest.mark.slow  # ~30 s on this loaded VM
 def test_fly_keeps_going_when_a_vehicle_drops_out():
     """Vehicles 0 and 1 on one bridge, vehicle 2 (instance 2) on another that stops mid-flight."""
     off = free_offset(np.random.default_rng(3), 3)

@@ -228,6 +228,7 @@ def _yaw_deg(c: Client) -> float:
     return math.degrees(c.last["ATTITUDE"].yaw)
 
 
+@pytest.mark.slow  # ~15 s at --speed 4 on a free core, 50-95 s on this loaded VM
 def test_mavsdk_offboard_velocity_example(six, client_factory):
     server, cfg = six
     c = client_factory(0)

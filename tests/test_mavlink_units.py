@@ -145,6 +145,7 @@ def test_codec_counts_what_it_drops_and_signing_rejects_unsigned_and_foreign(tmp
     vehicle = Codec(1, 1, key)
     hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
     frame = signer.encode(hb)
+    assert [plain.encode(hb)[4] for _ in range(3)] == [0, 1, 2]  # sequence numbers count
     assert [m.get_type() for m in vehicle.decode(frame)] == ["HEARTBEAT"]
     assert vehicle.decode(frame) == []  # replayed: its timestamp is not newer
     assert vehicle.decode(plain.encode(hb)) == []

@@ -91,7 +91,9 @@ class Codec:
             s.allow_unsigned_callback = _reject_unsigned
 
     def encode(self, message: mavlink.MAVLink_message) -> bytes:
-        return message.pack(self.mav)
+        data = message.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256  # pymavlink counts in send(), not in pack()
+        return data
 
     def decode(self, datagram: bytes) -> list[mavlink.MAVLink_message]:
         """Every valid message in one datagram; anything else is counted and dropped."""

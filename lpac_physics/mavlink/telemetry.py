@@ -234,9 +234,9 @@ class Telemetry:
 
     def position_target(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
         st = self.vehicles.state
-        x, y, z, vx, vy, vz = (float(a) for a in st.setpoint_raw[k])
+        x, y, z, vx, vy, vz = (float(a) for a in st.applied_raw[k])
         return mavlink.MAVLink_position_target_local_ned_message(
-            s.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, int(st.setpoint_mask[k]), x, y, z,
+            s.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, int(st.applied_mask[k]), x, y, z,
             vx, vy, vz, 0.0, 0.0, 0.0, float(np.pi / 2 - st.yaw_sp[k]), -float(st.yaw_rate[k]),
         )  # fmt: skip
 

@@ -101,8 +101,10 @@ class FleetState:
     setpoint_velocity: np.ndarray  # (N, 2) m/s
     setpoint_position: np.ndarray  # (N, 2) m
     setpoint_climbs: np.ndarray
-    setpoint_raw: np.ndarray  # (N, 6) the NED x y z vx vy vz last received (for telemetry)
+    setpoint_raw: np.ndarray  # (N, 6) the NED x y z vx vy vz last received
     setpoint_mask: np.ndarray
+    applied_raw: np.ndarray  # (N, 6) and mask of the setpoint flown since the last boundary:
+    applied_mask: np.ndarray  # what POSITION_TARGET_LOCAL_NED reports, as PX4's does
     yaw_sp: np.ndarray  # rad, the setpoint
     yaw_cmd: np.ndarray  # rad, what the swarm is told (slewed towards yaw_sp)
     yaw_rate: np.ndarray  # rad/s, ENU (counter-clockwise)
@@ -119,7 +121,8 @@ class FleetState:
             setpoint_at_s=np.full(n, -np.inf), setpoint_kind=np.zeros(n, int),
             setpoint_velocity=np.zeros((n, 2)), setpoint_position=np.zeros((n, 2)),
             setpoint_climbs=np.zeros(n, bool), setpoint_raw=np.zeros((n, 6)),
-            setpoint_mask=np.full(n, 0xFFF), yaw_sp=np.zeros(n), yaw_cmd=np.zeros(n),
+            setpoint_mask=np.full(n, 0xFFF), applied_raw=np.zeros((n, 6)),
+            applied_mask=np.full(n, 0xFFF), yaw_sp=np.zeros(n), yaw_cmd=np.zeros(n),
             yaw_rate=np.zeros(n), hold_xy=np.array(home_enu[:, 0:2], dtype=float),
             home=np.array(home_enu, dtype=float),
         )  # fmt: skip
@@ -287,6 +290,8 @@ class Vehicles:
         u = np.zeros((len(modes), 2))
         vel = offboard & (s.setpoint_kind == Setpoint.VELOCITY)
         u[vel] = s.setpoint_velocity[vel]
+        s.applied_raw[offboard] = s.setpoint_raw[offboard]
+        s.applied_mask[offboard] = s.setpoint_mask[offboard]
         to_target = offboard & (s.setpoint_kind == Setpoint.POSITION)
         u[to_target] = self._go_to(s.setpoint_position[to_target] - p_est[to_target])
         goal = np.full((len(modes), 2), np.nan)
