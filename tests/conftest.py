@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from collections.abc import Iterator
 
 import numba
@@ -21,3 +22,18 @@ def single_threaded() -> Iterator[None]:
     yield
     torch.set_num_threads(torch_threads)
     numba.set_num_threads(numba_threads)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def deliverable_ctrl_c() -> Iterator[None]:
+    """Ctrl-C (SIGINT) reaches the tests and the commands they start, however pytest was launched.
+
+    A shell starts background jobs with SIGINT ignored, and an ignored signal stays ignored across
+    exec, so every command a test starts would ignore it too and the Ctrl-C tests would fail. A
+    handled signal is reset to the default at exec, so installing Python's handler here is enough.
+    """
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)

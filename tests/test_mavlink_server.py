@@ -465,7 +465,7 @@ def test_fuzzed_and_malformed_input_neither_crashes_nor_moves(six, client_factor
     assert s.rx.malformed - stats0.rx.malformed > 500
     assert s.wrong_target - stats0.wrong_target >= 2 * 4  # two copies of the four
     assert s.bad_values - stats0.bad_values >= 2 * 8
-    assert c.acks[176] == mavlink.MAV_RESULT_DENIED or 176 not in c.acks
+    assert 176 not in c.acks or c.acks[176] == mavlink.MAV_RESULT_DENIED
 
 
 def test_link_services_params_missions_intervals(six, client_factory):
