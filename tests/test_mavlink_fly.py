@@ -47,7 +47,12 @@ def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
                    "--quiet"])  # fmt: skip
     finally:
         server.send_signal(signal.SIGINT)
-        _, err = server.communicate(timeout=60)
+        try:
+            _, err = server.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            server.kill()  # never leave a server running past the test
+            _, err = server.communicate()
+            err = f"serve ignored SIGINT for 60 s and was killed\n{err}"
     assert rc == 0 and server.returncode == 0, err
     summary = json.loads((tmp_path / "fly" / "summary.json").read_text())
     assert summary["flown_by"] == "mavlink" and summary["vehicles"] == 8
