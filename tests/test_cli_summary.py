@@ -8,26 +8,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from test_cli import SMALL_TOML
 
 from lpac_physics.cli import main
 from lpac_physics.config import BASELINE_NAMES
 from lpac_physics.sim.outputs import summary_table
 from lpac_physics.sim.runner import ControllerResult
 
-SMALL_TOML = """\
-name = "small"
-[world]
-size_m = 128.0
-num_features = 4
-[robots]
-count = 6
-[sensor]
-fov_m = 16.0
-[comm]
-range_m = 48.0
-[control]
-local_window_m = 64.0
-"""
 COLUMNS = ["controller", "final cost", "/ clairvoyant", "observed", "wall s", "RTF",
            "collisions", "events"]  # fmt: skip
 

@@ -11,26 +11,13 @@ import numpy as np
 import pytest
 from matplotlib import colors as mcolors
 from matplotlib import image as mimage
+from test_cli import SMALL_TOML
 
 from lpac_physics.cli import main
 from lpac_physics.config import BASELINE_NAMES
 from lpac_physics.viz.eval_curves import EvalCurves, load_eval
 from lpac_physics.viz.figures import curve_styles, write_eval_figures
 
-SMALL_TOML = """\
-name = "small"
-[world]
-size_m = 128.0
-num_features = 4
-[robots]
-count = 6
-[sensor]
-fov_m = 16.0
-[comm]
-range_m = 48.0
-[control]
-local_window_m = 64.0
-"""
 WORLDS, STEPS = 3, 12
 FIGURES = ("cost", "best_count", "observed")
 
