@@ -281,7 +281,7 @@ def test_mavsdk_offboard_velocity_example(six, client_factory):
         assert lp.z < -15  # the altitude is held
     # -- Turn to face South, then fly "forward" in the body frame: that is south
     c.velocity(0, 0, 0, 180)
-    sleep_sim([c], 3.0)
+    sleep_sim([c], 4.0)  # the yaw slews at 90 deg/s: 2 s to turn from 0, the rest to settle
     assert abs(math.remainder(_yaw_deg(c) - 180, 360)) < 8
     nan = float("nan")
     c.setpoint = (mavlink.MAV_FRAME_BODY_NED, VEL_BODY, (nan,) * 3 + (2.0, 0.0, 0.0) + (nan,) * 4
