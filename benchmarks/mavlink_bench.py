@@ -37,26 +37,6 @@ from lpac_physics.mavlink import px4
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "px4-demo.toml"
 
 
-def _free_offset(n: int) -> int:
-    rng = np.random.default_rng()
-    for _ in range(50):
-        off = int(rng.integers(1000, 20000))
-        socks = []
-        try:
-            for i in range(n):
-                for base in (px4.API_LOCAL_PORT, px4.API_REMOTE_PORT, px4.GCS_LOCAL_PORT):
-                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    socks.append(s)
-                    s.bind(("127.0.0.1", base + off + i))
-            return off
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
-
-
 class Listener:
     """Every vehicle's API port: frames counted from their headers (no full decode, so the
     counting keeps up), and vehicle 0's messages decoded for the latency probe."""
@@ -153,7 +133,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     n = args.vehicles
-    off = _free_offset(n)
+    off = px4.free_port_offset(np.random.default_rng(), n)
     tmp = Path(tempfile.mkdtemp())
     scenario = tmp / "bench.toml"
     scenario.write_text(SCENARIO.read_text().replace("count = 8", f"count = {n}"))

@@ -38,26 +38,7 @@ VEL_BODY = 0x5C7  # MAVSDK's body velocity mask (yaw rate used)
 POSITION = 0xDF8  # position only
 
 
-def free_offset(rng: np.random.Generator, vehicles: int, first_instance: int = 0) -> int:
-    """A port offset whose API ports (both ends) and GCS ports are free on 127.0.0.1."""
-    for _ in range(50):
-        off = int(rng.integers(1000, 20000))
-        ports = [p + off + first_instance + i for i in range(vehicles)
-                 for p in (px4.API_LOCAL_PORT, px4.API_REMOTE_PORT, px4.GCS_LOCAL_PORT)]
-        ports.append(px4.GCS_REMOTE_PORT + off)
-        socks = []
-        try:
-            for p in ports:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return off
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port range on 127.0.0.1")
+free_offset = px4.free_port_offset  # also imported by test_mavlink_fly
 
 
 @contextmanager

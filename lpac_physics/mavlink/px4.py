@@ -5,9 +5,11 @@ Sources: ../shared/design/PX4_MAVLINK.md (PX4-Autopilot, MAVSDK, QGroundControl,
 
 from __future__ import annotations
 
+import socket
 from dataclasses import dataclass
 from enum import IntEnum
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1: the only component MAVSDK treats as autopilot
@@ -135,3 +137,26 @@ def px4_params(cruise_altitude_m: float, max_speed_mps: float) -> tuple[ParamSpe
         ParamSpec("SYS_AUTOSTART", 4001, _I32, 0, 9999999, read_only=True),
         ParamSpec("MAV_TYPE", mavlink.MAV_TYPE_QUADROTOR, _I32, 0, 255, read_only=True),
     )
+
+
+def free_port_offset(rng: np.random.Generator, vehicles: int, first_instance: int = 0) -> int:
+    """A ``--port-offset`` whose API ports (both ends) and GCS ports for ``vehicles`` vehicles are
+    all free on 127.0.0.1 right now (for tests and benchmarks that run beside other servers)."""
+    for _ in range(50):
+        off = int(rng.integers(1000, 20000))
+        ports = [p + off + first_instance + i for i in range(vehicles)
+                 for p in (API_LOCAL_PORT, API_REMOTE_PORT, GCS_LOCAL_PORT)]
+        ports.append(GCS_REMOTE_PORT + off)
+        socks = []
+        try:
+            for p in ports:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return off
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port range on 127.0.0.1; stop other MAVLink servers")
