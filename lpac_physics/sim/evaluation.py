@@ -176,10 +176,13 @@ def write_outputs(root: Path, report: dict) -> None:
 
 
 def eval_table(report: dict) -> str:
-    head = f"{'controller':<24}{'final mean':>12}{'std':>9}{'/ clairvoyant':>15}{'best at end':>13}"
+    w = max([24, *(len(n) + 2 for n in report["controllers"])])  # lpac:PATH names can be long
+    head = (
+        f"{'controller':<{w}}{'final mean':>12}{'std':>9}{'/ clairvoyant':>15}{'best at end':>13}"
+    )
     rows = [head, "-" * len(head)]
     for n, c in report["controllers"].items():
         ratio = "-" if c["ratio_to_clairvoyant"] is None else f"{c['ratio_to_clairvoyant']:.3f}"
         best = "-" if c["best_count_curve"] is None else str(c["best_count_curve"][-1])
-        rows.append(f"{n:<24}{c['final_mean']:>12.4f}{c['final_std']:>9.4f}{ratio:>15}{best:>13}")
+        rows.append(f"{n:<{w}}{c['final_mean']:>12.4f}{c['final_std']:>9.4f}{ratio:>15}{best:>13}")
     return "\n".join(rows)

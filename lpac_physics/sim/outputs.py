@@ -66,8 +66,9 @@ def summary_table(results: Sequence[ControllerResult]) -> str:
     """Plain-text table: controller, final cost, ratio to clairvoyant, observed, wall time,
     real-time factor, collisions and events (robots lost)."""
     base = next((r for r in results if r.name == "clairvoyant"), None)
+    w = max([20, *(len(r.name) + 2 for r in results)])  # lpac:PATH names can be long
     head = (
-        f"{'controller':<20}{'final cost':>12}{'/ clairvoyant':>15}{'observed':>10}{'wall s':>9}"
+        f"{'controller':<{w}}{'final cost':>12}{'/ clairvoyant':>15}{'observed':>10}{'wall s':>9}"
         f"{'RTF':>9}{'collisions':>12}{'events':>8}"
     )
     rows = [head, "-" * len(head)]
@@ -78,7 +79,7 @@ def summary_table(results: Sequence[ControllerResult]) -> str:
             ratio = f"{final / base.normalized_cost[-1]:.3f}"
         rtf = f"{r.real_time_factor:.1f}x" if math.isfinite(r.real_time_factor) else "-"
         rows.append(
-            f"{r.name:<20}{final:>12.4f}{ratio:>15}{r.observed_fraction[-1]:>10.3f}"
+            f"{r.name:<{w}}{final:>12.4f}{ratio:>15}{r.observed_fraction[-1]:>10.3f}"
             f"{r.wall_time_s:>9.2f}{rtf:>9}{r.collisions:>12}{len(r.events):>8}"
         )
     return "\n".join(rows)
