@@ -113,9 +113,11 @@ def _training_bf16(precision: str) -> bool:
 def cmd_train(args: argparse.Namespace) -> int:
     import torch
 
+    from lpac_physics.policy.allocator import retain_freed_memory
     from lpac_physics.policy.model import LPACConfig
     from lpac_physics.policy.train import Trainer, TrainSpec
 
+    retain_freed_memory()
     if args.threads:
         torch.set_num_threads(args.threads)
     architecture = LPACConfig(
@@ -126,7 +128,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     spec = TrainSpec(
         epochs=args.epochs, batch_samples=args.batch, lr=args.lr, weight_decay=args.weight_decay,
         symmetries=not args.no_symmetries, bf16=_training_bf16(args.precision), seed=args.seed,
-        max_samples=args.max_samples,
+        max_samples=args.max_samples, save_epochs=args.save_epochs,
     )  # fmt: skip
     trainer = Trainer(args.data, args.out, spec, architecture, init_policy=args.init)
     if not args.quiet:
@@ -394,6 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--init", metavar="POLICY", help="start from this policy file's weights")
     train.add_argument("--max-samples", type=int, default=0, help="cap samples per epoch")
+    train.add_argument(
+        "--save-epochs", action="store_true", help="also keep each epoch's policy (epoch-NNN.pt)"
+    )
     train.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
     train.add_argument("--quiet", action="store_true", help="no progress bar or report")
     train.set_defaults(func=cmd_train)

@@ -22,6 +22,7 @@ from lpac_physics.policy.train import (
     Trainer,
     TrainSpec,
     action_normalisation,
+    epoch_policy_name,
     evaluate_loss,
     split_worlds,
 )
@@ -231,6 +232,21 @@ def test_max_samples_caps_an_epoch(data_dir: Path, tmp_path: Path):
     trainer.run(progress=False)
     state = torch.load(tmp_path / "run" / CHECKPOINT, weights_only=True)
     assert state["optimizer"]["state"][0]["step"].item() == 2  # ceil(5 / 3) optimiser steps
+
+
+def test_save_epochs_keeps_each_epochs_policy_and_may_be_turned_on_when_resuming(
+    data_dir: Path, tmp_path: Path, trained
+):
+    straight, _, _ = trained
+    out = tmp_path / "run"
+    Trainer(data_dir, out, dataclasses.replace(SPEC, epochs=1), SMALL).run(progress=False)
+    assert not (out / epoch_policy_name(1)).exists()  # off by default
+    second = Trainer(data_dir, out, dataclasses.replace(SPEC, save_epochs=True), SMALL)
+    second.run(progress=False)
+    assert not (out / epoch_policy_name(1)).exists() and epoch_policy_name(2) == "epoch-002.pt"
+    last = load_policy(out / epoch_policy_name(2))
+    assert state_equal(last.model, straight.model)
+    assert last.info["epochs_done"] == 2
 
 
 def test_training_reduces_the_loss_with_a_larger_learning_rate(data_dir: Path, tmp_path: Path):

@@ -82,11 +82,14 @@ def datagen_figures() -> dict[str, float]:
 
 
 def train_figures(batches: int = 8, batch_samples: int = 16) -> dict[str, float]:
-    """Training samples (graphs of 32 robots) per second, bfloat16 autocast and float32."""
+    """Training samples (graphs of 32 robots) per second, bfloat16 autocast and float32, with
+    the allocator setting ``train`` uses (``policy.allocator``)."""
+    from lpac_physics.policy.allocator import retain_freed_memory
     from lpac_physics.policy.batching import Batch
     from lpac_physics.policy.graph_filter import shift_operator
     from lpac_physics.policy.train import training_forward
 
+    retain_freed_memory()
     n = 32 * batch_samples
     gen = torch.Generator().manual_seed(0)
     src = torch.randint(0, n, (4 * n,), generator=gen)

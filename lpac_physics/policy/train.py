@@ -36,6 +36,9 @@ from lpac_physics.progress import Progress
 
 CHECKPOINT = "checkpoint.pt"
 BEST = "best.pt"
+# Settings a run may resume with changed: they decide how long it runs and what it writes, not
+# what it learns.
+RESUMABLE_CHANGES = frozenset({"epochs", "checkpoint_minutes", "save_epochs"})
 
 
 @dataclass(frozen=True)
@@ -54,6 +57,8 @@ class TrainSpec:
       seed: initialisation, split and shuffling.
       checkpoint_minutes: also checkpoint inside an epoch this often.
       max_samples: use at most this many samples per epoch (0 = all); for quick runs.
+      save_epochs: also keep each epoch's model as a policy file ``epoch-NNN.pt``, to compare
+        epochs in closed loop (the lowest validation loss need not fly best).
     """
 
     epochs: int = 10
@@ -66,6 +71,7 @@ class TrainSpec:
     seed: int = 0
     checkpoint_minutes: float = 10.0
     max_samples: int = 0
+    save_epochs: bool = False
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_samples < 1:
@@ -74,6 +80,11 @@ class TrainSpec:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if not (self.lr > 0 and self.weight_decay >= 0):
             raise ValueError("lr must be > 0 and weight_decay >= 0")
+
+
+def epoch_policy_name(epoch: int) -> str:
+    """File name of epoch ``epoch``'s policy (1-based) with ``TrainSpec.save_epochs``."""
+    return f"epoch-{epoch:03d}.pt"
 
 
 def split_worlds(worlds: np.ndarray, val_fraction: float, seed: int) -> tuple[list, list]:
@@ -220,7 +231,7 @@ class Trainer:
             ) from None
         spec = asdict(self.spec)
         saved = state.get("spec", {})
-        changed = {k for k in spec if k != "epochs" and saved.get(k) != spec[k]}
+        changed = {k for k in spec if k not in RESUMABLE_CHANGES and saved.get(k) != spec[k]}
         if state.get("architecture") != self.architecture.to_dict() or changed:
             what = sorted(changed) + (
                 ["architecture"] if state.get("architecture") != self.architecture.to_dict()
@@ -228,7 +239,8 @@ class Trainer:
             )  # fmt: skip
             raise ValueError(
                 f"{path} was written with other settings ({', '.join(what)}); use the same "
-                "settings to resume (only --epochs may change) or a new output folder"
+                "settings to resume (only --epochs and --save-epochs may change) or a new output "
+                "folder"
             )
         if state["train_worlds"] != self.train_worlds:
             raise ValueError(
@@ -351,6 +363,8 @@ class Trainer:
             if val < self.best_val:
                 self.best_val = val
                 save_policy(self.policy(), self.out_dir / BEST)
+            if spec.save_epochs:
+                save_policy(self.policy(), self.out_dir / epoch_policy_name(self.epoch))
             self._checkpoint()
             self.write_curves()
         return self.history
