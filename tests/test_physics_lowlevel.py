@@ -44,16 +44,30 @@ def test_kernel_tick_equals_numpy_reference():
         # tilt limits (the reference is state of its own, set once per control period)
         ref_xy = state[0][:, 0:2] + rng.normal(0, 3, (n, 2))
         ff_xy = rng.uniform(-8, 8, (n, 2))
+        # per-drone altitude references, some moving (some about to stop at the range's ends)
+        lo, hi = config.altitude_range_m
+        z_ref = rng.choice([lo, lo + 0.001, 5.0, 20.0, hi - 0.001, hi], n)
+        vz_ref = rng.choice([0.0, 0.0, 1.0, -1.5, 3.0], n)
         outs = []
         for low in (fused, ref):
             low.ref_xy[:], low.ff_xy[:] = ref_xy, ff_xy
+            low.z_ref[:], low.vz_ref[:] = z_ref, vz_ref
             wrench, vel = np.zeros((n, 6)), np.zeros((n, 3))
             min_z = low.tick(*state, wrench, vel)
             outs.append((wrench, vel, min_z, low.tracker.integral.copy(),
-                         low.rotors.speeds_radps.copy(), low.ref_xy.copy()))  # fmt: skip
-        (wrench_a, vel_a, z_a, int_a, w_a, r_a), (wrench_b, vel_b, z_b, int_b, w_b, r_b) = outs
+                         low.rotors.speeds_radps.copy(), low.ref_xy.copy(),
+                         low.z_ref.copy(), low.vz_ref.copy()))  # fmt: skip
+        (wrench_a, vel_a, z_a, int_a, w_a, r_a, zr_a, vr_a) = outs[0]
+        (wrench_b, vel_b, z_b, int_b, w_b, r_b, zr_b, vr_b) = outs[1]
         np.testing.assert_array_equal(vel_a, vel_b)
         np.testing.assert_array_equal(r_a, r_b)  # the same single addition in both
+        np.testing.assert_array_equal(zr_a, zr_b)
+        np.testing.assert_array_equal(vr_a, vr_b)
+        flying = state[2] <= COVER
+        advanced = np.clip(z_ref + vz_ref * fused.dt_s, lo, hi)
+        np.testing.assert_allclose(zr_a[flying], advanced[flying])
+        np.testing.assert_array_equal(zr_a[~flying], z_ref[~flying])
+        assert (vr_a[flying & ((zr_a == lo) | (zr_a == hi))] == 0).all()
         cover = state[2] == COVER
         np.testing.assert_allclose(r_a[cover], ref_xy[cover] + ff_xy[cover] * fused.dt_s)
         np.testing.assert_array_equal(r_a[~cover], ref_xy[~cover])

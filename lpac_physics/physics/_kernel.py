@@ -13,13 +13,15 @@ _NAMES = (
     "mass", "gravity", "kp_xy", "kp_z", "ki_xy", "ki_z", "pos_z_p", "pos_xy_p", "i_max",
     "drag_ff", "acc_xy_max", "acc_up", "acc_down", "climb_max", "descent_max", "tan_tilt",
     "kr_x", "kr_y", "kr_z", "kw_x", "kw_y", "kw_z", "j_x", "j_y", "j_z", "f_max", "kf", "w_max",
-    "tau_up", "tau_down", "rotor_drag", "share", "rest_height", "cruise", "landing_speed",
+    "tau_up", "tau_down", "rotor_drag", "share", "rest_height", "z_floor", "z_ceiling",
+    "landing_speed",
     "slow_alt", "airborne", "hold_speed", "dt", "e_up", "g1_up", "g2_up", "e_down", "g1_down",
     "g2_down",
 )  # fmt: skip
 (MASS, GRAV, KP_XY, KP_Z, KI_XY, KI_Z, POS_Z_P, POS_XY_P, I_MAX, DRAG_FF, ACC_XY, ACC_UP,
  ACC_DOWN, CLIMB, DESCENT, TAN_TILT, KR_X, KR_Y, KR_Z, KW_X, KW_Y, KW_Z, J_X, J_Y, J_Z, F_MAX, KF,
- W_MAX, TAU_UP, TAU_DOWN, ROTOR_DRAG, SHARE, REST, CRUISE, LAND_SPEED, SLOW_ALT, AIRBORNE,
+ W_MAX, TAU_UP, TAU_DOWN, ROTOR_DRAG, SHARE, REST, Z_FLOOR, Z_CEILING, LAND_SPEED, SLOW_ALT,
+ AIRBORNE,
  HOLD_SPEED, DT, E_UP, G1_UP, G2_UP, E_DOWN, G1_DOWN, G2_DOWN) = range(len(_NAMES))  # fmt: skip
 
 
@@ -45,7 +47,8 @@ def pack_params(config, tracker) -> np.ndarray:
         j_x=tracker._j[0], j_y=tracker._j[1], j_z=tracker._j[2],
         f_max=v.max_rotor_thrust_n, kf=v.thrust_coeff, w_max=v.max_rotor_speed_radps,
         tau_up=v.tau_up_s, tau_down=v.tau_down_s, rotor_drag=v.rotor_drag_coeff,
-        share=tracker.mixer.share, rest_height=v.rest_height_m, cruise=config.cruise_altitude_m,
+        share=tracker.mixer.share, rest_height=v.rest_height_m,
+        z_floor=config.altitude_range_m[0], z_ceiling=config.altitude_range_m[1],
         landing_speed=config.landing_speed_mps, slow_alt=config.landing_slow_altitude_m,
         airborne=AIRBORNE_M, hold_speed=HOLD_SPEED_MPS, dt=h, **lag,
     )  # fmt: skip
@@ -59,14 +62,16 @@ def _clip(x: float, lo: float, hi: float) -> float:
 
 @njit(cache=True, nogil=True)
 def lowlevel_tick(
-    qpos, qvel, modes, ff, ref, hold_xy, yaw_sp, integral, speeds, prm, rp_t, yaw_pat, alloc_t,
-    out, vel_out,
+    qpos, qvel, modes, ff, ref, z_ref, vz_ref, hold_xy, yaw_sp, integral, speeds, prm, rp_t,
+    yaw_pat, alloc_t, out, vel_out,
 ):  # fmt: skip
     """Setpoints, cascade, mixer, motor lag and world wrench for every drone.
 
     Reads the free-joint state qpos (N, 7) = (p, q_wxyz), qvel (N, 6) = (v world, w body) and,
     for COVER drones, the horizontal reference ``ref`` (N, 2) and its feedforward velocity
-    ``ff`` (N, 2); advances ``ref`` by one tick of ``ff`` and updates ``integral`` (N, 3) and
+    ``ff`` (N, 2), and for TAKEOFF and COVER drones the altitude reference ``z_ref`` (N,) and
+    its rate ``vz_ref`` (N,); advances ``ref`` by one tick of ``ff``, ``z_ref`` by one of
+    ``vz_ref`` (stopped at the altitude range's ends) and updates ``integral`` (N, 3) and
     ``speeds`` (N, 4) in place, writes ``out`` (N, 6) and the velocities read, ``vel_out``
     (N, 3). Returns the lowest com altitude (m) of the drones that are not parked.
     """
@@ -110,18 +115,24 @@ def lowlevel_tick(
         else:
             sx, sy = 0.0, 0.0
         landing = mode == 2
-        zs = prm[REST] - 1.0 if landing else prm[CRUISE]
+        zs = prm[REST] - 1.0 if landing else z_ref[n]
+        vzf = vz_ref[n] if mode <= 1 else 0.0
+        if vzf != 0.0:  # the reference moves; it stops at the range's ends
+            z_next = z_ref[n] + vzf * dt
+            if z_next <= prm[Z_FLOOR] or z_next >= prm[Z_CEILING]:
+                vz_ref[n] = 0.0
+            z_ref[n] = _clip(z_next, prm[Z_FLOOR], prm[Z_CEILING])
         descent = prm[LAND_SPEED] if (landing and pz < prm[SLOW_ALT]) else prm[DESCENT]
         integrate = pz > prm[REST] + prm[AIRBORNE] and mode <= 2
         # altitude and velocity loops
-        vz_raw = prm[POS_Z_P] * (zs - pz)
+        vz_raw = vzf + prm[POS_Z_P] * (zs - pz)
         vzs = _clip(vz_raw, -descent, prm[CLIMB])
         ex, ey, ez = sx - vx, sy - vy, vzs - vz
         rx = prm[KP_XY] * ex + integral[n, 0] + prm[DRAG_FF] * sx
         ry = prm[KP_XY] * ey + integral[n, 1] + prm[DRAG_FF] * sy
         rz = prm[KP_Z] * ez + integral[n, 2]
         if vzs == vz_raw:
-            rz -= prm[POS_Z_P] * vz
+            rz += prm[POS_Z_P] * (vzf - vz)
         az = _clip(rz, -prm[ACC_DOWN], prm[ACC_UP])
         limit = min(prm[ACC_XY], (prm[GRAV] + az) * prm[TAN_TILT])
         scale = min(1.0, limit / max(math.sqrt(rx * rx + ry * ry), 1e-12))

@@ -8,9 +8,15 @@ hold the two equal to 1e-9.
 
 Phase setpoints (``modes`` as in ``swarm.Mode``): TAKEOFF and LANDING hold the horizontal point
 ``hold_xy`` (velocity clip(k_xy (hold - p), +-2 m/s)); COVER follows the position reference set
-by :meth:`LowLevel.command` once per control period (below); the altitude setpoint is the cruise
-altitude except when landing (1 m below the rest height, so the descent speed limit sets the
-sink rate: the gains' descent limit, then landing_speed_mps below landing_slow_altitude_m).
+by :meth:`LowLevel.command` once per control period (below). The altitude setpoint of a drone
+taking off or covering is its own altitude reference ``z_ref`` (the cruise altitude unless set,
+:meth:`LowLevel.set_altitudes`), flown with PX4's altitude loop and the reference's rate as
+feedforward, v_z* = v_ff + k_z (z_ref - z); a vertical velocity command
+(:meth:`LowLevel.set_vertical_velocities`) moves the reference at that rate, clipped to the
+climb and descent limits and stopped at the altitude range's ends, so when the command returns
+to 0 the drone holds the altitude the reference reached. Landing, the setpoint is 1 m below the
+rest height, so the descent speed limit sets the sink rate: the gains' descent limit, then
+landing_speed_mps below landing_slow_altitude_m.
 Integrators run only for flying drones 0.3 m above the rest height. Rotors of drones that are
 LANDED or EXCLUDED are commanded to 0; a PARKED drone (excluded and at rest, taken out of the
 collision model) gets a wrench that holds its weight, so it stays put.
@@ -119,6 +125,47 @@ class LowLevel:
         self.held = np.zeros(num_drones, dtype=bool)  # the last command was a velocity request
         self.last_xy = np.full((num_drones, 2), np.nan)  # position estimates at the last command
         self._cos_held = math.cos(math.radians(HELD_ANGLE_DEG))
+        # altitude reference (N,) m of TAKEOFF and COVER, its rate (N,) m/s (the feedforward,
+        # advanced by every tick), and whether a vertical velocity command drives it
+        self.z_ref = np.full(num_drones, config.cruise_altitude_m)
+        self.vz_ref = np.zeros(num_drones)
+        self.vertical_velocity_mode = np.zeros(num_drones, dtype=bool)
+
+    def set_altitudes(self, robots: np.ndarray, altitude_m: np.ndarray) -> None:
+        """Altitude setpoints (m) of ``robots``, held still (checked by the caller)."""
+        self.z_ref[robots] = altitude_m
+        self.vz_ref[robots] = 0.0
+        self.vertical_velocity_mode[robots] = False
+
+    def set_vertical_velocities(
+        self, robots: np.ndarray, velocity_mps: np.ndarray, altitude_m: np.ndarray
+    ) -> None:
+        """Move the altitude references of ``robots`` at ``velocity_mps`` (up positive, clipped
+        to the climb and descent limits); a drone not yet in this mode starts it from its
+        altitude ``altitude_m`` (clipped to the altitude range), so it stops where it is."""
+        g = self.config.gains
+        lo, hi = self.config.altitude_range_m
+        start = ~self.vertical_velocity_mode[robots]
+        self.z_ref[robots] = np.where(start, np.clip(altitude_m, lo, hi), self.z_ref[robots])
+        self.vz_ref[robots] = np.clip(velocity_mps, -g.descent_max_mps, g.climb_max_mps)
+        self.vertical_velocity_mode[robots] = True
+
+    def stop_vertical_velocities(self, robots: np.ndarray) -> None:
+        """End the vertical velocity mode of ``robots``; their references stay where they are."""
+        self.vz_ref[robots] = 0.0
+        self.vertical_velocity_mode[robots] = False
+
+    def _advance_altitudes(self, flying: np.ndarray) -> None:
+        """One tick of the altitude references of ``flying`` drones that move; a reference
+        stops at the altitude range's ends."""
+        moving = flying & (self.vz_ref != 0.0)
+        if not moving.any():
+            return
+        lo, hi = self.config.altitude_range_m
+        z = self.z_ref[moving] + self.vz_ref[moving] * self.dt_s
+        stop = (z <= lo) | (z >= hi)
+        self.z_ref[moving] = np.clip(z, lo, hi)
+        self.vz_ref[np.flatnonzero(moving)[stop]] = 0.0
 
     def command(
         self,
@@ -168,8 +215,9 @@ class LowLevel:
 
     def setpoints(
         self, modes: np.ndarray, position_w: np.ndarray, hold_xy: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Horizontal velocity (N, 2), altitude (N,), descent limit (N,), integrate mask (N,)."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Horizontal velocity (N, 2), altitude (N,), its rate (N,), descent limit (N,),
+        integrate mask (N,)."""
         c = self.config
         hold = (modes == TAKEOFF) | (modes == LANDING)
         p_xy = position_w[:, 0:2]
@@ -177,11 +225,12 @@ class LowLevel:
         v_cover = self.ff_xy + c.gains.pos_xy_p * (self.ref_xy - p_xy)
         v_sp = np.where(hold[:, None], v_hold, np.where((modes == COVER)[:, None], v_cover, 0.0))
         landing = modes == LANDING
-        z_sp = np.where(landing, c.vehicle.rest_height_m - 1.0, c.cruise_altitude_m)
+        z_sp = np.where(landing, c.vehicle.rest_height_m - 1.0, self.z_ref)
+        vz_ff = np.where((modes == TAKEOFF) | (modes == COVER), self.vz_ref, 0.0)
         slow = landing & (position_w[:, 2] < c.landing_slow_altitude_m)
         descent = np.where(slow, c.landing_speed_mps, c.gains.descent_max_mps)
         integrate = (position_w[:, 2] > c.vehicle.rest_height_m + AIRBORNE_M) & (modes <= LANDING)
-        return v_sp, z_sp, descent, integrate
+        return v_sp, z_sp, vz_ff, descent, integrate
 
     def tick(
         self,
@@ -202,7 +251,8 @@ class LowLevel:
             in the body frame, rad/s), MuJoCo's layout.
           modes: (N,) int8 phases; hold_xy: (N, 2) hold points (m) of TAKEOFF and LANDING;
           yaw_sp: (N,) heading setpoints (rad). COVER drones follow ``ref_xy`` / ``ff_xy``
-          (:meth:`command`); the reference advances by one tick of its feedforward.
+          (:meth:`command`); the reference advances by one tick of its feedforward, and the
+          altitude references of TAKEOFF and COVER drones by one tick of their rates.
           out_wrench: (N, 6) written in place (MuJoCo ``xfrc_applied`` rows).
           out_velocity: (N, 3) receives the com velocities read (for impact checks).
 
@@ -210,20 +260,22 @@ class LowLevel:
         """
         if self.use_kernel:
             return _kernel.lowlevel_tick(
-                qpos, qvel, modes, self.ff_xy, self.ref_xy, hold_xy, yaw_sp, self.tracker.integral,
-                self.rotors.speeds_radps, self._params, self.tracker.mixer.rp_t,
+                qpos, qvel, modes, self.ff_xy, self.ref_xy, self.z_ref, self.vz_ref, hold_xy,
+                yaw_sp, self.tracker.integral, self.rotors.speeds_radps, self._params,
+                self.tracker.mixer.rp_t,
                 self.tracker.mixer.yaw_pattern, self.rotors.allocation_t, out_wrench,
                 out_velocity,
             )  # fmt: skip
         position_w, velocity_w, rates_b = qpos[:, 0:3], qvel[:, 0:3], qvel[:, 3:6]
         rotation_wb = rotations_from_quaternions(qpos[:, 3:7])
         out_velocity[:] = velocity_w
-        v_sp, z_sp, descent, integrate = self.setpoints(modes, position_w, hold_xy)
+        v_sp, z_sp, vz_ff, descent, integrate = self.setpoints(modes, position_w, hold_xy)
         cover = modes == COVER
         self.ref_xy[cover] += self.ff_xy[cover] * self.dt_s
+        self._advance_altitudes(cover | (modes == TAKEOFF))
         w_cmd = self.tracker.rotor_commands(
             position_w, velocity_w, rotation_wb, rates_b, v_sp, z_sp, yaw_sp, self.dt_s,
-            integrate, descent_max=descent,
+            integrate, descent_max=descent, vz_ff=vz_ff,
         )  # fmt: skip
         w_cmd[modes > LANDING] = 0.0
         parked = modes == PARKED

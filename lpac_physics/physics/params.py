@@ -29,10 +29,16 @@ class PhysicsConfig:
     cruise_altitude_m: float = 20.0  # m; with CameraParams() a 64 m x 64 m footprint
     landing_speed_mps: float = 0.7  # m/s below landing_slow_altitude_m; PX4 MPC_LAND_SPEED 0.7
     landing_slow_altitude_m: float = 5.0  # m; PX4 MPC_LAND_ALT2 5
-    takeoff_tolerance_m: float = 0.2  # m from cruise altitude (and m/s vertical) ends takeoff
+    takeoff_tolerance_m: float = 0.2  # m from the altitude setpoint (and m/s vertical) ends
+    # takeoff
     touchdown_speed_mps: float = 0.3  # m/s; slower than this on the skids = landed, motors off
     crash_speed_mps: float = 3.0  # m/s; hitting the ground faster is a crash in any phase
     min_altitude_m: float = 1.0  # m; a covering drone below this has crashed
+    altitude_floor_margin_m: float = 0.5  # m; altitude setpoints stay this far above
+    # min_altitude_m (a commanded descent stops there): room for transients and knocks; a
+    # 1.5 m/s descent stopped there dips < 1 cm below it (tests/test_physics_altitude.py)
+    max_altitude_m: float = 120.0  # m, ceiling of altitude setpoints: the 120 m above ground of
+    # the EU open category (Regulation (EU) 2019/947, UAS.OPEN.010) and FAA Part 107.51 (400 ft)
     geofence_margin_m: float = 2.0  # m; commands towards an edge are limited inside this band
     geofence_decel_mps2: float = 2.0  # m/s^2; braking used by the edge speed limit sqrt(2 a d)
     visuals: bool = False  # keep the visual geoms (for rendering); off = ~2x faster steps
@@ -46,7 +52,8 @@ class PhysicsConfig:
     def __post_init__(self) -> None:
         for name in ("physics_dt_s", "lowlevel_rate_hz", "cruise_altitude_m", "landing_speed_mps",
                      "takeoff_tolerance_m", "touchdown_speed_mps", "crash_speed_mps",
-                     "geofence_decel_mps2"):  # fmt: skip
+                     "geofence_decel_mps2", "altitude_floor_margin_m",
+                     "max_altitude_m"):  # fmt: skip
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"PhysicsConfig.{name} must be a positive number, got {value}")
@@ -55,6 +62,22 @@ class PhysicsConfig:
                 f"cruise_altitude_m ({self.cruise_altitude_m}) must exceed min_altitude_m "
                 f"({self.min_altitude_m}), else every covering drone counts as crashed"
             )
+        lo, hi = self.altitude_range_m
+        if not lo < hi:
+            raise ValueError(
+                f"max_altitude_m ({self.max_altitude_m}) must exceed min_altitude_m + "
+                f"altitude_floor_margin_m ({lo}), else no altitude setpoint is allowed"
+            )
+        if self.cruise_altitude_m > hi:
+            raise ValueError(
+                f"cruise_altitude_m ({self.cruise_altitude_m}) is above max_altitude_m ({hi}): "
+                "fly lower or raise the ceiling"
+            )
+
+    @property
+    def altitude_range_m(self) -> tuple[float, float]:
+        """(lowest, highest) altitude setpoint (m above the ground, the world's z = 0)."""
+        return self.min_altitude_m + self.altitude_floor_margin_m, self.max_altitude_m
 
     @property
     def lowlevel_period_s(self) -> float:

@@ -15,11 +15,20 @@ the motor lag exactly over the tick and applies its exact mean thrust (see ``rot
 approximation is holding the world-frame wrench for 4 ms, over which the attitude turns by
 ~0.004 rad at 1 rad/s.
 
-Phases per drone (``modes``): TAKEOFF (start: on the ground, climb to cruise altitude over the
-start point, position held), COVER (flies the commands at cruise altitude), LANDING (descend over
-the current point), LANDED (motors off), EXCLUDED (after an event, motors off). Takeoff happens
-on its own during the first ``step`` calls (commands to a drone still climbing are ignored);
-``takeoff()`` runs it to completion first, ``land()`` brings everyone down.
+Phases per drone (``modes``): TAKEOFF (start: on the ground, climb to the drone's altitude
+setpoint over the start point, position held), COVER (flies the commands at its altitude
+setpoint), LANDING (descend over the current point), LANDED (motors off), EXCLUDED (after an
+event, motors off). Takeoff happens on its own during the first ``step`` calls (commands to a
+drone still climbing are ignored); ``takeoff()`` runs it to completion first, ``land()`` brings
+everyone down.
+
+Altitudes: every drone has its own altitude setpoint, the cruise altitude unless
+``set_altitude_setpoints`` moves it; ``set_vertical_velocity`` makes it move at a vertical
+speed instead, and a vertical speed of 0 holds the altitude reached (``lowlevel``). Both take
+altitudes within ``config.altitude_range_m`` (above min_altitude_m, at most max_altitude_m). A
+takeoff ends when the drone holds its setpoint or, with a vertical speed commanded, once it has
+climbed above the range's floor (PX4 flies an offboard velocity from lift-off); the coverage
+runs never set them, so they fly the cruise altitude as before.
 
 Events (``events``): "flip" (tilt > 90 deg), "crash" (ground contact faster than crash_speed_mps,
 ground contact or altitude below min_altitude_m while covering), "left_world". The drone is
@@ -266,17 +275,20 @@ class MujocoSwarm:
         self._run_until(Mode.TAKEOFF, max_time_s, "take off")
 
     def land(self, max_time_s: float = 120.0) -> None:
-        """Land every flying drone where it is; returns when none is still landing."""
+        """Land every flying drone where it is (ending vertical velocity commands); returns when
+        none is still landing."""
         flying = (self.modes == Mode.TAKEOFF) | (self.modes == Mode.COVER)
         self._hold_xy[flying] = self._qpos[flying, 0:2]
         self.modes[flying] = Mode.LANDING
+        self.lowlevel.stop_vertical_velocities(np.flatnonzero(flying))
         self._run_until(Mode.LANDING, max_time_s, "land")
 
     # --- per-drone control (the MAVLink bridge) --------------------------------------------------
     def set_phases(self, robots: np.ndarray, mode: Mode) -> None:
-        """Put drones into TAKEOFF (from LANDED or LANDING: climb back to cruise altitude),
-        LANDING (from TAKEOFF or COVER) or LANDED (motors off; only drones already LANDED or on
-        the ground), holding each drone's current point; ValueError for any other change."""
+        """Put drones into TAKEOFF (from LANDED or LANDING: climb back to the altitude
+        setpoint), LANDING (from TAKEOFF or COVER; ends a vertical velocity command) or LANDED
+        (motors off; only drones already LANDED or on the ground), holding each drone's
+        current point; ValueError for any other change."""
         robots = np.asarray(robots, dtype=np.int64).reshape(-1)
         allowed = {Mode.TAKEOFF: (Mode.LANDED, Mode.LANDING),
                    Mode.LANDING: (Mode.TAKEOFF, Mode.COVER),
@@ -293,6 +305,76 @@ class MujocoSwarm:
             )
         self._hold_xy[robots] = self._qpos[robots, 0:2]
         self.modes[robots] = mode
+        if mode != Mode.TAKEOFF:
+            self.lowlevel.stop_vertical_velocities(robots)
+
+    @property
+    def altitude_setpoints_m(self) -> np.ndarray:
+        """(N,) altitude setpoints (m above the ground); with a vertical velocity commanded,
+        where the moving reference is now."""
+        return self.lowlevel.z_ref.copy()
+
+    @property
+    def altitude_range_m(self) -> tuple[float, float]:
+        """(lowest, highest) altitude setpoint accepted, m (``PhysicsConfig.altitude_range_m``)."""
+        return self.config.altitude_range_m
+
+    def set_altitude_setpoints(self, robots: np.ndarray, altitude_m: np.ndarray | float) -> None:
+        """Fly ``robots`` to and hold ``altitude_m`` (m above the ground, one value or one per
+        robot); ends their vertical velocity commands. ValueError for unknown robots or an
+        altitude that is not finite or outside ``altitude_range_m``."""
+        ids = self._robot_ids(robots, "set_altitude_setpoints")
+        z = self._per_robot(altitude_m, ids, "altitude_m", "set_altitude_setpoints")
+        lo, hi = self.altitude_range_m
+        bad = ~((z >= lo) & (z <= hi))
+        if bad.any():
+            k = int(np.argmax(bad))
+            c = self.config
+            raise ValueError(
+                f"set_altitude_setpoints: altitude {z[k]!r} m for robot {int(ids[k])} is outside "
+                f"[{lo:g}, {hi:g}] m: give one at least min_altitude_m + altitude_floor_margin_m "
+                f"({c.min_altitude_m:g} + {c.altitude_floor_margin_m:g} m; lower, a covering "
+                f"drone counts as crashed) and at most max_altitude_m ({hi:g} m)"
+            )
+        self.lowlevel.set_altitudes(ids, z)
+
+    def set_vertical_velocity(self, robots: np.ndarray, velocity_mps: np.ndarray | float) -> None:
+        """Move the altitude setpoints of ``robots`` at ``velocity_mps`` (m/s, up positive, one
+        value or one per robot), clipped to the tracker's climb and descent limits and stopped
+        at ``altitude_range_m``'s ends; 0 holds the altitude reached. A robot not already
+        flying a vertical velocity starts from its current altitude. ValueError for unknown
+        robots or a non-finite velocity."""
+        ids = self._robot_ids(robots, "set_vertical_velocity")
+        v = self._per_robot(velocity_mps, ids, "velocity_mps", "set_vertical_velocity")
+        if not np.isfinite(v).all():
+            k = int(np.argmin(np.isfinite(v)))
+            raise ValueError(
+                f"set_vertical_velocity: velocity {v[k]!r} m/s for robot {int(ids[k])} is not a "
+                "finite number; pass 0 to hold the altitude"
+            )
+        self.lowlevel.set_vertical_velocities(ids, v, self._qpos[ids, 2])
+
+    def _robot_ids(self, robots: np.ndarray, caller: str) -> np.ndarray:
+        ids = np.asarray(robots).reshape(-1)
+        if ids.size and not np.issubdtype(ids.dtype, np.integer):
+            raise ValueError(f"{caller}: robots must be integer indices, got {ids.dtype}")
+        ids = ids.astype(np.int64)
+        if ((ids < 0) | (ids >= self.num_robots)).any():
+            raise ValueError(
+                f"{caller}: robots {ids.tolist()} must be indices in [0, {self.num_robots})"
+            )
+        return ids
+
+    @staticmethod
+    def _per_robot(values: np.ndarray | float, ids: np.ndarray, name: str,
+                   caller: str) -> np.ndarray:  # fmt: skip
+        v = np.asarray(values, dtype=np.float64)
+        if v.ndim == 0:
+            return np.full(len(ids), float(v))
+        if v.shape != ids.shape:
+            raise ValueError(f"{caller}: {name} must be one value or one per robot "
+                             f"({len(ids)}), got shape {v.shape}")  # fmt: skip
+        return v
 
     def set_yaw_setpoints(self, yaw_rad: np.ndarray) -> None:
         """(N,) heading setpoints (rad, world frame, from x towards y) of every drone."""
@@ -427,9 +509,10 @@ class MujocoSwarm:
         c = self.config
         z = self._qpos[:, 2]
         vz = self._qvel[:, 2]
-        up = self.modes == Mode.TAKEOFF
-        up &= np.abs(z - c.cruise_altitude_m) < c.takeoff_tolerance_m
+        up = np.abs(z - self.lowlevel.z_ref) < c.takeoff_tolerance_m
         up &= np.abs(vz) < c.takeoff_tolerance_m
+        up |= (self.lowlevel.vz_ref != 0.0) & (z >= c.altitude_range_m[0])
+        up &= self.modes == Mode.TAKEOFF
         self.modes[up] = Mode.COVER
         down = (self.modes == Mode.LANDING) & self._on_ground
         down &= np.linalg.norm(self._qvel[:, 0:3], axis=1) < c.touchdown_speed_mps

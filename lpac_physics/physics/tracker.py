@@ -7,10 +7,12 @@ CDC 2010):
 0. horizontal set point (``lowlevel``): covering, v*_xy = v_ff + k_xy (p_ref - p) on the
    position reference that ``LowLevel.command`` builds from the commands (PX4's position loop
    with velocity feedforward); taking off and landing, a clipped hold of the start point;
-1. altitude hold: v_z* = clip(k_z (z* - z), -v_down, v_up);
+1. altitude hold: v_z* = clip(v_ff + k_z (z* - z), -v_down, v_up), v_ff the rate at which the
+   altitude setpoint moves (0 when it holds still);
 2. velocity PI with feedforward: a* = K_p (v* - v) + K_i int (v* - v) + a_ff, where
-   a_ff,xy = (c_d / m) v*_xy compensates rotor drag at hover and a_ff,z = dv_z*/dt = -k_z v_z
-   (unclipped altitude loop) keeps the vertical integrator from winding up on climb-out;
+   a_ff,xy = (c_d / m) v*_xy compensates rotor drag at hover and a_ff,z = dv_z*/dt
+   = k_z (v_ff - v_z) (unclipped altitude loop) keeps the vertical integrator from winding up
+   on climb-out;
    a*_z clipped to [-a_down, a_up]; |a*_xy| <= min(a_xy_max, (g + a*_z) tan(tilt_max)), so the
    tilt limit gives way horizontally and the vertical loop keeps priority;
 3. thrust vector F* = m (a* + g e_z): desired body z b3* = F* / |F*|, heading from the held yaw
@@ -101,18 +103,20 @@ class VelocityTracker:
         descent_max: np.ndarray | float,
         dt_s: float,
         integrate: np.ndarray,
+        vz_ff: np.ndarray | float = 0.0,
     ) -> np.ndarray:
         """Steps 1-2: acceleration setpoint (N, 3) m/s^2; integrators advance where
-        ``integrate`` (N,) is true and the setpoint is not limited."""
+        ``integrate`` (N,) is true and the setpoint is not limited. ``vz_ff``: the altitude
+        setpoint's rate (m/s, up)."""
         g = self.gains
-        vz_raw = g.pos_z_p * (z_sp - z_m)
+        vz_raw = vz_ff + g.pos_z_p * (z_sp - z_m)
         vz_sp = np.clip(vz_raw, -descent_max, climb_max)
         error = np.empty_like(velocity_w)
         error[:, 0:2] = v_xy_sp - velocity_w[:, 0:2]
         error[:, 2] = vz_sp - velocity_w[:, 2]
         acc = self._kp * error + self.integral
         acc[:, 0:2] += self._drag_ff * v_xy_sp
-        acc[:, 2] -= np.where(vz_sp == vz_raw, g.pos_z_p * velocity_w[:, 2], 0.0)
+        acc[:, 2] += np.where(vz_sp == vz_raw, g.pos_z_p * (vz_ff - velocity_w[:, 2]), 0.0)
         raw = acc.copy()
         np.clip(acc[:, 2], -g.acc_down_max_mps2, g.acc_up_max_mps2, out=acc[:, 2])
         limit = np.minimum(
@@ -164,6 +168,7 @@ class VelocityTracker:
         integrate: np.ndarray,
         climb_max: np.ndarray | float | None = None,
         descent_max: np.ndarray | float | None = None,
+        vz_ff: np.ndarray | float = 0.0,
     ) -> np.ndarray:
         """The whole cascade: rotor speed commands (N, 4) rad/s.
 
@@ -174,6 +179,7 @@ class VelocityTracker:
           yaw_sp: (N,) heading (rad, from east towards north).
           dt_s: controller period (s); integrate: (N,) where the integrators may run.
           climb_max, descent_max: vertical speed limits (m/s); default the gains'.
+          vz_ff: (N,) rate of the altitude setpoint (m/s, up), its feedforward.
         """
         g = self.gains
         acc = self.acceleration(
@@ -185,6 +191,7 @@ class VelocityTracker:
             g.descent_max_mps if descent_max is None else descent_max,
             dt_s,
             integrate,
+            vz_ff,
         )
         desired, collective = self.attitude_thrust(acc, yaw_sp, rotation_wb)
         return self.mixer.rotor_speeds(collective, self.torque(desired, rotation_wb, rates_b))
