@@ -1,11 +1,14 @@
 """Headless Chromium for the viewer's browser tests: installed from Debian's packages if missing
-(apt-get, as root), then used through its command line (``--screenshot``)."""
+(apt-get, as root), then used through its command line: ``screenshot`` (``--screenshot`` after
+a virtual-time budget) or ``watching`` (the page stays open in real time, as a person's would)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import subprocess
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -54,3 +57,23 @@ def screenshot(
     if done.returncode != 0 or not out.is_file():
         raise RuntimeError(f"chromium failed ({done.returncode}): {done.stderr[-2000:]}")
     return np.asarray(Image.open(out).convert("RGB"))
+
+
+@contextlib.contextmanager
+def watching(url: str, size: tuple[int, int] = (900, 600)) -> Iterator[subprocess.Popen]:
+    """Headless Chromium with ``url`` open (in real time) until the block ends."""
+    cmd = [
+        str(ensure_chromium()), "--headless", "--no-sandbox", "--disable-gpu-sandbox",
+        *GL_FLAGS, "--hide-scrollbars", "--no-first-run", "--disable-extensions",
+        f"--window-size={size[0]},{size[1]}", url,
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        yield proc
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

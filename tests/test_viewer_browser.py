@@ -5,13 +5,15 @@ drones project, so a blank page, a missing drone or a misplaced camera all fail.
 
 from __future__ import annotations
 
+import io
 import socket
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from browser import ensure_chromium, screenshot
+from browser import ensure_chromium, screenshot, watching
 from test_viewer import run_with, small_run
 
 pytest.importorskip("meshcat")
@@ -33,7 +35,8 @@ def kinematic_run() -> tuple:
     return scenario, field, starts
 
 
-def project(points_m: np.ndarray, size_m: tuple[float, float]) -> np.ndarray:
+def project(points_m: np.ndarray, size_m: tuple[float, float],
+            image_px: tuple[int, int] = SIZE) -> np.ndarray:  # fmt: skip
     """Pixel (column, row) of world points in the viewer's initial camera
     (``meshcat_scene.camera_commands``: above and south of the centre, z up)."""
     w, h = size_m
@@ -46,8 +49,9 @@ def project(points_m: np.ndarray, size_m: tuple[float, float]) -> np.ndarray:
     u = np.cross(r, f)
     d = points_m - eye
     t = np.tan(np.radians(FOV_DEG / 2))
-    cols = SIZE[0] / 2 * (1 + (d @ r) / (d @ f) / (t * SIZE[0] / SIZE[1]))
-    rows = SIZE[1] / 2 * (1 - (d @ u) / (d @ f) / t)
+    width, height = image_px
+    cols = width / 2 * (1 + (d @ r) / (d @ f) / (t * width / height))
+    rows = height / 2 * (1 - (d @ u) / (d @ f) / t)
     return np.stack([cols, rows], axis=1)
 
 
@@ -57,10 +61,11 @@ def check_drones_drawn(shown: np.ndarray, hidden: np.ndarray, where_m: np.ndarra
     assert shown.std() > 20 and len(np.unique(shown.reshape(-1, 3), axis=0)) > 200
     changed = np.abs(shown.astype(int) - hidden.astype(int)).sum(axis=2) > 40
     assert changed.any(), "hiding the drones changed nothing: no drone was drawn"
-    px = project(where_m, size_m)
+    height, width = shown.shape[:2]
+    px = project(where_m, size_m, (width, height))
     near = np.zeros_like(changed)
     for c, r in px:
-        assert 0 <= c < SIZE[0] and 0 <= r < SIZE[1], f"drone off screen at {(c, r)}"
+        assert 0 <= c < width and 0 <= r < height, f"drone off screen at {(c, r)}"
         r0, c0 = int(r), int(c)
         window = changed[max(r0 - 12, 0) : r0 + 13, max(c0 - 12, 0) : c0 + 13]
         assert window.sum() >= 4, f"no drone drawn near pixel {(c0, r0)}"
@@ -68,7 +73,15 @@ def check_drones_drawn(shown: np.ndarray, hidden: np.ndarray, where_m: np.ndarra
     assert changed[~near].sum() <= 0.02 * changed.sum(), "pixels changed away from the drones"
 
 
-def test_live_view_shows_the_drones(chromium: Path, kinematic_run: tuple, tmp_path: Path) -> None:
+def png_pixels(png: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+
+
+def test_live_view_shows_the_drones(chromium: Path, kinematic_run: tuple) -> None:
+    """A browser keeps the live page open, as a person would (its draws capped at the server's
+    default frame rate); the page's own image of the scene shows the drones."""
     from meshcat import commands as mc
 
     from lpac_physics.viz.meshcat_scene import path
@@ -76,28 +89,49 @@ def test_live_view_shows_the_drones(chromium: Path, kinematic_run: tuple, tmp_pa
     from lpac_physics.viz.observer import VizObserver
 
     scenario, field, starts = kinematic_run
-    with MeshcatServer() as server:
+    with MeshcatServer() as server, watching(server.web_url, SIZE):
+        assert server.max_fps == 10.0
         client = MeshcatClient(server.zmq_url)
         live = LiveViewer(client)
         with VizObserver([live]) as observer:
             result = run_with(observer, scenario, field, starts)
         assert live.frames >= 2  # the first step and the last at least
         where = np.column_stack([result.final_positions_m, np.full(8, 20.0)])
-        # The page gets the scene over its WebSocket in real time, while virtual time runs
-        # ahead whenever the page is idle: on a loaded machine a screenshot can come before
-        # the whole scene has arrived, so a second try gets a longer budget.
-        for budget_ms in (8000, 25000):
+        # The page gets the scene over its WebSocket as it comes; on a loaded machine the first
+        # images may come before all of it has arrived, so it is asked again for a while.
+        deadline = time.monotonic() + 30.0
+        while True:
             client.send([mc.SetProperty("visible", True, path("drones"))])
-            shown = screenshot(server.web_url, tmp_path / "live.png", SIZE, budget_ms)
+            shown = png_pixels(client.capture_png())
             client.send([mc.SetProperty("visible", False, path("drones"))])
-            hidden = screenshot(server.web_url, tmp_path / "live-hidden.png", SIZE, budget_ms)
+            hidden = png_pixels(client.capture_png())
+            # the page's canvas: the window less what headless Chromium keeps of it
+            assert shown.shape == hidden.shape and shown.shape[1] == SIZE[0]
             try:
                 check_drones_drawn(shown, hidden, where, field.size_m)
                 break
             except AssertionError:
-                if budget_ms == 25000:
+                if time.monotonic() > deadline:
                     raise
+                time.sleep(1.0)
         client.close()
+
+
+def test_served_page_caps_its_frame_rate() -> None:
+    """The page the server sends runs requestAnimationFrame on a 10 frames/s timer (checked in
+    the real page's source); with ``max_fps=0`` it is meshcat's page unchanged."""
+    from urllib.request import urlopen
+
+    from lpac_physics.viz.meshcat_viewer import MeshcatServer
+
+    with MeshcatServer() as server:
+        page = urlopen(server.web_url, timeout=10).read().decode()
+    cap = page.index("window.requestAnimationFrame = function")
+    assert "1000 / 10.0" in page and cap < page.index('src="main.min.js"')
+    with MeshcatServer(max_fps=0) as server:
+        assert "requestAnimationFrame" not in urlopen(server.web_url, timeout=10).read().decode()
+    with pytest.raises(ValueError, match="max_fps"):
+        MeshcatServer(max_fps=-1)
 
 
 class NoInternet:

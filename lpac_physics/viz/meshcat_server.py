@@ -6,28 +6,84 @@ Here the HTTP/WebSocket application always listens on 127.0.0.1, so the viewer i
 from this machine only (forward the port, e.g. ``ssh -L 7000:127.0.0.1:7000``, to view it from
 another). It prints ``zmq_url=...`` and ``web_url=...`` lines, like meshcat's server, and serves
 until it is terminated.
+
+The page it serves draws at most ``--max-fps`` frames a second (default 10). meshcat's page runs
+its draw loop on every animation frame (60 a second); a browser that renders WebGL on the CPU
+(SwiftShader, on a machine without a GPU) then spends about 0.4 of a core on it even when
+nothing changes, which is taken from the simulation when both share the cores. The live view
+sends at most 10 frames a second anyway (``LiveViewer``).
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 LOOPBACK = "127.0.0.1"
+DEFAULT_MAX_FPS = 10.0
+
+# Runs before meshcat's script: requestAnimationFrame callbacks (meshcat's draw loop) run on a
+# timer, MAX_FPS times a second, instead of on each of the display's frames; with nothing
+# waiting on them the browser's compositor can idle between draws.
+FRAME_CAP_SCRIPT = """<script>
+(function () {
+  const interval_ms = 1000 / MAX_FPS;
+  window.requestAnimationFrame = function (callback) {
+    return window.setTimeout(function () { callback(performance.now()); }, interval_ms);
+  };
+  window.cancelAnimationFrame = function (id) { window.clearTimeout(id); };
+})();
+</script>
+"""
 
 
-def make_bridge() -> Any:
-    """A meshcat bridge whose ZeroMQ and HTTP sockets are both bound to 127.0.0.1."""
+def check_max_fps(max_fps: float) -> float:
+    """``max_fps`` as a float if it is 0 (no cap) or in (0, 240]; else a ValueError."""
+    if not (max_fps == 0 or 0 < max_fps <= 240):
+        raise ValueError(f"max_fps must be 0 (no cap) or in (0, 240] frames/s, got {max_fps}")
+    return float(max_fps)
+
+
+def capped_page(html: str, max_fps: float) -> str:
+    """meshcat's viewer page with the frame cap injected before its script (unchanged if
+    ``max_fps`` is 0, no cap)."""
+    if max_fps == 0:
+        return html
+    marker = '<script type="text/javascript" src="main.min.js"></script>'
+    if marker not in html:
+        raise RuntimeError(
+            "meshcat's index.html no longer loads main.min.js as expected; the frame cap cannot "
+            "be injected (check the pinned meshcat version in constraints.txt)"
+        )
+    return html.replace(marker, FRAME_CAP_SCRIPT.replace("MAX_FPS", repr(max_fps)) + marker)
+
+
+def make_bridge(max_fps: float = DEFAULT_MAX_FPS) -> Any:
+    """A meshcat bridge whose ZeroMQ and HTTP sockets are both bound to 127.0.0.1 and whose
+    page draws at most ``max_fps`` frames a second (0 = as often as the browser does)."""
     import tornado.web
     from meshcat.servers import zmqserver
+
+    page = capped_page(
+        (Path(zmqserver.VIEWER_ROOT) / zmqserver.VIEWER_HTML).read_text(), check_max_fps(max_fps)
+    )
 
     class LoopbackApplication(tornado.web.Application):
         def listen(self, port: int, address: str | None = None, **kwargs: Any) -> Any:
             return super().listen(port, address=LOOPBACK, **kwargs)
 
+    class PageHandler(tornado.web.RequestHandler):
+        def get(self) -> None:
+            self.set_header("Content-Type", "text/html; charset=utf-8")
+            self.set_header("Cache-Control", "no-store")
+            self.write(page)
+
     class LoopbackBridge(zmqserver.ZMQWebSocketBridge):
         def make_app(self) -> tornado.web.Application:
             return LoopbackApplication([
+                (r"/static/(?:index\.html)?", PageHandler),
                 (r"/static/(.*)", zmqserver.StaticFileHandlerNoCache,
                  {"path": zmqserver.VIEWER_ROOT, "default_filename": zmqserver.VIEWER_HTML}),
                 (r"/", zmqserver.WebSocketHandler, {"bridge": self}),
@@ -36,8 +92,15 @@ def make_bridge() -> Any:
     return LoopbackBridge(host=LOOPBACK)
 
 
-def main() -> int:
-    bridge = make_bridge()
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Meshcat server on 127.0.0.1")
+    parser.add_argument("--max-fps", type=float, default=DEFAULT_MAX_FPS,
+                        help="frames a second the page draws at most (0 = no cap)")  # fmt: skip
+    args = parser.parse_args(argv)
+    try:
+        bridge = make_bridge(args.max_fps)
+    except ValueError as error:
+        parser.error(str(error))
     print(f"zmq_url={bridge.zmq_url}", flush=True)
     print(f"web_url={bridge.web_url}", flush=True)
     try:

@@ -18,6 +18,7 @@ from typing import Any
 
 from lpac_physics.sim.runner import ControllerResult, RunStart
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewStyle
+from lpac_physics.viz.meshcat_server import DEFAULT_MAX_FPS, check_max_fps
 
 SERVER_START_TIMEOUT_S = 30.0
 REPLY_TIMEOUT_MS = 10_000
@@ -29,9 +30,14 @@ class ViewerError(RuntimeError):
 
 
 class MeshcatServer:
-    """The loopback Meshcat server in a child process; ``web_url`` is what a browser opens."""
+    """The loopback Meshcat server in a child process; ``web_url`` is what a browser opens.
 
-    def __init__(self) -> None:
+    Args:
+      max_fps: frames a second its page draws at most (0 = no cap; see ``meshcat_server``).
+    """
+
+    def __init__(self, max_fps: float = DEFAULT_MAX_FPS) -> None:
+        self.max_fps = check_max_fps(max_fps)
         self.zmq_url = ""
         self.web_url = ""
         self._proc: subprocess.Popen[bytes] | None = None
@@ -39,7 +45,8 @@ class MeshcatServer:
     def start(self) -> MeshcatServer:
         if self._proc is not None:
             return self
-        cmd = [sys.executable, "-u", "-m", "lpac_physics.viz.meshcat_server"]
+        cmd = [sys.executable, "-u", "-m", "lpac_physics.viz.meshcat_server",
+               "--max-fps", repr(self.max_fps)]  # fmt: skip
         try:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                     stdin=subprocess.DEVNULL, env=dict(os.environ))  # fmt: skip
@@ -113,6 +120,25 @@ class MeshcatClient:
                     f"{REPLY_TIMEOUT_MS / 1000:.0f} s; was it stopped?"
                 ) from None
         self.commands_sent += len(commands)
+
+    def capture_png(self) -> bytes:
+        """A PNG of what a connected browser's page shows now (meshcat's ``capture_image``: the
+        page draws its scene and sends the image back). Waits up to the reply timeout for a
+        browser to be connected."""
+        import zmq
+        from meshcat.commands import CaptureImage
+
+        from lpac_physics.viz.meshcat_scene import pack
+
+        data = CaptureImage().lower()
+        self._socket.send_multipart([data["type"].encode(), b"", pack(data)])
+        try:
+            return self._socket.recv()
+        except zmq.Again:
+            raise ViewerError(
+                f"no browser sent an image within {REPLY_TIMEOUT_MS / 1000:.0f} s; open "
+                "the viewer's page first (this client cannot send more commands now)"
+            ) from None
 
     def scene_html(self) -> str:
         """The server's current scene as one static HTML page (meshcat's ``get_scene``)."""
