@@ -35,6 +35,13 @@ def kinematic_run() -> tuple:
     return scenario, field, starts
 
 
+@pytest.fixture(scope="module", params=["kinematic", "mujoco"])
+def live_run(request: pytest.FixtureRequest) -> tuple:
+    if request.param == "mujoco":
+        pytest.importorskip("mujoco")
+    return small_run(steps=20, backend=request.param)
+
+
 def project(points_m: np.ndarray, size_m: tuple[float, float],
             image_px: tuple[int, int] = SIZE) -> np.ndarray:  # fmt: skip
     """Pixel (column, row) of world points in the viewer's initial camera
@@ -79,16 +86,18 @@ def png_pixels(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
 
 
-def test_live_view_shows_the_drones(chromium: Path, kinematic_run: tuple) -> None:
+def test_live_view_shows_the_drones(chromium: Path, live_run: tuple) -> None:
     """A browser keeps the live page open, as a person would (its draws capped at the server's
-    default frame rate); the page's own image of the scene shows the drones."""
+    default frame rate); the page's own image of the scene shows the drones, points lifted to
+    the cruise altitude or MuJoCo X500s at their poses (``--viewer meshcat`` on either
+    backend)."""
     from meshcat import commands as mc
 
     from lpac_physics.viz.meshcat_scene import path
     from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatClient, MeshcatServer
     from lpac_physics.viz.observer import VizObserver
 
-    scenario, field, starts = kinematic_run
+    scenario, field, starts = live_run
     with MeshcatServer() as server, watching(server.web_url, SIZE):
         assert server.max_fps == 10.0
         client = MeshcatClient(server.zmq_url)
