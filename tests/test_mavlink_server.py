@@ -1,8 +1,10 @@
 """``serve`` over real UDP on 127.0.0.1 with pymavlink as the client: MAVSDK's offboard velocity
 example step by step, the offboard-loss failsafe, offboard refused before a setpoint stream,
-fuzzed and malformed input, link services (parameters, missions, message intervals, PING) and
-message signing. One server with six drones (one or two per test, so tests do not interfere)
-runs at --speed 4 in a thread; every wait is in the vehicles' simulated time (time_boot_ms).
+fuzzed and malformed input, link services (parameters, missions, message intervals, PING),
+altitudes (takeoff to param7, vertical velocity and position setpoints, ignored and non-finite
+vertical fields) and message signing. One server with seven drones (one or two per test, so
+tests do not interfere) runs at --speed 4 in a thread; every wait is in the vehicles' simulated
+time (time_boot_ms).
 """
 
 from __future__ import annotations
@@ -186,17 +188,17 @@ def sleep_sim(clients: list[Client], seconds: float) -> None:
 
 
 @pytest.fixture(scope="module")
-def six():
-    with served(6) as s:
+def fleet():
+    with served(7) as s:
         yield s
 
 
 @pytest.fixture
-def client_factory(six):
+def client_factory(fleet):
     made: list[Client] = []
 
     def make(instance: int, key: bytes | None = None) -> Client:
-        c = Client(six[1], instance, key)
+        c = Client(fleet[1], instance, key)
         made.append(c)
         return c
 
@@ -210,8 +212,8 @@ def _yaw_deg(c: Client) -> float:
 
 
 @pytest.mark.slow  # ~15 s at --speed 4 on a free core, 50-95 s on this loaded VM
-def test_mavsdk_offboard_velocity_example(six, client_factory):
-    server, cfg = six
+def test_mavsdk_offboard_velocity_example(fleet, client_factory):
+    server, cfg = fleet
     c = client_factory(0)
     wait([c], lambda: c.last["HEARTBEAT"] is not None, "heartbeat", 10)
     hb = c.last["HEARTBEAT"]
@@ -244,11 +246,12 @@ def test_mavsdk_offboard_velocity_example(six, client_factory):
     t_ack = time.perf_counter()
     wait([c], lambda: c.mode == OFFBOARD, "OFFBOARD in the heartbeat", 3)
     assert time.perf_counter() - t_ack < 1.0  # sent right after the ACK, not a second later
-    # -- Go up 2 m/s: the drone climbs to the coverage altitude
+    # -- Go up 2 m/s: in the air (from lift-off) and climbing at 2 m/s, until vz returns to 0
     c.velocity(0, 0, -2, 0)
     wait([c], lambda: c.last["EXTENDED_SYS_STATE"].landed_state
          == mavlink.MAV_LANDED_STATE_IN_AIR, "in air", 30)  # fmt: skip
-    assert c.last["GLOBAL_POSITION_INT"].relative_alt > 15000
+    wait([c], lambda: c.last["GLOBAL_POSITION_INT"].relative_alt > 16000, "16 m up", 30)
+    assert c.last["LOCAL_POSITION_NED"].vz == pytest.approx(-2.0, abs=0.2)
     # four legs of 4 s at 2 m/s, turning to the yaw given (deg, NED)
     legs = [((2, 0), 90), ((-2, 0), 270), ((0, -2), 90), ((0, 2), 0)]
     for (vn, ve), yaw in legs:
@@ -259,7 +262,7 @@ def test_mavsdk_offboard_velocity_example(six, client_factory):
         assert (lp.vx, lp.vy) == pytest.approx((vn, ve), abs=0.4), (vn, ve)
         assert (lp.x - start.x) * vn + (lp.y - start.y) * ve > 4.0  # moved that way
         assert math.remainder(_yaw_deg(c) - yaw, 360) == pytest.approx(0, abs=8)
-        assert lp.z < -15  # the altitude is held
+        assert -25 < lp.z < -16  # vz = 0: the altitude is held (after the first stop)
     # -- Turn to face South, then fly "forward" in the body frame: that is south
     c.velocity(0, 0, 0, 180)
     sleep_sim([c], 4.0)  # the yaw slews at 90 deg/s: 2 s to turn from 0, the rest to settle
@@ -274,7 +277,7 @@ def test_mavsdk_offboard_velocity_example(six, client_factory):
     c.setpoint = (mavlink.MAV_FRAME_LOCAL_NED, POSITION, (10.0, 10.0, -20.0) + (nan,) * 8)
     sleep_sim([c], 10.0)
     lp = c.last["LOCAL_POSITION_NED"]
-    assert (lp.x, lp.y) == pytest.approx((10.0, 10.0), abs=1.0)
+    assert (lp.x, lp.y, lp.z) == pytest.approx((10.0, 10.0, -20.0), abs=1.0)
     assert math.hypot(lp.vx, lp.vy) < 1.0  # it chases the estimate's residual GPS noise
     # -- Stopping offboard: MAVSDK switches to Hold
     assert c.set_mode(px4.MainMode.AUTO, px4.AutoMode.LOITER) == mavlink.MAV_RESULT_ACCEPTED
@@ -304,7 +307,7 @@ def _take_off(clients: list[Client]) -> None:
          "takeoff done: Hold in the air", 40)  # fmt: skip
 
 
-def test_offboard_loss_failsafe_holds_or_lands(six, client_factory):
+def test_offboard_loss_failsafe_holds_or_lands(fleet, client_factory):
     hold, land = client_factory(1), client_factory(2)
     _take_off([hold, land])
     # vehicle 2 lands on offboard loss (COM_OBL_RC_ACT = 4), as PARAM_SET echoes
@@ -341,8 +344,8 @@ def test_offboard_loss_failsafe_holds_or_lands(six, client_factory):
          "failsafe cleared")  # fmt: skip
 
 
-def test_offboard_is_refused_before_setpoints_stream(six, client_factory):
-    server, _ = six
+def test_offboard_is_refused_before_setpoints_stream(fleet, client_factory):
+    server, _ = fleet
     c = client_factory(3)
     wait([c], lambda: "HEARTBEAT" in c.last, "heartbeat", 10)
     assert c.set_mode(px4.MainMode.OFFBOARD) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -365,8 +368,8 @@ def _frame(msg_id: int, payload: bytes, crc_extra: int, sysid: int = 245, seq: i
     return header + payload + struct.pack("<H", crc)
 
 
-def test_fuzzed_and_malformed_input_neither_crashes_nor_moves(six, client_factory):
-    server, cfg = six
+def test_fuzzed_and_malformed_input_neither_crashes_nor_moves(fleet, client_factory):
+    server, cfg = fleet
     rng = np.random.default_rng(1234)
     c = client_factory(4)
     wait([c], lambda: "HEARTBEAT" in c.last, "heartbeat", 10)
@@ -449,8 +452,8 @@ def test_fuzzed_and_malformed_input_neither_crashes_nor_moves(six, client_factor
     assert 176 not in c.acks or c.acks[176] == mavlink.MAV_RESULT_DENIED
 
 
-def test_link_services_params_missions_intervals(six, client_factory):
-    server, cfg = six
+def test_link_services_params_missions_intervals(fleet, client_factory):
+    server, cfg = fleet
     c = client_factory(5)
     wait([c], lambda: "HEARTBEAT" in c.last and "GLOBAL_POSITION_INT" in c.last, "telemetry")
     # geodetic and local positions about home (the drone's start on the ground)
@@ -538,3 +541,81 @@ def test_signing_ignores_and_counts_unsigned_and_foreign_commands():
         finally:
             good.close()
             gcs.close()
+
+
+def _z(c: Client) -> float:
+    return c.last["LOCAL_POSITION_NED"].z
+
+
+def _rate_up(c: Client, seconds: float) -> float:
+    """Climb rate (m/s) measured from LOCAL_POSITION_NED over ``seconds`` of simulated time."""
+    z0, t0 = _z(c), c.sim_s
+    sleep_sim([c], seconds)
+    return -(_z(c) - z0) / (c.sim_s - t0)
+
+
+def test_altitudes_are_flown(fleet, client_factory):
+    server, _ = fleet
+    c = client_factory(6)
+    nan = float("nan")
+    wait([c], lambda: "HEARTBEAT" in c.last and "LOCAL_POSITION_NED" in c.last, "telemetry", 10)
+    # PX4's own MIS_TAKEOFF_ALT, 2.5 m: PX4 raises a lower param7 to it (the bridge's default
+    # is the 20 m coverage altitude)
+    c.mav.param_set_send(c.sysid, 1, b"MIS_TAKEOFF_ALT", 2.5, mavlink.MAV_PARAM_TYPE_REAL32)
+    wait([c], lambda: c.last["PARAM_VALUE"].param_id == "MIS_TAKEOFF_ALT"
+         and c.last["PARAM_VALUE"].param_value == 2.5, "param echo")  # fmt: skip
+    home_id = mavlink.MAVLINK_MSG_ID_HOME_POSITION
+    assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, home_id) == mavlink.MAV_RESULT_ACCEPTED
+    wait([c], lambda: "HOME_POSITION" in c.last, "home")
+    home_amsl = c.last["HOME_POSITION"].altitude / 1000.0
+    # -- takeoff to param7, an AMSL altitude: 6 m above home
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    p = (-1, 0, 0, nan, nan, nan, home_amsl + 6.0)
+    assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, *p) == mavlink.MAV_RESULT_ACCEPTED
+    wait([c], lambda: c.mode == HOLD and c.last["EXTENDED_SYS_STATE"].landed_state
+         == mavlink.MAV_LANDED_STATE_IN_AIR, "takeoff done: Hold in the air", 40)  # fmt: skip
+    sleep_sim([c], 2.0)
+    assert c.last["GLOBAL_POSITION_INT"].relative_alt / 1000.0 == pytest.approx(6.0, abs=0.15)
+    assert c.last["ALTITUDE"].altitude_relative == pytest.approx(6.0, abs=0.15)
+    assert _z(c) == pytest.approx(-6.0, abs=0.15)
+    # -- LOCAL_NED velocity setpoint, vz = -1 m/s: climbs at 1 m/s, then holds at vz = 0
+    c.velocity(0, 0, -1.0, 90)
+    sleep_sim([c], 0.5)
+    assert c.set_mode(px4.MainMode.OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
+    sleep_sim([c], 1.5)  # the climb spins up
+    assert _rate_up(c, 3.0) == pytest.approx(1.0, abs=0.1)
+    c.velocity(0, 0, 0, 90)
+    sleep_sim([c], 3.0)
+    assert abs(_rate_up(c, 1.0)) < 0.05
+    held = _z(c)
+    assert held < -9.5  # 1.5 + 3 s at 1 m/s above 6 m, and the stop
+    # -- vz ignored by the type_mask: the altitude is kept though vz says 3 m/s up
+    c.setpoint = (mavlink.MAV_FRAME_LOCAL_NED, VEL_YAW | 0x20,
+                  (nan,) * 3 + (0.0, 0.0, -3.0) + (nan,) * 3 + (math.radians(90), nan))
+    sleep_sim([c], 2.0)
+    assert _z(c) == pytest.approx(held, abs=0.1)
+    # -- non-finite vz or z: counted as bad values, never flown
+    bad0 = server.stats().bad_values
+    bad = [(mavlink.MAV_FRAME_LOCAL_NED, VEL_YAW, (nan,) * 3 + (0.0, 0.0, nan) + (nan,) * 5),
+           (mavlink.MAV_FRAME_LOCAL_NED, POSITION, (0.0, 0.0, math.inf) + (nan,) * 8),
+           (mavlink.MAV_FRAME_BODY_NED, VEL_BODY, (nan,) * 3 + (0.0, 0.0, -math.inf)
+            + (nan,) * 4 + (0.0,))]  # fmt: skip
+    for _ in range(5):
+        for frame, mask, v in bad:
+            c.mav.set_position_target_local_ned_send(0, c.sysid, 1, frame, mask, *v)
+        sleep_sim([c], 0.1)
+    sleep_sim([c], 1.0)
+    assert server.stats().bad_values - bad0 == 15
+    assert _z(c) == pytest.approx(held, abs=0.1)
+    # -- LOCAL_NED position setpoint with z: flies to that altitude (4 m higher) over its point
+    lp = c.last["LOCAL_POSITION_NED"]
+    c.setpoint = (mavlink.MAV_FRAME_LOCAL_NED, POSITION, (lp.x, lp.y, held - 4.0) + (nan,) * 8)
+    sleep_sim([c], 8.0)
+    lp = c.last["LOCAL_POSITION_NED"]
+    assert lp.z == pytest.approx(held - 4.0, abs=0.2) and abs(lp.vz) < 0.1
+    # -- BODY_NED velocity setpoint, vz = +1 m/s: descends at 1 m/s
+    c.setpoint = (mavlink.MAV_FRAME_BODY_NED, VEL_BODY,
+                  (nan,) * 3 + (0.0, 0.0, 1.0) + (nan,) * 4 + (0.0,))  # fmt: skip
+    sleep_sim([c], 1.5)
+    assert _rate_up(c, 2.0) == pytest.approx(-1.0, abs=0.1)
+    assert not server.swarm.events

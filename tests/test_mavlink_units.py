@@ -1,6 +1,7 @@
 """The bridge's pieces without sockets: frames and geodesy, PX4 mode encoding, parameters
 (bytewise integers), stream schedules, the codec and signing keys, and the swarm methods the
-bridge added (sliced stepping equals ``step``, per-drone phases, yaw setpoints)."""
+bridge added (sliced stepping equals ``step``, per-drone phases, yaw setpoints), and PX4's
+takeoff altitude rule."""
 
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from lpac_physics.mavlink.frames import (
 )
 from lpac_physics.mavlink.params import ParamStore, float_as_int, int_as_float
 from lpac_physics.mavlink.telemetry import StreamSchedule
+from lpac_physics.mavlink.vehicle import Vehicles
 from lpac_physics.physics.swarm import Mode, MujocoSwarm
 
 STARTS = np.array([[40.0, 40.0], [60.0, 40.0]])
@@ -214,3 +216,42 @@ def test_per_drone_phases_and_yaw():
     assert swarm.positions_3d_m[0, 2] < 0.5 and swarm.positions_3d_m[1, 2] > 15.0
     with pytest.raises(ValueError, match="finite"):
         swarm.set_yaw_setpoints(np.array([0.0, np.nan]))
+
+
+def _vehicles() -> Vehicles:
+    swarm = MujocoSwarm(STARTS, WORLD, 0.2, 5.0)
+    params = ParamStore(px4.px4_params(20.0, 5.0), np.array([1, 2]))
+    vehicles = Vehicles(swarm, np.array([1, 2]), params, 0.2, origin_alt_m=488.0)
+    params.set(0, "MIS_TAKEOFF_ALT", 2.5, mavlink.MAV_PARAM_TYPE_REAL32)
+    return vehicles
+
+
+@pytest.mark.parametrize(
+    ("param7", "altitude", "notice"),
+    [
+        (math.nan, 2.5, "Using minimum takeoff altitude: 2.50 m"),  # NaN: MIS_TAKEOFF_ALT
+        (488.0 + 7.0, 7.0, None),  # param7 is AMSL; home is 488 m
+        (488.0 + 2.45, 2.5, None),  # raised to MIS_TAKEOFF_ALT, within 10 cm: quietly
+        (488.0 + 1.0, 2.5, "Using minimum takeoff altitude: 2.50 m"),
+        (488.0 + 500.0, 120.0, None),  # the swarm's ceiling
+    ],
+)
+def test_takeoff_altitude_is_px4s(param7, altitude, notice):
+    vehicles = _vehicles()
+    estimate = np.column_stack([STARTS, np.zeros(2)])
+    vehicles.state.armed[0] = True
+    p = (-1, 0, 0, math.nan, math.nan, math.nan, param7)
+    result = vehicles.command(0, mavlink.MAV_CMD_NAV_TAKEOFF, p, 0.0, estimate)
+    assert result == mavlink.MAV_RESULT_ACCEPTED
+    assert vehicles.swarm.modes.tolist() == [Mode.TAKEOFF, Mode.LANDED]
+    assert vehicles.swarm.altitude_setpoints_m[0] == pytest.approx(altitude)
+    assert [n.text for n in vehicles.notices] == ([notice] if notice else [])
+
+
+def test_takeoff_in_the_air_never_descends():
+    vehicles = _vehicles()
+    estimate = np.column_stack([STARTS, [30.0, 0.0]])  # vehicle 0 reported at 30 m
+    vehicles.state.armed[0] = True
+    vehicles.command(0, mavlink.MAV_CMD_NAV_TAKEOFF, (0,) * 6 + (488.0 + 10.0,), 0.0, estimate)
+    assert vehicles.swarm.altitude_setpoints_m[0] == pytest.approx(30.0)
+    assert vehicles.notices[-1].text == "Already higher than takeoff altitude"

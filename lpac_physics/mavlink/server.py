@@ -113,7 +113,8 @@ class MavlinkServer:
                              f"ids up to {self.system_ids[-1]}; at most 255")  # fmt: skip
         self.params = ParamStore(px4.px4_params(cruise_altitude_m, max_speed_mps),
                                  self.system_ids)  # fmt: skip
-        self.vehicles = Vehicles(swarm, self.system_ids, self.params, swarm.dt_s)
+        self.vehicles = Vehicles(swarm, self.system_ids, self.params, swarm.dt_s,
+                                 config.home.alt_m)  # fmt: skip
         self.telemetry = Telemetry(self.vehicles, config.home)
         ticks = swarm.rates.ticks_per_control
         self.tick_s = swarm.dt_s / ticks

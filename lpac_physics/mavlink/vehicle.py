@@ -5,10 +5,15 @@ State is one array per quantity over the vehicles (``FleetState``); a message ch
 and each control period (``control``, ``after_period``) is computed for all rows together.
 Positions, velocities and yaw are world ENU here; ``setpoint`` converts the NED/FRD message.
 
-What the drones can fly (``physics.swarm``): one altitude, the coverage altitude
-(MIS_TAKEOFF_ALT): a takeoff or an offboard climb from the ground goes there, and vertical
-setpoint components in the air are accepted but not flown. Horizontal commands are applied at
-the swarm's control-period boundaries, the latest setpoint of each vehicle at each boundary.
+Altitudes are each drone's own (``physics.swarm``: altitude setpoints and vertical velocity
+commands), as PX4 flies them: an offboard setpoint's z (or, when z is ignored, its vz; NED
+down-positive, converted to ENU up in ``setpoint``) is flown, a setpoint that ignores both
+holds the altitude; MAV_CMD_NAV_TAKEOFF climbs to param7 (AMSL; NaN: MIS_TAKEOFF_ALT above
+home), raised to home + MIS_TAKEOFF_ALT and never below the current altitude, as PX4's
+navigator does; Hold holds the altitude where it starts, Return climbs to RTL_RETURN_ALT above
+home first if lower. Altitudes are clipped to what the swarm flies (``altitude_range_m``: above
+its crash altitude, at most its ceiling). Commands are applied at the swarm's control-period
+boundaries, the latest setpoint of each vehicle at each boundary.
 """
 
 from __future__ import annotations
@@ -32,6 +37,10 @@ R = mavlink  # MAV_RESULT_* and friends
 ARM_FORCE_MAGIC = 21196.0
 RTL_ARRIVED_M = 1.0  # m from home: return -> land
 CLIMB_MPS = 0.2  # m/s up: an offboard setpoint that climbs (takes off from the ground)
+CLIMB_M = 0.5  # m above the drone: an offboard position setpoint that climbs
+# m; a takeoff altitude this far below home + MIS_TAKEOFF_ALT is raised with a warning, as
+# PX4's navigator (takeoff.cpp) does; closer, silently
+TAKEOFF_RAISE_QUIET_M = 0.1
 # deg/s; the heading commanded to the swarm turns towards the setpoint no faster than this, as
 # PX4's attitude loop limits yaw rate (MC_YAWRATE_MAX); the swarm's SO(3) tracker has no such
 # limit, and its attitude error vanishes at a 180 deg yaw error (the drone then stops steering)
@@ -72,7 +81,18 @@ class FlyableSwarm(Protocol):
     @property
     def body_rates_radps(self) -> np.ndarray: ...
 
+    @property
+    def altitude_range_m(self) -> tuple[float, float]: ...
+
     def set_phases(self, robots: np.ndarray, mode: Mode) -> None: ...
+
+    def set_altitude_setpoints(
+        self, robots: np.ndarray, altitude_m: np.ndarray | float
+    ) -> None: ...
+
+    def set_vertical_velocity(
+        self, robots: np.ndarray, velocity_mps: np.ndarray | float
+    ) -> None: ...
 
     def set_yaw_setpoints(self, yaw_rad: np.ndarray) -> None: ...
 
@@ -100,6 +120,8 @@ class FleetState:
     setpoint_kind: np.ndarray
     setpoint_velocity: np.ndarray  # (N, 2) m/s
     setpoint_position: np.ndarray  # (N, 2) m
+    setpoint_up: np.ndarray  # (N,) m, the altitude to fly to (NaN: the setpoint ignores z)
+    setpoint_climb_mps: np.ndarray  # (N,) m/s up, the vertical velocity (NaN: vz ignored too)
     setpoint_climbs: np.ndarray
     setpoint_raw: np.ndarray  # (N, 6) the NED x y z vx vy vz last received
     setpoint_mask: np.ndarray
@@ -120,6 +142,7 @@ class FleetState:
             flew=np.zeros(n, bool), armed_at_s=np.zeros(n), landed_at_s=np.full(n, np.nan),
             setpoint_at_s=np.full(n, -np.inf), setpoint_kind=np.zeros(n, int),
             setpoint_velocity=np.zeros((n, 2)), setpoint_position=np.zeros((n, 2)),
+            setpoint_up=np.full(n, np.nan), setpoint_climb_mps=np.full(n, np.nan),
             setpoint_climbs=np.zeros(n, bool), setpoint_raw=np.zeros((n, 6)),
             setpoint_mask=np.full(n, 0xFFF), applied_raw=np.zeros((n, 6)),
             applied_mask=np.full(n, 0xFFF), yaw_sp=np.zeros(n), yaw_cmd=np.zeros(n),
@@ -162,14 +185,17 @@ class Vehicles:
       params: every vehicle's parameters.
       dt_s: control period (s): position targets are flown as (target - p) / dt, the law the
         swarm's commands are made for.
+      origin_alt_m: AMSL altitude (m) of the world origin (z = 0), the reference of
+        MAV_CMD_NAV_TAKEOFF's param7.
     """
 
     def __init__(self, swarm: FlyableSwarm, system_ids: np.ndarray, params: ParamStore,
-                 dt_s: float) -> None:  # fmt: skip
+                 dt_s: float, origin_alt_m: float) -> None:  # fmt: skip
         self.swarm = swarm
         self.system_ids = np.asarray(system_ids, dtype=np.int64)
         self.params = params
         self.dt_s = float(dt_s)
+        self.origin_alt_m = float(origin_alt_m)
         n = swarm.num_robots
         flying = swarm.modes != Mode.LANDED
         if flying.any():
@@ -215,7 +241,7 @@ class Vehicles:
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._arm(k, p[0], p[1], now_s)
         if command == mavlink.MAV_CMD_NAV_TAKEOFF:
-            return self._set_mode(k, MainMode.AUTO, AutoMode.TAKEOFF, now_s, estimate)
+            return self._set_mode(k, MainMode.AUTO, AutoMode.TAKEOFF, now_s, estimate, p[6])
         if command == mavlink.MAV_CMD_NAV_LAND:
             return self._set_mode(k, MainMode.AUTO, AutoMode.LAND, now_s, estimate)
         if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
@@ -252,19 +278,20 @@ class Vehicles:
         body = m.coordinate_frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED)
         c, sn = (math.cos(yaw_ned), math.sin(yaw_ned)) if body else (1.0, 0.0)
         here = estimate[k]
+        base = s.home[k] if m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED else here
+        # the body frames turn with the heading only (PX4), so z and vz are NED's in every frame
+        target = base + ned_to_enu(np.array([c * m.x - sn * m.y, sn * m.x + c * m.y, m.z]))
+        velocity = ned_to_enu(np.array([c * m.vx - sn * m.vy, sn * m.vx + c * m.vy, m.vz]))
         if use_pos:
-            north, east = c * m.x - sn * m.y, sn * m.x + c * m.y
-            offset = ned_to_enu(np.array([north, east, m.z if use_z else 0.0]))
-            base = s.home[k] if m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED else here
-            target = base + offset
             s.setpoint_position[k] = target[0:2]
             s.setpoint_kind[k] = Setpoint.POSITION
-            s.setpoint_climbs[k] = use_z and target[2] > here[2] + 0.5
         else:
-            vn, ve = c * m.vx - sn * m.vy, sn * m.vx + c * m.vy
-            s.setpoint_velocity[k] = (ve, vn)
+            s.setpoint_velocity[k] = velocity[0:2]
             s.setpoint_kind[k] = Setpoint.VELOCITY
-            s.setpoint_climbs[k] = use_vz and -m.vz > CLIMB_MPS
+        s.setpoint_up[k] = target[2] if use_z else np.nan
+        s.setpoint_climb_mps[k] = velocity[2] if use_vz and not use_z else np.nan
+        s.setpoint_climbs[k] = (target[2] > here[2] + CLIMB_M) if use_z else (
+            use_vz and velocity[2] > CLIMB_MPS)  # fmt: skip
         if use_yaw:
             s.yaw_sp[k] = float(yaw_ned_to_enu(m.yaw))
         s.yaw_rate[k] = -m.yaw_rate if use_rate else 0.0
@@ -305,6 +332,7 @@ class Vehicles:
         arrived = rtl & (modes == Mode.COVER) & (home_dist < RTL_ARRIVED_M)
         if arrived.any():
             self.swarm.set_phases(np.flatnonzero(arrived), Mode.LANDING)
+        self._fly_vertical(offboard & (s.setpoint_kind != Setpoint.NONE))
         climb = offboard & s.armed & (modes == Mode.LANDED) & s.setpoint_climbs
         if climb.any():
             self.swarm.set_phases(np.flatnonzero(climb), Mode.TAKEOFF)
@@ -313,6 +341,45 @@ class Vehicles:
         s.yaw_cmd = wrap_pi(s.yaw_cmd + np.clip(wrap_pi(s.yaw_sp - s.yaw_cmd), -turn, turn))
         self.swarm.set_yaw_setpoints(s.yaw_cmd)
         return u
+
+    def _fly_vertical(self, rows: np.ndarray) -> None:
+        """The vertical part of the offboard setpoints of ``rows`` (N,): to the altitude z where
+        it is used, else at the vertical velocity, 0 (hold) where vz is ignored too."""
+        s = self.state
+        lo, hi = self.swarm.altitude_range_m
+        to_altitude = rows & np.isfinite(s.setpoint_up)
+        if to_altitude.any():
+            self.swarm.set_altitude_setpoints(
+                np.flatnonzero(to_altitude), np.clip(s.setpoint_up[to_altitude], lo, hi)
+            )
+        by_rate = rows & ~to_altitude
+        if by_rate.any():
+            self.swarm.set_vertical_velocity(
+                np.flatnonzero(by_rate), np.nan_to_num(s.setpoint_climb_mps[by_rate])
+            )
+
+    def _takeoff_altitude(self, k: int, param7_amsl_m: float, estimate: np.ndarray) -> float:
+        """PX4's takeoff altitude (navigator ``Takeoff::set_takeoff_position``) as world z (m):
+        param7 (AMSL) if finite, at least home + MIS_TAKEOFF_ALT, never below the vehicle; then
+        clipped to what the swarm flies."""
+        home_amsl = self.origin_alt_m + self.state.home[k, 2]
+        lowest = home_amsl + float(self.params.column("MIS_TAKEOFF_ALT")[k])
+        minimum = f"Using minimum takeoff altitude: {lowest - home_amsl:.2f} m"
+        if not math.isfinite(param7_amsl_m):
+            altitude = lowest
+            self._notice(k, mavlink.MAV_SEVERITY_INFO, minimum)
+        elif param7_amsl_m < lowest:
+            altitude = lowest
+            if param7_amsl_m < lowest - TAKEOFF_RAISE_QUIET_M:
+                self._notice(k, mavlink.MAV_SEVERITY_CRITICAL, minimum)
+        else:
+            altitude = param7_amsl_m
+        now = self.origin_alt_m + float(estimate[k, 2])
+        if altitude < now:
+            altitude = now
+            self._notice(k, mavlink.MAV_SEVERITY_CRITICAL, "Already higher than takeoff altitude")
+        lo, hi = self.swarm.altitude_range_m
+        return float(np.clip(altitude - self.origin_alt_m, lo, hi))
 
     def _go_to(self, d: np.ndarray) -> np.ndarray:
         """Velocities (M, 2) that bring drones to offsets ``d`` (M, 2) and stop there: within
@@ -376,8 +443,9 @@ class Vehicles:
             self.swarm.set_phases(np.array([k]), Mode.LANDED)
         self._notice(k, severity, text)
 
-    def _set_mode(self, k: int, main: int, sub: int, now_s: float,
-                  estimate: np.ndarray) -> int:  # fmt: skip
+    def _set_mode(self, k: int, main: int, sub: int, now_s: float, estimate: np.ndarray,
+                  takeoff_amsl_m: float = math.nan) -> int:  # fmt: skip
+        """Switch vehicle k's mode; ``takeoff_amsl_m``: NAV_TAKEOFF's param7 (NaN: none)."""
         s, mode = self.state, Mode(self.swarm.modes[k])
         if mode >= Mode.EXCLUDED:
             return R.MAV_RESULT_DENIED
@@ -392,16 +460,20 @@ class Vehicles:
                 self.swarm.set_phases(here, Mode.TAKEOFF)
         elif main == MainMode.AUTO and sub == AutoMode.LOITER:
             s.hold_xy[k] = self.swarm.positions_3d_m[k, 0:2]
+            if in_air:  # hold the altitude where Hold starts
+                self.swarm.set_vertical_velocity(here, 0.0)
             if mode == Mode.LANDING:
                 self.swarm.set_phases(here, Mode.TAKEOFF)
         elif main == MainMode.AUTO and sub == AutoMode.TAKEOFF:
             if not s.armed[k]:
                 self._notice(k, mavlink.MAV_SEVERITY_CRITICAL, "Takeoff denied: disarmed")
                 return R.MAV_RESULT_DENIED
+            altitude = self._takeoff_altitude(k, takeoff_amsl_m, estimate)
+            self.swarm.set_altitude_setpoints(here, altitude)
             if mode == Mode.LANDED:
                 self.swarm.set_phases(here, Mode.TAKEOFF)
-            elif mode != Mode.TAKEOFF:  # already up: PX4 goes on to Hold
-                sub = AutoMode.LOITER
+            elif mode != Mode.TAKEOFF:  # already up: it climbs there in Hold (PX4: takeoff,
+                sub = AutoMode.LOITER  # done at once, then Hold)
                 s.hold_xy[k] = self.swarm.positions_3d_m[k, 0:2]
                 if mode == Mode.LANDING:
                     self.swarm.set_phases(here, Mode.TAKEOFF)
@@ -411,6 +483,9 @@ class Vehicles:
         elif main == MainMode.AUTO and sub == AutoMode.RTL:
             if not (s.armed[k] and in_air):
                 return R.MAV_RESULT_DENIED
+            lo, hi = self.swarm.altitude_range_m
+            rtl_z = s.home[k, 2] + float(self.params.column("RTL_RETURN_ALT")[k])
+            self.swarm.set_altitude_setpoints(here, np.clip(max(estimate[k, 2], rtl_z), lo, hi))
             if mode == Mode.LANDING:
                 self.swarm.set_phases(here, Mode.TAKEOFF)
         else:  # manual modes need RC, a mission needs a mission: neither exists here
