@@ -8,7 +8,10 @@ observer's calls, while the drawing thread competes for the interpreter and the 
 viewer's own drawing time and the time to finish drawing after the loop are printed too.
 ``--browser`` keeps a headless Chromium (Debian's) connected to the live view during the live
 runs, as a person watching would (it renders with SwiftShader on the CPU, so on a small machine
-it competes for the cores as well). Also prints the CPU steal time (/proc/stat, as vmstat's "st").
+it competes for the cores as well), and then also reports the CPU time Chromium's processes used
+during the loop. Chromium decodes and uploads the scene's setup (textures, drone meshes) once,
+at the start of each run, which weighs on a short run; the ``-long`` cases (5x the steps) show
+what a longer run pays. Also prints the CPU steal time (/proc/stat, as vmstat's "st").
 
 python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32] [--browser]
 """
@@ -16,6 +19,7 @@ python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-3
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import time
@@ -46,13 +50,41 @@ CASES = {
     "mujoco-8": Case("mujoco-8", "px4-demo.toml", "mujoco", 600),  # 250 m, 8 X500s, 120 s
     "mujoco-16": Case("mujoco-16", "quickstart.toml", "mujoco", 150),
     "kinematic-32": Case("kinematic-32", "paper.toml", "kinematic", 900),  # 1024 m, 32 robots
+    "mujoco-8-long": Case("mujoco-8-long", "px4-demo.toml", "mujoco", 3000),  # 600 s
+    "kinematic-32-long": Case("kinematic-32-long", "paper.toml", "kinematic", 4500),
 }
+CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
 
 def steal_ticks() -> tuple[int, int]:
     """(steal, total) CPU ticks since boot, all CPUs (the first line of /proc/stat)."""
     fields = [int(v) for v in Path("/proc/stat").read_text().split("\n")[0].split()[1:]]
     return fields[7], sum(fields[:8])
+
+
+def process_tree_cpu_s(root: int) -> float:
+    """User + system CPU seconds of process ``root`` and its live descendants (/proc), plus
+    the children it has reaped."""
+    parents: dict[int, int] = {}
+    times: dict[int, float] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # exited meanwhile
+        pid = int(entry.name)
+        parents[pid] = int(fields[1])
+        utime, stime, cutime, cstime = (int(v) for v in fields[11:15])
+        times[pid] = (utime + stime + (cutime + cstime if pid == root else 0)) / CLOCK_TICKS_PER_S
+    tree, frontier = {root}, [root]
+    while frontier:
+        parent = frontier.pop()
+        children = [p for p, pp in parents.items() if pp == parent and p not in tree]
+        tree.update(children)
+        frontier.extend(children)
+    return sum(times.get(p, 0.0) for p in tree)
 
 
 def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Path,
@@ -66,7 +98,7 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         cpu = time.thread_time()
         r = run_controller(controller, scenario, field, starts, case.steps)
         return {"loop_s": r.wall_time_s, "cpu_s": time.thread_time() - cpu, "draw_s": 0.0,
-                "frames_s": 0.0, "drain_s": 0.0, "frames": 0}  # fmt: skip
+                "frames_s": 0.0, "drain_s": 0.0, "frames": 0, "browser_cpu_s": 0.0}  # fmt: skip
     server = chrome = None
     if variant == "live":
         server = MeshcatServer().start()
@@ -82,10 +114,15 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
     else:
         sink = ReplayRecorder(tmp / f"{case.name}.html")
     observer = VizObserver([sink])
+    browser_cpu = 0.0
     try:
         cpu = time.thread_time()
+        if chrome is not None:
+            browser_cpu = process_tree_cpu_s(chrome.pid)
         r = run_controller(controller, scenario, field, starts, case.steps, observer=observer)
         cpu = time.thread_time() - cpu
+        if chrome is not None:
+            browser_cpu = process_tree_cpu_s(chrome.pid) - browser_cpu
         t = time.perf_counter()
         observer.close()
         drain = time.perf_counter() - t
@@ -99,7 +136,8 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
     live = variant == "live"
     return {"loop_s": r.wall_time_s, "cpu_s": cpu, "draw_s": observer.busy_s,
             "frames_s": sink.frames_s if live else 0.0, "drain_s": drain,
-            "frames": sink.frames if live else observer.frames_drawn}  # fmt: skip
+            "frames": sink.frames if live else observer.frames_drawn,
+            "browser_cpu_s": browser_cpu}  # fmt: skip
 
 
 def main() -> None:
@@ -148,6 +186,9 @@ def main() -> None:
                       f"{med['draw_s']:5.2f} s, live frames {med['frames_s']:5.2f} s "
                       f"({100 * med['frames_s'] / med['loop_s']:.1f} % of the loop), "
                       f"after the loop {med['drain_s']:4.2f} s; frames {med['frames']:.0f}")
+                if med["browser_cpu_s"]:
+                    print(f"          Chromium CPU during the loop {med['browser_cpu_s']:5.2f} s "
+                          f"({med['browser_cpu_s'] / med['loop_s']:.2f} of a core)")
     steal1, total1 = steal_ticks()
     print(f"\nCPU steal during the benchmark: {100 * (steal1 - steal0) / (total1 - total0):.1f} %")
 
