@@ -122,8 +122,10 @@ _I32, _F32 = mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_REAL32
 
 
 def px4_params(cruise_altitude_m: float, max_speed_mps: float) -> tuple[ParamSpec, ...]:
-    """The parameters clients read (MAVSDK, QGC): the takeoff and return altitudes are the
-    coverage altitude, where the camera sees the sensor's field of view."""
+    """The parameters clients read (MAVSDK, QGC). The takeoff and return altitudes default to
+    the coverage altitude, where the camera sees the sensor's field of view, so that a plain
+    takeoff (param7 NaN) goes there; PX4's defaults are 2.5 m and 60 m, and PARAM_SET sets
+    them (NAV_TAKEOFF's param7 is raised to home + MIS_TAKEOFF_ALT, as PX4 does)."""
     return (
         ParamSpec("MIS_TAKEOFF_ALT", cruise_altitude_m, _F32, 0.0, 10000.0),
         ParamSpec("MPC_XY_CRUISE", max_speed_mps, _F32, 0.0, 20.0),
