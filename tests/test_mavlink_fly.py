@@ -9,13 +9,15 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
 from test_mavlink_server import SCENARIO, free_offset, served
 
 from lpac_physics.cli import main
-from lpac_physics.config import load_scenario
+from lpac_physics.config import load_scenario, to_toml
+from lpac_physics.mavlink import px4
 from lpac_physics.mavlink.config import FlyConfig
 from lpac_physics.mavlink.driver import OffboardDriver
 from lpac_physics.physics.swarm import Mode
@@ -104,3 +106,40 @@ def test_fly_keeps_going_when_a_vehicle_drops_out():
         cost = result.normalized_cost
         assert np.isfinite(cost).all() and cost.min() < 0.99, cost
         assert (a.swarm.modes == Mode.LANDED).all() and not a.vehicles.state.armed.any()
+
+
+@pytest.mark.slow  # ~20 s
+def test_ctrl_c_on_fly_lands_every_vehicle_and_keeps_the_steps_flown(tmp_path):
+    """A real SIGINT to a real ``fly`` process in offboard: it lands and disarms the vehicles,
+    writes the summary of the steps it flew (``interrupted``) and exits with 130."""
+    off = free_offset(np.random.default_rng(11), 3)
+    out = tmp_path / "fly"
+    three = tmp_path / "three.toml"  # the world `served` flies, with its 3 robots
+    three.write_text(to_toml(load_scenario(SCENARIO).replace(**{"robots.count": 3, "seed": 0})))
+    with served(3, port_offset=off) as (server, _):
+        fly = subprocess.Popen(
+            [sys.executable, "-m", "lpac_physics.cli", "fly", str(three), "--vehicles", "3",
+             "--port-offset", str(off), "--steps", "3000", "--controller", "decentralized-cvt",
+             "--out", str(out), "--quiet"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        try:
+            state = server.vehicles.state
+            deadline = time.monotonic() + 90.0
+            while not (state.main_mode == px4.MainMode.OFFBOARD).all():
+                assert fly.poll() is None, fly.communicate()
+                assert time.monotonic() < deadline, "the vehicles never entered offboard"
+                time.sleep(0.1)
+            time.sleep(2.0)  # some steps flown
+            fly.send_signal(signal.SIGINT)
+            _, err = fly.communicate(timeout=90)
+        finally:
+            if fly.poll() is None:
+                fly.kill()  # never leave it running past the test
+                fly.communicate()
+        assert fly.returncode == 130, err
+        assert (server.swarm.modes == Mode.LANDED).all() and not state.armed.any()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and summary["flown_by"] == "mavlink"
+    flown = summary["controllers"]["decentralized-cvt"]["normalized_cost"]
+    assert 2 <= len(flown) < 3001 and summary["steps"] == len(flown) - 1
