@@ -134,7 +134,7 @@ class PhysicsSection:
     cruise_altitude_m: float = _spec(
         _PHYSICS.cruise_altitude_m,
         "mujoco: coverage altitude; level there, the camera sees sensor.fov_m x sensor.fov_m",
-        unit="m", lo=0.0, lo_open=True, hi=10000.0,
+        unit="m", lo=0.0, lo_open=True, hi=_PHYSICS.max_altitude_m,
     )  # fmt: skip
     min_altitude_m: float = _spec(
         _PHYSICS.min_altitude_m, "mujoco: a covering drone below this has crashed", unit="m",
