@@ -81,15 +81,20 @@ def datagen_figures() -> dict[str, float]:
     return figures
 
 
-def train_figures(batches: int = 8, batch_samples: int = 16) -> dict[str, float]:
-    """Training samples (graphs of 32 robots) per second, bfloat16 autocast and float32, with
-    the allocator setting ``train`` uses (``policy.allocator``)."""
+def train_figures(
+    batches: int = 8, batch_samples: int = 16, retain_memory: bool = True,
+    precisions: tuple[str, ...] = ("bf16", "fp32"),
+) -> dict[str, float]:  # fmt: skip
+    """Training samples (graphs of 32 robots) per second for each of ``precisions`` (bfloat16
+    autocast, float32), with the allocator setting ``train`` uses (``policy.allocator``) unless
+    ``retain_memory`` is False (it is process-wide: compare in separate processes)."""
     from lpac_physics.policy.allocator import retain_freed_memory
     from lpac_physics.policy.batching import Batch
     from lpac_physics.policy.graph_filter import shift_operator
     from lpac_physics.policy.train import training_forward
 
-    retain_freed_memory()
+    if retain_memory:
+        retain_freed_memory()
     n = 32 * batch_samples
     gen = torch.Generator().manual_seed(0)
     src = torch.randint(0, n, (4 * n,), generator=gen)
@@ -100,7 +105,8 @@ def train_figures(batches: int = 8, batch_samples: int = 16) -> dict[str, float]
         targets=torch.randn(n, 2, generator=gen),
     )  # fmt: skip
     figures = {}
-    for bf16 in (True, False):
+    for precision in precisions:
+        bf16 = {"bf16": True, "fp32": False}[precision]
         model = LPAC().train()
         opt = torch.optim.Adam(model.parameters(), lr=1e-4, weight_decay=1e-3)
 
@@ -111,5 +117,5 @@ def train_figures(batches: int = 8, batch_samples: int = 16) -> dict[str, float]
             opt.step()
 
         ms = median_ms(step, batches)
-        figures[f"train_samples_per_s_{'bf16' if bf16 else 'fp32'}"] = batch_samples / (ms / 1e3)
+        figures[f"train_samples_per_s_{precision}"] = batch_samples / (ms / 1e3)
     return figures
