@@ -134,8 +134,7 @@ class LowLevel:
     def set_altitudes(self, robots: np.ndarray, altitude_m: np.ndarray) -> None:
         """Altitude setpoints (m) of ``robots``, held still (checked by the caller)."""
         self.z_ref[robots] = altitude_m
-        self.vz_ref[robots] = 0.0
-        self.vertical_velocity_mode[robots] = False
+        self.stop_vertical_velocities(robots)
 
     def set_vertical_velocities(
         self, robots: np.ndarray, velocity_mps: np.ndarray, altitude_m: np.ndarray
