@@ -277,6 +277,36 @@ def test_lpac_controller_saturates_to_the_speed_limit(policy_path: Path):
     assert not capped.converged
 
 
+def test_lpac_controller_stops_the_robots_slower_than_the_stop_speed(policy_path: Path):
+    """The policy's stop rule zeroes exactly the commands slower than its stop speed, leaves the
+    others as they were, and a team with every command zeroed is converged."""
+    from lpac_physics.comm.graph import disk_graph
+    from lpac_physics.policy.policy_file import load_policy, with_stop_speed
+    from lpac_physics.sensing.sensed import SensedMaps
+    from lpac_physics.sim.observation import Observation
+    from lpac_physics.world.field import ImportanceField
+
+    rng = np.random.default_rng(3)
+    field = ImportanceField(rng.random((128, 128)))
+    p = rng.uniform(10, 118, (6, 2))
+    sensed = SensedMaps(field, 6)
+    sensed.sense_square(p, 16.0)
+    obs = Observation(0, p, sensed, disk_graph(p, 192.0))
+    free = LPACController(load_policy(policy_path), 192.0, 5.0).actions(obs)
+    speeds = np.sort(np.linalg.norm(free, axis=1))
+    assert speeds[0] > 0 and len(np.unique(speeds)) == 6
+    threshold = float((speeds[2] + speeds[3]) / 2)  # stops the three slowest
+    stopping = LPACController(with_stop_speed(load_policy(policy_path), threshold), 192.0, 5.0)
+    u = stopping.actions(obs)
+    slow = np.linalg.norm(free, axis=1) < threshold
+    assert slow.sum() == 3
+    np.testing.assert_array_equal(u[slow], 0.0)
+    np.testing.assert_array_equal(u[~slow], free[~slow])
+    assert not stopping.converged
+    everyone = LPACController(with_stop_speed(load_policy(policy_path), 1e3), 192.0, 5.0)
+    assert not everyone.actions(obs).any() and everyone.converged
+
+
 def test_evaluate_a_scenario_with_a_grid_file(tmp_path: Path):
     from lpac_physics.config import use_field_file
 

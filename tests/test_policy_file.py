@@ -15,6 +15,7 @@ from lpac_physics.policy.policy_file import (
     PolicyFileError,
     load_policy,
     save_policy,
+    with_stop_speed,
 )
 
 CONFIG = LPACConfig(map_size_px=12, cnn_channels=8, cnn_features=8, gnn_layers=2, gnn_width=16,
@@ -91,7 +92,7 @@ def test_file_loads_with_plain_weights_only_torch_load(saved):
     assert payload["architecture"] == CONFIG.to_dict()
     assert payload["maps"] == {"window_cells": 128}
     assert set(payload) == {"format", "version", "architecture", "maps", "action_mean",
-                            "action_std", "state_dict", "info"}  # fmt: skip
+                            "action_std", "stop_speed_mps", "state_dict", "info"}  # fmt: skip
     assert all(isinstance(v, torch.Tensor) for v in payload["state_dict"].values())
 
 
@@ -233,3 +234,34 @@ def test_pickled_code_is_refused(tmp_path: Path):
     torch.save(LPAC(CONFIG), path)  # a whole pickled module
     with pytest.raises(PolicyFileError, match="not a weights-only policy file"):
         load_policy(path)
+
+
+# --------------------------------------------------------------------------- stop speed
+def test_stop_speed_roundtrips_and_old_files_load_without_it(saved, tmp_path: Path):
+    policy, path = saved
+    assert load_policy(path).stop_speed_mps == 0.0
+    save_policy(with_stop_speed(policy, 0.5), tmp_path / "stop.pt")
+    assert load_policy(tmp_path / "stop.pt").stop_speed_mps == 0.5
+    edit_payload(path, lambda p: p.pop("stop_speed_mps"))  # a file from before the rule
+    assert load_policy(path).stop_speed_mps == 0.0
+
+
+def test_stop_slow_zeroes_only_the_slow_rows():
+    u = np.array([[0.3, 0.0], [0.0, -0.49], [0.3, 0.4], [3.0, -4.0]])  # speeds .3 .49 .5 5
+    np.testing.assert_array_equal(make_policy().stop_slow(u), u)  # off by default
+    out = with_stop_speed(make_policy(), 0.5).stop_slow(u)
+    np.testing.assert_array_equal(out, [[0, 0], [0, 0], [0.3, 0.4], [3.0, -4.0]])
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), "0.5"])
+def test_bad_stop_speed_in_a_file_is_named(saved, bad):
+    _, path = saved
+    edit_payload(path, lambda p: p.update(stop_speed_mps=bad))
+    with pytest.raises(PolicyFileError, match="stop_speed_mps must be a finite speed") as err:
+        load_policy(path)
+    assert str(path) in str(err.value)
+
+
+def test_bad_stop_speed_in_code_is_refused():
+    with pytest.raises(PolicyFileError, match="finite speed >= 0"):
+        with_stop_speed(make_policy(), -1.0)

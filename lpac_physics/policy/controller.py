@@ -29,7 +29,8 @@ class LPACController:
     Args:
       policy: the trained network and its normalisation.
       comm_range_m: communication range (scales the neighbour maps).
-      max_speed_mps: commands are saturated to this speed.
+      max_speed_mps: commands are saturated to this speed; then those slower than the
+        policy's ``stop_speed_mps`` are set to 0.
       name: how the controller is reported.
       bf16: run the CNN in bfloat16 (see ``policy.inference``); None = if the CPU is fast at it.
     """
@@ -78,5 +79,6 @@ class LPACController:
             edge_weight,
         )
         u = saturate(self.policy.to_velocity(out).double().numpy(), self.max_speed_mps)
+        u = self.policy.stop_slow(u)
         self._converged = bool(np.all(np.linalg.norm(u, axis=1) < 1e-6))
         return u

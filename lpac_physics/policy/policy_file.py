@@ -2,18 +2,21 @@
 
 One ``torch.save`` file of plain types and tensors, loadable with ``torch.load(path,
 weights_only=True)`` (no pickled code): {"format", "version", "architecture", "maps",
-"action_mean", "action_std", "state_dict", "info"}.
+"action_mean", "action_std", "stop_speed_mps", "state_dict", "info"}. Files written before
+``stop_speed_mps`` existed load with 0 (no stop rule).
 """
 
 from __future__ import annotations
 
+import math
 import os
 import pickle
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from lpac_physics.policy.maps import MapSpec
@@ -37,6 +40,11 @@ class Policy:
       action_mean: (2,) mean of the expert velocities (m/s); the network outputs
         (u - mean) / std.
       action_std: one shared std of both components (m/s).
+      stop_speed_mps: a robot whose command is slower than this is commanded 0 (m/s; 0 = off).
+        The CVT baselines' law stops a robot at its goal exactly and freezes it once it stops
+        moving (``GoalSeekingLaw``); a regression network has no such fixed point and leaves a
+        small residual velocity at rest (controllers/lpac-k3/README.md), which this rule
+        removes. Chosen in closed loop on selection worlds, not learned.
       info: free-form training record (dataset, epochs, losses) kept with the weights.
     """
 
@@ -44,11 +52,36 @@ class Policy:
     window_cells: int = MapSpec.window_cells
     action_mean: tuple[float, float] = (0.0, 0.0)
     action_std: float = 1.0
+    stop_speed_mps: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_stop_speed(self.stop_speed_mps, "stop_speed_mps")
+
+    def stop_slow(self, velocities_mps: np.ndarray) -> np.ndarray:
+        """``velocities_mps`` (N, 2) with the rows slower than ``stop_speed_mps`` set to 0."""
+        if self.stop_speed_mps <= 0:
+            return velocities_mps
+        slow = np.linalg.norm(velocities_mps, axis=1) < self.stop_speed_mps
+        return np.where(slow[:, None], 0.0, velocities_mps)
 
     def to_velocity(self, normalised: torch.Tensor) -> torch.Tensor:
         mean = torch.tensor(self.action_mean, dtype=normalised.dtype)
         return normalised * self.action_std + mean
+
+
+def check_stop_speed(value: float, source: str) -> None:
+    """Raises PolicyFileError unless ``value`` is a finite speed >= 0."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        raise PolicyFileError(
+            f"{source} must be a finite speed >= 0 in m/s (0 turns the stop rule off), "
+            f"got {value!r}"
+        )
+
+
+def with_stop_speed(policy: Policy, stop_speed_mps: float) -> Policy:
+    """A copy of ``policy`` (sharing its network) with another stop speed."""
+    return replace(policy, stop_speed_mps=float(stop_speed_mps))
 
 
 def save_atomic(obj: dict, path: Path) -> None:
@@ -75,6 +108,7 @@ def save_policy(policy: Policy, path: str | Path) -> None:
             "maps": {"window_cells": int(policy.window_cells)},
             "action_mean": [float(v) for v in policy.action_mean],
             "action_std": float(policy.action_std),
+            "stop_speed_mps": float(policy.stop_speed_mps),
             "state_dict": {
                 k: v.detach().cpu().clone() for k, v in policy.model.state_dict().items()
             },
@@ -113,11 +147,14 @@ def load_policy(path: str | Path) -> Policy:
         state = payload["state_dict"]
         check_state_dict(model, state, str(path))
         model.load_state_dict(state)
+        stop_speed = payload.get("stop_speed_mps", 0.0)
+        check_stop_speed(stop_speed, f"{path}: stop_speed_mps")
         return Policy(
             model=model.eval(),
             window_cells=int(payload["maps"]["window_cells"]),
             action_mean=tuple(float(v) for v in payload["action_mean"]),
             action_std=float(payload["action_std"]),
+            stop_speed_mps=float(stop_speed),
             info=dict(payload.get("info", {})),
         )
     except KeyError as exc:
