@@ -110,6 +110,43 @@ def _training_bf16(precision: str) -> bool:
     return cpu_has_fast_bf16() if precision == "auto" else precision == "bf16"
 
 
+def cmd_policy(args: argparse.Namespace) -> int:
+    from lpac_physics.policy.policy_file import load_policy, save_policy, with_stop_speed
+
+    policy = load_policy(args.policy)
+    if args.stop_speed is not None:
+        if not args.out:
+            raise ValueError("--stop-speed writes a copy: give it a path with --out OUT.pt")
+        policy = with_stop_speed(policy, args.stop_speed)
+        history = list(policy.info.get("stop_speed_history", []))
+        history.append({"stop_speed_mps": args.stop_speed, "from": str(args.policy),
+                        "why": args.why})  # fmt: skip
+        policy.info = {**policy.info, "stop_speed_history": history}
+        save_policy(policy, args.out)
+    elif args.out:
+        raise ValueError("--out needs a change to write: --stop-speed M/S")
+    params = sum(p.numel() for p in policy.model.parameters())
+    summary = {
+        "file": str(args.out or args.policy),
+        "architecture": policy.model.config.to_dict(),
+        "parameters": params,
+        "window_cells": policy.window_cells,
+        "action_mean_mps": list(policy.action_mean),
+        "action_std_mps": policy.action_std,
+        "stop_speed_mps": policy.stop_speed_mps,
+        "info": policy.info,
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2, default=str))
+    else:
+        for key in ("file", "parameters", "window_cells", "action_mean_mps", "action_std_mps",
+                    "stop_speed_mps"):  # fmt: skip
+            print(f"{key:>16}: {summary[key]}")
+        print(f"{'architecture':>16}: {summary['architecture']}")
+        print(f"{'info keys':>16}: {', '.join(sorted(policy.info)) or '-'}")
+    return 0
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     import torch
 
@@ -402,6 +439,17 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
     train.add_argument("--quiet", action="store_true", help="no progress bar or report")
     train.set_defaults(func=cmd_train)
+
+    pol = sub.add_parser("policy", help="show a policy file; write a copy with a stop speed")
+    pol.add_argument("policy", metavar="POLICY", help="policy file (.pt)")
+    pol.add_argument(
+        "--stop-speed", type=float, metavar="M/S",
+        help="commands slower than this become 0 (0 = off); needs --out",
+    )  # fmt: skip
+    pol.add_argument("--out", metavar="OUT.pt", help="where to write the changed copy")
+    pol.add_argument("--why", default="", help="a note kept with the change in the file's info")
+    pol.add_argument("--json", action="store_true", help="print one JSON object")
+    pol.set_defaults(func=cmd_policy)
 
     ev = sub.add_parser("eval", help="controllers on the same random worlds: statistics, plots")
     ev.add_argument("scenario", nargs="?", help="scenario TOML; omitted = the paper's setting")

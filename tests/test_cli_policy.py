@@ -264,3 +264,42 @@ def test_lpac_runs_a_single_robot(pipeline, tmp_path: Path, capsys: pytest.Captu
                  "--out", str(out), "--quiet"])  # fmt: skip
     assert code == 0, capsys.readouterr().err
     assert (out / "summary.json").is_file()
+
+
+def test_policy_shows_a_file_and_writes_a_copy_with_a_stop_speed(
+    pipeline, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+):
+    best = pipeline["best"]
+    assert main(["policy", str(best), "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["stop_speed_mps"] == 0.0 and shown["parameters"] == 1806146
+    out = tmp_path / "stop.pt"
+    assert main(["policy", str(best), "--stop-speed", "1.5", "--out", str(out),
+                 "--why", "selection worlds"]) == 0  # fmt: skip
+    assert "stop_speed_mps: 1.5" in capsys.readouterr().out
+    copy, original = load_policy(out), load_policy(best)
+    assert copy.stop_speed_mps == 1.5 and original.stop_speed_mps == 0.0
+    assert copy.info["stop_speed_history"] == [
+        {"stop_speed_mps": 1.5, "from": str(best), "why": "selection worlds"}
+    ]
+    for a, b in zip(copy.model.state_dict().values(), original.model.state_dict().values(),
+                    strict=True):  # fmt: skip
+        assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize(
+    ("extra", "fragment"),
+    [
+        (["--stop-speed", "1"], "give it a path with --out"),
+        (["--out", "x.pt"], "--out needs a change"),
+        (["--stop-speed", "nan", "--out", "x.pt"], "must be a finite speed >= 0"),
+        (["--stop-speed", "-2", "--out", "x.pt"], "must be a finite speed >= 0"),
+    ],
+)
+def test_policy_bad_arguments_write_nothing(
+    pipeline, tmp_path: Path, capsys: pytest.CaptureFixture[str], extra, fragment
+):
+    args = [a.replace("x.pt", str(tmp_path / "x.pt")) for a in extra]
+    assert main(["policy", str(pipeline["best"]), *args]) == 2
+    one_error_line(capsys, fragment)
+    assert not (tmp_path / "x.pt").exists()

@@ -1,0 +1,82 @@
+"""Averages the weights of policies from one training run (stochastic weight averaging).
+
+python scripts/average_policies.py OUT POLICY [POLICY ...] [--bn-data DATA --bn-samples 256]
+
+The policies must share the architecture, map geometry and action normalisation (epochs of one
+run, or a run and the file it started from). Parameters are averaged; so are the BatchNorm
+running statistics unless ``--bn-data`` is given, in which case they are recomputed in one pass
+over that many random samples of an expert dataset (the averaged weights' own statistics).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from lpac_physics.policy.batching import collate
+from lpac_physics.policy.dataset import load_dataset
+from lpac_physics.policy.policy_file import Policy, load_policy, save_policy
+from lpac_physics.policy.train import training_forward
+
+BATCH = 16
+
+
+def average(policies: list[Policy]) -> Policy:
+    first = policies[0]
+    for p in policies[1:]:
+        if (p.model.config, p.window_cells, p.action_mean, p.action_std) != (
+            first.model.config, first.window_cells, first.action_mean, first.action_std
+        ):  # fmt: skip
+            raise ValueError("policies differ in architecture, maps or normalisation")
+    states = [p.model.state_dict() for p in policies]
+    mean = {}
+    for key, value in states[0].items():
+        stacked = torch.stack([s[key] for s in states])
+        mean[key] = stacked.max(0).values if not value.is_floating_point() else stacked.mean(0)
+    first.model.load_state_dict(mean)
+    return first
+
+
+def recompute_batchnorm(policy: Policy, data_dir: str, samples: int, seed: int) -> None:
+    data = load_dataset(data_dir)
+    chosen = np.random.default_rng(seed).choice(len(data), size=samples, replace=False)
+    model = policy.model
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.reset_running_stats()
+            m.momentum = None  # cumulative average over the pass
+    model.train()
+    with torch.no_grad():
+        for start in range(0, samples, BATCH):
+            batch = collate(data, chosen[start : start + BATCH], policy.action_mean,
+                            policy.action_std)  # fmt: skip
+            training_forward(model, batch, False)
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.momentum = 0.1
+    model.eval()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("out")
+    parser.add_argument("policies", nargs="+")
+    parser.add_argument("--bn-data", help="expert dataset to recompute BatchNorm statistics on")
+    parser.add_argument("--bn-samples", type=int, default=256)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    torch.set_num_threads(2)
+    policy = average([load_policy(p) for p in args.policies])
+    if args.bn_data:
+        recompute_batchnorm(policy, args.bn_data, args.bn_samples, args.seed)
+    policy.info = {**policy.info, "averaged_from": list(args.policies),
+                   "batchnorm": f"recomputed on {args.bn_samples} samples of {args.bn_data}"
+                   if args.bn_data else "averaged"}  # fmt: skip
+    save_policy(policy, args.out)
+    print(f"{args.out}: the mean of {len(args.policies)} policies")
+
+
+if __name__ == "__main__":
+    main()
