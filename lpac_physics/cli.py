@@ -114,17 +114,42 @@ def cmd_policy(args: argparse.Namespace) -> int:
     from lpac_physics.policy.policy_file import load_policy, save_policy, with_stop_speed
 
     policy = load_policy(args.policy)
+    changing = args.stop_speed is not None or args.remove_bias is not None
+    if changing and not args.out:
+        raise ValueError("--stop-speed and --remove-bias write a copy: give it a path with "
+                         "--out OUT.pt")  # fmt: skip
+    if args.out and not changing:
+        raise ValueError("--out needs a change to write: --stop-speed M/S or --remove-bias DATA")
+    if args.bias_samples < 1:
+        raise ValueError(f"--bias-samples must be >= 1, got {args.bias_samples}")
+    if args.remove_bias is not None:
+        import numpy as np
+
+        from lpac_physics.policy.dataset import load_dataset
+        from lpac_physics.policy.equivariance import (
+            remove_bias,
+            symmetric_outputs,
+            symmetry_bias,
+        )
+
+        data = load_dataset(args.remove_bias)
+        count = min(args.bias_samples, len(data))
+        samples = np.sort(np.random.default_rng(0).choice(len(data), count, replace=False))
+        bias = symmetry_bias(symmetric_outputs(policy, data, samples))
+        remove_bias(policy, bias)
+        policy.info = {**policy.info, "symmetry_bias_removed": {
+            "bias_mps": [float(v) for v in bias], "data": str(args.remove_bias),
+            "samples": int(count), "why": args.why}}  # fmt: skip
+        print(f"removed a constant {bias[0]:+.4f}, {bias[1]:+.4f} m/s (x, y; the network's "
+              f"frame) measured on {count} samples of {args.remove_bias}")
     if args.stop_speed is not None:
-        if not args.out:
-            raise ValueError("--stop-speed writes a copy: give it a path with --out OUT.pt")
         policy = with_stop_speed(policy, args.stop_speed)
         history = list(policy.info.get("stop_speed_history", []))
         history.append({"stop_speed_mps": args.stop_speed, "from": str(args.policy),
                         "why": args.why})  # fmt: skip
         policy.info = {**policy.info, "stop_speed_history": history}
+    if changing:
         save_policy(policy, args.out)
-    elif args.out:
-        raise ValueError("--out needs a change to write: --stop-speed M/S")
     params = sum(p.numel() for p in policy.model.parameters())
     summary = {
         "file": str(args.out or args.policy),
@@ -440,12 +465,21 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--quiet", action="store_true", help="no progress bar or report")
     train.set_defaults(func=cmd_train)
 
-    pol = sub.add_parser("policy", help="show a policy file; write a copy with a stop speed")
+    pol = sub.add_parser(
+        "policy", help="show a policy file; write a copy with a stop speed or its bias removed"
+    )
     pol.add_argument("policy", metavar="POLICY", help="policy file (.pt)")
     pol.add_argument(
         "--stop-speed", type=float, metavar="M/S",
         help="commands slower than this become 0 (0 = off); needs --out",
     )  # fmt: skip
+    pol.add_argument(
+        "--remove-bias", metavar="DATA",
+        help="measure the network's constant, symmetry-breaking output on an expert dataset "
+        "(use its training data) and subtract it (policy.equivariance); needs --out",
+    )  # fmt: skip
+    pol.add_argument("--bias-samples", type=int, default=96,
+                     help="samples of DATA for --remove-bias (each runs in 8 symmetries)")
     pol.add_argument("--out", metavar="OUT.pt", help="where to write the changed copy")
     pol.add_argument("--why", default="", help="a note kept with the change in the file's info")
     pol.add_argument("--json", action="store_true", help="print one JSON object")

@@ -292,6 +292,9 @@ def test_policy_shows_a_file_and_writes_a_copy_with_a_stop_speed(
     [
         (["--stop-speed", "1"], "give it a path with --out"),
         (["--out", "x.pt"], "--out needs a change"),
+        (["--remove-bias", "nowhere"], "give it a path with --out"),
+        (["--remove-bias", "nowhere", "--out", "x.pt"], "nowhere"),
+        (["--remove-bias", "nowhere", "--bias-samples", "0", "--out", "x.pt"], ">= 1"),
         (["--stop-speed", "nan", "--out", "x.pt"], "must be a finite speed >= 0"),
         (["--stop-speed", "-2", "--out", "x.pt"], "must be a finite speed >= 0"),
     ],
@@ -303,3 +306,25 @@ def test_policy_bad_arguments_write_nothing(
     assert main(["policy", str(pipeline["best"]), *args]) == 2
     one_error_line(capsys, fragment)
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_policy_remove_bias_writes_a_network_with_no_constant_part(
+    pipeline, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+):
+    from lpac_physics.policy.equivariance import symmetric_outputs, symmetry_bias
+
+    best, out = pipeline["best"], tmp_path / "unbiased.pt"
+    args = ["policy", str(best), "--remove-bias", str(pipeline["data"]), "--out", str(out)]
+    assert main([*args, "--stop-speed", "0.5"]) == 0
+    assert "removed a constant" in capsys.readouterr().out
+    data = load_dataset(pipeline["data"])
+    samples = np.arange(len(data))  # fewer than --bias-samples: all of them were used
+    before = symmetry_bias(symmetric_outputs(load_policy(best), data, samples))
+    fixed = load_policy(out)
+    assert fixed.stop_speed_mps == 0.5
+    record = fixed.info["symmetry_bias_removed"]
+    assert record["samples"] == len(data)
+    np.testing.assert_allclose(record["bias_mps"], before, atol=1e-6)
+    assert np.abs(before).max() > 1e-3  # an untrained-ish network does have one
+    np.testing.assert_allclose(symmetry_bias(symmetric_outputs(fixed, data, samples)), 0.0,
+                               atol=1e-5)  # fmt: skip
