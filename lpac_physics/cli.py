@@ -120,26 +120,13 @@ def cmd_policy(args: argparse.Namespace) -> int:
                          "--out OUT.pt")  # fmt: skip
     if args.out and not changing:
         raise ValueError("--out needs a change to write: --stop-speed M/S or --remove-bias DATA")
-    if args.bias_samples < 1:
-        raise ValueError(f"--bias-samples must be >= 1, got {args.bias_samples}")
     if args.remove_bias is not None:
-        import numpy as np
-
         from lpac_physics.policy.dataset import load_dataset
-        from lpac_physics.policy.equivariance import (
-            remove_bias,
-            symmetric_outputs,
-            symmetry_bias,
-        )
+        from lpac_physics.policy.equivariance import remove_bias_measured_on
 
-        data = load_dataset(args.remove_bias)
-        count = min(args.bias_samples, len(data))
-        samples = np.sort(np.random.default_rng(0).choice(len(data), count, replace=False))
-        bias = symmetry_bias(symmetric_outputs(policy, data, samples))
-        remove_bias(policy, bias)
-        policy.info = {**policy.info, "symmetry_bias_removed": {
-            "bias_mps": [float(v) for v in bias], "data": str(args.remove_bias),
-            "samples": int(count), "why": args.why}}  # fmt: skip
+        bias, count = remove_bias_measured_on(policy, load_dataset(args.remove_bias),
+                                              args.bias_samples)  # fmt: skip
+        policy.info["symmetry_bias_removed"].update(data=str(args.remove_bias), why=args.why)
         print(f"removed a constant {bias[0]:+.4f}, {bias[1]:+.4f} m/s (x, y; the network's "
               f"frame) measured on {count} samples of {args.remove_bias}")
     if args.stop_speed is not None:

@@ -294,7 +294,7 @@ def test_policy_shows_a_file_and_writes_a_copy_with_a_stop_speed(
         (["--out", "x.pt"], "--out needs a change"),
         (["--remove-bias", "nowhere"], "give it a path with --out"),
         (["--remove-bias", "nowhere", "--out", "x.pt"], "nowhere"),
-        (["--remove-bias", "nowhere", "--bias-samples", "0", "--out", "x.pt"], ">= 1"),
+        (["--remove-bias", "DATA", "--bias-samples", "0", "--out", "x.pt"], "at least 1 sample"),
         (["--stop-speed", "nan", "--out", "x.pt"], "must be a finite speed >= 0"),
         (["--stop-speed", "-2", "--out", "x.pt"], "must be a finite speed >= 0"),
     ],
@@ -302,7 +302,8 @@ def test_policy_shows_a_file_and_writes_a_copy_with_a_stop_speed(
 def test_policy_bad_arguments_write_nothing(
     pipeline, tmp_path: Path, capsys: pytest.CaptureFixture[str], extra, fragment
 ):
-    args = [a.replace("x.pt", str(tmp_path / "x.pt")) for a in extra]
+    args = [a.replace("x.pt", str(tmp_path / "x.pt")).replace("DATA", str(pipeline["data"]))
+            for a in extra]  # fmt: skip
     assert main(["policy", str(pipeline["best"]), *args]) == 2
     one_error_line(capsys, fragment)
     assert not (tmp_path / "x.pt").exists()

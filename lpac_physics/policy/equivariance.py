@@ -95,3 +95,20 @@ def remove_bias(policy: Policy, bias_mps: np.ndarray) -> None:
         raise ValueError("the network's last layer is not a Linear with a bias and 2 outputs")
     with torch.no_grad():
         last.bias -= torch.as_tensor(bias_mps / policy.action_std, dtype=last.bias.dtype)
+
+
+def remove_bias_measured_on(
+    policy: Policy, data: ExpertData, max_samples: int, seed: int = 0
+) -> tuple[np.ndarray, int]:
+    """Measures the constant on up to ``max_samples`` random samples of ``data`` (use the
+    policy's training data), removes it in place and records it in ``policy.info``. Returns the
+    bias (m/s) and the number of samples used."""
+    if max_samples < 1:
+        raise ValueError(f"the bias needs at least 1 sample, got {max_samples}")
+    count = min(max_samples, len(data))
+    samples = np.sort(np.random.default_rng(seed).choice(len(data), count, replace=False))
+    bias = symmetry_bias(symmetric_outputs(policy, data, samples))
+    remove_bias(policy, bias)
+    record = {"bias_mps": [float(v) for v in bias], "samples": int(count), "seed": seed}
+    policy.info = {**policy.info, "symmetry_bias_removed": record}
+    return bias, count
