@@ -515,6 +515,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except BrokenPipeError:
+        # the reader went away (`lpac-physics ... | head`): stop quietly, as Unix tools do;
+        # stdout goes to /dev/null so that flushing it at exit does not raise again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except (ConfigError, ValueError, OSError) as err:
         print(f"lpac-physics: error: {err}", file=sys.stderr)
         return 2

@@ -401,3 +401,28 @@ def test_console_script_in_a_subprocess(
         assert (out / name).is_file(), name
     # deterministic across processes: the same curves as the in-process run
     assert curves(out) == curves(small_run)
+
+
+FLOOD_SCHEMA = """
+import sys
+from lpac_physics import cli
+
+def flood(args):
+    for _ in range(200_000):  # far more than a pipe holds
+        print("x" * 50)
+    return 0
+
+cli.cmd_schema = flood
+sys.exit(cli.main(["schema"]))
+"""
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly():
+    """`lpac-physics ... | head`: exit 0 and no error or traceback once the pipe closes."""
+    proc = subprocess.Popen([sys.executable, "-c", FLOOD_SCHEMA], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    assert proc.stdout is not None and proc.stdout.readline() == "x" * 50 + "\n"
+    proc.stdout.close()
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "Broken pipe" not in err and "Traceback" not in err and "Exception" not in err, err
