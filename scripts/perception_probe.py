@@ -68,7 +68,8 @@ def main() -> None:
     args = parser.parse_args()
     for knows in (False, True):
         tasks = [Task(args.policy, knows, world_seed(args.seed, w)) for w in range(args.worlds)]
-        r = np.array(ProcessMap(args.workers)(fly, tasks))
+        done = dict(ProcessMap(args.workers)(fly, tasks))  # (index, result), any order
+        r = np.array([done[w] for w in range(len(tasks))])
         what = "the whole field" if knows else "what it sensed"
         print(f"{args.policy} on {what}, {args.worlds} worlds of seed {args.seed}: mean cost at "
               f"step 300 {r[:, 0].mean():.4f}, final {r[:, 1].mean():.4f}; mean displacement "
