@@ -43,19 +43,19 @@ def recompute_batchnorm(policy: Policy, data_dir: str, samples: int, seed: int) 
     data = load_dataset(data_dir)
     chosen = np.random.default_rng(seed).choice(len(data), size=samples, replace=False)
     model = policy.model
-    for m in model.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
-            m.reset_running_stats()
-            m.momentum = None  # cumulative average over the pass
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    momenta = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average over the pass
     model.train()
     with torch.no_grad():
         for start in range(0, samples, BATCH):
             batch = collate(data, chosen[start : start + BATCH], policy.action_mean,
                             policy.action_std)  # fmt: skip
             training_forward(model, batch, False)
-    for m in model.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
-            m.momentum = 0.1
+    for m, momentum in zip(norms, momenta, strict=True):
+        m.momentum = momentum
     model.eval()
 
 

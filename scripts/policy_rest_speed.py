@@ -42,8 +42,7 @@ def main() -> None:
         for name, samples in (("converged", last), ("step 50", first)):
             with torch.inference_mode():
                 batch = collate(data, samples, policy.action_mean, policy.action_std)
-                out = training_forward(model, batch, False) * policy.action_std
-                u = (out + torch.as_tensor(policy.action_mean, dtype=out.dtype)).numpy()
+                u = policy.to_velocity(training_forward(model, batch, False)).numpy()
             expert = data.actions[samples].reshape(-1, 2)
             print(f"{path} {name:>9}: expert |u| {np.linalg.norm(expert, axis=1).mean():.3f}, "
                   f"policy |u| {np.linalg.norm(u, axis=1).mean():.3f}, "

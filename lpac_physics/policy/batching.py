@@ -56,6 +56,20 @@ def collate(
     )
 
 
+def symmetry_matrix(g: int) -> np.ndarray:
+    """T_g: the (2, 2) orthogonal matrix by which symmetry ``g`` (see ``apply_symmetry``) acts on
+    velocities, v -> T_g v; T_g^-1 = T_g^T."""
+    if not 0 <= g < 8:
+        raise ValueError(f"symmetry index must be in 0..7, got {g}")
+    t = np.eye(2)
+    if g & 1:
+        t = t[[1, 0]]
+    for axis, bit in ((0, 2), (1, 4)):
+        if g & bit:
+            t[axis] = -t[axis]
+    return t
+
+
 def apply_symmetry(
     g: int, maps: torch.Tensor, positions: torch.Tensor, actions: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -65,17 +79,15 @@ def apply_symmetry(
     Coverage is invariant under them, so they multiply the data eightfold. Maps (N, 4, P, P) are
     indexed [x, y]; positions are normalised to [0, 1]; actions are velocities.
     """
-    if not 0 <= g < 8:
-        raise ValueError(f"symmetry index must be in 0..7, got {g}")
-    maps, positions, actions = maps.clone(), positions.clone(), actions.clone()
+    # rows of actions are velocities: v -> T_g v (entries 0 and +-1, so exact)
+    actions = actions @ torch.as_tensor(symmetry_matrix(g).T, dtype=actions.dtype)
+    maps, positions = maps.clone(), positions.clone()
     if g & 1:
         maps = maps.transpose(2, 3)[:, [0, 1, NEIGHBOUR_Y, NEIGHBOUR_X]]
         positions = positions[:, [1, 0]]
-        actions = actions[:, [1, 0]]
     for axis, bit in ((0, 2), (1, 4)):
         if g & bit:
             maps = maps.flip(2 + axis)
             maps[:, NEIGHBOUR_X + axis] = -maps[:, NEIGHBOUR_X + axis]
             positions[:, axis] = 1.0 - positions[:, axis]
-            actions[:, axis] = -actions[:, axis]
     return maps.contiguous(), positions, actions

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from lpac_physics.policy.batching import collate
+from lpac_physics.policy.batching import collate, symmetry_matrix
 from lpac_physics.policy.dataset import ExpertData
 from lpac_physics.policy.policy_file import Policy
 
@@ -29,26 +29,12 @@ SYMMETRIES = tuple(range(8))
 
 def to_original_frame(g: int, velocities: np.ndarray) -> np.ndarray:
     """T_g^-1 applied to (M, 2) velocities given in the frame of symmetry ``g``."""
-    v = np.array(velocities, dtype=np.float64, copy=True)
-    if g & 2:
-        v[:, 0] = -v[:, 0]
-    if g & 4:
-        v[:, 1] = -v[:, 1]
-    if g & 1:
-        v = v[:, [1, 0]]
-    return v
+    return np.asarray(velocities, dtype=np.float64) @ symmetry_matrix(g)
 
 
 def to_symmetry_frame(g: int, velocities: np.ndarray) -> np.ndarray:
     """T_g applied to (M, 2) velocities (the inverse of ``to_original_frame``)."""
-    v = np.array(velocities, dtype=np.float64, copy=True)
-    if g & 1:
-        v = v[:, [1, 0]]
-    if g & 2:
-        v[:, 0] = -v[:, 0]
-    if g & 4:
-        v[:, 1] = -v[:, 1]
-    return v
+    return np.asarray(velocities, dtype=np.float64) @ symmetry_matrix(g).T
 
 
 def symmetric_outputs(
