@@ -38,9 +38,8 @@ TOLERANCE = 0.05
 def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
     off = free_offset(np.random.default_rng(8), 8)
     stats = tmp_path / "serve.json"
-    # --speed 2, not 3: at 3 a busy machine left the client 18 late commands (bound 7) once
     server = subprocess.Popen(
-        [sys.executable, "-m", "lpac_physics.cli", "serve", SCENARIO, "--speed", "2",
+        [sys.executable, "-m", "lpac_physics.cli", "serve", SCENARIO, "--speed", "3",
          "--port-offset", str(off), "--no-gcs", "--quiet", "--stats", str(stats)],
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
