@@ -61,7 +61,12 @@ def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
     assert summary["steps"] == STEPS and not summary["interrupted"]
     fly = summary["controllers"]["clairvoyant"]
     assert len(fly["normalized_cost"]) == STEPS + 1 and fly["events"] == []
-    assert summary["late_commands"] <= STEPS // 20
+    # A command is "late" when the vehicles' clock passed its boundary before the driver woke
+    # 0.04 simulated s (13 ms wall at --speed 3) ahead of it: any 13 ms of preemption of the
+    # driver, or a burst of the server catching up, counts. On 2 shared cores that happened for
+    # 9-18 of 150 commands in some runs; a driver that waited past its boundaries would be late
+    # for nearly all of them.
+    assert summary["late_commands"] <= STEPS // 4
     rows = (tmp_path / "fly" / "cost.csv").read_text().splitlines()
     assert len(rows) == STEPS + 2
     served_stats = json.loads(stats.read_text())
