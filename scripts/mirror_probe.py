@@ -2,16 +2,17 @@
 
 For each evaluation world of base seed SEED (as ``lpac-physics eval`` builds them, default
 scenario) it flies the policy on the world and on its mirror image (field and starts flipped in
-x), once with the network as it is and once averaged over the square's 8 symmetries at run time,
-u = (1/8) sum_g T_g^-1 f(g x), which is exactly equivariant. It prints, per flight, the largest
-difference at step 0 between the mirrored world's maps and the flipped maps of the world (0 if
-the perception pipeline is symmetric), the same for the commands, the team's mean displacement
-and the final normalised cost. A symmetric pipeline with an equivariant network flies mirrored
-paths; a drift that keeps its direction in the mirror world comes from the network.
+x), once with the network as it is and once averaged over the square's 8 symmetries at run time
+(``LPACController(group_average=True)``), which is exactly equivariant. It prints, per flight,
+the largest difference at step 0 between the mirrored world's maps and the flipped maps of the
+world (0 if the perception pipeline is symmetric), the same for the commands, the team's mean
+displacement and the final normalised cost. A symmetric pipeline with an equivariant network
+flies mirrored paths; a drift that keeps its direction in the mirror world comes from the
+network.
 
 ``--average-only`` flies only the averaged network on the worlds themselves and prints its
-mean final cost (8 network passes per step: about 10x slower than the plain policy). A probe,
-not a controller.
+mean final cost (8 network passes per step: 10 worlds took 50 min on 2 cores, against 4 min
+for the plain policy). A probe, not a controller.
 
 python scripts/mirror_probe.py [--policy PATH] [--worlds 1] [--seed 2000] [--average-only]
     [--workers 2]
@@ -23,13 +24,10 @@ import argparse
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from lpac_physics.config import Scenario
 from lpac_physics.parallel import ProcessMap
-from lpac_physics.policy.batching import apply_symmetry, symmetry_matrix
-from lpac_physics.policy.controller import LPACController, graph_tensors
-from lpac_physics.sim.commands import saturate
+from lpac_physics.policy.controller import LPACController
 from lpac_physics.sim.observation import Observation
 from lpac_physics.sim.registry import SHIPPED_POLICY, lpac_controller
 from lpac_physics.sim.runner import run_controller
@@ -37,35 +35,6 @@ from lpac_physics.world.build import build_field, initial_positions, scenario_rn
 from lpac_physics.world.field import ImportanceField
 
 STEPS = 900
-SYMMETRIES = tuple(range(8))
-
-
-def group_averaged(controller: LPACController) -> None:
-    """Replaces ``controller.actions`` by the average of its network over the 8 symmetries (one
-    batched pass of 8 copies of the team), saturated and stop-ruled as the controller does."""
-
-    def actions(observation: Observation) -> np.ndarray:
-        if controller._builder is None:
-            controller.reset(observation)
-        assert controller._builder is not None
-        p = observation.positions_m
-        n = len(p)
-        maps = torch.from_numpy(controller._builder.build(observation.sensed, p, observation.graph))
-        pos = torch.from_numpy((p / controller._world_size).astype(np.float32))
-        edge_index, edge_weight = graph_tensors(observation.graph)
-        copies = [apply_symmetry(g, maps, pos, torch.zeros(n, 2))[:2] for g in SYMMETRIES]
-        out = controller.network(
-            torch.cat([m for m, _ in copies]), torch.cat([q for _, q in copies]),
-            torch.cat([edge_index + k * n for k in range(len(SYMMETRIES))], dim=1),
-            edge_weight.repeat(len(SYMMETRIES)),
-        )  # fmt: skip
-        v = controller.policy.to_velocity(out).double().numpy().reshape(len(SYMMETRIES), n, 2)
-        u = np.mean([v[k] @ symmetry_matrix(g) for k, g in enumerate(SYMMETRIES)], axis=0)
-        u = controller.policy.stop_slow(saturate(u, controller.max_speed_mps))
-        controller._converged = bool(np.all(np.linalg.norm(u, axis=1) < 1e-6))
-        return u
-
-    controller.actions = actions  # type: ignore[method-assign]
 
 
 @dataclass(frozen=True)
@@ -94,8 +63,7 @@ def fly(task: Task) -> Flight:
         starts = np.column_stack([field.size_m[0] - starts[:, 0], starts[:, 1]])
     controller = lpac_controller(task.policy, scenario)
     assert isinstance(controller, LPACController)
-    if task.averaged:
-        group_averaged(controller)
+    controller.group_average = task.averaged
     first: list[tuple[np.ndarray, np.ndarray]] = []
     policy_actions = controller.actions
 

@@ -1,5 +1,6 @@
 """The symmetry bias of a network (``policy.equivariance``): exact on synthetic outputs, additive
-in a constant pushed into a real network, and removed by ``remove_bias``."""
+in a constant pushed into a real network, and removed by ``remove_bias``; the group average is
+exactly equivariant; and in closed loop a world and its mirror image fly mirrored paths."""
 
 from __future__ import annotations
 
@@ -10,10 +11,12 @@ import pytest
 import torch
 
 from lpac_physics.config import Scenario
-from lpac_physics.policy.batching import apply_symmetry
+from lpac_physics.policy.batching import apply_symmetry, collate
+from lpac_physics.policy.controller import LPACController
 from lpac_physics.policy.dataset import GenerationSpec, generate, load_dataset
 from lpac_physics.policy.equivariance import (
     SYMMETRIES,
+    group_averaged_velocities,
     remove_bias,
     symmetric_outputs,
     symmetry_bias,
@@ -21,7 +24,11 @@ from lpac_physics.policy.equivariance import (
     to_symmetry_frame,
 )
 from lpac_physics.policy.model import LPAC, LPACConfig
-from lpac_physics.policy.policy_file import Policy
+from lpac_physics.policy.policy_file import Policy, save_policy
+from lpac_physics.sim.registry import make_controller
+from lpac_physics.sim.runner import run_controller
+from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+from lpac_physics.world.field import ImportanceField
 
 SMALL = LPACConfig(cnn_channels=8, cnn_features=8, gnn_layers=2, gnn_width=16, hops=2,
                    mlp_hidden=(8,))  # fmt: skip
@@ -96,3 +103,81 @@ def test_remove_bias_refuses_bad_values():
     for bad in (np.array([np.nan, 0.0]), np.zeros(3)):
         with pytest.raises(ValueError, match="2 finite velocities"):
             remove_bias(policy(), bad)
+
+
+# --------------------------------------------------------------------------- closed loop, mirrored
+def mirrored(field: ImportanceField, starts: np.ndarray) -> tuple[ImportanceField, np.ndarray]:
+    """The world and starts flipped in x."""
+    flipped = ImportanceField(field.values[::-1].copy(), field.resolution_m)
+    return flipped, np.column_stack([field.size_m[0] - starts[:, 0], starts[:, 1]])
+
+
+def x_flip(p: np.ndarray, width_m: float) -> np.ndarray:
+    return np.column_stack([width_m - p[:, 0], p[:, 1]])
+
+
+@pytest.fixture(scope="module")
+def small_world() -> tuple[Scenario, ImportanceField, np.ndarray]:
+    s = Scenario().replace(**{"world.size_m": 128.0, "world.num_features": 4,
+                              "world.sigma_range_m": (8.0, 12.0), "robots.count": 6,
+                              "sensor.fov_m": 16.0, "comm.range_m": 48.0,
+                              "control.local_window_m": 64.0})  # fmt: skip
+    world_rng, robots_rng = scenario_rngs(3)
+    field = build_field(s, world_rng)
+    return s, field, initial_positions(s, field, robots_rng)
+
+
+@pytest.mark.parametrize("name", ["clairvoyant", "centralized-cvt", "decentralized-cvt"])
+def test_cvt_controllers_fly_mirrored_paths_in_a_mirrored_world(name: str, small_world):
+    """The run loop (sensing, graph, clamping, cost) and the CVT laws are symmetric: the mirror
+    world's flight is the mirror of the world's, to float rounding."""
+    s, field, starts = small_world
+    m_field, m_starts = mirrored(field, starts)
+    a = run_controller(make_controller(name, s, field), s, field, starts, 40)
+    b = run_controller(make_controller(name, s, m_field), s, m_field, m_starts, 40)
+    assert np.abs(a.final_positions_m - starts).max() > 5.0  # they moved
+    np.testing.assert_allclose(x_flip(a.final_positions_m, 128.0), b.final_positions_m, atol=1e-9)
+    np.testing.assert_allclose(a.normalized_cost, b.normalized_cost, atol=1e-12)
+
+
+def test_group_averaged_network_is_equivariant_and_the_plain_one_is_not(data_dir: Path):
+    data = load_dataset(data_dir)
+    p = policy(4)
+    p.action_mean = (0.4, -0.2)  # a mean must not survive the average either
+    batch = collate(data, np.array([0]), np.asarray(p.action_mean), p.action_std)
+    args = (batch.maps, batch.positions, batch.edge_index, batch.edge_weight)
+    model = p.model.eval()
+    e = group_averaged_velocities(p, model, *args)
+    for g in SYMMETRIES:
+        maps, pos, _ = apply_symmetry(g, batch.maps, batch.positions, torch.zeros(len(e), 2))
+        moved = group_averaged_velocities(p, model, maps, pos, batch.edge_index,
+                                          batch.edge_weight)  # fmt: skip
+        np.testing.assert_allclose(moved, to_symmetry_frame(g, e), atol=1e-5)
+    with torch.inference_mode():
+        plain = p.to_velocity(model(*args)).double().numpy()
+        flipped = apply_symmetry(2, batch.maps, batch.positions, torch.zeros(len(e), 2))
+        plain_flipped = p.to_velocity(model(*flipped[:2], *args[2:])).double().numpy()
+    assert np.abs(plain_flipped - to_symmetry_frame(2, plain)).max() > 1e-2
+
+
+def test_lpac_averaged_over_the_symmetries_flies_mirrored_paths(small_world, tmp_path: Path):
+    """The perception maps are built symmetrically, so an exactly equivariant network flies the
+    mirror of its world's flight in the mirror world; the plain (untrained) network does not."""
+    s, field, starts = small_world
+    m_field, m_starts = mirrored(field, starts)
+    path = tmp_path / "p.pt"
+    p = policy(5)
+    p.action_std = 100.0  # the untrained network's equivariant part is tiny: make it move
+    save_policy(p, path)
+
+    def fly(averaged: bool, world: ImportanceField, at: np.ndarray) -> np.ndarray:
+        controller = make_controller(f"lpac:{path}", s, world)
+        assert isinstance(controller, LPACController)
+        controller.group_average = averaged
+        return run_controller(controller, s, world, at, 15).final_positions_m
+
+    a, b = fly(True, field, starts), fly(True, m_field, m_starts)
+    assert np.abs(a - starts).max() > 1.0
+    np.testing.assert_allclose(x_flip(a, 128.0), b, atol=1e-3)
+    a, b = fly(False, field, starts), fly(False, m_field, m_starts)
+    assert np.abs(x_flip(a, 128.0) - b).max() > 0.1

@@ -7,6 +7,7 @@ import torch
 
 from lpac_physics.comm.graph import Graph
 from lpac_physics.policy.batching import edge_index_of
+from lpac_physics.policy.equivariance import group_averaged_velocities
 from lpac_physics.policy.graph_filter import shift_operator
 from lpac_physics.policy.inference import InferenceModel
 from lpac_physics.policy.maps import MapBuilder, MapSpec
@@ -33,6 +34,9 @@ class LPACController:
         policy's ``stop_speed_mps`` are set to 0.
       name: how the controller is reported.
       bf16: run the CNN in bfloat16 (see ``policy.inference``); None = if the CPU is fast at it.
+      group_average: average the network over the square's 8 symmetries at every step
+        (``equivariance.group_averaged_velocities``): exactly equivariant, 8 x the network's
+        cost. A diagnostic (scripts/mirror_probe.py); the shipped policy runs without it.
     """
 
     def __init__(
@@ -42,6 +46,7 @@ class LPACController:
         max_speed_mps: float,
         name: str = "lpac",
         bf16: bool | None = None,
+        group_average: bool = False,
     ) -> None:
         self.policy = policy
         self.policy.model.eval()
@@ -49,6 +54,7 @@ class LPACController:
         self.comm_range_m = float(comm_range_m)
         self.max_speed_mps = float(max_speed_mps)
         self.name = name
+        self.group_average = bool(group_average)
         self._builder: MapBuilder | None = None
         self._world_size = 1.0
         self._converged = False
@@ -72,13 +78,13 @@ class LPACController:
         p = observation.positions_m
         maps = self._builder.build(observation.sensed, p, observation.graph)
         edge_index, edge_weight = graph_tensors(observation.graph)
-        out = self.network(
-            torch.from_numpy(maps),
-            torch.from_numpy((p / self._world_size).astype(np.float32)),
-            edge_index,
-            edge_weight,
-        )
-        u = saturate(self.policy.to_velocity(out).double().numpy(), self.max_speed_mps)
+        positions = torch.from_numpy((p / self._world_size).astype(np.float32))
+        inputs = (torch.from_numpy(maps), positions, edge_index, edge_weight)
+        if self.group_average:
+            v = group_averaged_velocities(self.policy, self.network, *inputs)
+        else:
+            v = self.policy.to_velocity(self.network(*inputs)).double().numpy()
+        u = saturate(v, self.max_speed_mps)
         u = self.policy.stop_slow(u)
         self._converged = bool(np.all(np.linalg.norm(u, axis=1) < 1e-6))
         return u

@@ -17,10 +17,12 @@ network costs nothing more to run (averaging the 8 outputs at run time would cos
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
 
-from lpac_physics.policy.batching import collate, symmetry_matrix
+from lpac_physics.policy.batching import apply_symmetry, collate, symmetry_matrix
 from lpac_physics.policy.dataset import ExpertData
 from lpac_physics.policy.policy_file import Policy
 
@@ -98,3 +100,32 @@ def remove_bias_measured_on(
     record = {"bias_mps": [float(v) for v in bias], "samples": int(count), "seed": seed}
     policy.info = {**policy.info, "symmetry_bias_removed": record}
     return bias, count
+
+
+def group_averaged_velocities(
+    policy: Policy,
+    network: Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor],
+    maps: torch.Tensor,
+    positions: torch.Tensor,
+    edge_index: torch.Tensor,
+    edge_weight: torch.Tensor,
+) -> np.ndarray:
+    """(N, 2) e(x) = (1/8) sum_g T_g^-1 f(g x) in m/s: the policy's velocities averaged over the
+    8 symmetries, an exactly equivariant policy (its constant part b averages to 0).
+
+    ``network`` is ``policy.model`` or its ``InferenceModel`` (same arguments); inputs as the
+    controller builds them (maps (N, 4, S, S), positions normalised to [0, 1]). One batched pass
+    of 8 copies of the team, so 8 x the cost of f; the graph is the same in every copy, as the
+    symmetries keep distances."""
+    n = maps.shape[0]
+    zero = torch.zeros(n, 2, dtype=positions.dtype)
+    copies = [apply_symmetry(g, maps, positions, zero)[:2] for g in SYMMETRIES]
+    with torch.inference_mode():
+        out = network(
+            torch.cat([m for m, _ in copies]),
+            torch.cat([q for _, q in copies]).float(),
+            torch.cat([edge_index + k * n for k in range(len(SYMMETRIES))], dim=1),
+            edge_weight.repeat(len(SYMMETRIES)),
+        )
+    v = policy.to_velocity(out).double().numpy().reshape(len(SYMMETRIES), n, 2)
+    return np.mean([to_original_frame(g, v[k]) for k, g in enumerate(SYMMETRIES)], axis=0)
