@@ -17,6 +17,7 @@ from lpac_physics.config import (
     load_scenario,
     use_field_file,
 )
+from lpac_physics.interrupts import is_interrupt
 from lpac_physics.viz.figures import FIGURE_FORMATS
 
 
@@ -305,8 +306,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
                   flush=True)  # fmt: skip
         try:
             server.run(on_status=status if live else None)
-        except KeyboardInterrupt:
-            pass
+        except (KeyboardInterrupt, SystemError) as err:
+            if not is_interrupt(err):
+                raise
         stats = server.stats()
     if live:
         sys.stderr.write("\n")
@@ -524,6 +526,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lpac-physics: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        print("lpac-physics: interrupted", file=sys.stderr)
+        return 130
+    except SystemError as err:  # Ctrl-C inside a Numba kernel (see ``interrupts``)
+        if not is_interrupt(err):
+            raise
         print("lpac-physics: interrupted", file=sys.stderr)
         return 130
 

@@ -1,5 +1,6 @@
-"""Ctrl-C held back while a group of files is written, so an interrupted command leaves them
-all from the same moment."""
+"""Ctrl-C: held back while a group of files is written, so an interrupted command leaves them
+all from the same moment; and recognised in the form it takes when it lands inside a Numba
+kernel, a SystemError ("returned a result with an exception set") caused by it."""
 
 from __future__ import annotations
 
@@ -24,3 +25,15 @@ def deferred_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
     if caught:
         raise KeyboardInterrupt
+
+
+def is_interrupt(err: BaseException) -> bool:
+    """Whether ``err`` is a KeyboardInterrupt or was caused by one."""
+    seen: set[int] = set()
+    cause: BaseException | None = err
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return True
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return False

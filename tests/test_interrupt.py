@@ -178,3 +178,37 @@ def test_ctrl_c_while_run_outputs_are_written_waits_for_all_of_them(
     for name in ("scenario.toml", "summary.json", "cost.csv", "cost.png"):
         assert (tmp_path / name).is_file(), name
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_ctrl_c_inside_a_numba_kernel_ends_as_an_interrupt(monkeypatch, capsys) -> None:
+    """A SIGINT that lands in a Numba kernel surfaces as a SystemError ("returned a result with
+    an exception set") caused by the KeyboardInterrupt; it must end like any other Ctrl-C."""
+    import threading
+
+    from lpac_physics import cli
+    from lpac_physics.comm.graph import disk_graph
+
+    p = np.random.default_rng(0).uniform(0, 1024, (32, 2))
+    disk_graph(p, 128.0)  # compiled before the clock starts
+
+    def graphs_until_interrupted(args) -> int:
+        threading.Timer(0.05, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            disk_graph(p, 128.0)  # nearly all the time is spent in the kernel
+        return 0
+
+    monkeypatch.setattr(cli, "cmd_schema", graphs_until_interrupted)
+    assert main(["schema"]) == 130
+    assert capsys.readouterr().err == INTERRUPTED
+
+
+def test_a_system_error_not_caused_by_ctrl_c_is_not_hidden(monkeypatch) -> None:
+    from lpac_physics import cli
+
+    def broken(args) -> int:
+        raise SystemError("a real bug")
+
+    monkeypatch.setattr(cli, "cmd_schema", broken)
+    with pytest.raises(SystemError, match="a real bug"):
+        main(["schema"])

@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario
 from lpac_physics.coverage.voronoi import coverage_cost
+from lpac_physics.interrupts import is_interrupt
 from lpac_physics.mavlink import px4
 from lpac_physics.mavlink.codec import Codec
 from lpac_physics.mavlink.config import FlyConfig
@@ -360,7 +361,9 @@ class OffboardDriver:
                     done = t
                     boundary += dt
                     bar.advance(int(t < steps))
-            except KeyboardInterrupt:
+            except (KeyboardInterrupt, SystemError) as err:
+                if not is_interrupt(err):
+                    raise
                 self.interrupted = True
         wall = time.perf_counter() - wall0
         sim = self._clock() - sim0

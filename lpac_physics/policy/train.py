@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lpac_physics.interrupts import deferred_interrupt
+from lpac_physics.interrupts import deferred_interrupt, is_interrupt
 from lpac_physics.policy.batching import Batch, collate
 from lpac_physics.policy.dataset import ExpertData, concat_datasets, load_dataset
 from lpac_physics.policy.model import LPAC, LPACConfig
@@ -297,8 +297,8 @@ class Trainer:
         self._consistent = True
         try:
             return self._run(progress)
-        except KeyboardInterrupt:
-            if self._consistent:
+        except (KeyboardInterrupt, SystemError) as err:
+            if is_interrupt(err) and self._consistent:
                 self._checkpoint()
             raise
 
