@@ -95,12 +95,23 @@ def test_fly_keeps_going_when_a_vehicle_drops_out():
             driver.connect()
             driver.take_off()
             driver.start_offboard()
-            timer = threading.Timer(1.0, stop_b.set)
-            timer.start()
+            # vehicle 2's bridge stops 20 control steps into the flight, in simulated time (a
+            # wall-clock timer dropped it before the cost had fallen on a loaded machine)
+            t0, flying = a.stats().sim_time_s, threading.Event()
+
+            def drop_vehicle_2() -> None:
+                while flying.is_set() and a.stats().sim_time_s < t0 + 20 * scenario.control.dt_s:
+                    time.sleep(0.01)
+                stop_b.set()
+
+            flying.set()
+            dropper = threading.Thread(target=drop_vehicle_2, daemon=True)
+            dropper.start()
             try:
                 result = driver.cover(60)
             finally:
-                timer.cancel()
+                flying.clear()
+                dropper.join()
                 driver.land()
         assert [e["robot"] for e in result.events] == [2]
         assert result.events[0]["kind"] == "link_lost"
