@@ -212,3 +212,25 @@ def test_a_system_error_not_caused_by_ctrl_c_is_not_hidden(monkeypatch) -> None:
     monkeypatch.setattr(cli, "cmd_schema", broken)
     with pytest.raises(SystemError, match="a real bug"):
         main(["schema"])
+
+
+def _interrupted_in_a_kernel(task: int) -> int:
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt as err:
+        raise SystemError("CPUDispatcher returned a result with an exception set") from err
+
+
+def _plain_system_error(task: int) -> int:
+    raise SystemError("a real bug")
+
+
+def test_a_worker_interrupted_in_a_kernel_reports_a_keyboard_interrupt() -> None:
+    """A pickled SystemError loses its cause on the way back from a worker, so the worker turns
+    an interrupt-caused one into a KeyboardInterrupt; other SystemErrors pass unchanged."""
+    from lpac_physics.parallel import ProcessMap
+
+    with pytest.raises(KeyboardInterrupt):
+        list(ProcessMap(1)(_interrupted_in_a_kernel, [0]))
+    with pytest.raises(SystemError, match="a real bug"):
+        list(ProcessMap(1)(_plain_system_error, [0]))

@@ -14,6 +14,8 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Protocol, TypeVar
 
+from lpac_physics.interrupts import is_interrupt
+
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -39,6 +41,18 @@ def _single_threaded_worker() -> None:
     import torch
 
     torch.set_num_threads(1)
+
+
+def _call(fn: Callable[[T], R], task: T) -> R:
+    """``fn(task)`` in a worker. Ctrl-C reaches the workers too; inside a Numba kernel it is a
+    SystemError whose cause, the KeyboardInterrupt, would not survive pickling back to the
+    parent, so it goes back as a KeyboardInterrupt."""
+    try:
+        return fn(task)
+    except SystemError as err:
+        if is_interrupt(err):
+            raise KeyboardInterrupt from None
+        raise
 
 
 class ProcessMap:
@@ -67,7 +81,7 @@ class ProcessMap:
                             i, task = next(queue)
                         except StopIteration:
                             break
-                        pending[pool.submit(fn, task)] = i
+                        pending[pool.submit(_call, fn, task)] = i
                     if not pending:
                         return
                     done, _ = wait(pending, return_when=FIRST_COMPLETED)
