@@ -525,10 +525,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError, OSError) as err:
         print(f"lpac-physics: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("lpac-physics: interrupted", file=sys.stderr)
-        return 130
-    except SystemError as err:  # Ctrl-C inside a Numba kernel (see ``interrupts``)
+    except (KeyboardInterrupt, SystemError) as err:  # SystemError: see ``interrupts``
         if not is_interrupt(err):
             raise
         print("lpac-physics: interrupted", file=sys.stderr)

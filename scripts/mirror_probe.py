@@ -24,9 +24,11 @@ import argparse
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from lpac_physics.config import Scenario
 from lpac_physics.parallel import ProcessMap
+from lpac_physics.policy.batching import apply_symmetry
 from lpac_physics.policy.controller import LPACController
 from lpac_physics.sim.observation import Observation
 from lpac_physics.sim.registry import SHIPPED_POLICY, lpac_controller
@@ -35,6 +37,7 @@ from lpac_physics.world.build import build_field, initial_positions, scenario_rn
 from lpac_physics.world.field import ImportanceField
 
 STEPS = 900
+X_FLIP = 2  # apply_symmetry's index of the flip in x
 
 
 @dataclass(frozen=True)
@@ -83,10 +86,10 @@ def fly(task: Task) -> Flight:
 
 
 def x_mirror(maps: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Maps and commands of a world as they should be in its x mirror image."""
-    m = maps[:, :, ::-1, :].copy()
-    m[:, 2] = -m[:, 2]  # the neighbour x channel changes sign
-    return m, np.column_stack([-u[:, 0], u[:, 1]])
+    """Maps and commands of a world as they should be in its x mirror image (symmetry 2)."""
+    zero = torch.zeros(len(u), 2, dtype=torch.float64)
+    m, _, v = apply_symmetry(X_FLIP, torch.from_numpy(maps), zero, torch.from_numpy(u))
+    return m.numpy(), v.numpy()
 
 
 def main() -> None:

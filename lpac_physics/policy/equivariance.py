@@ -62,12 +62,18 @@ def symmetric_outputs(
     return np.stack(outputs)
 
 
+def group_average(outputs: np.ndarray) -> np.ndarray:
+    """(M, 2) e = (1/8) sum_g T_g^-1 outputs[g], from (8, M, 2) velocities each in the frame of
+    its symmetry g (as ``symmetric_outputs`` gives them)."""
+    return np.mean([to_original_frame(g, outputs[g]) for g in SYMMETRIES], axis=0)
+
+
 def symmetry_bias(outputs: np.ndarray) -> np.ndarray:
     """(2,) the constant b of ``symmetric_outputs``' (8, M, 2) (see the module docstring), m/s,
     in the network's frame."""
     if outputs.ndim != 3 or outputs.shape[0] != len(SYMMETRIES) or outputs.shape[2] != 2:
         raise ValueError(f"need (8, M, 2) outputs of symmetric_outputs, got {outputs.shape}")
-    average = np.mean([to_original_frame(g, outputs[g]) for g in SYMMETRIES], axis=0)
+    average = group_average(outputs)
     residual = [outputs[g] - to_symmetry_frame(g, average) for g in SYMMETRIES]
     return np.mean(residual, axis=(0, 1))
 
@@ -127,5 +133,4 @@ def group_averaged_velocities(
             torch.cat([edge_index + k * n for k in range(len(SYMMETRIES))], dim=1),
             edge_weight.repeat(len(SYMMETRIES)),
         )
-    v = policy.to_velocity(out).double().numpy().reshape(len(SYMMETRIES), n, 2)
-    return np.mean([to_original_frame(g, v[k]) for k, g in enumerate(SYMMETRIES)], axis=0)
+    return group_average(policy.to_velocity(out).double().numpy().reshape(len(SYMMETRIES), n, 2))
