@@ -214,23 +214,43 @@ def test_a_system_error_not_caused_by_ctrl_c_is_not_hidden(monkeypatch) -> None:
         main(["schema"])
 
 
-def _interrupted_in_a_kernel(task: int) -> int:
+POOL_SCRIPT = """\
+import sys, time
+from pathlib import Path
+from lpac_physics.parallel import ProcessMap
+
+if __name__ == "__main__":
     try:
-        raise KeyboardInterrupt
-    except KeyboardInterrupt as err:
-        raise SystemError("CPUDispatcher returned a result with an exception set") from err
+        for i, _ in ProcessMap(2)(time.sleep, [600.0, 0.0]):
+            Path(sys.argv[1]).write_text(str(i))
+    except KeyboardInterrupt:
+        sys.exit(130)
+"""
 
 
-def _plain_system_error(task: int) -> int:
-    raise SystemError("a real bug")
-
-
-def test_a_worker_interrupted_in_a_kernel_reports_a_keyboard_interrupt() -> None:
-    """A pickled SystemError loses its cause on the way back from a worker, so the worker turns
-    an interrupt-caused one into a KeyboardInterrupt; other SystemErrors pass unchanged."""
-    from lpac_physics.parallel import ProcessMap
-
-    with pytest.raises(KeyboardInterrupt):
-        list(ProcessMap(1)(_interrupted_in_a_kernel, [0]))
-    with pytest.raises(SystemError, match="a real bug"):
-        list(ProcessMap(1)(_plain_system_error, [0]))
+def test_ctrl_c_stops_a_process_map_without_worker_tracebacks(tmp_path: Path) -> None:
+    """One worker is idle, the other is 600 s into its task when Ctrl-C reaches the group: the
+    idle one must not die with a traceback of its own, the busy one must be stopped now."""
+    script = tmp_path / "pool.py"
+    script.write_text(POOL_SCRIPT, encoding="utf-8")
+    first = tmp_path / "first-result"
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(first)], stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, start_new_session=True, env=env,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not first.exists():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr
+            time.sleep(0.02)
+        time.sleep(0.5)  # the finished worker is back waiting for work
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert first.read_text() == "1"
+    assert proc.returncode == 130, err
+    assert err == ""

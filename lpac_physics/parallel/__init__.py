@@ -4,17 +4,21 @@ A ``ParallelMap`` takes a picklable top-level function and a list of tasks and y
 ``(index, result)`` as results complete, in any order. ``SerialMap`` runs in-process;
 ``ProcessMap`` uses worker processes on this machine (spawned, so Numba's and PyTorch's threads
 are never forked). A cluster backend only has to implement the same call.
+
+Ctrl-C: a terminal sends SIGINT to the whole process group. Workers ignore it, since one that
+is idle or unpickling its next task would die with a traceback of its own; the parent gets
+the KeyboardInterrupt and stops the workers itself. Workers are spawned with SIGINT blocked
+(the mask survives exec) until their initializer ignores it, so none is caught starting up.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Protocol, TypeVar
-
-from lpac_physics.interrupts import is_interrupt
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -35,7 +39,9 @@ class SerialMap:
         return "SerialMap()"
 
 
-def _single_threaded_worker() -> None:
+def _worker_setup() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C (module docstring)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     os.environ["NUMBA_NUM_THREADS"] = "1"
     os.environ["OMP_NUM_THREADS"] = "1"
     import torch
@@ -43,16 +49,22 @@ def _single_threaded_worker() -> None:
     torch.set_num_threads(1)
 
 
-def _call(fn: Callable[[T], R], task: T) -> R:
-    """``fn(task)`` in a worker. Ctrl-C reaches the workers too; inside a Numba kernel it is a
-    SystemError whose cause, the KeyboardInterrupt, would not survive pickling back to the
-    parent, so it goes back as a KeyboardInterrupt."""
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminates the pool's processes: they ignore SIGINT, and a running task would otherwise
+    finish before ``shutdown`` returns. (``ProcessPoolExecutor.terminate_workers`` is 3.14+.)"""
+    for process in list((pool._processes or {}).values()):
+        process.terminate()
+
+
+def _submit_blocking_sigint(pool: ProcessPoolExecutor, fn: Callable[[T], R], task: T) -> Future[R]:
+    """``pool.submit``, which spawns any missing worker, with SIGINT blocked in this thread so the
+    worker starts with it blocked. A Ctrl-C meanwhile is taken by another thread of this
+    process (the pool's manager thread), and Python raises it here right after."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        return fn(task)
-    except SystemError as err:
-        if is_interrupt(err):
-            raise KeyboardInterrupt from None
-        raise
+        return pool.submit(fn, task)
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 class ProcessMap:
@@ -70,10 +82,11 @@ class ProcessMap:
     def __call__(self, fn: Callable[[T], R], tasks: Sequence[T]) -> Iterator[tuple[int, R]]:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(
-            self.workers, mp_context=ctx, initializer=_single_threaded_worker
+            self.workers, mp_context=ctx, initializer=_worker_setup
         ) as pool:
             pending: dict[Future[Any], int] = {}
             queue = iter(enumerate(tasks))
+            finished = False
             try:
                 while True:
                     while len(pending) < 2 * self.workers:
@@ -81,8 +94,9 @@ class ProcessMap:
                             i, task = next(queue)
                         except StopIteration:
                             break
-                        pending[pool.submit(_call, fn, task)] = i
+                        pending[_submit_blocking_sigint(pool, fn, task)] = i
                     if not pending:
+                        finished = True
                         return
                     done, _ = wait(pending, return_when=FIRST_COMPLETED)
                     for future in done:
@@ -90,6 +104,8 @@ class ProcessMap:
             finally:
                 for future in pending:
                     future.cancel()
+                if not finished:  # interrupted, failed, or closed early by the caller
+                    _stop_workers(pool)
 
 
 def make_parallel_map(workers: int) -> ParallelMap:
