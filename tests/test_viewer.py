@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import json
 import socket
+import time
 from pathlib import Path
 
 import numpy as np
@@ -302,3 +303,19 @@ def test_server_listens_on_loopback_only() -> None:
         assert "MeshCat" in client.scene_html()
         client.close()
     assert server._proc is None
+
+
+def test_sync_without_a_page_answers_at_once_and_the_client_goes_on() -> None:
+    from meshcat import commands as mc
+
+    from lpac_physics.viz.meshcat_scene import path
+    from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
+
+    with MeshcatServer() as server:
+        client = MeshcatClient(server.zmq_url)
+        start = time.monotonic()
+        assert client.sync() == 0
+        assert time.monotonic() - start < 2.0  # not the server's SYNC_TIMEOUT_S
+        client.send([mc.SetProperty("visible", False, path("drones"))])
+        assert client.sync() == 0
+        client.close()

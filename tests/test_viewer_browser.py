@@ -126,6 +126,35 @@ def test_live_view_shows_the_drones(chromium: Path, live_run: tuple) -> None:
         client.close()
 
 
+def test_a_run_starts_once_the_watching_page_has_drawn_its_scene(
+    chromium: Path, kinematic_run: tuple
+) -> None:
+    """``LiveViewer.begin`` syncs after sending the scene: with a page open the sync is answered
+    by that page's drawing of it; once the page is closed, by no page, at once."""
+    from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatClient, MeshcatServer
+    from lpac_physics.viz.observer import VizObserver
+
+    scenario, field, starts = kinematic_run
+    with MeshcatServer() as server:
+        client = MeshcatClient(server.zmq_url)
+        with watching(server.web_url, SIZE):
+            deadline = time.monotonic() + 60.0
+            while client.sync() == 0:  # the page has not connected yet
+                assert time.monotonic() < deadline, "the page never connected"
+                time.sleep(0.2)
+            live = LiveViewer(client)
+            with VizObserver([live]) as observer:
+                run_with(observer, scenario, field, starts)
+            assert live.pages_synced == 1
+            image = png_pixels(client.capture_png())
+            assert image.std() > 20  # the scene, not a blank canvas
+        deadline = time.monotonic() + 30.0
+        while client.sync() != 0:  # the server notices the closed page
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        client.close()
+
+
 def test_served_page_caps_its_frame_rate() -> None:
     """The page the server sends runs requestAnimationFrame on a 10 frames/s timer (checked in
     the real page's source); with ``max_fps=0`` it is meshcat's page unchanged."""

@@ -7,6 +7,12 @@ from this machine only (forward the port, e.g. ``ssh -L 7000:127.0.0.1:7000``, t
 another). It prints ``zmq_url=...`` and ``web_url=...`` lines, like meshcat's server, and serves
 until it is terminated.
 
+A ``sync`` request (frames: ``sync``, empty path, a packed ``capture_image`` command) is this
+server's own: it asks every connected page to draw the scene as it stands and answers, as
+ASCII digits, how many did within ``SYNC_TIMEOUT_S``; ``0`` at once when none is connected.
+The live viewer sends it after building a run's scene, so a watching browser does its one-off
+work on the scene (textures, meshes) before the simulation starts, not during it.
+
 The page it serves draws at most ``--max-fps`` frames a second (default 10). meshcat's page runs
 its draw loop on every animation frame (60 a second); a browser that renders WebGL on the CPU
 (SwiftShader, on a machine without a GPU) then spends about 0.4 of a core on it even when
@@ -23,6 +29,8 @@ from typing import Any
 
 LOOPBACK = "127.0.0.1"
 DEFAULT_MAX_FPS = 10.0
+SYNC = b"sync"
+SYNC_TIMEOUT_S = 5.0  # a page that has not drawn the scene by then is not waited for
 
 # Runs before meshcat's script: requestAnimationFrame callbacks (meshcat's draw loop) run on a
 # timer, MAX_FPS times a second, instead of on each of the display's frames; with nothing
@@ -81,6 +89,39 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS) -> Any:
             self.write(page)
 
     class LoopbackBridge(zmqserver.ZMQWebSocketBridge):
+        sync_waiting = 0  # pages yet to answer the pending sync
+        sync_answered = 0
+        sync_timer: Any = None
+
+        def handle_zmq(self, frames: list[bytes]) -> None:
+            if frames[0] != SYNC:
+                super().handle_zmq(frames)
+            elif len(frames) != 3:
+                self.zmq_socket.send(b"error: sync expects 3 frames")
+            elif not self.websocket_pool:
+                self.zmq_socket.send(b"0")
+            else:
+                self.sync_waiting, self.sync_answered = len(self.websocket_pool), 0
+                self.forward_to_websockets(frames)
+                self.sync_timer = self.ioloop.call_later(SYNC_TIMEOUT_S, self.end_sync)
+
+        def send_image(self, data: str) -> None:
+            if not self.sync_waiting:
+                super().send_image(data)
+                return
+            self.sync_answered += 1
+            if self.sync_answered == self.sync_waiting:
+                self.end_sync()
+
+        def end_sync(self) -> None:
+            if self.sync_waiting:
+                self.ioloop.remove_timeout(self.sync_timer)
+                self.sync_waiting = 0
+                # through the stream, as meshcat's send_image: this runs outside the stream's
+                # receive handler, and a send on the bare socket there can swallow the edge
+                # of ZeroMQ's file descriptor, so the next request would never be read
+                self.zmq_stream.send(str(self.sync_answered).encode())
+
         def make_app(self) -> tornado.web.Application:
             return LoopbackApplication([
                 (r"/static/(?:index\.html)?", PageHandler),

@@ -18,7 +18,7 @@ from typing import Any
 
 from lpac_physics.sim.runner import ControllerResult, RunStart
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewStyle
-from lpac_physics.viz.meshcat_server import DEFAULT_MAX_FPS, check_max_fps
+from lpac_physics.viz.meshcat_server import DEFAULT_MAX_FPS, SYNC, check_max_fps
 
 SERVER_START_TIMEOUT_S = 30.0
 REPLY_TIMEOUT_MS = 10_000
@@ -140,6 +140,23 @@ class MeshcatClient:
                 "the viewer's page first (this client cannot send more commands now)"
             ) from None
 
+    def sync(self) -> int:
+        """Waits until every connected page has drawn the scene sent so far (at most the
+        server's ``SYNC_TIMEOUT_S``); returns how many did (0 at once when none is open)."""
+        import zmq
+        from meshcat.commands import CaptureImage
+
+        from lpac_physics.viz.meshcat_scene import pack
+
+        self._socket.send_multipart([SYNC, b"", pack(CaptureImage().lower())])
+        try:
+            return int(self._socket.recv())
+        except zmq.Again:
+            raise ViewerError(
+                f"the Meshcat server at {self.zmq_url} did not answer a sync within "
+                f"{REPLY_TIMEOUT_MS / 1000:.0f} s; was it stopped?"
+            ) from None
+
     def scene_html(self) -> str:
         """The server's current scene as one static HTML page (meshcat's ``get_scene``)."""
         self._socket.send(b"get_scene")
@@ -151,7 +168,9 @@ class MeshcatClient:
 
 class LiveViewer:
     """The live ``FrameSink``: the scene is rebuilt for each controller's run, then updated in
-    place (layers replaced, trajectory pieces and changed sensed tiles added).
+    place (layers replaced, trajectory pieces and changed sensed tiles added). The rebuild
+    waits for the pages watching to draw it (``MeshcatClient.sync``), so a browser on the
+    same cores does its one-off work on the scene before the run's loop, not during it.
 
     Args:
       client: where commands go.
@@ -176,6 +195,7 @@ class LiveViewer:
         self.next_due_s = 0.0
         self.frames = 0
         self.frames_s = 0.0  # time spent drawing frames (setup excluded)
+        self.pages_synced = 0  # pages that had drawn the last run's scene before it started
         self._pieces = 0
 
     def wants(self, step: int, steps: int, now_s: float) -> bool:
@@ -185,6 +205,8 @@ class LiveViewer:
         from lpac_physics.viz.meshcat_scene import setup_commands
 
         self.client.send(setup_commands(builder.setup))
+        # a watching page builds the scene now, not while the simulation runs
+        self.pages_synced = self.client.sync()
         self._pieces = 0
 
     def frame(self, update: FrameUpdate, snap: Snapshot, builder: FrameBuilder) -> None:
