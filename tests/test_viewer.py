@@ -170,7 +170,8 @@ def test_observer_records_a_replay_per_controller(tmp_path: Path) -> None:
     assert kinds[0] == "delete" and kinds[-1] == "set_animation" and "set_object" in kinds
     paths = {c["path"] for c in commands if c["type"] == "set_object"}
     assert {"/meshcat/ground", "/meshcat/voronoi/s0", "/meshcat/voronoi/s30"} <= paths
-    assert sum(p.startswith("/meshcat/drones/d7/body/") for p in paths) == 13
+    drone_7 = {p for p in paths if p.startswith("/meshcat/drones/d7/body/")}
+    assert drone_7 == {f"/meshcat/drones/d7/body/m{k}" for k in range(3)}  # one per material
     # no address to fetch (the XHTML namespace is a name, not a fetch; the browser test
     # checks that loading the page requests nothing)
     for scheme in ("http://", "https://", "src=\"//"):

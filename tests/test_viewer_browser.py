@@ -166,10 +166,42 @@ def test_served_page_caps_its_frame_rate() -> None:
         page = urlopen(server.web_url, timeout=10).read().decode()
     cap = page.index("window.requestAnimationFrame = function")
     assert "1000 / 10.0" in page and cap < page.index('src="main.min.js"')
+    assert page.index("WEBGL_debug_renderer_info") < page.index('src="main.min.js"')
     with MeshcatServer(max_fps=0) as server:
-        assert "requestAnimationFrame" not in urlopen(server.web_url, timeout=10).read().decode()
+        page = urlopen(server.web_url, timeout=10).read().decode()
+    assert "requestAnimationFrame" not in page and "WEBGL_debug_renderer_info" in page
     with pytest.raises(ValueError, match="max_fps"):
         MeshcatServer(max_fps=-1)
+
+
+ANTIALIAS_PROBE = """<html><head>SCRIPT</head><body><script>
+const gl = document.createElement("canvas").getContext("webgl", {antialias: true});
+document.body.setAttribute("data-antialias", String(gl.getContextAttributes().antialias));
+</script></body></html>"""
+
+
+def test_the_served_page_turns_off_multisampling_on_software_webgl(
+    chromium: Path, tmp_path: Path
+) -> None:
+    """In this Chromium (WebGL on the CPU, SwiftShader) the page's script makes contexts
+    without multisampling; without the script the same request gets it."""
+    import subprocess
+
+    from browser import GL_FLAGS
+
+    from lpac_physics.viz.meshcat_server import SOFTWARE_GL_SCRIPT
+
+    def antialias(script: str) -> str:
+        page = tmp_path / "probe.html"
+        page.write_text(ANTIALIAS_PROBE.replace("SCRIPT", script), encoding="utf-8")
+        done = subprocess.run(
+            [str(chromium), "--headless", "--no-sandbox", *GL_FLAGS, "--dump-dom", page.as_uri()],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        return done.stdout.split('data-antialias="')[1].split('"')[0]
+
+    assert antialias("") == "true"
+    assert antialias(SOFTWARE_GL_SCRIPT) == "false"
 
 
 class NoInternet:

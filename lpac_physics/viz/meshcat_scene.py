@@ -4,7 +4,8 @@ the replay). Scene paths:
   /meshcat/ground                 the importance field as a texture on a plane
   /meshcat/border                 the world's edge
   /meshcat/sensed/<tile>          the sensed area (each robot's colour), tile by tile
-  /meshcat/drones/d<i>            drone i's pose; ./body its drawing scale; ./body/<geom>
+  /meshcat/drones/d<i>            drone i's pose; ./body its drawing scale; ./body/m<k> its
+                                  geoms of material k, as one mesh
   /meshcat/voronoi, links, footprints, trajectories
 """
 
@@ -17,6 +18,7 @@ from meshcat import commands as mc
 from meshcat import geometry as mg
 from meshcat.path import Path
 
+from lpac_physics.viz.drone_mesh import merged_by_material
 from lpac_physics.viz.frames import SENSED_Z_M, FrameUpdate, Lines, SceneSetup, Tile
 from lpac_physics.viz.scene_geometry import GeomShape
 
@@ -66,31 +68,18 @@ def _rgb_hex(rgba: tuple[float, ...]) -> int:
     return (r << 16) | (g << 8) | b
 
 
-_Y_TO_Z = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], float)  # R_x(90)
-
-
-def shape_object(shape: GeomShape) -> mg.Mesh:
-    """A MuJoCo geom as a Meshcat mesh, in the body frame. Capsules are drawn as cylinders of
-    their full length (the rounded ends are under a centimetre here)."""
-    m, s = shape.transform(), shape.size
-    if shape.kind == "box":
-        geom = _Placed({"type": "BoxGeometry", "width": 2 * s[0], "height": 2 * s[1],
-                        "depth": 2 * s[2]}, m)  # fmt: skip
-    elif shape.kind in ("cylinder", "capsule"):
-        length = 2 * s[1] + (2 * s[0] if shape.kind == "capsule" else 0.0)
-        geom = _Placed({"type": "CylinderGeometry", "radiusTop": s[0], "radiusBottom": s[0],
-                        "height": length, "radialSegments": 16}, m @ _Y_TO_Z)  # fmt: skip
-    elif shape.kind in ("sphere", "ellipsoid"):
-        radii = (s[0],) * 3 if shape.kind == "sphere" else s
-        geom = _Placed({"type": "SphereGeometry", "radius": 1.0, "widthSegments": 16,
-                        "heightSegments": 12}, m @ np.diag([*radii, 1.0]))  # fmt: skip
-    elif shape.kind == "mesh":
-        tri = mg.TriangularMeshGeometry(shape.vertices, shape.faces)
-        geom = _Placed(tri.lower({}), m)
-    else:
-        raise ValueError(f"unknown shape kind {shape.kind!r}")
-    material = mg.MeshLambertMaterial(color=_rgb_hex(shape.rgba), opacity=float(shape.rgba[3]))
-    return mg.Mesh(geom, material)
+def drone_objects(shapes: tuple[GeomShape, ...]) -> list[tuple[str, mg.Mesh]]:
+    """The drone's geoms as Meshcat meshes in the body frame, one per material (``drone_mesh``:
+    a browser draws each mesh with a call of its own), named ``m0``, ``m1``, ..."""
+    out = []
+    for k, (rgba, tri) in enumerate(merged_by_material(shapes)):
+        geom = _Placed({"type": "BufferGeometry", "data": {
+            "attributes": {"position": mg.pack_numpy_array(tri.vertices.T),
+                           "normal": mg.pack_numpy_array(tri.normals.T)},
+            "index": mg.pack_numpy_array(tri.faces.T)}}, np.eye(4))  # fmt: skip
+        material = mg.MeshLambertMaterial(color=_rgb_hex(rgba), opacity=float(rgba[3]))
+        out.append((f"m{k}", mg.Mesh(geom, material)))
+    return out
 
 
 def _plane(x0: float, y0: float, x1: float, y1: float, z: float) -> _Placed:
@@ -153,11 +142,11 @@ def setup_commands(setup: SceneSetup) -> list[Any]:
     border[:, 0, :2], border[:, 1, :2] = corners, np.roll(corners, -1, axis=0)
     out.append(mc.SetObject(lines_object(Lines(border, 0x000000)), path=path("border")))
     scale = np.diag([setup.drone_scale] * 3 + [1.0])
-    objects = [shape_object(s) for s in setup.shapes]
+    objects = drone_objects(setup.shapes)
     for i in range(setup.num_robots):
         out.append(mc.SetTransform(scale, path("drones", f"d{i}", "body")))
-        for shape, obj in zip(setup.shapes, objects, strict=True):
-            out.append(mc.SetObject(obj, path=path("drones", f"d{i}", "body", shape.name)))
+        for name, obj in objects:
+            out.append(mc.SetObject(obj, path=path("drones", f"d{i}", "body", name)))
     return out
 
 

@@ -17,7 +17,8 @@ The page it serves draws at most ``--max-fps`` frames a second (default 10). mes
 its draw loop on every animation frame (60 a second); a browser that renders WebGL on the CPU
 (SwiftShader, on a machine without a GPU) then spends about 0.4 of a core on it even when
 nothing changes, which is taken from the simulation when both share the cores. The live view
-sends at most 10 frames a second anyway (``LiveViewer``).
+sends at most 10 frames a second anyway (``LiveViewer``). Where WebGL is drawn on the CPU the
+page also turns off multisampling (``SOFTWARE_GL_SCRIPT``).
 """
 
 from __future__ import annotations
@@ -46,6 +47,34 @@ FRAME_CAP_SCRIPT = """<script>
 </script>
 """
 
+# Runs before meshcat's script: where WebGL is drawn on the CPU (no GPU: SwiftShader, llvmpipe),
+# the page's WebGL context is made without multisampling, which there costs a few times the
+# drawing of each frame; with a GPU it is left as meshcat asks (antialiased).
+SOFTWARE_GL_SCRIPT = """<script>
+(function () {
+  const getContext = HTMLCanvasElement.prototype.getContext;
+  let software = null;
+  function isSoftware() {
+    if (software === null) {
+      const gl = getContext.call(document.createElement("canvas"), "webgl");
+      const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+      const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+      software = /swiftshader|llvmpipe|softpipe|software/i.test(name);
+      const lose = gl && gl.getExtension("WEBGL_lose_context");
+      if (lose) lose.loseContext();
+    }
+    return software;
+  }
+  HTMLCanvasElement.prototype.getContext = function (type, attributes) {
+    if ((type === "webgl" || type === "webgl2") && isSoftware()) {
+      attributes = Object.assign({}, attributes, {antialias: false});
+    }
+    return getContext.call(this, type, attributes);
+  };
+})();
+</script>
+"""
+
 
 def check_max_fps(max_fps: float) -> float:
     """``max_fps`` as a float if it is 0 (no cap) or in (0, 240]; else a ValueError."""
@@ -54,18 +83,17 @@ def check_max_fps(max_fps: float) -> float:
     return float(max_fps)
 
 
-def capped_page(html: str, max_fps: float) -> str:
-    """meshcat's viewer page with the frame cap injected before its script (unchanged if
-    ``max_fps`` is 0, no cap)."""
-    if max_fps == 0:
-        return html
+def served_page(html: str, max_fps: float) -> str:
+    """meshcat's viewer page with the software-WebGL script and, unless ``max_fps`` is 0 (no
+    cap), the frame cap injected before meshcat's own script."""
     marker = '<script type="text/javascript" src="main.min.js"></script>'
     if marker not in html:
         raise RuntimeError(
-            "meshcat's index.html no longer loads main.min.js as expected; the frame cap cannot "
-            "be injected (check the pinned meshcat version in constraints.txt)"
+            "meshcat's index.html no longer loads main.min.js as expected; the page's scripts "
+            "cannot be injected (check the pinned meshcat version in constraints.txt)"
         )
-    return html.replace(marker, FRAME_CAP_SCRIPT.replace("MAX_FPS", repr(max_fps)) + marker)
+    cap = FRAME_CAP_SCRIPT.replace("MAX_FPS", repr(max_fps)) if max_fps else ""
+    return html.replace(marker, SOFTWARE_GL_SCRIPT + cap + marker)
 
 
 def make_bridge(max_fps: float = DEFAULT_MAX_FPS) -> Any:
@@ -74,7 +102,7 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS) -> Any:
     import tornado.web
     from meshcat.servers import zmqserver
 
-    page = capped_page(
+    page = served_page(
         (Path(zmqserver.VIEWER_ROOT) / zmqserver.VIEWER_HTML).read_text(), check_max_fps(max_fps)
     )
 
