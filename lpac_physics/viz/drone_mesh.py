@@ -125,18 +125,19 @@ def mesh(vertices: np.ndarray, faces: np.ndarray) -> Triangles:
     return Triangles(v.astype(np.float32), normals.astype(np.float32), f.astype(np.uint32))
 
 
-def shape_triangles(shape: GeomShape) -> Triangles:
+def shape_triangles(shape: GeomShape, segments: int = ROUND_SEGMENTS,
+                    rings: int = SPHERE_RINGS) -> Triangles:  # fmt: skip
     """One geom in the body frame. Capsules are drawn as cylinders of their full length (the
     rounded ends are under a centimetre here)."""
     s = shape.size
     if shape.kind == "box":
         local = box(s)
     elif shape.kind in ("cylinder", "capsule"):
-        local = cylinder(s[0], s[1] + (s[0] if shape.kind == "capsule" else 0.0))
+        local = cylinder(s[0], s[1] + (s[0] if shape.kind == "capsule" else 0.0), segments)
     elif shape.kind == "sphere":
-        local = ellipsoid((s[0],) * 3)
+        local = ellipsoid((s[0],) * 3, segments, rings)
     elif shape.kind == "ellipsoid":
-        local = ellipsoid(s)
+        local = ellipsoid(s, segments, rings)
     elif shape.kind == "mesh":
         local = mesh(shape.vertices, shape.faces)
     else:

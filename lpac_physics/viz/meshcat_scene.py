@@ -18,7 +18,7 @@ from meshcat import commands as mc
 from meshcat import geometry as mg
 from meshcat.path import Path
 
-from lpac_physics.viz.drone_mesh import merged_by_material
+from lpac_physics.viz.drone_mesh import Triangles, merged_by_material
 from lpac_physics.viz.frames import SENSED_Z_M, FrameUpdate, Lines, SceneSetup, Tile
 from lpac_physics.viz.scene_geometry import GeomShape
 
@@ -68,18 +68,20 @@ def _rgb_hex(rgba: tuple[float, ...]) -> int:
     return (r << 16) | (g << 8) | b
 
 
+def triangle_mesh(tri: Triangles, rgba: tuple[float, ...]) -> mg.Mesh:
+    """Triangles with their own normals as a Meshcat mesh of one colour and opacity."""
+    geom = _Placed({"type": "BufferGeometry", "data": {
+        "attributes": {"position": mg.pack_numpy_array(tri.vertices.T),
+                       "normal": mg.pack_numpy_array(tri.normals.T)},
+        "index": mg.pack_numpy_array(tri.faces.T)}}, np.eye(4))  # fmt: skip
+    return mg.Mesh(geom, mg.MeshLambertMaterial(color=_rgb_hex(rgba), opacity=float(rgba[3])))
+
+
 def drone_objects(shapes: tuple[GeomShape, ...]) -> list[tuple[str, mg.Mesh]]:
     """The drone's geoms as Meshcat meshes in the body frame, one per material (``drone_mesh``:
     a browser draws each mesh with a call of its own), named ``m0``, ``m1``, ..."""
-    out = []
-    for k, (rgba, tri) in enumerate(merged_by_material(shapes)):
-        geom = _Placed({"type": "BufferGeometry", "data": {
-            "attributes": {"position": mg.pack_numpy_array(tri.vertices.T),
-                           "normal": mg.pack_numpy_array(tri.normals.T)},
-            "index": mg.pack_numpy_array(tri.faces.T)}}, np.eye(4))  # fmt: skip
-        material = mg.MeshLambertMaterial(color=_rgb_hex(rgba), opacity=float(rgba[3]))
-        out.append((f"m{k}", mg.Mesh(geom, material)))
-    return out
+    return [(f"m{k}", triangle_mesh(tri, rgba))
+            for k, (rgba, tri) in enumerate(merged_by_material(shapes))]  # fmt: skip
 
 
 def _plane(x0: float, y0: float, x1: float, y1: float, z: float) -> _Placed:

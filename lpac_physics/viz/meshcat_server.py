@@ -83,9 +83,9 @@ def check_max_fps(max_fps: float) -> float:
     return float(max_fps)
 
 
-def served_page(html: str, max_fps: float) -> str:
-    """meshcat's viewer page with the software-WebGL script and, unless ``max_fps`` is 0 (no
-    cap), the frame cap injected before meshcat's own script."""
+def served_page(html: str, max_fps: float, multisample_on_cpu: bool = False) -> str:
+    """meshcat's viewer page with, injected before meshcat's own script, the frame cap unless
+    ``max_fps`` is 0 (no cap) and the software-WebGL script unless ``multisample_on_cpu``."""
     marker = '<script type="text/javascript" src="main.min.js"></script>'
     if marker not in html:
         raise RuntimeError(
@@ -93,17 +93,19 @@ def served_page(html: str, max_fps: float) -> str:
             "cannot be injected (check the pinned meshcat version in constraints.txt)"
         )
     cap = FRAME_CAP_SCRIPT.replace("MAX_FPS", repr(max_fps)) if max_fps else ""
-    return html.replace(marker, SOFTWARE_GL_SCRIPT + cap + marker)
+    software = "" if multisample_on_cpu else SOFTWARE_GL_SCRIPT
+    return html.replace(marker, software + cap + marker)
 
 
-def make_bridge(max_fps: float = DEFAULT_MAX_FPS) -> Any:
+def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = False) -> Any:
     """A meshcat bridge whose ZeroMQ and HTTP sockets are both bound to 127.0.0.1 and whose
     page draws at most ``max_fps`` frames a second (0 = as often as the browser does)."""
     import tornado.web
     from meshcat.servers import zmqserver
 
     page = served_page(
-        (Path(zmqserver.VIEWER_ROOT) / zmqserver.VIEWER_HTML).read_text(), check_max_fps(max_fps)
+        (Path(zmqserver.VIEWER_ROOT) / zmqserver.VIEWER_HTML).read_text(), check_max_fps(max_fps),
+        multisample_on_cpu,
     )
 
     class LoopbackApplication(tornado.web.Application):
@@ -165,9 +167,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Meshcat server on 127.0.0.1")
     parser.add_argument("--max-fps", type=float, default=DEFAULT_MAX_FPS,
                         help="frames a second the page draws at most (0 = no cap)")  # fmt: skip
+    parser.add_argument("--multisample-on-cpu", action="store_true",
+                        help="keep multisampling where WebGL runs on the CPU (slower)")  # fmt: skip
     args = parser.parse_args(argv)
     try:
-        bridge = make_bridge(args.max_fps)
+        bridge = make_bridge(args.max_fps, args.multisample_on_cpu)
     except ValueError as error:
         parser.error(str(error))
     print(f"zmq_url={bridge.zmq_url}", flush=True)

@@ -34,10 +34,12 @@ class MeshcatServer:
 
     Args:
       max_fps: frames a second its page draws at most (0 = no cap; see ``meshcat_server``).
+      multisample_on_cpu: keep the page's multisampling where WebGL runs on the CPU.
     """
 
-    def __init__(self, max_fps: float = DEFAULT_MAX_FPS) -> None:
+    def __init__(self, max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = False) -> None:
         self.max_fps = check_max_fps(max_fps)
+        self.multisample_on_cpu = multisample_on_cpu
         self.zmq_url = ""
         self.web_url = ""
         self._proc: subprocess.Popen[bytes] | None = None
@@ -47,6 +49,8 @@ class MeshcatServer:
             return self
         cmd = [sys.executable, "-u", "-m", "lpac_physics.viz.meshcat_server",
                "--max-fps", repr(self.max_fps)]  # fmt: skip
+        if self.multisample_on_cpu:
+            cmd.append("--multisample-on-cpu")
         try:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                     stdin=subprocess.DEVNULL, env=dict(os.environ))  # fmt: skip

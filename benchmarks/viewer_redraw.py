@@ -1,0 +1,145 @@
+"""What one redraw of the live page costs a browser that renders WebGL on the CPU.
+
+Headless Chromium (Debian's, SwiftShader) keeps the live page open on a case's scene, as built
+at step 0 of a run (ground texture, drones, sensed tiles, lines). The script then makes the
+page redraw ``--redraws`` times, ``GAP_S`` apart, by setting one property, and reads
+Chromium's CPU time from /proc: the figure is its CPU per redraw, less what it uses idle over
+the same time, the median of ``--trials``. Side by side, in one run, for
+
+- the page as served (no multisampling on a software renderer) and with ``multisample_on_cpu``;
+- the drones as served (one mesh per material, 8-sided cylinders), one mesh per MuJoCo geom
+  with 16-sided cylinders (as drawn before 2026-12-17), and hidden.
+
+python benchmarks/viewer_redraw.py [--cases kinematic-32 mujoco-8] [--redraws 20] [--trials 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import time
+
+import numpy as np
+from meshcat import commands as mc
+from viewer_overhead import CASES, ROOT, process_tree_cpu_s
+
+from lpac_physics.config import load_scenario
+from lpac_physics.sim.registry import make_controller
+from lpac_physics.sim.runner import RunStart, run_controller
+from lpac_physics.viz.drone_mesh import shape_triangles
+from lpac_physics.viz.frames import FrameBuilder, ViewStyle
+from lpac_physics.viz.meshcat_scene import frame_commands, path, setup_commands, triangle_mesh
+from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
+from lpac_physics.viz.observer import capture, drawn_positions
+from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+
+CHROMIUM = ["/usr/bin/chromium", "--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
+            "--use-gl=angle", "--use-angle=swiftshader", "--window-size=900,600"]  # fmt: skip
+GAP_S = 0.2  # the page draws at most 10 frames a second
+
+
+class FirstFrame:
+    """A run observer that keeps the run's start and its step-0 snapshot."""
+
+    def __init__(self) -> None:
+        self.run: RunStart | None = None
+        self.snapshot = None
+
+    def on_start(self, run: RunStart) -> None:
+        self.run = run
+        self.history = np.zeros((run.steps + 1, run.backend.num_robots, 3))
+
+    def on_step(self, state) -> None:
+        p = drawn_positions(state, self.run.scenario.physics.cruise_altitude_m)
+        self.history[state.step] = p
+        if state.step == 0:
+            self.snapshot = capture(state, p, self.history)
+
+    def on_end(self, result) -> None:
+        pass
+
+
+def per_geom_commands(builder: FrameBuilder) -> list:
+    """The drones redrawn one mesh per geom, 16-sided (as before ``drone_mesh``)."""
+    objects = [(s.name, triangle_mesh(shape_triangles(s, 16, 12), s.rgba))
+               for s in builder.setup.shapes]  # fmt: skip
+    out: list = []
+    for i in range(builder.num_robots):
+        body = ("drones", f"d{i}", "body")
+        out += [mc.Delete(path(*body, f"m{k}")) for k in range(len(builder.setup.shapes))]
+        out += [mc.SetObject(obj, path=path(*body, name)) for name, obj in objects]
+    return out
+
+
+def redraw_cpu_s(client: MeshcatClient, chrome: subprocess.Popen, redraws: int,
+                 trials: int) -> float:  # fmt: skip
+    """Chromium's CPU seconds per redraw, less its idle use over the same time (medians)."""
+    def window(redraw: bool) -> float:
+        c0 = process_tree_cpu_s(chrome.pid)
+        for _ in range(redraws):
+            if redraw:
+                client.send([mc.SetProperty("visible", True, path("border"))])
+            time.sleep(GAP_S)
+        return (process_tree_cpu_s(chrome.pid) - c0) / redraws
+
+    window(False)
+    idle = statistics.median(window(False) for _ in range(trials))
+    return statistics.median(window(True) for _ in range(trials)) - idle
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--cases", nargs="+", default=["kinematic-32", "mujoco-8"],
+                        choices=["kinematic-32", "mujoco-8"])  # fmt: skip
+    parser.add_argument("--redraws", type=int, default=20)
+    parser.add_argument("--trials", type=int, default=3)
+    args = parser.parse_args()
+    print(f"{time.strftime('%Y-%m-%d %H:%M')}, {args.redraws} redraws x {args.trials} trials, "
+          f"Chromium at {CHROMIUM[-1].split('=')[1]}")
+    for name in args.cases:
+        case = CASES[name]
+        scenario = load_scenario(ROOT / "scenarios" / case.scenario).replace(
+            **{"run.steps": 1, "run.backend": case.backend}
+        )
+        world_rng, robots_rng = scenario_rngs(scenario.seed)
+        field = build_field(scenario, world_rng)
+        starts = initial_positions(scenario, field, robots_rng)
+        first = FirstFrame()
+        controller = make_controller(case.controller, scenario, field)
+        run_controller(controller, scenario, field, starts, 1, observer=first)
+        print(f"\n{name}: {case.scenario}, {scenario.robots.count} drones "
+              f"({len(FrameBuilder(first.run, ViewStyle()).setup.shapes)} geoms each)")
+        for multisample in (False, True):
+            builder = FrameBuilder(first.run, ViewStyle())
+            update = builder.update(first.snapshot)
+            with MeshcatServer(multisample_on_cpu=multisample) as server:
+                chrome = subprocess.Popen([*CHROMIUM, server.web_url], stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL)  # fmt: skip
+                client = MeshcatClient(server.zmq_url)
+                try:
+                    deadline = time.monotonic() + 60
+                    while client.sync() == 0:
+                        if time.monotonic() > deadline:
+                            raise RuntimeError("Chromium never opened the page")
+                        time.sleep(0.2)
+                    client.send(setup_commands(builder.setup) + frame_commands(update, "p1"))
+                    client.sync()
+                    page = "multisampling kept" if multisample else "page as served"
+                    merged = redraw_cpu_s(client, chrome, args.redraws, args.trials)
+                    client.send(per_geom_commands(builder))
+                    client.sync()
+                    per_geom = redraw_cpu_s(client, chrome, args.redraws, args.trials)
+                    client.send([mc.SetProperty("visible", False, path("drones"))])
+                    hidden = redraw_cpu_s(client, chrome, args.redraws, args.trials)
+                    print(f"  {page:>18}: CPU per redraw, drones one mesh per material "
+                          f"{merged:.3f} s, one mesh per geom (16-sided) {per_geom:.3f} s, "
+                          f"hidden {hidden:.3f} s")
+                finally:
+                    client.close()
+                    chrome.terminate()
+                    chrome.wait()
+
+
+if __name__ == "__main__":
+    main()
