@@ -87,6 +87,16 @@ def process_tree_cpu_s(root: int) -> float:
     return sum(times.get(p, 0.0) for p in tree)
 
 
+def case_world(case: Case, steps: int) -> tuple[Scenario, object, object]:
+    """The case's scenario (on its backend, for ``steps``), world and start positions."""
+    scenario = load_scenario(ROOT / "scenarios" / case.scenario).replace(
+        **{"run.steps": steps, "run.backend": case.backend}
+    )
+    world_rng, robots_rng = scenario_rngs(scenario.seed)
+    field = build_field(scenario, world_rng)
+    return scenario, field, initial_positions(scenario, field, robots_rng)
+
+
 def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Path,
             browser: bool) -> dict[str, float]:  # fmt: skip
     from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatClient, MeshcatServer
@@ -156,12 +166,7 @@ def main() -> None:
     with TemporaryDirectory() as tmp:
         for name in args.cases:
             case = CASES[name]
-            scenario = load_scenario(ROOT / "scenarios" / case.scenario).replace(
-                **{"run.steps": case.steps, "run.backend": case.backend}
-            )
-            world_rng, robots_rng = scenario_rngs(scenario.seed)
-            field = build_field(scenario, world_rng)
-            starts = initial_positions(scenario, field, robots_rng)
+            scenario, field, starts = case_world(case, case.steps)
             # warm-up: Numba kernels, MuJoCo, the viewer's imports
             warm = Case(case.name, case.scenario, case.backend, 2, case.controller)
             for variant in args.variants:

@@ -22,9 +22,8 @@ import time
 
 import numpy as np
 from meshcat import commands as mc
-from viewer_overhead import CASES, ROOT, process_tree_cpu_s
+from viewer_overhead import CASES, case_world, process_tree_cpu_s
 
-from lpac_physics.config import load_scenario
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import RunStart, run_controller
 from lpac_physics.viz.drone_mesh import shape_triangles
@@ -32,7 +31,6 @@ from lpac_physics.viz.frames import FrameBuilder, ViewStyle
 from lpac_physics.viz.meshcat_scene import frame_commands, path, setup_commands, triangle_mesh
 from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
 from lpac_physics.viz.observer import capture, drawn_positions
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
 
 CHROMIUM = ["/usr/bin/chromium", "--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
             "--use-gl=angle", "--use-angle=swiftshader", "--window-size=900,600"]  # fmt: skip
@@ -99,12 +97,7 @@ def main() -> None:
           f"Chromium at {CHROMIUM[-1].split('=')[1]}")
     for name in args.cases:
         case = CASES[name]
-        scenario = load_scenario(ROOT / "scenarios" / case.scenario).replace(
-            **{"run.steps": 1, "run.backend": case.backend}
-        )
-        world_rng, robots_rng = scenario_rngs(scenario.seed)
-        field = build_field(scenario, world_rng)
-        starts = initial_positions(scenario, field, robots_rng)
+        scenario, field, starts = case_world(case, 1)
         first = FirstFrame()
         controller = make_controller(case.controller, scenario, field)
         run_controller(controller, scenario, field, starts, 1, observer=first)

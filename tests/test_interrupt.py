@@ -43,12 +43,16 @@ def command() -> list[str]:
     return [str(script)] if script.is_file() else [sys.executable, "-m", "lpac_physics.cli"]
 
 
-def interrupt_when(args: list[str], ready: Callable[[], bool]) -> subprocess.CompletedProcess:
-    """Runs ``lpac-physics ARGS``, sends Ctrl-C as soon as ``ready()``, returns how it ended."""
+def interrupt_when(
+    args: list[str], ready: Callable[[], bool], program: list[str] | None = None,
+    settle_s: float = 0.0,
+) -> subprocess.CompletedProcess:  # fmt: skip
+    """Runs ``PROGRAM ARGS`` (default ``lpac-physics``), sends Ctrl-C ``settle_s`` after
+    ``ready()``, returns how it ended."""
     env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(
-        [*command(), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True, env=env,
+        [*(program or command()), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, start_new_session=True, env=env,
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 180
@@ -57,6 +61,7 @@ def interrupt_when(args: list[str], ready: Callable[[], bool]) -> subprocess.Com
                 out, err = proc.communicate(timeout=5) if proc.poll() is not None else ("", "")
                 pytest.fail(f"ended (rc {proc.returncode}) before it could be interrupted: {err}")
             time.sleep(0.02)
+        time.sleep(settle_s)
         os.killpg(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=120)
     finally:
@@ -234,23 +239,8 @@ def test_ctrl_c_stops_a_process_map_without_worker_tracebacks(tmp_path: Path) ->
     script = tmp_path / "pool.py"
     script.write_text(POOL_SCRIPT, encoding="utf-8")
     first = tmp_path / "first-result"
-    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(
-        [sys.executable, str(script), str(first)], stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True, start_new_session=True, env=env,
-    )  # fmt: skip
-    try:
-        deadline = time.monotonic() + 120
-        while not first.exists():
-            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr
-            time.sleep(0.02)
-        time.sleep(0.5)  # the finished worker is back waiting for work
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    # 0.5 s after the first result the finished worker is back waiting for work
+    ended = interrupt_when([str(script), str(first)], first.exists, [sys.executable], 0.5)
     assert first.read_text() == "1"
-    assert proc.returncode == 130, err
-    assert err == ""
+    assert ended.returncode == 130, ended.stderr
+    assert ended.stderr == ""
