@@ -619,3 +619,58 @@ def test_altitudes_are_flown(fleet, client_factory):
     sleep_sim([c], 1.5)
     assert _rate_up(c, 2.0) == pytest.approx(-1.0, abs=0.1)
     assert not server.swarm.events
+
+
+def _interrupt_in_a_kernel() -> SystemError:
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt as err:
+        error = SystemError("CPUDispatcher returned a result with an exception set")
+        error.__cause__ = err
+        return error
+
+
+def test_a_handler_error_is_counted_but_ctrl_c_in_a_handler_stops_the_server(monkeypatch):
+    """A message no handler expected is dropped and counted; Ctrl-C landing in a Numba kernel
+    under a handler (a SystemError caused by the KeyboardInterrupt, see ``interrupts``) is not
+    swallowed with it, or ``serve`` would go on serving after Ctrl-C."""
+    scenario = load_scenario(SCENARIO).replace(**{"robots.count": 1})
+    cfg = ServeConfig(speed=SPEED, gcs=False,
+                      port_offset=free_offset(np.random.default_rng(99), 1))  # fmt: skip
+    heartbeat = mavlink.MAVLink(None, srcSystem=245, srcComponent=190).heartbeat_encode(
+        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    sender = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    with build_server(scenario, cfg) as server, socket.socket(socket.AF_INET,
+                                                              socket.SOCK_DGRAM) as sock:
+        def deliver(error: BaseException) -> None:
+            def fail(*args: object) -> None:
+                raise error
+
+            monkeypatch.setattr(server, "_dispatch", fail)
+            sock.sendto(heartbeat.pack(sender), ("127.0.0.1", cfg.api_ports(0)[0]))
+            time.sleep(0.2)
+            server._receive(0, 0)
+
+        deliver(ValueError("a field no handler expected"))
+        assert server.handler_errors == 1 and "ValueError" in server.last_handler_error
+        with pytest.raises(SystemError):
+            deliver(_interrupt_in_a_kernel())
+        assert server.handler_errors == 1
+
+
+def test_the_codec_drops_garbage_but_not_ctrl_c(monkeypatch):
+    from lpac_physics.mavlink.codec import Codec
+
+    codec = Codec(1, 1)
+
+    def raising(error: BaseException):
+        def parse(data: bytes) -> None:
+            raise error
+
+        return parse
+
+    monkeypatch.setattr(codec.mav, "parse_buffer", raising(ValueError("garbage")))
+    assert codec.decode(b"\xfd\x00") == [] and codec.rx.malformed == 1
+    monkeypatch.setattr(codec.mav, "parse_buffer", raising(_interrupt_in_a_kernel()))
+    with pytest.raises(SystemError):
+        codec.decode(b"\xfd\x00")

@@ -11,6 +11,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from lpac_physics.interrupts import is_interrupt
+
 # Signing timestamps count 10 us units since 2015-01-01 00:00 UTC (MAVLink's signing spec).
 _SIGNING_EPOCH_S = 1420070400.0
 KEY_HELP = "make one with: python -c 'import secrets; print(secrets.token_hex(32))' > KEYFILE"
@@ -101,7 +103,9 @@ class Codec:
         out: list[mavlink.MAVLink_message] = []
         try:
             parsed = self.mav.parse_buffer(datagram) or []
-        except Exception:  # pymavlink raises on some garbage even when robust; never fatal here
+        except Exception as err:  # pymavlink raises on some garbage even when robust
+            if is_interrupt(err):  # Ctrl-C inside a kernel (``interrupts``) still stops
+                raise
             parsed = []
             self.rx.malformed += 1
         for m in parsed:

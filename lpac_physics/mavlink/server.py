@@ -20,6 +20,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from lpac_physics.config import Scenario
+from lpac_physics.interrupts import is_interrupt
 from lpac_physics.mavlink import px4, services
 from lpac_physics.mavlink.codec import Codec, RxCounters
 from lpac_physics.mavlink.config import ServeConfig
@@ -250,6 +251,8 @@ class MavlinkServer:
                 try:
                     self._dispatch(group, k, e, m)
                 except Exception as err:  # a field no handler expected: drop it, keep serving
+                    if is_interrupt(err):  # Ctrl-C inside a Numba kernel (``interrupts``)
+                        raise
                     self.handler_errors += 1
                     self.last_handler_error = f"{m.get_type()}: {err!r}"
 
