@@ -39,8 +39,8 @@ def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
     off = free_offset(np.random.default_rng(8), 8)
     stats = tmp_path / "serve.json"
     server = subprocess.Popen(
-        [sys.executable, "-m", "lpac_physics.cli", "serve", SCENARIO, "--speed", "3",
-         "--port-offset", str(off), "--no-gcs", "--quiet", "--stats", str(stats)],
+        [sys.executable, "-X", "faulthandler", "-m", "lpac_physics.cli", "serve", SCENARIO,
+         "--speed", "2", "--port-offset", str(off), "--no-gcs", "--quiet", "--stats", str(stats)],
         stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
@@ -52,9 +52,13 @@ def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
         try:
             _, err = server.communicate(timeout=60)
         except subprocess.TimeoutExpired:
-            server.kill()  # never leave a server running past the test
-            _, err = server.communicate()
-            err = f"serve ignored SIGINT for 60 s and was killed\n{err}"
+            server.send_signal(signal.SIGABRT)  # faulthandler prints where each thread is
+            try:
+                _, err = server.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                server.kill()  # never leave a server running past the test
+                _, err = server.communicate()
+            err = f"serve ignored SIGINT for 60 s and was stopped; its threads:\n{err}"
     assert rc == 0 and server.returncode == 0, err
     summary = json.loads((tmp_path / "fly" / "summary.json").read_text())
     assert summary["flown_by"] == "mavlink" and summary["vehicles"] == 8
@@ -62,10 +66,11 @@ def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
     fly = summary["controllers"]["clairvoyant"]
     assert len(fly["normalized_cost"]) == STEPS + 1 and fly["events"] == []
     # A command is "late" when the vehicles' clock passed its boundary before the driver woke
-    # 0.04 simulated s (13 ms wall at --speed 3) ahead of it: any 13 ms of preemption of the
+    # 0.04 simulated s (20 ms wall at --speed 2) ahead of it: any 20 ms of preemption of the
     # driver, or a burst of the server catching up, counts. On 2 shared cores that happened for
-    # 9-18 of 150 commands in some runs; a driver that waited past its boundaries would be late
-    # for nearly all of them.
+    # 9-18 of 150 commands in some runs at --speed 3, and for 38 in a fresh-clone CI run on a
+    # slow day (2026-12-17); a driver that waited past its boundaries would be late for nearly
+    # all of them.
     assert summary["late_commands"] <= STEPS // 4
     rows = (tmp_path / "fly" / "cost.csv").read_text().splitlines()
     assert len(rows) == STEPS + 2
