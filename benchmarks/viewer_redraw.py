@@ -28,7 +28,13 @@ from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import RunStart, run_controller
 from lpac_physics.viz.drone_mesh import shape_triangles
 from lpac_physics.viz.frames import FrameBuilder, ViewStyle
-from lpac_physics.viz.meshcat_scene import frame_commands, path, setup_commands, triangle_mesh
+from lpac_physics.viz.meshcat_scene import (
+    drone_objects,
+    frame_commands,
+    path,
+    setup_commands,
+    triangle_mesh,
+)
 from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
 from lpac_physics.viz.observer import capture, drawn_positions
 
@@ -62,10 +68,11 @@ def per_geom_commands(builder: FrameBuilder) -> list:
     """The drones redrawn one mesh per geom, 16-sided (as before ``drone_mesh``)."""
     objects = [(s.name, triangle_mesh(shape_triangles(s, 16, 12), s.rgba))
                for s in builder.setup.shapes]  # fmt: skip
+    merged = [name for name, _ in drone_objects(builder.setup.shapes)]
     out: list = []
     for i in range(builder.num_robots):
         body = ("drones", f"d{i}", "body")
-        out += [mc.Delete(path(*body, f"m{k}")) for k in range(len(builder.setup.shapes))]
+        out += [mc.Delete(path(*body, name)) for name in merged]
         out += [mc.SetObject(obj, path=path(*body, name)) for name, obj in objects]
     return out
 

@@ -94,6 +94,16 @@ class MeshcatServer:
         self.close()
 
 
+def _capture_frames(request: bytes) -> list[bytes]:
+    """A request carrying meshcat's packed ``capture_image`` command, which the server forwards
+    to the pages (``capture_image`` itself, or this server's ``sync``)."""
+    from meshcat.commands import CaptureImage
+
+    from lpac_physics.viz.meshcat_scene import pack
+
+    return [request, b"", pack(CaptureImage().lower())]
+
+
 class MeshcatClient:
     """Sends Meshcat commands to a server's ZeroMQ socket (one request/reply each)."""
 
@@ -108,58 +118,42 @@ class MeshcatClient:
         self.zmq_url = zmq_url
         self.commands_sent = 0
 
-    def send(self, commands: list[Any]) -> None:
+    def _request(self, frames: list[bytes], unanswered: str) -> bytes:
+        """Sends one request and returns the reply; ``unanswered`` is the error's message if
+        none comes, with ``TIMEOUT`` standing for the reply timeout."""
         import zmq
 
+        self._socket.send_multipart(frames)
+        try:
+            return self._socket.recv()
+        except zmq.Again:
+            timeout = f"{REPLY_TIMEOUT_MS / 1000:.0f} s"
+            raise ViewerError(unanswered.replace("TIMEOUT", timeout)) from None
+
+    def send(self, commands: list[Any]) -> None:
         from lpac_physics.viz.meshcat_scene import pack
 
+        unanswered = (f"the Meshcat server at {self.zmq_url} did not answer within TIMEOUT; "
+                      "was it stopped?")
         for command in commands:
             data = command.lower()
-            self._socket.send_multipart([data["type"].encode(), data["path"].encode(), pack(data)])
-            try:
-                self._socket.recv()
-            except zmq.Again:
-                raise ViewerError(
-                    f"the Meshcat server at {self.zmq_url} did not answer within "
-                    f"{REPLY_TIMEOUT_MS / 1000:.0f} s; was it stopped?"
-                ) from None
+            self._request([data["type"].encode(), data["path"].encode(), pack(data)], unanswered)
         self.commands_sent += len(commands)
 
     def capture_png(self) -> bytes:
         """A PNG of what a connected browser's page shows now (meshcat's ``capture_image``: the
         page draws its scene and sends the image back). Waits up to the reply timeout for a
         browser to be connected."""
-        import zmq
-        from meshcat.commands import CaptureImage
-
-        from lpac_physics.viz.meshcat_scene import pack
-
-        data = CaptureImage().lower()
-        self._socket.send_multipart([data["type"].encode(), b"", pack(data)])
-        try:
-            return self._socket.recv()
-        except zmq.Again:
-            raise ViewerError(
-                f"no browser sent an image within {REPLY_TIMEOUT_MS / 1000:.0f} s; open "
-                "the viewer's page first (this client cannot send more commands now)"
-            ) from None
+        return self._request(_capture_frames(b"capture_image"),
+                             "no browser sent an image within TIMEOUT; open the viewer's page "
+                             "first (this client cannot send more commands now)")  # fmt: skip
 
     def sync(self) -> int:
         """Waits until every connected page has drawn the scene sent so far (at most the
         server's ``SYNC_TIMEOUT_S``); returns how many did (0 at once when none is open)."""
-        import zmq
-        from meshcat.commands import CaptureImage
-
-        from lpac_physics.viz.meshcat_scene import pack
-
-        self._socket.send_multipart([SYNC, b"", pack(CaptureImage().lower())])
-        try:
-            return int(self._socket.recv())
-        except zmq.Again:
-            raise ViewerError(
-                f"the Meshcat server at {self.zmq_url} did not answer a sync within "
-                f"{REPLY_TIMEOUT_MS / 1000:.0f} s; was it stopped?"
-            ) from None
+        return int(self._request(_capture_frames(SYNC),
+                                 f"the Meshcat server at {self.zmq_url} did not answer a sync "
+                                 "within TIMEOUT; was it stopped?"))  # fmt: skip
 
     def scene_html(self) -> str:
         """The server's current scene as one static HTML page (meshcat's ``get_scene``)."""
