@@ -99,7 +99,7 @@ def case_world(case: Case, steps: int) -> tuple[Scenario, object, object]:
 
 def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Path,
             browser: bool) -> dict[str, float]:  # fmt: skip
-    from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatClient, MeshcatServer
+    from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatServer
     from lpac_physics.viz.observer import VizObserver
     from lpac_physics.viz.replay import ReplayRecorder
 
@@ -112,8 +112,7 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
     server = chrome = None
     if variant == "live":
         server = MeshcatServer().start()
-        client = MeshcatClient(server.zmq_url)
-        sink = LiveViewer(client)
+        sink = LiveViewer(server.zmq_url)
         if browser:
             chrome = subprocess.Popen(
                 ["/usr/bin/chromium", "--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
@@ -141,7 +140,6 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
             chrome.terminate()
             chrome.wait()
         if server is not None:
-            client.close()
             server.close()
     live = variant == "live"
     return {"loop_s": r.wall_time_s, "cpu_s": cpu, "draw_s": observer.busy_s,

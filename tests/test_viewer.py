@@ -219,7 +219,7 @@ def test_recorded_frames_keep_step_order_and_visibility() -> None:
 
 
 def test_viewer_draws_mujoco_poses() -> None:
-    from lpac_physics.viz.frames import FrameBuilder, ViewStyle
+    from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
     from lpac_physics.viz.observer import VizObserver
 
     class Last:
@@ -229,8 +229,8 @@ def test_viewer_draws_mujoco_poses() -> None:
         def wants(self, step: int, steps: int, now_s: float) -> bool:
             return step == steps
 
-        def begin(self, run: RunStart, builder: FrameBuilder) -> None:
-            self.backend = run.backend
+        def begin(self, run: ViewRun, builder: FrameBuilder) -> None:
+            self.run = run
 
         def frame(self, update, snap, builder) -> None:
             self.update = update
@@ -238,17 +238,20 @@ def test_viewer_draws_mujoco_poses() -> None:
         def end(self, result: ControllerResult) -> None:
             self.result = result
 
-        def drew(self, busy_s: float) -> None:
-            pass
+    class KeepBackend(VizObserver):
+        def on_start(self, run: RunStart) -> None:
+            self.backend = run.backend
+            super().on_start(run)
 
     scenario, field, starts = small_run(steps=3, backend="mujoco")
     last = Last()
-    with VizObserver([last]) as observer:
+    with KeepBackend([last]) as observer:
         run_with(observer, scenario, field, starts)
     poses = last.update.drone_poses
-    np.testing.assert_allclose(poses[:, :3, 3], last.backend.positions_3d_m)
+    np.testing.assert_allclose(poses[:, :3, 3], observer.backend.positions_3d_m)
     assert (poses[:, 2, 3] > 15).all()  # at cruise altitude, not the kinematic drawing height
     assert len(last.update.footprints.segments) >= 3 * 8
+    assert last.run.num_robots == 8 and len(last.result.normalized_cost) == 4
 
 
 def test_a_failing_sink_stops_drawing_and_is_reported() -> None:

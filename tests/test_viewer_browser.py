@@ -101,7 +101,7 @@ def test_live_view_shows_the_drones(chromium: Path, live_run: tuple) -> None:
     with MeshcatServer() as server, watching(server.web_url, SIZE):
         assert server.max_fps == 10.0
         client = MeshcatClient(server.zmq_url)
-        live = LiveViewer(client)
+        live = LiveViewer(server.zmq_url)
         with VizObserver([live]) as observer:
             result = run_with(observer, scenario, field, starts)
         assert live.frames >= 2  # the first step and the last at least
@@ -142,7 +142,7 @@ def test_a_run_starts_once_the_watching_page_has_drawn_its_scene(
             while client.sync() == 0:  # the page has not connected yet
                 assert time.monotonic() < deadline, "the page never connected"
                 time.sleep(0.2)
-            live = LiveViewer(client)
+            live = LiveViewer(server.zmq_url)
             with VizObserver([live]) as observer:
                 run_with(observer, scenario, field, starts)
             assert live.pages_synced == 1

@@ -18,6 +18,7 @@ import os
 import signal
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from typing import Any, Protocol, TypeVar
 
 T = TypeVar("T")
@@ -39,9 +40,27 @@ class SerialMap:
         return "SerialMap()"
 
 
-def _worker_setup() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C (module docstring)
+@contextmanager
+def sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in this thread meanwhile: a process spawned here starts with it blocked
+    (the mask survives exec) and can ignore it (``ignore_sigint``) before one arrives. A Ctrl-C
+    meanwhile is taken by another thread of this process, or raised here right after."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def ignore_sigint() -> None:
+    """In a child started under ``sigint_blocked``: ignore Ctrl-C from now on (its parent
+    handles it and stops the child), then unblock SIGINT."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _worker_setup() -> None:
+    ignore_sigint()  # the parent handles Ctrl-C (module docstring)
     os.environ["NUMBA_NUM_THREADS"] = "1"
     os.environ["OMP_NUM_THREADS"] = "1"
     import torch
@@ -57,14 +76,9 @@ def _stop_workers(pool: ProcessPoolExecutor) -> None:
 
 
 def _submit_blocking_sigint(pool: ProcessPoolExecutor, fn: Callable[[T], R], task: T) -> Future[R]:
-    """``pool.submit``, which spawns any missing worker, with SIGINT blocked in this thread so the
-    worker starts with it blocked. A Ctrl-C meanwhile is taken by another thread of this
-    process (the pool's manager thread), and Python raises it here right after."""
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
+    """``pool.submit``, which spawns any missing worker, under ``sigint_blocked``."""
+    with sigint_blocked():
         return pool.submit(fn, task)
-    finally:
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 class ProcessMap:

@@ -10,10 +10,11 @@ trajectories were drawn), so each consumer (the live viewer, a replay) has its o
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from lpac_physics.sim.runner import RunStart
+from lpac_physics.config import Scenario
 from lpac_physics.viz.overlays import (
     SensedOverlay,
     camera_footprint_segments,
@@ -25,6 +26,10 @@ from lpac_physics.viz.overlays import (
     voronoi_segments,
 )
 from lpac_physics.viz.scene_geometry import GeomShape, drone_shapes, shapes_extent_m
+from lpac_physics.world.field import ImportanceField
+
+if TYPE_CHECKING:
+    from lpac_physics.sim.runner import RunStart
 
 # Heights (m) of the flat layers above the ground, so they never z-fight with it.
 SENSED_Z_M = 0.3
@@ -55,6 +60,22 @@ class ViewStyle:
         for name in ("overlay_max_px", "tile_px", "ground_max_px"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class ViewRun:
+    """What drawing a controller's run needs of its start: ``sim.runner.RunStart`` less the live
+    backend, so it can be sent to a drawing process."""
+
+    controller: str
+    scenario: Scenario
+    field: ImportanceField
+    steps: int
+    num_robots: int
+
+    @classmethod
+    def of(cls, run: RunStart) -> ViewRun:
+        return cls(run.controller, run.scenario, run.field, run.steps, run.backend.num_robots)
 
 
 @dataclass(frozen=True)
@@ -134,10 +155,10 @@ def drone_poses(positions_m: np.ndarray, quats_wxyz: np.ndarray) -> np.ndarray:
 class FrameBuilder:
     """Builds one consumer's scene setup and frame updates for one controller's run."""
 
-    def __init__(self, run: RunStart, style: ViewStyle) -> None:
+    def __init__(self, run: ViewRun, style: ViewStyle) -> None:
         field = run.field
         self.size_m = tuple(float(s) for s in field.size_m)
-        self.num_robots = run.backend.num_robots
+        self.num_robots = run.num_robots
         shapes = drone_shapes()
         scale = style.drone_scale
         if scale is None:

@@ -1,10 +1,11 @@
 """The live Meshcat view: a loopback-only server process, a client, and the live frame sink.
 
 ``MeshcatServer`` runs ``lpac_physics.viz.meshcat_server`` (HTTP/WebSocket and ZeroMQ on
-127.0.0.1 only) in its own process, so serving browsers costs the simulation nothing but the
-ZeroMQ round trips. ``LiveViewer`` is the ``FrameSink`` that sends each frame; it throttles
-itself so that drawing takes at most ``duty`` of the wall time (and at most one frame per
-``min_interval_s``), whatever the frame costs.
+127.0.0.1 only) in its own process, so serving browsers costs the simulation nothing.
+``LiveViewer`` runs a ``MeshcatSink`` (the frames' building and sending) in a drawing process
+of its own, so that the run loop only copies snapshots; it throttles itself so that drawing
+takes at most ``duty`` of the wall time (and at most one frame per ``min_interval_s``),
+whatever the frame costs.
 """
 
 from __future__ import annotations
@@ -13,11 +14,11 @@ import os
 import subprocess
 import sys
 import threading
-import time
+from functools import partial
 from typing import Any
 
-from lpac_physics.sim.runner import ControllerResult, RunStart
-from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewStyle
+from lpac_physics.viz.drawing_process import DrawingProcess
+from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
 from lpac_physics.viz.meshcat_server import DEFAULT_MAX_FPS, SYNC, check_max_fps
 
 SERVER_START_TIMEOUT_S = 30.0
@@ -164,42 +165,27 @@ class MeshcatClient:
         self._socket.close()
 
 
-class LiveViewer:
-    """The live ``FrameSink``: the scene is rebuilt for each controller's run, then updated in
-    place (layers replaced, trajectory pieces and changed sensed tiles added). The rebuild
-    waits for the pages watching to draw it (``MeshcatClient.sync``), so a browser on the
-    same cores does its one-off work on the scene before the run's loop, not during it.
+class MeshcatSink:
+    """The ``drawing_process.ProcessSink`` that draws on a Meshcat server (``LiveViewer``'s): the
+    scene is rebuilt for each controller's run, then updated in place (layers replaced,
+    trajectory pieces and changed sensed tiles added). The rebuild waits for the pages
+    watching to draw it (``MeshcatClient.sync``), so a browser on the same cores does its
+    one-off work on the scene before the run's loop, not during it."""
 
-    Args:
-      client: where commands go.
-      style: drawing options.
-      min_interval_s: at most one frame per this (wall) time.
-      duty: at most this fraction of wall time spent drawing: after a frame that took b
-        seconds the next waits b (1 - duty) / duty.
-    """
-
-    live = True
-
-    def __init__(
-        self, client: MeshcatClient, style: ViewStyle | None = None,
-        min_interval_s: float = 0.1, duty: float = 0.05,
-    ) -> None:  # fmt: skip
-        if not 0 < duty <= 1:
-            raise ValueError(f"duty must be in (0, 1], got {duty}")
+    def __init__(self, client: MeshcatClient, style: ViewStyle) -> None:
         self.client = client
-        self.style = style or ViewStyle()
-        self.min_interval_s = float(min_interval_s)
-        self.duty = float(duty)
-        self.next_due_s = 0.0
-        self.frames = 0
-        self.frames_s = 0.0  # time spent drawing frames (setup excluded)
+        self.style = style
         self.pages_synced = 0  # pages that had drawn the last run's scene before it started
         self._pieces = 0
 
-    def wants(self, step: int, steps: int, now_s: float) -> bool:
-        return now_s >= self.next_due_s or step == steps
+    @classmethod
+    def connect(cls, zmq_url: str, style: ViewStyle) -> MeshcatSink:
+        return cls(MeshcatClient(zmq_url), style)
 
-    def begin(self, run: RunStart, builder: FrameBuilder) -> None:
+    def close(self) -> None:
+        self.client.close()
+
+    def begin(self, run: ViewRun, builder: FrameBuilder) -> None:
         from lpac_physics.viz.meshcat_scene import setup_commands
 
         self.client.send(setup_commands(builder.setup))
@@ -220,13 +206,23 @@ class LiveViewer:
                          mc.SetObject(lines_object(whole), path=path("trajectories", "p0"))]
             self._pieces = 0
         self.client.send(commands)
-        self.frames += 1
 
-    def end(self, result: ControllerResult) -> None:
-        self.next_due_s = 0.0
 
-    def drew(self, busy_s: float) -> None:
-        self.frames_s += busy_s
-        wait = max(self.min_interval_s, busy_s * (1.0 - self.duty) / self.duty)
-        self.next_due_s = time.monotonic() + wait
+class LiveViewer(DrawingProcess):
+    """The live sink of ``--viewer meshcat``: a ``MeshcatSink`` in a drawing process of its own
+    (``drawing_process``), fed snapshots by the run loop.
 
+    Args:
+      zmq_url: the Meshcat server (``MeshcatServer.zmq_url``).
+      style: drawing options.
+      min_interval_s: at most one frame per this (wall) time.
+      duty: at most this fraction of wall time spent drawing: after a frame that took b
+        seconds the next waits b (1 - duty) / duty.
+    """
+
+    def __init__(
+        self, zmq_url: str, style: ViewStyle | None = None, min_interval_s: float = 0.1,
+        duty: float = 0.05,
+    ) -> None:  # fmt: skip
+        self.style = style or ViewStyle()
+        super().__init__(partial(MeshcatSink.connect, zmq_url, self.style), min_interval_s, duty)

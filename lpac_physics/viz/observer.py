@@ -1,48 +1,65 @@
-"""The run loop's viewer hook: copy a little state on the loop's thread, draw on another.
+"""The run loop's viewer hook: copy a little state on the loop's thread, draw elsewhere.
 
 ``VizObserver`` is a ``sim.runner.StepObserver``. On every step it stores the drones' positions
 in the run's history (one (N, 3) copy); only when a sink wants a frame does it copy the rest
-(attitudes, the team's sensed runs, the links) into a ``Snapshot`` and queue it. A worker
-thread builds the frames (``FrameBuilder``) and hands them to the sinks (the live viewer, a
-replay recorder), so drawing never blocks the simulation; only the scene's setup (textures,
-drone geometry) is done before the loop starts. The live viewer asks for a frame only
-when the worker is idle and its throttle allows (it spends at most a fixed fraction of wall
-time drawing), so frames are dropped, never queued up. A recorder asks for fixed steps; its
-snapshots are kept and drawn after the loop (``on_end``), so recording costs the loop only
-the copies.
+(attitudes, the team's sensed runs, the links) into a ``Snapshot``. A live sink
+(``meshcat_viewer.LiveViewer``) is handed the snapshot and draws it in a process of its own;
+it asks for a frame only when it has drawn the previous one and its throttle allows, so
+frames are dropped, never queued up. A recorder (``FrameSink``) asks for fixed steps; its
+snapshots are kept and drawn once the loop is over (``on_end``), so recording costs the loop
+only the copies. Nothing is drawn on the loop's thread while the loop runs, and no thread of
+this process draws then either: a drawing thread would take the interpreter lock from the
+loop for every frame.
 """
 
 from __future__ import annotations
 
-import queue
-import threading
 import time
 from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
-from lpac_physics.sim.runner import ControllerResult, RunStart, StepState
-from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewStyle
+from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
+
+if TYPE_CHECKING:
+    from lpac_physics.sim.runner import ControllerResult, RunStart, StepState
 
 
 class FrameSink(Protocol):
-    """A consumer of frames. ``wants`` runs on the loop's thread (keep it trivial); the others
-    on the worker thread, in order. A ``live`` sink is offered a frame only while the worker is
-    idle (frames are dropped, never queued), and told how long each drawing took (``drew``)."""
+    """A consumer of frames drawn in this process once the run's loop is over (a replay
+    recorder). ``wants`` runs on the loop's thread at every step (keep it trivial); ``begin``,
+    ``frame`` and ``end`` run in order after the loop."""
 
     style: ViewStyle
-    live: bool
+    live: bool  # False
 
     def wants(self, step: int, steps: int, now_s: float) -> bool: ...
 
-    def begin(self, run: RunStart, builder: FrameBuilder) -> None: ...
+    def begin(self, run: ViewRun, builder: FrameBuilder) -> None: ...
 
     def frame(self, update: FrameUpdate, snap: Snapshot, builder: FrameBuilder) -> None: ...
 
     def end(self, result: ControllerResult) -> None: ...
 
-    def drew(self, busy_s: float) -> None: ...
+
+class LiveSink(Protocol):
+    """A consumer that draws while the loop runs, elsewhere (``meshcat_viewer.LiveViewer``).
+    ``ready`` and ``frame`` run on the loop's thread: they must return at once. A failure is
+    kept in ``error`` (the run goes on undrawn) and raised by the observer's ``close``."""
+
+    live: bool  # True
+    error: str | None
+
+    def begin(self, run: ViewRun) -> None: ...
+
+    def ready(self, step: int, steps: int, now_s: float) -> bool: ...
+
+    def frame(self, snap: Snapshot) -> None: ...
+
+    def end(self, result: ControllerResult) -> None: ...
+
+    def close(self, wait_s: float = ...) -> None: ...
 
 
 @runtime_checkable
@@ -83,124 +100,100 @@ def capture(state: StepState, positions_m: np.ndarray, history: np.ndarray) -> S
 
 class VizObserver:
     """Feeds ``sinks`` from a run loop (see the module docstring). Use as a context manager, or
-    call ``close()``: it finishes the queued frames and re-raises the worker's first error.
+    call ``close()``: it lets the live sinks finish and raises the first sink's error.
 
     Args:
-      sinks: frame consumers.
+      sinks: live sinks and recorders (their ``live`` attribute tells which).
       altitude_m: drawing altitude of robots without poses; None: the scenario's cruise
         altitude (``physics.cruise_altitude_m``).
     """
 
-    def __init__(self, sinks: Sequence[FrameSink], altitude_m: float | None = None) -> None:
+    def __init__(
+        self, sinks: Sequence[FrameSink | LiveSink], altitude_m: float | None = None
+    ) -> None:
         if not sinks:
             raise ValueError("VizObserver needs at least one sink (a live viewer or a recorder)")
         self.sinks = tuple(sinks)
+        self._live: tuple[LiveSink, ...] = tuple(s for s in sinks if s.live)  # type: ignore[misc]
+        self._recorders: tuple[FrameSink, ...] = tuple(s for s in sinks if not s.live)  # type: ignore[misc]
         self.altitude_m = altitude_m
-        self._queue: queue.Queue = queue.Queue()
-        self._idle = threading.Event()
-        self._idle.set()
-        self._started = threading.Event()
-        self._deferred: list[tuple] = []  # snapshots for the non-live sinks, drawn at on_end
+        self._run: ViewRun | None = None
+        self._deferred: list[tuple[Snapshot, tuple[FrameSink, ...]]] = []
         self._error: BaseException | None = None
-        self._thread: threading.Thread | None = None
         self._history = np.zeros((1, 0, 3))
         self._steps = 0
         self._altitude = 0.0
-        self.frames_drawn = 0
-        self.busy_s = 0.0  # worker time spent drawing
+        self.frames_drawn = 0  # recorded frames drawn
+        self.busy_s = 0.0  # time spent drawing recorded frames, after the loops
 
     # --- the StepObserver interface (loop thread) ---------------------------------------------
     def on_start(self, run: RunStart) -> None:
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._work, name="lpac-viewer", daemon=True)
-            self._thread.start()
-        n = run.backend.num_robots
+        self._run = ViewRun.of(run)
         self._steps = run.steps
-        self._history = np.zeros((run.steps + 1, n, 3))
+        self._history = np.zeros((run.steps + 1, run.backend.num_robots, 3))
         alt = self.altitude_m
         self._altitude = run.scenario.physics.cruise_altitude_m if alt is None else alt
-        # the scene is built before the loop starts (textures, drone geometry: the costly,
-        # one-off part), so it never competes with the simulation
-        self._started.clear()
         self._deferred = []
-        self._put(("start", run))
-        while self._error is None and not self._started.wait(0.1):
-            pass
+        # the live scene is built before the loop starts (textures, drone geometry: the costly,
+        # one-off part), so it never competes with the simulation
+        for sink in self._live:
+            sink.begin(self._run)
 
     def on_step(self, state: StepState) -> None:
         p = drawn_positions(state, self._altitude)
         self._history[state.step] = p
         now = time.monotonic()
-        free = self._idle.is_set() or state.step == self._steps
-        live = tuple(s for s in self.sinks if s.live and free and s.wants(state.step,
-                                                                            self._steps, now))
-        later = tuple(s for s in self.sinks if not s.live and s.wants(state.step, self._steps,
-                                                                      now))  # fmt: skip
+        step, steps = state.step, self._steps
+        live = [s for s in self._live if s.ready(step, steps, now)]
+        later = tuple(s for s in self._recorders if s.wants(step, steps, now))
         if not (live or later):
             return
         snap = capture(state, p, self._history)
-        if live:
-            self._idle.clear()
-            self._put(("frame", snap, live))
+        for sink in live:
+            sink.frame(snap)
         if later:
-            self._deferred.append(("frame", snap, later))
+            self._deferred.append((snap, later))
 
     def on_end(self, result: ControllerResult) -> None:
+        for sink in self._live:
+            sink.end(result)
         # recorded frames are drawn once the loop is over: a replay never slows the run
-        for item in self._deferred:
-            self._put(item)
-        self._deferred = []
-        self._put(("end", result))
+        deferred, self._deferred = self._deferred, []
+        if self._error is not None or not self._recorders or self._run is None:
+            return
+        start = time.monotonic()
+        try:
+            builders = {id(s): FrameBuilder(self._run, s.style) for s in self._recorders}
+            for sink in self._recorders:
+                sink.begin(self._run, builders[id(sink)])
+            for snap, wanted in deferred:
+                for sink in wanted:
+                    builder = builders[id(sink)]
+                    sink.frame(builder.update(snap), snap, builder)
+                self.frames_drawn += 1
+            for sink in self._recorders:
+                sink.end(result)
+        except Exception as error:  # reported by close(); the run's result stands
+            self._error = error
+        finally:
+            self.busy_s += time.monotonic() - start
 
     # --- lifetime -----------------------------------------------------------------------------
-    def close(self) -> None:
-        """Draw what is queued, stop the worker, re-raise its first error."""
-        if self._thread is not None:
-            self._queue.put(None)
-            self._thread.join()
-            self._thread = None
-        if self._error is not None:
-            error, self._error = self._error, None
+    def close(self, wait_s: float = 30.0) -> None:
+        """Stops the live sinks (letting them draw what they were sent, up to ``wait_s``) and
+        raises the first sink's error."""
+        for sink in self._live:
+            sink.close(wait_s)
+        error = self._error or next((s.error for s in self._live if s.error), None)
+        self._error = None
+        if isinstance(error, BaseException):
             raise RuntimeError(f"the viewer failed: {error}") from error
+        if error is not None:
+            raise RuntimeError(f"the viewer failed: {error}")
 
     def __enter__(self) -> VizObserver:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def _put(self, item: tuple) -> None:
-        if self._error is None:  # a failed viewer stops drawing; the run goes on
-            self._queue.put(item)
-
-    # --- worker thread ------------------------------------------------------------------------
-    def _work(self) -> None:
-        builders: dict[int, FrameBuilder] = {}
-        while (item := self._queue.get()) is not None:
-            if self._error is not None:
-                continue
-            start = time.monotonic()
-            try:
-                if item[0] == "start":
-                    run = item[1]
-                    for k, sink in enumerate(self.sinks):
-                        builders[k] = FrameBuilder(run, sink.style)
-                        sink.begin(run, builders[k])
-                    self._started.set()
-                elif item[0] == "frame":
-                    _, snap, wanted = item
-                    for k, sink in enumerate(self.sinks):
-                        if sink in wanted:
-                            t = time.monotonic()
-                            sink.frame(builders[k].update(snap), snap, builders[k])
-                            sink.drew(time.monotonic() - t)  # its throttle: frames only
-                    self.frames_drawn += 1
-                else:
-                    for sink in self.sinks:
-                        sink.end(item[1])
-            except BaseException as error:  # reported by close()
-                self._error = error
-            finally:
-                self.busy_s += time.monotonic() - start
-                if self._queue.empty():
-                    self._idle.set()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        # interrupted or failed: stop drawing at once, and let the original error through
+        self.close(wait_s=30.0 if exc_type is None else 0.0)

@@ -15,12 +15,14 @@ import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from lpac_physics.sim.runner import ControllerResult, RunStart
-from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewStyle
+from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
+
+if TYPE_CHECKING:
+    from lpac_physics.sim.runner import ControllerResult
 
 MAX_KEYFRAMES = 150
 PLAYBACK_SPEED = 10.0  # simulated seconds per second of replay
@@ -89,7 +91,7 @@ class ReplayRecorder:
         self._poses: list[tuple[int, np.ndarray]] = []
         self._shown: dict[str, _Visibility] = {}  # layer or tile name -> its current version
         self._hidden: list[_Visibility] = []
-        self._run: RunStart | None = None
+        self._run: ViewRun | None = None
 
     def every(self, steps: int) -> int:
         """Steps between recorded frames."""
@@ -98,7 +100,7 @@ class ReplayRecorder:
     def wants(self, step: int, steps: int, now_s: float) -> bool:
         return step % self.every(steps) == 0 or step == steps
 
-    def begin(self, run: RunStart, builder: FrameBuilder) -> None:
+    def begin(self, run: ViewRun, builder: FrameBuilder) -> None:
         from lpac_physics.viz.meshcat_scene import setup_commands
 
         self._reset()
@@ -127,9 +129,6 @@ class ReplayRecorder:
             p = path("trajectories", f"s{step}")
             self._commands.append(mc.SetObject(lines_object(update.trail), path=p))
             self._hidden.append(_Visibility(p, [(0, False), (step, True)]))
-
-    def drew(self, busy_s: float) -> None:
-        pass
 
     def end(self, result: ControllerResult) -> None:
         run = self._run

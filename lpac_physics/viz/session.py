@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from lpac_physics.viz.observer import FrameSink, VizObserver
+from lpac_physics.viz.observer import FrameSink, LiveSink, VizObserver
 
 if TYPE_CHECKING:
     from lpac_physics.viz.replay import ReplayRecorder
@@ -41,18 +41,18 @@ def open_viz(viewer: str | None, record: str | Path | None) -> Iterator[VizSessi
             f"the viewer needs the {error.name} package: "
             "pip install -c constraints.txt -e '.[viewer]'"
         ) from error
-    from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatClient, MeshcatServer
+    from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatServer
     from lpac_physics.viz.replay import ReplayRecorder
 
     with ExitStack() as stack:
-        sinks: list[FrameSink] = []
+        sinks: list[FrameSink | LiveSink] = []
         url = None
         recorder = ReplayRecorder(record) if record is not None else None
         if viewer is not None:
             server = stack.enter_context(MeshcatServer())
-            client = MeshcatClient(server.zmq_url)
-            stack.callback(client.close)
-            sinks.append(LiveViewer(client))
+            live = LiveViewer(server.zmq_url)
+            stack.callback(live.close)
+            sinks.append(live)
             url = server.web_url
         if recorder is not None:
             sinks.append(recorder)

@@ -1,0 +1,138 @@
+"""The live sink's drawing process (``viz.drawing_process``): what it draws is what the run did,
+it draws in another process, and its failures, death and Ctrl-C are handled."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_viewer import Recording, run_with, small_run
+
+from lpac_physics.viz.drawing_process import DrawingProcess
+from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
+from lpac_physics.viz.observer import VizObserver
+
+
+class KeepingSink:
+    """A ``ProcessSink`` that keeps what it draws and writes it to ``out`` when closed; it fails
+    on frame ``fail_at`` (counting from 1) when given."""
+
+    def __init__(self, out: Path, fail_at: int | None = None) -> None:
+        self.out, self.fail_at = out, fail_at
+        self.style = ViewStyle()
+        self.pages_synced = 0
+        self.kept: dict = {"pid": os.getpid(), "runs": [], "frames": []}
+
+    def begin(self, run: ViewRun, builder: FrameBuilder) -> None:
+        self.kept["runs"].append((run.controller, run.steps, run.num_robots))
+        self.pages_synced = 7  # reported back as the pages synced
+
+    def frame(self, update: FrameUpdate, snap: Snapshot, builder: FrameBuilder) -> None:
+        if self.fail_at is not None and len(self.kept["frames"]) + 1 == self.fail_at:
+            raise OSError("no route to the viewer")
+        whole = builder.trail_between(snap.history, 0, snap.step).segments
+        self.kept["frames"].append((update.step, update.drone_poses[:, :3, 3],
+                                    update.trail.segments, whole))  # fmt: skip
+
+    def close(self) -> None:
+        self.out.write_bytes(pickle.dumps(self.kept))
+
+
+def segments(path: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """Each robot's (x, y) path from step ``start`` to ``stop`` as (S, 2, 2) segments, in the
+    order ``FrameBuilder.trail_between`` gives them (step-major, then robot)."""
+    return np.stack([path[start:stop], path[start + 1 : stop + 1]], axis=2).reshape(-1, 2, 2)
+
+
+def drawn(out: Path) -> dict:
+    return pickle.loads(out.read_bytes())
+
+
+def test_the_drawing_process_draws_what_the_run_did(tmp_path: Path) -> None:
+    """As many frames as the child can draw (no throttle): each frame's drone positions, its
+    trajectory piece since the frame before and the whole trajectory so far equal the run's
+    positions (the same run, recorded in this process), so the history rows the child gets
+    with each snapshot add up to the run's history."""
+    scenario, field, starts = small_run(steps=60)
+    reference = Recording()
+    run_with(reference, scenario, field, starts)
+    path = np.array(reference.positions)  # (steps + 1, N, 2)
+
+    out = tmp_path / "drawn.pkl"
+    live = DrawingProcess(partial(KeepingSink, out), min_interval_s=0.0, duty=1.0)
+    with VizObserver([live]) as observer:
+        run_with(observer, scenario, field, starts)
+    assert live.frames >= 2 and live.pages_synced == 7 and live.error is None
+    kept = drawn(out)
+    assert kept["pid"] != os.getpid()  # drawn in another process
+    assert kept["runs"] == [("centralized-cvt", 60, 8)]
+    steps = [f[0] for f in kept["frames"]]
+    assert steps[0] == 0 and steps[-1] == 60 and steps == sorted(set(steps))
+    previous = 0
+    for step, positions, piece, whole in kept["frames"]:
+        np.testing.assert_allclose(positions[:, :2], path[step])
+        np.testing.assert_allclose(piece[:, :, :2], segments(path, previous, step), atol=1e-4)
+        np.testing.assert_allclose(whole[:, :, :2], segments(path, 0, step), atol=1e-4)
+        previous = step
+
+
+def test_a_sink_that_fails_in_the_child_is_reported_and_the_run_goes_on(tmp_path: Path) -> None:
+    scenario, field, starts = small_run(steps=20)
+    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl", fail_at=2), min_interval_s=0.0,
+                          duty=1.0)  # fmt: skip
+    observer = VizObserver([live])
+    result = run_with(observer, scenario, field, starts)
+    assert len(result.normalized_cost) == 21
+    with pytest.raises(RuntimeError, match="viewer failed: no route to the viewer"):
+        observer.close()
+    assert len(drawn(tmp_path / "d.pkl")["frames"]) == 1  # the child closed its sink
+
+
+def test_a_killed_drawing_process_is_reported_and_the_run_goes_on(tmp_path: Path) -> None:
+    class KillAtStep5(VizObserver):
+        def on_step(self, state) -> None:
+            if state.step == 5:
+                os.kill(live.pid, signal.SIGKILL)
+            super().on_step(state)
+
+    scenario, field, starts = small_run(steps=40)
+    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"), min_interval_s=0.0, duty=1.0)
+    observer = KillAtStep5([live])
+    result = run_with(observer, scenario, field, starts)
+    assert len(result.normalized_cost) == 41
+    with pytest.raises(RuntimeError, match=r"drawing process exited \(exit code -9\)"):
+        observer.close()
+
+
+def test_the_drawing_process_ignores_ctrl_c(tmp_path: Path) -> None:
+    """A terminal's Ctrl-C reaches the whole process group; the child must not die of it (with
+    a traceback of its own) but go on until its parent stops it."""
+    scenario, field, starts = small_run(steps=20)
+    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"), min_interval_s=0.0, duty=1.0)
+    with VizObserver([live]) as observer:
+        os.kill(live.pid, signal.SIGINT)
+        run_with(observer, scenario, field, starts)
+    assert live.error is None and live.frames >= 2
+    assert drawn(tmp_path / "d.pkl")["frames"][-1][0] == 20
+
+
+def test_an_interrupted_run_stops_the_drawing_process_at_once(tmp_path: Path) -> None:
+    """Leaving the observer on an error (Ctrl-C in the run) terminates the child instead of
+    letting it draw what is queued; the error comes through."""
+    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"))
+    pid = live.pid
+    with pytest.raises(KeyboardInterrupt), VizObserver([live]):
+        raise KeyboardInterrupt
+    assert live.pid is None
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+
+
+def test_drawing_process_arguments_are_checked() -> None:
+    with pytest.raises(ValueError, match="duty"):
+        DrawingProcess(partial(KeepingSink, Path("x")), duty=0.0)
