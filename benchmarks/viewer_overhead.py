@@ -1,11 +1,14 @@
 """What the Meshcat viewer costs the simulation: the same run without and with it, in one process.
 
 Each case runs one controller on one scenario (same seed, world and starts) several times,
-alternating: no viewer, live viewer (``--viewer meshcat``), replay recorder (``--record``), in
-turn, so that the machine's load drifts over all variants alike. The figure is the run loop's
-wall time (``ControllerResult.wall_time_s``: takeoff, controller, backend, sensing, cost and the
-observer's calls, while the drawing thread competes for the interpreter and the cores); the
-viewer's own drawing time and the time to finish drawing after the loop are printed too.
+alternating: no viewer, live viewer (``--viewer meshcat``: drawn in a process of its own),
+``live-thread`` (the same drawing on a thread of this process, as the live viewer drew until
+2026-12-17, for comparison), replay recorder (``--record``), in turn, so that the machine's
+load drifts over all variants alike. The figure is the run loop's wall time
+(``ControllerResult.wall_time_s``: takeoff, controller, backend, sensing, cost and the
+observer's calls, while the drawing competes for the cores, and a drawing thread for the
+interpreter too); the viewer's own drawing time, the drawing process's CPU time and the time
+to finish drawing after the loop are printed too.
 ``--browser`` keeps a headless Chromium (Debian's) connected to the live view during the live
 runs, as a person watching would (it renders with SwiftShader on the CPU, so on a small machine
 it competes for the cores as well), and then also reports the CPU time Chromium's processes used
@@ -14,14 +17,17 @@ at the start of each run, which weighs on a short run; the ``-long`` cases (5x t
 what a longer run pays. Also prints the CPU steal time (/proc/stat, as vmstat's "st").
 
 python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32] [--browser]
+    [--variants none live live-thread record]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import queue
 import statistics
 import subprocess
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -87,6 +93,101 @@ def process_tree_cpu_s(root: int) -> float:
     return sum(times.get(p, 0.0) for p in tree)
 
 
+class ThreadedLive:
+    """A ``LiveSink`` that draws with a ``MeshcatSink`` on a thread of this process (the live
+    viewer's design until 2026-12-17), with the same throttle as ``DrawingProcess``."""
+
+    live = True
+
+    def __init__(self, zmq_url: str, min_interval_s: float = 0.1, duty: float = 0.05) -> None:
+        from lpac_physics.viz.frames import ViewStyle
+        from lpac_physics.viz.meshcat_viewer import MeshcatSink
+
+        self.sink = MeshcatSink.connect(zmq_url, ViewStyle())
+        self.min_interval_s, self.duty = min_interval_s, duty
+        self.error: str | None = None
+        self.frames, self.frames_s, self.next_due_s = 0, 0.0, 0.0
+        self._queue: queue.Queue = queue.Queue()
+        self._idle = threading.Event()
+        self._idle.set()
+        self._thread = threading.Thread(target=self._work, daemon=True)
+        self._thread.start()
+
+    def begin(self, run) -> None:
+        from lpac_physics.viz.frames import FrameBuilder
+
+        self._builder = FrameBuilder(run, self.sink.style)
+        self.sink.begin(run, self._builder)
+
+    def ready(self, step: int, steps: int, now_s: float) -> bool:
+        return (now_s >= self.next_due_s and self._idle.is_set()) or step == steps
+
+    def frame(self, snap) -> None:
+        self._idle.clear()
+        self._queue.put(snap)
+
+    def end(self, result) -> None:
+        self.next_due_s = 0.0
+
+    def close(self, wait_s: float = 30.0) -> None:
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+            self.sink.close()
+
+    def _work(self) -> None:
+        while (snap := self._queue.get()) is not None:
+            start = time.monotonic()
+            self.sink.frame(self._builder.update(snap), snap, self._builder)
+            busy = time.monotonic() - start
+            self.frames += 1
+            self.frames_s += busy
+            wait = max(self.min_interval_s, busy * (1.0 - self.duty) / self.duty)
+            self.next_due_s = time.monotonic() + wait
+            if self._queue.empty():
+                self._idle.set()
+
+
+class LoopClock:
+    """An observer that only reads this thread's CPU time at the loop's start and end."""
+
+    def on_start(self, run) -> None:
+        self.cpu_s = -time.thread_time()
+
+    def on_step(self, state) -> None:
+        pass
+
+    def on_end(self, result) -> None:
+        self.cpu_s += time.thread_time()
+
+
+def make_loop_times(sinks: list, chrome_pid: int | None, child_pid: int | None):
+    """A ``VizObserver`` that reads this thread's, Chromium's and the drawing process's CPU
+    times when the loop starts (after the scene's setup) and when it ends."""
+    from lpac_physics.viz.observer import VizObserver
+
+    class LoopTimes(VizObserver):
+        def read(self) -> tuple[float, float, float]:
+            return (time.thread_time(),
+                    process_tree_cpu_s(chrome_pid) if chrome_pid is not None else 0.0,
+                    process_tree_cpu_s(child_pid) if child_pid is not None else 0.0)  # fmt: skip
+
+        def on_start(self, run) -> None:
+            super().on_start(run)
+            self.started = self.read()
+
+        def on_end(self, result) -> None:
+            self.ended = self.read()
+            super().on_end(result)
+
+        def in_loop(self) -> tuple[float, float, float]:
+            """(this thread's, Chromium's, the drawing process's) CPU seconds in the loop."""
+            return tuple(b - a for a, b in zip(self.started, self.ended, strict=True))
+
+    return LoopTimes(sinks)
+
+
 def case_world(case: Case, steps: int) -> tuple[Scenario, object, object]:
     """The case's scenario (on its backend, for ``steps``), world and start positions."""
     scenario = load_scenario(ROOT / "scenarios" / case.scenario).replace(
@@ -100,19 +201,20 @@ def case_world(case: Case, steps: int) -> tuple[Scenario, object, object]:
 def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Path,
             browser: bool) -> dict[str, float]:  # fmt: skip
     from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatServer
-    from lpac_physics.viz.observer import VizObserver
     from lpac_physics.viz.replay import ReplayRecorder
 
     controller = make_controller(case.controller, scenario, field)
     if variant == "none":
-        cpu = time.thread_time()
-        r = run_controller(controller, scenario, field, starts, case.steps)
-        return {"loop_s": r.wall_time_s, "cpu_s": time.thread_time() - cpu, "draw_s": 0.0,
-                "frames_s": 0.0, "drain_s": 0.0, "frames": 0, "browser_cpu_s": 0.0}  # fmt: skip
+        clock = LoopClock()
+        r = run_controller(controller, scenario, field, starts, case.steps, observer=clock)
+        return {"loop_s": r.wall_time_s, "cpu_s": clock.cpu_s, "draw_s": 0.0,
+                "frames_s": 0.0, "drain_s": 0.0, "frames": 0, "browser_cpu_s": 0.0,
+                "child_cpu_s": 0.0}  # fmt: skip
     server = chrome = None
-    if variant == "live":
+    live = variant.startswith("live")
+    if live:
         server = MeshcatServer().start()
-        sink = LiveViewer(server.zmq_url)
+        sink = LiveViewer(server.zmq_url) if variant == "live" else ThreadedLive(server.zmq_url)
         if browser:
             chrome = subprocess.Popen(
                 ["/usr/bin/chromium", "--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
@@ -122,16 +224,11 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
             time.sleep(3.0)  # page loaded and connected before the run starts
     else:
         sink = ReplayRecorder(tmp / f"{case.name}.html")
-    observer = VizObserver([sink])
-    browser_cpu = 0.0
+    chrome_pid = chrome.pid if chrome is not None else None
+    observer = make_loop_times([sink], chrome_pid, getattr(sink, "pid", None))
     try:
-        cpu = time.thread_time()
-        if chrome is not None:
-            browser_cpu = process_tree_cpu_s(chrome.pid)
         r = run_controller(controller, scenario, field, starts, case.steps, observer=observer)
-        cpu = time.thread_time() - cpu
-        if chrome is not None:
-            browser_cpu = process_tree_cpu_s(chrome.pid) - browser_cpu
+        cpu, browser_cpu, child_cpu = observer.in_loop()
         t = time.perf_counter()
         observer.close()
         drain = time.perf_counter() - t
@@ -141,11 +238,10 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
             chrome.wait()
         if server is not None:
             server.close()
-    live = variant == "live"
     return {"loop_s": r.wall_time_s, "cpu_s": cpu, "draw_s": observer.busy_s,
             "frames_s": sink.frames_s if live else 0.0, "drain_s": drain,
             "frames": sink.frames if live else observer.frames_drawn,
-            "browser_cpu_s": browser_cpu}  # fmt: skip
+            "browser_cpu_s": browser_cpu, "child_cpu_s": child_cpu}  # fmt: skip
 
 
 def main() -> None:
@@ -154,7 +250,7 @@ def main() -> None:
     parser.add_argument("--cases", nargs="+", default=["mujoco-8", "kinematic-32"],
                         choices=sorted(CASES))  # fmt: skip
     parser.add_argument("--variants", nargs="+", default=["none", "live", "record"],
-                        choices=["none", "live", "record"])  # fmt: skip
+                        choices=["none", "live", "live-thread", "record"])  # fmt: skip
     parser.add_argument("--browser", action="store_true", help="Chromium watches the live runs")
     parser.add_argument("--numba-threads", type=int, default=1)
     args = parser.parse_args()
@@ -189,6 +285,9 @@ def main() -> None:
                       f"{med['draw_s']:5.2f} s, live frames {med['frames_s']:5.2f} s "
                       f"({100 * med['frames_s'] / med['loop_s']:.1f} % of the loop), "
                       f"after the loop {med['drain_s']:4.2f} s; frames {med['frames']:.0f}")
+                if med["child_cpu_s"]:
+                    print(f"          drawing process CPU during the loop "
+                          f"{med['child_cpu_s']:5.2f} s")
                 if med["browser_cpu_s"]:
                     print(f"          Chromium CPU during the loop {med['browser_cpu_s']:5.2f} s "
                           f"({med['browser_cpu_s'] / med['loop_s']:.2f} of a core)")

@@ -27,7 +27,7 @@ from viewer_overhead import CASES, case_world, process_tree_cpu_s
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import RunStart, run_controller
 from lpac_physics.viz.drone_mesh import shape_triangles
-from lpac_physics.viz.frames import FrameBuilder, ViewStyle
+from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
 from lpac_physics.viz.meshcat_scene import (
     drone_objects,
     frame_commands,
@@ -47,15 +47,16 @@ class FirstFrame:
     """A run observer that keeps the run's start and its step-0 snapshot."""
 
     def __init__(self) -> None:
-        self.run: RunStart | None = None
+        self.run: ViewRun | None = None
         self.snapshot = None
 
     def on_start(self, run: RunStart) -> None:
-        self.run = run
+        self.run = ViewRun.of(run)
+        self.altitude = run.scenario.physics.cruise_altitude_m
         self.history = np.zeros((run.steps + 1, run.backend.num_robots, 3))
 
     def on_step(self, state) -> None:
-        p = drawn_positions(state, self.run.scenario.physics.cruise_altitude_m)
+        p = drawn_positions(state, self.altitude)
         self.history[state.step] = p
         if state.step == 0:
             self.snapshot = capture(state, p, self.history)

@@ -323,3 +323,72 @@ def test_sync_without_a_page_answers_at_once_and_the_client_goes_on() -> None:
         client.send([mc.SetProperty("visible", False, path("drones"))])
         assert client.sync() == 0
         client.close()
+
+
+def test_a_batch_builds_the_same_scene_as_one_request_per_command() -> None:
+    """The server's ``batch`` (what ``MeshcatClient.send`` sends) applies its commands as
+    meshcat's one-request-per-command protocol does: the same scene tree, which is what a page
+    that connects later is sent. A malformed batch is refused and the server goes on."""
+    import zmq
+    from meshcat import commands as mc
+
+    from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
+    from lpac_physics.viz.meshcat_scene import frame_commands, pack, path, setup_commands
+    from lpac_physics.viz.meshcat_server import BATCH
+    from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
+
+    scenario, field, starts = small_run(steps=4)
+    snaps = []
+
+    class Keep(Recording):
+        def on_start(self, run: RunStart) -> None:
+            self.view = ViewRun.of(run)
+            self.history = np.zeros((run.steps + 1, 8, 3))
+
+        def on_step(self, state: StepState) -> None:
+            from lpac_physics.viz.observer import capture, drawn_positions
+
+            p = drawn_positions(state, 20.0)
+            self.history[state.step] = p
+            snaps.append(capture(state, p, self.history))
+
+    keep = Keep()
+    run_with(keep, scenario, field, starts)
+    builder = FrameBuilder(keep.view, ViewStyle())
+    commands = setup_commands(builder.setup)
+    for k, snap in enumerate(snaps):
+        commands += frame_commands(builder.update(snap), f"p{k}")
+    commands += [mc.Delete(path("trajectories", "p1")),
+                 mc.SetProperty("visible", False, path("voronoi")),
+                 next(c for c in commands if c.lower()["path"] == "/meshcat/ground")]  # fmt: skip
+    frames = []
+    for command in commands:
+        data = command.lower()
+        frames.append([data["type"].encode(), data["path"].encode(), pack(data)])
+    assert {f[0] for f in frames} >= {b"delete", b"set_object", b"set_transform",
+                                      b"set_property"}  # fmt: skip
+
+    scenes = []
+    for batched in (False, True):
+        with MeshcatServer() as server:
+            socket = zmq.Context.instance().socket(zmq.REQ)
+            socket.connect(server.zmq_url)
+            if batched:
+                socket.send_multipart([BATCH, b""] + [part for f in frames for part in f])
+                assert socket.recv() == b"ok"
+            else:
+                for f in frames:
+                    socket.send_multipart(f)
+                    assert socket.recv() == b"ok"
+            socket.close(linger=0)
+            client = MeshcatClient(server.zmq_url)
+            scenes.append(client.scene_html())
+            if batched:
+                for bad in ([BATCH, b"", b"set_object", b"/meshcat/x"],
+                            [BATCH, b"", b"explode", b"/meshcat/x", b"data"]):  # fmt: skip
+                    client._socket.send_multipart(bad)
+                    assert client._socket.recv().startswith(b"error: a batch is")
+                client.send([mc.SetProperty("visible", True, path("voronoi"))])  # goes on
+                assert client.scene_html() != scenes[-1]
+            client.close()
+    assert len(scenes[0]) > 10_000 and scenes[0] == scenes[1]

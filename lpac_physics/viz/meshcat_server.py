@@ -13,6 +13,11 @@ ASCII digits, how many did within ``SYNC_TIMEOUT_S``; ``0`` at once when none is
 The live viewer sends it after building a run's scene, so a watching browser does its one-off
 work on the scene (textures, meshes) before the simulation starts, not during it.
 
+A ``batch`` request (frames: ``batch``, empty path, then a command's three frames, as meshcat's
+own requests have them, for each command) is applied as those requests would be, in order,
+and answered once. A live frame is some 40 commands; one request each made the browser get
+them spread over many round trips, and redraw more than once for a frame.
+
 The page it serves draws at most ``--max-fps`` frames a second (default 10). meshcat's page runs
 its draw loop on every animation frame (60 a second); a browser that renders WebGL on the CPU
 (SwiftShader, on a machine without a GPU) then spends about 0.4 of a core on it even when
@@ -31,6 +36,7 @@ from typing import Any
 LOOPBACK = "127.0.0.1"
 DEFAULT_MAX_FPS = 10.0
 SYNC = b"sync"
+BATCH = b"batch"
 SYNC_TIMEOUT_S = 5.0  # a page that has not drawn the scene by then is not waited for
 
 # Runs before meshcat's script: requestAnimationFrame callbacks (meshcat's draw loop) run on a
@@ -124,7 +130,9 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = Fal
         sync_timer: Any = None
 
         def handle_zmq(self, frames: list[bytes]) -> None:
-            if frames[0] != SYNC:
+            if frames[0] == BATCH:
+                self.zmq_socket.send(self.apply_batch(frames[2:]))
+            elif frames[0] != SYNC:
                 super().handle_zmq(frames)
             elif len(frames) != 3:
                 self.zmq_socket.send(b"error: sync expects 3 frames")
@@ -134,6 +142,32 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = Fal
                 self.sync_waiting, self.sync_answered = len(self.websocket_pool), 0
                 self.forward_to_websockets(frames)
                 self.sync_timer = self.ioloop.call_later(SYNC_TIMEOUT_S, self.end_sync)
+
+        def apply_batch(self, frames: list[bytes]) -> bytes:
+            """Applies (type, path, data) triples as meshcat's bridge does one request: kept in
+            its scene tree (for pages that connect later) and forwarded to the open pages."""
+            commands = [frames[i : i + 3] for i in range(0, len(frames), 3)]
+            if len(frames) % 3 or any(c[0].decode(errors="replace") not in
+                                      zmqserver.MESHCAT_COMMANDS for c in commands):  # fmt: skip
+                return b"error: a batch is (type, path, data) frames of meshcat commands"
+            for kind, path_bytes, data in commands:
+                path = [part for part in path_bytes.decode().split("/") if part]
+                node = zmqserver.find_node(self.tree, path)
+                if not (kind == b"set_object" and node.object == data):  # meshcat's cache
+                    self.forward_to_websockets((kind, path_bytes, data))
+                if kind == b"set_transform":
+                    node.transform = data
+                elif kind == b"set_object":
+                    node.object, node.properties = data, []
+                elif kind == b"set_property":
+                    node.properties.append(data)
+                elif kind == b"set_animation":
+                    node.animation = data
+                elif path:  # delete
+                    zmqserver.find_node(self.tree, path[:-1]).pop(path[-1], None)
+                else:
+                    self.tree = zmqserver.SceneTree()
+            return b"ok"
 
         def send_image(self, data: str) -> None:
             if not self.sync_waiting:

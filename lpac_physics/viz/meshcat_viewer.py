@@ -19,7 +19,7 @@ from typing import Any
 
 from lpac_physics.viz.drawing_process import DrawingProcess
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
-from lpac_physics.viz.meshcat_server import DEFAULT_MAX_FPS, SYNC, check_max_fps
+from lpac_physics.viz.meshcat_server import BATCH, DEFAULT_MAX_FPS, SYNC, check_max_fps
 
 SERVER_START_TIMEOUT_S = 30.0
 REPLY_TIMEOUT_MS = 10_000
@@ -132,13 +132,21 @@ class MeshcatClient:
             raise ViewerError(unanswered.replace("TIMEOUT", timeout)) from None
 
     def send(self, commands: list[Any]) -> None:
+        """Sends the commands as one request (the server's ``batch``): applied in order, they
+        reach an open page together."""
         from lpac_physics.viz.meshcat_scene import pack
 
-        unanswered = (f"the Meshcat server at {self.zmq_url} did not answer within TIMEOUT; "
-                      "was it stopped?")
+        if not commands:
+            return
+        frames = [BATCH, b""]
         for command in commands:
             data = command.lower()
-            self._request([data["type"].encode(), data["path"].encode(), pack(data)], unanswered)
+            frames += [data["type"].encode(), data["path"].encode(), pack(data)]
+        reply = self._request(frames, f"the Meshcat server at {self.zmq_url} did not answer "
+                                      "within TIMEOUT; was it stopped?")  # fmt: skip
+        if reply != b"ok":
+            refusal = reply.decode(errors="replace")
+            raise ViewerError(f"the Meshcat server refused the commands: {refusal}")
         self.commands_sent += len(commands)
 
     def capture_png(self) -> bytes:

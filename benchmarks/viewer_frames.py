@@ -1,0 +1,139 @@
+"""What one live frame costs a browser that renders WebGL on the CPU, by how it is sent.
+
+A case's run (600 steps) is recorded in this process as the live view's snapshots, one every
+``--every`` steps. Headless Chromium (Debian's, SwiftShader, 900 x 600) keeps the live page
+open; the script builds the scene, then sends the run's frames ``GAP_S`` apart, and reads
+Chromium's CPU time from /proc: the figure is its CPU per frame, less what it uses idle over
+the same time, the median of ``--trials``. Side by side, in one run, alternating:
+
+- ``batched``: each frame's commands in one request (``MeshcatClient.send``, the server's
+  ``batch``), as the live viewer sends them;
+- ``one request each``: one request per command (meshcat's own protocol; the live viewer's
+  way until 2026-12-17).
+
+python benchmarks/viewer_frames.py [--cases kinematic-32 mujoco-8] [--every 20] [--trials 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import time
+from functools import partial
+
+import numpy as np
+import zmq
+from viewer_overhead import CASES, case_world, process_tree_cpu_s
+from viewer_redraw import CHROMIUM
+
+from lpac_physics.sim.registry import make_controller
+from lpac_physics.sim.runner import RunStart, run_controller
+from lpac_physics.viz.frames import FrameBuilder, Snapshot, ViewRun, ViewStyle
+from lpac_physics.viz.meshcat_scene import frame_commands, pack, setup_commands
+from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
+from lpac_physics.viz.observer import capture, drawn_positions
+
+GAP_S = 0.4  # between frames: the page (10 frames/s at most) has drawn each before the next
+STEPS = 600
+
+
+class EverySteps:
+    """A run observer that keeps a snapshot every ``every`` steps."""
+
+    def __init__(self, every: int) -> None:
+        self.every = every
+        self.snapshots: list[Snapshot] = []
+
+    def on_start(self, run: RunStart) -> None:
+        self.run = ViewRun.of(run)
+        self.altitude = run.scenario.physics.cruise_altitude_m
+        self.history = np.zeros((run.steps + 1, run.backend.num_robots, 3))
+
+    def on_step(self, state) -> None:
+        p = drawn_positions(state, self.altitude)
+        self.history[state.step] = p
+        if state.step % self.every == 0:
+            self.snapshots.append(capture(state, p, self.history))
+
+    def on_end(self, result) -> None:
+        pass
+
+
+def one_request_each(socket: zmq.Socket, commands: list) -> None:
+    for command in commands:
+        data = command.lower()
+        socket.send_multipart([data["type"].encode(), data["path"].encode(), pack(data)])
+        socket.recv()
+
+
+def frames_cpu_s(send, client: MeshcatClient, chrome: subprocess.Popen, run: ViewRun,
+                 snapshots: list[Snapshot]) -> float:  # fmt: skip
+    """Chromium's CPU per frame over the run's frames sent by ``send``, less its idle use."""
+    builder = FrameBuilder(run, ViewStyle())
+    client.send(setup_commands(builder.setup))
+    client.sync()
+    time.sleep(1.0)
+    frames = [frame_commands(builder.update(s), f"p{k}") for k, s in enumerate(snapshots)]
+    c0 = process_tree_cpu_s(chrome.pid)
+    time.sleep(GAP_S * len(frames))
+    idle = process_tree_cpu_s(chrome.pid) - c0
+    c0 = process_tree_cpu_s(chrome.pid)
+    for commands in frames:
+        t = time.monotonic()
+        send(commands)
+        time.sleep(max(0.0, GAP_S - (time.monotonic() - t)))
+    return (process_tree_cpu_s(chrome.pid) - c0 - idle) / len(frames)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--cases", nargs="+", default=["kinematic-32", "mujoco-8"],
+                        choices=["kinematic-32", "mujoco-8"])  # fmt: skip
+    parser.add_argument("--every", type=int, default=20)
+    parser.add_argument("--trials", type=int, default=3)
+    args = parser.parse_args()
+    print(f"{time.strftime('%Y-%m-%d %H:%M')}, a frame every {args.every} of {STEPS} steps, "
+          f"{GAP_S} s apart, {args.trials} trials, Chromium at {CHROMIUM[-1].split('=')[1]}")
+    for name in args.cases:
+        case = CASES[name]
+        scenario, field, starts = case_world(case, STEPS)
+        keep = EverySteps(args.every)
+        controller = make_controller(case.controller, scenario, field)
+        run_controller(controller, scenario, field, starts, STEPS, observer=keep)
+        with MeshcatServer() as server:
+            chrome = subprocess.Popen([*CHROMIUM, server.web_url], stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL)  # fmt: skip
+            client = MeshcatClient(server.zmq_url)
+            raw = zmq.Context.instance().socket(zmq.REQ)
+            raw.connect(server.zmq_url)
+            try:
+                deadline = time.monotonic() + 60
+                while client.sync() == 0:
+                    if time.monotonic() > deadline:
+                        raise RuntimeError("Chromium never opened the page")
+                    time.sleep(0.2)
+                modes = {"batched": client.send,
+                         "one request each": partial(one_request_each, raw)}  # fmt: skip
+                per_frame: dict[str, list[float]] = {m: [] for m in modes}
+                for _ in range(args.trials):
+                    for mode, send in modes.items():
+                        per_frame[mode].append(frames_cpu_s(send, client, chrome, keep.run,
+                                                            keep.snapshots))  # fmt: skip
+                counts = [len(frame_commands(FrameBuilder(keep.run, ViewStyle()).update(s), "p"))
+                          for s in keep.snapshots[:1]]  # fmt: skip
+                print(f"\n{name}: {case.scenario}, {scenario.robots.count} drones, "
+                      f"{len(keep.snapshots)} frames ({counts[0]} commands in the first)")
+                for mode, values in per_frame.items():
+                    each = " ".join(f"{v:.3f}" for v in values)
+                    print(f"  {mode:>16}: Chromium CPU per frame {statistics.median(values):.3f} s "
+                          f"(trials {each})")
+            finally:
+                raw.close(linger=0)
+                client.close()
+                chrome.terminate()
+                chrome.wait()
+
+
+if __name__ == "__main__":
+    main()
