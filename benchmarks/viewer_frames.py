@@ -4,12 +4,15 @@ A case's run (600 steps) is recorded in this process as the live view's snapshot
 ``--every`` steps. Headless Chromium (Debian's, SwiftShader, 900 x 600) keeps the live page
 open; the script builds the scene, then sends the run's frames ``GAP_S`` apart, and reads
 Chromium's CPU time from /proc: the figure is its CPU per frame, less what it uses idle over
-the same time, the median of ``--trials``. Side by side, in one run, alternating:
+the same time, the median of ``--trials``. The frames' commands are made beforehand. Side by
+side, in one run, alternating:
 
-- ``batched``: each frame's commands in one request (``MeshcatClient.send``, the server's
-  ``batch``), as the live viewer sends them;
-- ``one request each``: one request per command (meshcat's own protocol; the live viewer's
-  way until 2026-12-17).
+- ``now``: as the live viewer sends them (``MeshcatSink``): each frame's commands in one
+  request (the server's ``batch``), trajectory pieces merged log-structured
+  (``TrailObjects``);
+- ``batched``: one request a frame, but a new object per trajectory piece;
+- ``before``: the latter with one request per command (meshcat's own protocol), as the live
+  viewer drew until 2026-12-17.
 
 python benchmarks/viewer_frames.py [--cases kinematic-32 mujoco-8] [--every 20] [--trials 3]
 """
@@ -24,14 +27,15 @@ from functools import partial
 
 import numpy as np
 import zmq
+from meshcat import commands as mc
 from viewer_overhead import CASES, case_world, process_tree_cpu_s
 from viewer_redraw import CHROMIUM
 
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import RunStart, run_controller
 from lpac_physics.viz.frames import FrameBuilder, Snapshot, ViewRun, ViewStyle
-from lpac_physics.viz.meshcat_scene import frame_commands, pack, setup_commands
-from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
+from lpac_physics.viz.meshcat_scene import frame_commands, pack, path, setup_commands
+from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer, MeshcatSink
 from lpac_physics.viz.observer import capture, drawn_positions
 
 GAP_S = 0.4  # between frames: the page (10 frames/s at most) has drawn each before the next
@@ -67,14 +71,43 @@ def one_request_each(socket: zmq.Socket, commands: list) -> None:
         socket.recv()
 
 
-def frames_cpu_s(send, client: MeshcatClient, chrome: subprocess.Popen, run: ViewRun,
-                 snapshots: list[Snapshot]) -> float:  # fmt: skip
-    """Chromium's CPU per frame over the run's frames sent by ``send``, less its idle use."""
+class Commands:
+    """A stand-in for ``MeshcatClient`` that keeps what it is sent, one list per call."""
+
+    def __init__(self) -> None:
+        self.calls: list[list] = []
+
+    def send(self, commands: list) -> None:
+        self.calls.append(list(commands))
+
+    def sync(self) -> int:
+        return 0
+
+
+def sink_commands(run: ViewRun, snapshots: list[Snapshot]) -> tuple[list, list[list]]:
+    """(setup, per frame) commands as ``MeshcatSink`` sends them."""
+    keep = Commands()
+    sink = MeshcatSink(keep, ViewStyle())
+    builder = FrameBuilder(run, sink.style)
+    sink.begin(run, builder)
+    for snap in snapshots:
+        sink.frame(builder.update(snap), snap, builder)
+    return keep.calls[0], keep.calls[1:]
+
+
+def plain_commands(run: ViewRun, snapshots: list[Snapshot]) -> tuple[list, list[list]]:
+    """(setup, per frame) commands with a transform per drone and an object per piece."""
     builder = FrameBuilder(run, ViewStyle())
-    client.send(setup_commands(builder.setup))
+    frames = [frame_commands(builder.update(s), f"p{k}") for k, s in enumerate(snapshots)]
+    return setup_commands(builder.setup), frames
+
+
+def frames_cpu_s(send, client: MeshcatClient, chrome: subprocess.Popen, setup: list,
+                 frames: list[list]) -> float:  # fmt: skip
+    """Chromium's CPU per frame over ``frames`` sent by ``send``, less its idle use."""
+    client.send(setup)
     client.sync()
     time.sleep(1.0)
-    frames = [frame_commands(builder.update(s), f"p{k}") for k, s in enumerate(snapshots)]
     c0 = process_tree_cpu_s(chrome.pid)
     time.sleep(GAP_S * len(frames))
     idle = process_tree_cpu_s(chrome.pid) - c0
@@ -113,17 +146,19 @@ def main() -> None:
                     if time.monotonic() > deadline:
                         raise RuntimeError("Chromium never opened the page")
                     time.sleep(0.2)
-                modes = {"batched": client.send,
-                         "one request each": partial(one_request_each, raw)}  # fmt: skip
+                now = sink_commands(keep.run, keep.snapshots)
+                plain = plain_commands(keep.run, keep.snapshots)
+                modes = {"now": (client.send, now), "batched": (client.send, plain),
+                         "before": (partial(one_request_each, raw), plain)}  # fmt: skip
                 per_frame: dict[str, list[float]] = {m: [] for m in modes}
                 for _ in range(args.trials):
-                    for mode, send in modes.items():
-                        per_frame[mode].append(frames_cpu_s(send, client, chrome, keep.run,
-                                                            keep.snapshots))  # fmt: skip
-                counts = [len(frame_commands(FrameBuilder(keep.run, ViewStyle()).update(s), "p"))
-                          for s in keep.snapshots[:1]]  # fmt: skip
+                    for mode, (send, (setup, frames)) in modes.items():
+                        client.send([mc.Delete(path("trajectories"))])
+                        per_frame[mode].append(frames_cpu_s(send, client, chrome, setup, frames))
                 print(f"\n{name}: {case.scenario}, {scenario.robots.count} drones, "
-                      f"{len(keep.snapshots)} frames ({counts[0]} commands in the first)")
+                      f"{len(keep.snapshots)} frames (commands a frame: now "
+                      f"{statistics.mean(map(len, now[1])):.0f}, before "
+                      f"{statistics.mean(map(len, plain[1])):.0f})")
                 for mode, values in per_frame.items():
                     each = " ".join(f"{v:.3f}" for v in values)
                     print(f"  {mode:>16}: Chromium CPU per frame {statistics.median(values):.3f} s "

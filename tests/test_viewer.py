@@ -4,6 +4,7 @@ brute force, the observer's threading, the replay page and the server's bind add
 from __future__ import annotations
 
 import base64
+import itertools
 import json
 import socket
 import time
@@ -392,3 +393,84 @@ def test_a_batch_builds_the_same_scene_as_one_request_per_command() -> None:
                 assert client.scene_html() != scenes[-1]
             client.close()
     assert len(scenes[0]) > 10_000 and scenes[0] == scenes[1]
+
+
+def test_trail_objects_merge_log_structured() -> None:
+    """Applied in order, the deletions and creations leave the page objects that cover the
+    steps so far exactly once, at most fanout - 1 per level; a piece merged at once is never
+    created."""
+    from lpac_physics.viz.meshcat_viewer import TrailObjects
+
+    trail = TrailObjects(fanout=3)
+    page: dict[str, tuple[int, int]] = {}
+    created_total = 0
+    for k in range(40):
+        deleted, created = trail.add(5 * k, 5 * (k + 1))
+        for name in deleted:
+            del page[name]  # only what the page has is deleted
+        for name, start, stop in created:
+            assert name not in page
+            page[name] = (start, stop)
+        created_total += len(created)
+        spans = sorted(page.values())
+        assert spans[0][0] == 0 and spans[-1][1] == 5 * (k + 1)
+        assert all(a[1] == b[0] for a, b in itertools.pairwise(spans))  # no gap or overlap
+        assert len(page) <= 2 * len(trail.levels)
+    assert len(page) == 4  # 40 = 1*27 + 1*9 + 1*3 + 1 in base 3
+    assert created_total < 40 + 40  # each step re-sent once per level, not with every merge
+    with pytest.raises(ValueError, match="fanout"):
+        TrailObjects(fanout=1)
+
+
+def test_the_live_sinks_trajectory_objects_are_the_whole_path() -> None:
+    """``MeshcatSink`` over a run's frames (to a client that keeps the commands): the page's
+    trajectory objects, once the commands are applied, hold each robot's path from step 0 to
+    the last frame, each step's segment once."""
+    from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
+    from lpac_physics.viz.meshcat_viewer import MeshcatSink
+    from lpac_physics.viz.observer import capture, drawn_positions
+
+    class Keep(Recording):
+        def on_start(self, run: RunStart) -> None:
+            self.view = ViewRun.of(run)
+            self.history = np.zeros((run.steps + 1, 8, 3))
+            self.snaps = []
+
+        def on_step(self, state: StepState) -> None:
+            p = drawn_positions(state, 20.0)
+            self.history[state.step] = p
+            if state.step % 2 == 0:
+                self.snaps.append(capture(state, p, self.history))
+
+    class Commands:
+        def __init__(self) -> None:
+            self.sent: list = []
+
+        def send(self, commands: list) -> None:
+            self.sent += [c.lower() for c in commands]
+
+        def sync(self) -> int:
+            return 0
+
+    scenario, field, starts = small_run(steps=60)
+    keep = Keep()
+    run_with(keep, scenario, field, starts)
+    client = Commands()
+    sink = MeshcatSink(client, ViewStyle())
+    builder = FrameBuilder(keep.view, sink.style)
+    sink.begin(keep.view, builder)
+    for snap in keep.snaps:
+        sink.frame(builder.update(snap), snap, builder)
+    page: dict[str, np.ndarray] = {}
+    for c in client.sent:
+        if c["path"].startswith("/meshcat/trajectories/"):
+            if c["type"] == "delete":
+                del page[c["path"]]
+            else:
+                raw = c["object"]["geometries"][0]["data"]["attributes"]["position"]["array"]
+                page[c["path"]] = np.frombuffer(raw.data, np.float32).reshape(-1, 2, 3)
+    drawn = np.concatenate(list(page.values()))
+    expected = builder.trail_between(keep.history, 0, 60).segments
+    key = lambda s: sorted(map(tuple, np.round(s.reshape(len(s), -1), 4)))  # noqa: E731
+    assert len(drawn) == len(expected) == 60 * 8 and key(drawn) == key(expected)
+    assert len(page) < len(keep.snaps) // 2  # merged

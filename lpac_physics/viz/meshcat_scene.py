@@ -158,11 +158,12 @@ def pose_commands(poses: np.ndarray) -> list[Any]:
 
 def frame_commands(update: FrameUpdate, trail_name: str) -> list[Any]:
     """The live view's commands for one update: layers replaced in place, the new trajectory
-    piece added as ``trajectories/<trail_name>``, changed tiles replaced."""
+    piece added as ``trajectories/<trail_name>`` (none if ``trail_name`` is empty), changed
+    tiles replaced."""
     out = pose_commands(update.drone_poses)
     for name in ("voronoi", "links", "footprints"):
         out.append(mc.SetObject(lines_object(getattr(update, name)), path=path(name)))
-    if len(update.trail.segments):
+    if trail_name and len(update.trail.segments):
         out.append(mc.SetObject(lines_object(update.trail), path=path("trajectories",
                                                                         trail_name)))
     out.extend(mc.SetObject(tile_object(t), path=path("sensed", t.name)) for t in update.tiles)

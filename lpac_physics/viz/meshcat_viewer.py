@@ -23,7 +23,7 @@ from lpac_physics.viz.meshcat_server import BATCH, DEFAULT_MAX_FPS, SYNC, check_
 
 SERVER_START_TIMEOUT_S = 30.0
 REPLY_TIMEOUT_MS = 10_000
-TRAIL_PIECES_MERGED = 50  # trajectory pieces kept as separate objects before merging them
+TRAIL_MERGE_FANOUT = 8  # trajectory objects of one size merged into one (``TrailObjects``)
 
 
 class ViewerError(RuntimeError):
@@ -173,18 +173,57 @@ class MeshcatClient:
         self._socket.close()
 
 
+class TrailObjects:
+    """Which trajectory objects a page has, each covering the steps [start, stop], merged
+    log-structured: when ``fanout`` objects of one level have accumulated, they are replaced by
+    one object of the next level (rebuilt from the history). A page then draws at most
+    ``fanout - 1`` objects per level, O(log frames) draw calls, and each step's segments are
+    re-sent once per level, not with every merge of the whole path."""
+
+    def __init__(self, fanout: int = TRAIL_MERGE_FANOUT) -> None:
+        if fanout < 2:
+            raise ValueError(f"fanout must be >= 2, got {fanout}")
+        self.fanout = fanout
+        self.levels: list[list[tuple[str, int, int]]] = []
+        self._made = 0
+
+    def add(self, start: int, stop: int) -> tuple[list[str], list[tuple[str, int, int]]]:
+        """A new piece over steps [start, stop]: returns (names to delete, objects to create
+        as (name, start, stop)), a piece merged at once not created at all."""
+        created = [self._new(0, start, stop)]
+        deleted: list[str] = []
+        level = 0
+        while len(self.levels[level]) == self.fanout:
+            group, self.levels[level] = self.levels[level], []
+            deleted += [name for name, _, _ in group]
+            created.append(self._new(level + 1, group[0][1], group[-1][2]))
+            level += 1
+        gone = set(deleted)
+        return ([n for n in deleted if n not in {c[0] for c in created}],
+                [c for c in created if c[0] not in gone])  # fmt: skip
+
+    def _new(self, level: int, start: int, stop: int) -> tuple[str, int, int]:
+        self._made += 1
+        if level == len(self.levels):
+            self.levels.append([])
+        made = (f"p{self._made}", start, stop)
+        self.levels[level].append(made)
+        return made
+
+
 class MeshcatSink:
     """The ``drawing_process.ProcessSink`` that draws on a Meshcat server (``LiveViewer``'s): the
-    scene is rebuilt for each controller's run, then updated in place (layers replaced,
-    trajectory pieces and changed sensed tiles added). The rebuild waits for the pages
-    watching to draw it (``MeshcatClient.sync``), so a browser on the same cores does its
-    one-off work on the scene before the run's loop, not during it."""
+    scene is rebuilt for each controller's run, then updated in place (drones posed, layers
+    replaced, trajectory pieces added and merged, changed sensed tiles replaced). The rebuild
+    waits for the pages watching to draw it (``MeshcatClient.sync``), so a browser on the same
+    cores does its one-off work on the scene before the run's loop, not during it."""
 
     def __init__(self, client: MeshcatClient, style: ViewStyle) -> None:
         self.client = client
         self.style = style
         self.pages_synced = 0  # pages that had drawn the last run's scene before it started
-        self._pieces = 0
+        self._trail = TrailObjects()
+        self._trail_step = 0
 
     @classmethod
     def connect(cls, zmq_url: str, style: ViewStyle) -> MeshcatSink:
@@ -199,20 +238,24 @@ class MeshcatSink:
         self.client.send(setup_commands(builder.setup))
         # a watching page builds the scene now, not while the simulation runs
         self.pages_synced = self.client.sync()
-        self._pieces = 0
+        self._trail = TrailObjects()
+        self._trail_step = 0
 
     def frame(self, update: FrameUpdate, snap: Snapshot, builder: FrameBuilder) -> None:
         from meshcat import commands as mc
 
         from lpac_physics.viz.meshcat_scene import frame_commands, lines_object, path
 
-        self._pieces += 1
-        commands = frame_commands(update, f"p{self._pieces}")
-        if self._pieces >= TRAIL_PIECES_MERGED:  # one object for the whole path so far
-            whole = builder.trail_between(snap.history, 0, snap.step)
-            commands += [mc.Delete(path("trajectories")),
-                         mc.SetObject(lines_object(whole), path=path("trajectories", "p0"))]
-            self._pieces = 0
+        commands = frame_commands(update, "")
+        if len(update.trail.segments):
+            deleted, created = self._trail.add(self._trail_step, update.step)
+            commands += [mc.Delete(path("trajectories", name)) for name in deleted]
+            for name, start, stop in created:
+                lines = (update.trail if (start, stop) == (self._trail_step, update.step)
+                         else builder.trail_between(snap.history, start, stop))
+                commands.append(mc.SetObject(lines_object(lines),
+                                             path=path("trajectories", name)))  # fmt: skip
+        self._trail_step = update.step
         self.client.send(commands)
 
 
