@@ -137,14 +137,16 @@ class ThreadedLive:
             self.sink.close()
 
     def _work(self) -> None:
+        from lpac_physics.viz.drawing_process import frame_wait_s
+
         while (snap := self._queue.get()) is not None:
             start = time.monotonic()
-            self.sink.frame(self._builder.update(snap), snap, self._builder)
-            busy = time.monotonic() - start
+            viewers = self.sink.frame(self._builder.update(snap), snap, self._builder)
+            busy = time.monotonic() - start - viewers
             self.frames += 1
             self.frames_s += busy
-            wait = max(self.min_interval_s, busy * (1.0 - self.duty) / self.duty)
-            self.next_due_s = time.monotonic() + wait
+            self.next_due_s = time.monotonic() + frame_wait_s(busy, viewers, self.min_interval_s,
+                                                              self.duty, 0.2)  # fmt: skip
             if self._queue.empty():
                 self._idle.set()
 
@@ -209,7 +211,7 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         r = run_controller(controller, scenario, field, starts, case.steps, observer=clock)
         return {"loop_s": r.wall_time_s, "cpu_s": clock.cpu_s, "draw_s": 0.0,
                 "frames_s": 0.0, "drain_s": 0.0, "frames": 0, "browser_cpu_s": 0.0,
-                "child_cpu_s": 0.0}  # fmt: skip
+                "child_cpu_s": 0.0, "viewers_s": 0.0}  # fmt: skip
     server = chrome = None
     live = variant.startswith("live")
     if live:
@@ -241,7 +243,8 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
     return {"loop_s": r.wall_time_s, "cpu_s": cpu, "draw_s": observer.busy_s,
             "frames_s": sink.frames_s if live else 0.0, "drain_s": drain,
             "frames": sink.frames if live else observer.frames_drawn,
-            "browser_cpu_s": browser_cpu, "child_cpu_s": child_cpu}  # fmt: skip
+            "browser_cpu_s": browser_cpu, "child_cpu_s": child_cpu,
+            "viewers_s": getattr(sink, "viewers_s", 0.0)}  # fmt: skip
 
 
 def main() -> None:
@@ -287,7 +290,8 @@ def main() -> None:
                       f"after the loop {med['drain_s']:4.2f} s; frames {med['frames']:.0f}")
                 if med["child_cpu_s"]:
                     print(f"          drawing process CPU during the loop "
-                          f"{med['child_cpu_s']:5.2f} s")
+                          f"{med['child_cpu_s']:5.2f} s; waiting for the page to draw "
+                          f"{med['viewers_s']:5.2f} s")
                 if med["browser_cpu_s"]:
                     print(f"          Chromium CPU during the loop {med['browser_cpu_s']:5.2f} s "
                           f"({med['browser_cpu_s'] / med['loop_s']:.2f} of a core)")

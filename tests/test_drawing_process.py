@@ -32,12 +32,13 @@ class KeepingSink:
         self.kept["runs"].append((run.controller, run.steps, run.num_robots))
         self.pages_synced = 7  # reported back as the pages synced
 
-    def frame(self, update: FrameUpdate, snap: Snapshot, builder: FrameBuilder) -> None:
+    def frame(self, update: FrameUpdate, snap: Snapshot, builder: FrameBuilder) -> float:
         if self.fail_at is not None and len(self.kept["frames"]) + 1 == self.fail_at:
             raise OSError("no route to the viewer")
         whole = builder.trail_between(snap.history, 0, snap.step).segments
         self.kept["frames"].append((update.step, update.drone_poses[:, :3, 3],
                                     update.trail.segments, whole))  # fmt: skip
+        return 0.0
 
     def close(self) -> None:
         self.out.write_bytes(pickle.dumps(self.kept))
@@ -136,3 +137,15 @@ def test_an_interrupted_run_stops_the_drawing_process_at_once(tmp_path: Path) ->
 def test_drawing_process_arguments_are_checked() -> None:
     with pytest.raises(ValueError, match="duty"):
         DrawingProcess(partial(KeepingSink, Path("x")), duty=0.0)
+    with pytest.raises(ValueError, match="viewer_duty"):
+        DrawingProcess(partial(KeepingSink, Path("x")), viewer_duty=1.5)
+
+
+def test_frames_wait_in_proportion_to_drawing_and_to_the_viewers() -> None:
+    """A frame that took 0.05 s to draw (5 %: the next after 0.95 s), or whose viewers took
+    0.3 s to show it (20 %: after 1.2 s); whichever is longer; never before the minimum."""
+    from lpac_physics.viz.drawing_process import frame_wait_s
+
+    assert frame_wait_s(0.05, 0.0, 0.1, 0.05, 0.2) == pytest.approx(0.95)
+    assert frame_wait_s(0.05, 0.3, 0.1, 0.05, 0.2) == pytest.approx(1.2)
+    assert frame_wait_s(0.001, 0.001, 0.1, 0.05, 0.2) == 0.1

@@ -169,7 +169,8 @@ def test_served_page_caps_its_frame_rate() -> None:
     assert page.index("WEBGL_debug_renderer_info") < page.index('src="main.min.js"')
     with MeshcatServer(max_fps=0) as server:
         page = urlopen(server.web_url, timeout=10).read().decode()
-    assert "requestAnimationFrame" not in page and "WEBGL_debug_renderer_info" in page
+    assert "window.requestAnimationFrame = function" not in page
+    assert "WEBGL_debug_renderer_info" in page and "lpac-sync" in page
     with pytest.raises(ValueError, match="max_fps"):
         MeshcatServer(max_fps=-1)
 

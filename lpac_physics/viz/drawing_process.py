@@ -9,7 +9,7 @@ queueing never blocks). A snapshot carries only the history rows the child does 
 the child keeps the run's whole history for the trajectories.
 
 Messages to the child: ``("start", ViewRun)``, ``("frame", (Snapshot, first_history_row))``,
-``None`` (stop). From it: ``("started", pages_synced)``, ``("drew", seconds)``,
+``None`` (stop). From it: ``("started", pages_synced)``, ``("drew", (drawing_s, pages_s))``,
 ``("error", message)``, after which it exits.
 """
 
@@ -33,16 +33,25 @@ if TYPE_CHECKING:
 
 class ProcessSink(Protocol):
     """What a drawing process draws with: ``begin`` once per run, before its loop (its
-    ``pages_synced`` is then reported), ``frame`` for each frame, ``close`` at the end."""
+    ``pages_synced`` is then reported), ``frame`` for each frame (returning how long it then
+    waited for its viewers to show the frame, 0 if it does not wait), ``close`` at the end."""
 
     style: ViewStyle  # the child's FrameBuilder draws with it
     pages_synced: int
 
     def begin(self, run: ViewRun, builder: FrameBuilder) -> None: ...
 
-    def frame(self, update: FrameUpdate, snap: Snapshot, builder: FrameBuilder) -> None: ...
+    def frame(self, update: FrameUpdate, snap: Snapshot, builder: FrameBuilder) -> float: ...
 
     def close(self) -> None: ...
+
+
+def frame_wait_s(drawing_s: float, viewers_s: float, min_interval_s: float, duty: float,
+                 viewer_duty: float) -> float:  # fmt: skip
+    """How long after a frame the next may be sent: each share of wall time (drawing, waiting
+    for the viewers) kept to its duty, and never sooner than ``min_interval_s``."""
+    return max(min_interval_s, drawing_s * (1.0 - duty) / duty,
+               viewers_s * (1.0 - viewer_duty) / viewer_duty)  # fmt: skip
 
 
 class DrawingProcess:
@@ -58,22 +67,30 @@ class DrawingProcess:
       make_sink: makes the sink, in the child (picklable: a top-level function or a partial).
       min_interval_s: at most one frame per this (wall) time.
       duty: at most this fraction of wall time spent drawing: after a frame that took b
-        seconds the next waits b (1 - duty) / duty.
+        seconds to build and send, the next waits b (1 - duty) / duty.
+      viewer_duty: at most this fraction of wall time spent waiting for the viewers (a
+        browser) to show a frame: after a wait of v seconds the next frame waits
+        v (1 - viewer_duty) / viewer_duty. A browser that renders on this machine's CPU
+        takes the cores from the simulation while it draws, one with a GPU hardly at all;
+        either way the frame rate follows what it can show.
     """
 
     live = True
 
     def __init__(
         self, make_sink: Callable[[], ProcessSink], min_interval_s: float = 0.1,
-        duty: float = 0.05,
+        duty: float = 0.05, viewer_duty: float = 0.2,
     ) -> None:  # fmt: skip
-        if not 0 < duty <= 1:
-            raise ValueError(f"duty must be in (0, 1], got {duty}")
+        for name, value in (("duty", duty), ("viewer_duty", viewer_duty)):
+            if not 0 < value <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {value}")
+        self.viewer_duty = float(viewer_duty)
         self.min_interval_s = float(min_interval_s)
         self.duty = float(duty)
         self.next_due_s = 0.0
         self.frames = 0  # frames drawn
-        self.frames_s = 0.0  # the drawing process's time on them (setup excluded)
+        self.frames_s = 0.0  # the drawing process's time building and sending them
+        self.viewers_s = 0.0  # its time waiting for the viewers to show them
         self.pages_synced = 0  # pages that had drawn the last run's scene before it started
         self.error: str | None = None
         self._sent = 0
@@ -163,10 +180,12 @@ class DrawingProcess:
             while self._acks.poll():
                 kind, value = self._acks.recv()
                 if kind == "drew":
+                    drawing_s, viewers_s = value
                     self.frames += 1
-                    self.frames_s += value
-                    wait = max(self.min_interval_s, value * (1.0 - self.duty) / self.duty)
-                    self.next_due_s = time.monotonic() + wait
+                    self.frames_s += drawing_s
+                    self.viewers_s += viewers_s
+                    self.next_due_s = time.monotonic() + frame_wait_s(
+                        drawing_s, viewers_s, self.min_interval_s, self.duty, self.viewer_duty)
                 elif kind == "started":
                     self.pages_synced, self._started = value, True
                 else:
@@ -201,8 +220,8 @@ def _draw(commands: Any, acks: Connection, make_sink: Callable[[], ProcessSink])
                 snap, first = payload
                 history[first : first + len(snap.history)] = snap.history
                 snap = replace(snap, history=history)
-                sink.frame(builder.update(snap), snap, builder)
-                acks.send(("drew", time.monotonic() - start))
+                viewers_s = sink.frame(builder.update(snap), snap, builder)
+                acks.send(("drew", (time.monotonic() - start - viewers_s, viewers_s)))
     except Exception as error:  # reported by the parent's close(); the run goes on
         acks.send(("error", str(error) or type(error).__name__))
     finally:

@@ -7,11 +7,14 @@ from this machine only (forward the port, e.g. ``ssh -L 7000:127.0.0.1:7000``, t
 another). It prints ``zmq_url=...`` and ``web_url=...`` lines, like meshcat's server, and serves
 until it is terminated.
 
-A ``sync`` request (frames: ``sync``, empty path, a packed ``capture_image`` command) is this
-server's own: it asks every connected page to draw the scene as it stands and answers, as
-ASCII digits, how many did within ``SYNC_TIMEOUT_S``; ``0`` at once when none is connected.
-The live viewer sends it after building a run's scene, so a watching browser does its one-off
-work on the scene (textures, meshes) before the simulation starts, not during it.
+A ``sync`` request (one frame: ``sync``) is this server's own: it asks every connected page to
+answer once it has drawn the scene as it stands, and answers, as ASCII digits, how many did
+within ``SYNC_TIMEOUT_S``; ``0`` at once when none is connected. The page's side is
+``SYNC_SCRIPT``: the server sends the text message ``SYNC_PING``; the page, at its next draw,
+reads back one pixel (which waits until the GPU, or the CPU renderer, has finished the
+drawing) and answers ``SYNC_PONG``. The live viewer syncs after building a run's scene, so a
+watching browser does its one-off work on the scene (textures, meshes) before the simulation
+starts, and after each frame, so that it paces its frames by what the pages take to draw.
 
 A ``batch`` request (frames: ``batch``, empty path, then a command's three frames, as meshcat's
 own requests have them, for each command) is applied as those requests would be, in order,
@@ -38,6 +41,46 @@ DEFAULT_MAX_FPS = 10.0
 SYNC = b"sync"
 BATCH = b"batch"
 SYNC_TIMEOUT_S = 5.0  # a page that has not drawn the scene by then is not waited for
+SYNC_PING = "lpac-sync"  # a text message; meshcat's own messages are binary
+SYNC_PONG = "lpac-drawn"
+
+# Runs before meshcat's script: the page's WebSocket (meshcat's connection) takes the server's
+# SYNC_PING text messages for itself: at the page's next draw it reads back one pixel, which
+# returns once the drawing is done, then answers SYNC_PONG in the form meshcat's server reads
+# a captured image in ({"type", "data"}). Everything else goes to meshcat's handler.
+SYNC_SCRIPT = """<script>
+(function () {
+  const NativeWebSocket = window.WebSocket;
+  function drawn(socket) {
+    const canvas = document.querySelector("canvas");
+    const gl = canvas && (canvas.getContext("webgl2") || canvas.getContext("webgl"));
+    if (gl) gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4));
+    socket.send(JSON.stringify({type: "PONG", data: "PONG"}));
+  }
+  function SyncingWebSocket(url, protocols) {
+    const socket = new NativeWebSocket(url, protocols);
+    let handler = null;
+    Object.defineProperty(socket, "onmessage", {
+      get: function () { return handler; },
+      set: function (h) { handler = h; },
+    });
+    socket.addEventListener("message", function (event) {
+      if (event.data === "PING") {
+        window.requestAnimationFrame(function () { drawn(socket); });
+      } else if (handler) {
+        handler.call(socket, event);
+      }
+    });
+    return socket;
+  }
+  SyncingWebSocket.prototype = NativeWebSocket.prototype;
+  for (const k of ["CONNECTING", "OPEN", "CLOSING", "CLOSED"]) {
+    SyncingWebSocket[k] = NativeWebSocket[k];
+  }
+  window.WebSocket = SyncingWebSocket;
+})();
+</script>
+""".replace("PING", SYNC_PING).replace("PONG", SYNC_PONG)
 
 # Runs before meshcat's script: requestAnimationFrame callbacks (meshcat's draw loop) run on a
 # timer, MAX_FPS times a second, instead of on each of the display's frames; with nothing
@@ -100,7 +143,7 @@ def served_page(html: str, max_fps: float, multisample_on_cpu: bool = False) -> 
         )
     cap = FRAME_CAP_SCRIPT.replace("MAX_FPS", repr(max_fps)) if max_fps else ""
     software = "" if multisample_on_cpu else SOFTWARE_GL_SCRIPT
-    return html.replace(marker, software + cap + marker)
+    return html.replace(marker, SYNC_SCRIPT + software + cap + marker)
 
 
 def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = False) -> Any:
@@ -134,13 +177,14 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = Fal
                 self.zmq_socket.send(self.apply_batch(frames[2:]))
             elif frames[0] != SYNC:
                 super().handle_zmq(frames)
-            elif len(frames) != 3:
-                self.zmq_socket.send(b"error: sync expects 3 frames")
+            elif len(frames) != 1:
+                self.zmq_socket.send(b"error: sync is one frame")
             elif not self.websocket_pool:
                 self.zmq_socket.send(b"0")
             else:
                 self.sync_waiting, self.sync_answered = len(self.websocket_pool), 0
-                self.forward_to_websockets(frames)
+                for websocket in self.websocket_pool:
+                    websocket.write_message(SYNC_PING)
                 self.sync_timer = self.ioloop.call_later(SYNC_TIMEOUT_S, self.end_sync)
 
         def apply_batch(self, frames: list[bytes]) -> bytes:
@@ -170,8 +214,10 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = Fal
             return b"ok"
 
         def send_image(self, data: str) -> None:
-            if not self.sync_waiting:
+            if data != SYNC_PONG:
                 super().send_image(data)
+                return
+            if not self.sync_waiting:  # a page that answered after the sync's timeout
                 return
             self.sync_answered += 1
             if self.sync_answered == self.sync_waiting:

@@ -14,6 +14,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from functools import partial
 from typing import Any
 
@@ -95,14 +96,13 @@ class MeshcatServer:
         self.close()
 
 
-def _capture_frames(request: bytes) -> list[bytes]:
-    """A request carrying meshcat's packed ``capture_image`` command, which the server forwards
-    to the pages (``capture_image`` itself, or this server's ``sync``)."""
+def _capture_frames() -> list[bytes]:
+    """meshcat's ``capture_image`` request (the server forwards the packed command to pages)."""
     from meshcat.commands import CaptureImage
 
     from lpac_physics.viz.meshcat_scene import pack
 
-    return [request, b"", pack(CaptureImage().lower())]
+    return [b"capture_image", b"", pack(CaptureImage().lower())]
 
 
 class MeshcatClient:
@@ -153,14 +153,14 @@ class MeshcatClient:
         """A PNG of what a connected browser's page shows now (meshcat's ``capture_image``: the
         page draws its scene and sends the image back). Waits up to the reply timeout for a
         browser to be connected."""
-        return self._request(_capture_frames(b"capture_image"),
+        return self._request(_capture_frames(),
                              "no browser sent an image within TIMEOUT; open the viewer's page "
                              "first (this client cannot send more commands now)")  # fmt: skip
 
     def sync(self) -> int:
         """Waits until every connected page has drawn the scene sent so far (at most the
         server's ``SYNC_TIMEOUT_S``); returns how many did (0 at once when none is open)."""
-        return int(self._request(_capture_frames(SYNC),
+        return int(self._request([SYNC],
                                  f"the Meshcat server at {self.zmq_url} did not answer a sync "
                                  "within TIMEOUT; was it stopped?"))  # fmt: skip
 
@@ -241,7 +241,8 @@ class MeshcatSink:
         self._trail = TrailObjects()
         self._trail_step = 0
 
-    def frame(self, update: FrameUpdate, snap: Snapshot, builder: FrameBuilder) -> None:
+    def frame(self, update: FrameUpdate, snap: Snapshot, builder: FrameBuilder) -> float:
+        """Sends the frame and waits for the open pages to draw it; returns that wait (s)."""
         from meshcat import commands as mc
 
         from lpac_physics.viz.meshcat_scene import frame_commands, lines_object, path
@@ -257,6 +258,9 @@ class MeshcatSink:
                                              path=path("trajectories", name)))  # fmt: skip
         self._trail_step = update.step
         self.client.send(commands)
+        start = time.monotonic()
+        self.client.sync()  # the pages have drawn it: paces the next frame (``DrawingProcess``)
+        return time.monotonic() - start
 
 
 class LiveViewer(DrawingProcess):
@@ -267,13 +271,15 @@ class LiveViewer(DrawingProcess):
       zmq_url: the Meshcat server (``MeshcatServer.zmq_url``).
       style: drawing options.
       min_interval_s: at most one frame per this (wall) time.
-      duty: at most this fraction of wall time spent drawing: after a frame that took b
-        seconds the next waits b (1 - duty) / duty.
+      duty, viewer_duty: the drawing process's and the pages' shares of wall time
+        (``DrawingProcess``): after each frame the drawing process waits until the open
+        pages have drawn it (``MeshcatClient.sync``), and the next frame waits in proportion.
     """
 
     def __init__(
         self, zmq_url: str, style: ViewStyle | None = None, min_interval_s: float = 0.1,
-        duty: float = 0.05,
+        duty: float = 0.05, viewer_duty: float = 0.2,
     ) -> None:  # fmt: skip
         self.style = style or ViewStyle()
-        super().__init__(partial(MeshcatSink.connect, zmq_url, self.style), min_interval_s, duty)
+        super().__init__(partial(MeshcatSink.connect, zmq_url, self.style), min_interval_s, duty,
+                         viewer_duty)  # fmt: skip
