@@ -17,7 +17,7 @@ at the start of each run, which weighs on a short run; the ``-long`` cases (5x t
 what a longer run pays. Also prints the CPU steal time (/proc/stat, as vmstat's "st").
 
 python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32] [--browser]
-    [--variants none live live-thread record]
+    [--variants none live live@0.1 live-thread record]
 """
 
 from __future__ import annotations
@@ -216,7 +216,12 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
     live = variant.startswith("live")
     if live:
         server = MeshcatServer().start()
-        sink = LiveViewer(server.zmq_url) if variant == "live" else ThreadedLive(server.zmq_url)
+        if variant.startswith("live@"):  # live@D: the live viewer with viewer_duty D
+            sink = LiveViewer(server.zmq_url, viewer_duty=float(variant[5:]))
+        elif variant == "live":
+            sink = LiveViewer(server.zmq_url)
+        else:
+            sink = ThreadedLive(server.zmq_url)
         if browser:
             chrome = subprocess.Popen(
                 ["/usr/bin/chromium", "--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
@@ -253,10 +258,15 @@ def main() -> None:
     parser.add_argument("--cases", nargs="+", default=["mujoco-8", "kinematic-32"],
                         choices=sorted(CASES))  # fmt: skip
     parser.add_argument("--variants", nargs="+", default=["none", "live", "record"],
-                        choices=["none", "live", "live-thread", "record"])  # fmt: skip
+                        help="none, live, live@D (viewer_duty D), live-thread, record")
+
     parser.add_argument("--browser", action="store_true", help="Chromium watches the live runs")
     parser.add_argument("--numba-threads", type=int, default=1)
     args = parser.parse_args()
+    for variant in args.variants:
+        if variant not in ("none", "live", "live-thread", "record") and not (
+                variant.startswith("live@") and 0 < float(variant[5:]) <= 1):  # fmt: skip
+            parser.error(f"unknown variant {variant!r}: none, live, live@D, live-thread, record")
     numba.set_num_threads(args.numba_threads)
     steal0, total0 = steal_ticks()
     print(f"{time.strftime('%Y-%m-%d %H:%M')}, repeats {args.repeats}, browser {args.browser}")

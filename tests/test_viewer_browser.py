@@ -278,3 +278,51 @@ def test_replay_opens_offline_and_shows_the_drones(
         proxy.close()
     where = np.column_stack([result.final_positions_m, np.full(8, 20.0)])
     check_drones_drawn(shown, hidden, where, field.size_m)
+
+
+def test_live_tiles_sent_as_pixels_look_like_their_pngs(
+    chromium: Path, kinematic_run: tuple, tmp_path: Path
+) -> None:
+    """The live view sends sensed tiles as raw pixels (a DataTexture, which three.js stores
+    bottom row first), the replay as PNGs: in a browser the sensed area looks the same both
+    ways, and not like the ground alone."""
+    from meshcat import commands as mc
+
+    from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
+    from lpac_physics.viz.meshcat_scene import path, setup_commands, tile_object
+    from lpac_physics.viz.observer import capture, drawn_positions
+    from lpac_physics.viz.replay import replay_html
+
+    scenario, field, starts = kinematic_run
+    snaps = []
+
+    class Last:
+        def on_start(self, run) -> None:
+            self.view = ViewRun.of(run)
+            self.history = np.zeros((run.steps + 1, 8, 3))
+
+        def on_step(self, state) -> None:
+            self.history[state.step] = drawn_positions(state, 20.0)
+            snaps.append(capture(state, self.history[state.step], self.history))
+
+        def on_end(self, result) -> None:
+            pass
+
+    last = Last()
+    run_with(last, scenario, field, starts)
+    builder = FrameBuilder(last.view, ViewStyle())
+    hide = [mc.SetProperty("visible", False, path("drones"))]
+    tiles = builder.update(snaps[-1]).tiles
+    assert len(tiles) >= 2
+    images = {}
+    for name, as_png in (("pixels", False), ("png", True), ("ground", None)):
+        commands = setup_commands(builder.setup) + hide
+        if as_png is not None:
+            commands += [mc.SetObject(tile_object(t, as_png), path=path("sensed", t.name))
+                         for t in tiles]  # fmt: skip
+        page = tmp_path / f"{name}.html"
+        page.write_text(replay_html(commands, name), encoding="utf-8")
+        images[name] = screenshot(page.as_uri(), tmp_path / f"{name}.png", SIZE).astype(int)
+    differ = lambda a, b: (np.abs(a - b).sum(axis=2) > 30).mean()  # noqa: E731
+    assert differ(images["pixels"], images["ground"]) > 0.05  # the tiles are drawn
+    assert differ(images["pixels"], images["png"]) < 0.005  # where the PNGs are

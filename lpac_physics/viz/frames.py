@@ -109,11 +109,12 @@ class Lines:
 
 @dataclass(frozen=True)
 class Tile:
-    """One sensed-area tile: its name, extent (x0, y0, x1, y1) in metres and its PNG."""
+    """One sensed-area tile: its name, extent (x0, y0, x1, y1) in metres and its (rows, cols, 4)
+    uint8 RGBA image, row 0 at the top."""
 
     name: str
     bounds_m: tuple[float, float, float, float]
-    png: bytes
+    rgba: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -192,7 +193,7 @@ class FrameBuilder:
         changed = self.overlay.update(snap.union_runs, snap.union_counts, p, active)
         tiles = tuple(
             Tile(f"t{tx}_{ty}", self.overlay.tile_bounds_m(tx, ty),
-                 png_bytes(self.overlay.tile_image(tx, ty)))
+                 self.overlay.tile_image(tx, ty))
             for tx, ty in changed
         )  # fmt: skip
         return FrameUpdate(

@@ -91,9 +91,26 @@ def _plane(x0: float, y0: float, x1: float, y1: float, z: float) -> _Placed:
                     "widthSegments": 1, "heightSegments": 1}, m)  # fmt: skip
 
 
-def _texture(png: bytes, nearest: bool) -> mg.ImageTexture:
+class _PixelsImage(mg.Image):
+    """An RGBA image (rows, cols, 4) uint8, row 0 at the top, sent as its raw pixels: three.js
+    makes a DataTexture of it at once. A PNG is decoded asynchronously, so a page would draw
+    the frame once before its images are ready and once after."""
+
+    def __init__(self, rgba: np.ndarray) -> None:
+        super().__init__()
+        self.rgba = rgba
+
+    def lower(self, object_data: Any) -> dict[str, Any]:
+        rows_up = np.ascontiguousarray(self.rgba[::-1], np.uint8)  # a DataTexture: bottom first
+        h, w = rows_up.shape[:2]
+        data = mg.pack_numpy_array(rows_up.reshape(-1))["array"]
+        return {"uuid": self.uuid, "url": {"data": data, "type": "Uint8Array", "width": w,
+                                           "height": h}}  # fmt: skip
+
+
+def _texture(image: mg.Image, nearest: bool) -> mg.ImageTexture:
     extra = {"magFilter": NEAREST_FILTER} if nearest else {}
-    return mg.ImageTexture(image=mg.PngImage(png), wrap=[1001, 1001], **extra)
+    return mg.ImageTexture(image=image, wrap=[1001, 1001], **extra)
 
 
 def lines_object(lines: Lines) -> mg.LineSegments:
@@ -105,8 +122,13 @@ def lines_object(lines: Lines) -> mg.LineSegments:
     return mg.LineSegments(mg.PointsGeometry(pts), mg.LineBasicMaterial(color=lines.color))
 
 
-def tile_object(tile: Tile) -> mg.Mesh:
-    material = mg.MeshBasicMaterial(map=_texture(tile.png, nearest=True), transparent=True)
+def tile_object(tile: Tile, as_png: bool = False) -> mg.Mesh:
+    """A sensed tile: its pixels sent raw (the live view), or as a PNG (``as_png``: smaller, for
+    the replay's file)."""
+    from lpac_physics.viz.overlays import png_bytes
+
+    image = mg.PngImage(png_bytes(tile.rgba)) if as_png else _PixelsImage(tile.rgba)
+    material = mg.MeshBasicMaterial(map=_texture(image, nearest=True), transparent=True)
     material.properties["depthWrite"] = False
     return mg.Mesh(_plane(*tile.bounds_m, SENSED_Z_M), material)
 
@@ -131,7 +153,7 @@ def camera_commands(size_m: tuple[float, float]) -> list[Any]:
 def setup_commands(setup: SceneSetup) -> list[Any]:
     """Commands that (re)build the scene for one run: drones at the origin until posed."""
     w, h = setup.size_m
-    ground = mg.MeshBasicMaterial(map=_texture(setup.ground_png, nearest=False))
+    ground = mg.MeshBasicMaterial(map=_texture(mg.PngImage(setup.ground_png), nearest=False))
     out: list[Any] = [
         mc.Delete(Path(ROOT)),
         *camera_commands(setup.size_m),

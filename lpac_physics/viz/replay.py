@@ -116,8 +116,8 @@ class ReplayRecorder:
         self._poses.append((step, update.drone_poses))
         versions = [(name, path(name, f"s{step}"), lines_object(getattr(update, name)))
                     for name in ("voronoi", "links", "footprints")]  # fmt: skip
-        versions += [(f"sensed/{t.name}", path("sensed", t.name, f"s{step}"), tile_object(t))
-                     for t in update.tiles]  # fmt: skip
+        versions += [(f"sensed/{t.name}", path("sensed", t.name, f"s{step}"),
+                      tile_object(t, as_png=True)) for t in update.tiles]  # fmt: skip
         for key, p, obj in versions:
             self._commands.append(mc.SetObject(obj, path=p))
             before = self._shown.get(key)
