@@ -8,11 +8,10 @@ the same time, the median of ``--trials``. The frames' commands are made beforeh
 side, in one run, alternating:
 
 - ``now``: as the live viewer sends them (``MeshcatSink``): each frame's commands in one
-  request (the server's ``batch``), trajectory pieces merged log-structured
-  (``TrailObjects``);
-- ``batched``: one request a frame, but a new object per trajectory piece;
-- ``before``: the latter with one request per command (meshcat's own protocol), as the live
-  viewer drew until 2026-12-17.
+  request (the server's ``batch``), sensed tiles as raw pixels, trajectory pieces merged
+  log-structured (``TrailObjects``);
+- ``before``: as the live viewer sent them until 2026-12-17: one request per command
+  (meshcat's own protocol), sensed tiles as PNGs, a new object per trajectory piece.
 
 python benchmarks/viewer_frames.py [--cases kinematic-32 mujoco-8] [--every 20] [--trials 3]
 """
@@ -34,7 +33,7 @@ from viewer_redraw import CHROMIUM
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import RunStart, run_controller
 from lpac_physics.viz.frames import FrameBuilder, Snapshot, ViewRun, ViewStyle
-from lpac_physics.viz.meshcat_scene import frame_commands, pack, path, setup_commands
+from lpac_physics.viz.meshcat_scene import frame_commands, pack, path, setup_commands, tile_object
 from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer, MeshcatSink
 from lpac_physics.viz.observer import capture, drawn_positions
 
@@ -95,10 +94,17 @@ def sink_commands(run: ViewRun, snapshots: list[Snapshot]) -> tuple[list, list[l
     return keep.calls[0], keep.calls[1:]
 
 
-def plain_commands(run: ViewRun, snapshots: list[Snapshot]) -> tuple[list, list[list]]:
-    """(setup, per frame) commands with a transform per drone and an object per piece."""
+def before_commands(run: ViewRun, snapshots: list[Snapshot]) -> tuple[list, list[list]]:
+    """(setup, per frame) commands with PNG tiles and an object per trajectory piece."""
     builder = FrameBuilder(run, ViewStyle())
-    frames = [frame_commands(builder.update(s), f"p{k}") for k, s in enumerate(snapshots)]
+    frames = []
+    for k, snap in enumerate(snapshots):
+        update = builder.update(snap)
+        rest = [c for c in frame_commands(update, f"p{k}")
+                if not c.lower()["path"].startswith("/meshcat/sensed/")]  # fmt: skip
+        pngs = [mc.SetObject(tile_object(t, as_png=True), path=path("sensed", t.name))
+                for t in update.tiles]  # fmt: skip
+        frames.append(rest + pngs)
     return setup_commands(builder.setup), frames
 
 
@@ -147,9 +153,9 @@ def main() -> None:
                         raise RuntimeError("Chromium never opened the page")
                     time.sleep(0.2)
                 now = sink_commands(keep.run, keep.snapshots)
-                plain = plain_commands(keep.run, keep.snapshots)
-                modes = {"now": (client.send, now), "batched": (client.send, plain),
-                         "before": (partial(one_request_each, raw), plain)}  # fmt: skip
+                before = before_commands(keep.run, keep.snapshots)
+                modes = {"now": (client.send, now),
+                         "before": (partial(one_request_each, raw), before)}  # fmt: skip
                 per_frame: dict[str, list[float]] = {m: [] for m in modes}
                 for _ in range(args.trials):
                     for mode, (send, (setup, frames)) in modes.items():
@@ -158,7 +164,7 @@ def main() -> None:
                 print(f"\n{name}: {case.scenario}, {scenario.robots.count} drones, "
                       f"{len(keep.snapshots)} frames (commands a frame: now "
                       f"{statistics.mean(map(len, now[1])):.0f}, before "
-                      f"{statistics.mean(map(len, plain[1])):.0f})")
+                      f"{statistics.mean(map(len, before[1])):.0f})")
                 for mode, values in per_frame.items():
                     each = " ".join(f"{v:.3f}" for v in values)
                     print(f"  {mode:>16}: Chromium CPU per frame {statistics.median(values):.3f} s "
