@@ -146,7 +146,7 @@ class ThreadedLive:
             self.frames += 1
             self.frames_s += busy
             self.next_due_s = time.monotonic() + frame_wait_s(busy, viewers, self.min_interval_s,
-                                                              self.duty, 0.2)  # fmt: skip
+                                                              self.duty, 0.1)  # fmt: skip
             if self._queue.empty():
                 self._idle.set()
 

@@ -79,7 +79,7 @@ class DrawingProcess:
 
     def __init__(
         self, make_sink: Callable[[], ProcessSink], min_interval_s: float = 0.1,
-        duty: float = 0.05, viewer_duty: float = 0.2,
+        duty: float = 0.05, viewer_duty: float = 0.1,
     ) -> None:  # fmt: skip
         for name, value in (("duty", duty), ("viewer_duty", viewer_duty)):
             if not 0 < value <= 1:

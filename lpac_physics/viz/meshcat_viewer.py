@@ -278,7 +278,7 @@ class LiveViewer(DrawingProcess):
 
     def __init__(
         self, zmq_url: str, style: ViewStyle | None = None, min_interval_s: float = 0.1,
-        duty: float = 0.05, viewer_duty: float = 0.2,
+        duty: float = 0.05, viewer_duty: float = 0.1,
     ) -> None:  # fmt: skip
         self.style = style or ViewStyle()
         super().__init__(partial(MeshcatSink.connect, zmq_url, self.style), min_interval_s, duty,

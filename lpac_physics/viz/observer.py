@@ -114,8 +114,8 @@ class VizObserver:
         if not sinks:
             raise ValueError("VizObserver needs at least one sink (a live viewer or a recorder)")
         self.sinks = tuple(sinks)
-        self._live: tuple[LiveSink, ...] = tuple(s for s in sinks if s.live)  # type: ignore[misc]
-        self._recorders: tuple[FrameSink, ...] = tuple(s for s in sinks if not s.live)  # type: ignore[misc]
+        self._live: tuple[LiveSink, ...] = tuple(s for s in sinks if s.live)
+        self._recorders: tuple[FrameSink, ...] = tuple(s for s in sinks if not s.live)
         self.altitude_m = altitude_m
         self._run: ViewRun | None = None
         self._deferred: list[tuple[Snapshot, tuple[FrameSink, ...]]] = []
