@@ -68,7 +68,9 @@ def interrupt_when(
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    ended = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    ended.pid = proc.pid  # the process group's id
+    return ended
 
 
 def assert_interrupted(ended: subprocess.CompletedProcess) -> None:
@@ -101,6 +103,31 @@ def test_run_keeps_the_controllers_that_finished(scenario: Path, tmp_path: Path)
     assert header == "step," + ",".join(done) and len(rows) == steps + 1
     assert (out / "cost.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "scenario.toml").is_file()
+
+
+def test_run_with_the_viewer_ends_cleanly_and_leaves_no_process(
+    scenario: Path, tmp_path: Path
+) -> None:
+    """Ctrl-C in ``run --viewer meshcat --record``: one line, the finished controller's replay
+    kept, and nothing left of the run's process group (the Meshcat server, the drawing
+    process) once it has exited."""
+    pytest.importorskip("meshcat")
+    out, replay = tmp_path / "run", tmp_path / "replay.html"
+    ended = interrupt_when(
+        ["run", str(scenario), "--steps", "1500", "--out", str(out), "--quiet",
+         "--viewer", "meshcat", "--record", str(replay)],
+        lambda: (out / "summary.json").exists(),
+    )  # fmt: skip
+    assert_interrupted(ended)
+    assert (tmp_path / "replay-clairvoyant.html").stat().st_size > 10_000
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            os.killpg(ended.pid, 0)  # anyone left in the group
+        except ProcessLookupError:
+            break
+        assert time.monotonic() < deadline, "processes of the run were left running"
+        time.sleep(0.1)
 
 
 def test_eval_with_workers_keeps_finished_worlds_and_resumes(
