@@ -1,7 +1,7 @@
 """A live sink that draws in a process of its own, so that drawing takes nothing from the loop.
 
 A drawing thread in the simulation's process would share its interpreter lock: for every
-frame it holds the lock through the frame's NumPy, PNG and msgpack work, and the run loop
+frame it holds the lock through the frame's NumPy and msgpack work, and the run loop
 waits. ``DrawingProcess`` spawns a child that owns a ``ProcessSink`` (the Meshcat one:
 ``meshcat_viewer.MeshcatSink``) and a ``FrameBuilder``; the run loop's thread only copies a
 ``Snapshot`` and queues it (a multiprocessing queue: its feeder thread writes the pipe, so
@@ -57,7 +57,7 @@ def frame_wait_s(drawing_s: float, viewers_s: float, min_interval_s: float, duty
 class DrawingProcess:
     """A live sink (``observer.LiveSink``): a ``ProcessSink`` in a drawing process of its own.
 
-    The run loop's thread only copies a snapshot and queues it; building the frame (NumPy, PNG,
+    The run loop's thread only copies a snapshot and queues it; building the frame (NumPy,
     msgpack) and sending it happen in the child, on another core, so the loop never waits for
     the interpreter lock a drawing thread would hold. A frame is offered only when the child
     has drawn the previous one and the throttle allows, so frames are dropped, never queued
