@@ -24,43 +24,19 @@ import subprocess
 import time
 from functools import partial
 
-import numpy as np
 import zmq
 from meshcat import commands as mc
 from viewer_overhead import CASES, case_world, process_tree_cpu_s
-from viewer_redraw import CHROMIUM
+from viewer_redraw import CHROMIUM, EverySteps, chromium_watching
 
 from lpac_physics.sim.registry import make_controller
-from lpac_physics.sim.runner import RunStart, run_controller
+from lpac_physics.sim.runner import run_controller
 from lpac_physics.viz.frames import FrameBuilder, Snapshot, ViewRun, ViewStyle
 from lpac_physics.viz.meshcat_scene import frame_commands, pack, path, setup_commands, tile_object
 from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer, MeshcatSink
-from lpac_physics.viz.observer import capture, drawn_positions
 
 GAP_S = 0.4  # between frames: the page (10 frames/s at most) has drawn each before the next
 STEPS = 600
-
-
-class EverySteps:
-    """A run observer that keeps a snapshot every ``every`` steps."""
-
-    def __init__(self, every: int) -> None:
-        self.every = every
-        self.snapshots: list[Snapshot] = []
-
-    def on_start(self, run: RunStart) -> None:
-        self.run = ViewRun.of(run)
-        self.altitude = run.scenario.physics.cruise_altitude_m
-        self.history = np.zeros((run.steps + 1, run.backend.num_robots, 3))
-
-    def on_step(self, state) -> None:
-        p = drawn_positions(state, self.altitude)
-        self.history[state.step] = p
-        if state.step % self.every == 0:
-            self.snapshots.append(capture(state, p, self.history))
-
-    def on_end(self, result) -> None:
-        pass
 
 
 def one_request_each(socket: zmq.Socket, commands: list) -> None:
@@ -140,18 +116,10 @@ def main() -> None:
         keep = EverySteps(args.every)
         controller = make_controller(case.controller, scenario, field)
         run_controller(controller, scenario, field, starts, STEPS, observer=keep)
-        with MeshcatServer() as server:
-            chrome = subprocess.Popen([*CHROMIUM, server.web_url], stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL)  # fmt: skip
-            client = MeshcatClient(server.zmq_url)
+        with MeshcatServer() as server, chromium_watching(server) as (chrome, client):
             raw = zmq.Context.instance().socket(zmq.REQ)
             raw.connect(server.zmq_url)
             try:
-                deadline = time.monotonic() + 60
-                while client.sync() == 0:
-                    if time.monotonic() > deadline:
-                        raise RuntimeError("Chromium never opened the page")
-                    time.sleep(0.2)
                 now = sink_commands(keep.run, keep.snapshots)
                 before = before_commands(keep.run, keep.snapshots)
                 modes = {"now": (client.send, now),
@@ -161,19 +129,16 @@ def main() -> None:
                     for mode, (send, (setup, frames)) in modes.items():
                         client.send([mc.Delete(path("trajectories"))])
                         per_frame[mode].append(frames_cpu_s(send, client, chrome, setup, frames))
-                print(f"\n{name}: {case.scenario}, {scenario.robots.count} drones, "
-                      f"{len(keep.snapshots)} frames (commands a frame: now "
-                      f"{statistics.mean(map(len, now[1])):.0f}, before "
-                      f"{statistics.mean(map(len, before[1])):.0f})")
-                for mode, values in per_frame.items():
-                    each = " ".join(f"{v:.3f}" for v in values)
-                    print(f"  {mode:>16}: Chromium CPU per frame {statistics.median(values):.3f} s "
-                          f"(trials {each})")
             finally:
                 raw.close(linger=0)
-                client.close()
-                chrome.terminate()
-                chrome.wait()
+        print(f"\n{name}: {case.scenario}, {scenario.robots.count} drones, "
+              f"{len(keep.snapshots)} frames (commands a frame: now "
+              f"{statistics.mean(map(len, now[1])):.0f}, before "
+              f"{statistics.mean(map(len, before[1])):.0f})")
+        for mode, values in per_frame.items():
+            each = " ".join(f"{v:.3f}" for v in values)
+            print(f"  {mode:>16}: Chromium CPU per frame {statistics.median(values):.3f} s "
+                  f"(trials {each})")
 
 
 if __name__ == "__main__":

@@ -19,6 +19,8 @@ import argparse
 import statistics
 import subprocess
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 from meshcat import commands as mc
@@ -43,12 +45,14 @@ CHROMIUM = ["/usr/bin/chromium", "--headless", "--no-sandbox", "--enable-unsafe-
 GAP_S = 0.2  # the page draws at most 10 frames a second
 
 
-class FirstFrame:
-    """A run observer that keeps the run's start and its step-0 snapshot."""
+class EverySteps:
+    """A run observer that keeps the run's start and a snapshot every ``every`` steps (step 0
+    included)."""
 
-    def __init__(self) -> None:
+    def __init__(self, every: int) -> None:
+        self.every = every
         self.run: ViewRun | None = None
-        self.snapshot = None
+        self.snapshots: list = []
 
     def on_start(self, run: RunStart) -> None:
         self.run = ViewRun.of(run)
@@ -58,11 +62,30 @@ class FirstFrame:
     def on_step(self, state) -> None:
         p = drawn_positions(state, self.altitude)
         self.history[state.step] = p
-        if state.step == 0:
-            self.snapshot = capture(state, p, self.history)
+        if state.step % self.every == 0:
+            self.snapshots.append(capture(state, p, self.history))
 
     def on_end(self, result) -> None:
         pass
+
+
+@contextmanager
+def chromium_watching(server: MeshcatServer) -> Iterator[tuple[subprocess.Popen, MeshcatClient]]:
+    """Headless Chromium on the server's page and a client, once the page is open."""
+    chrome = subprocess.Popen([*CHROMIUM, server.web_url], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)  # fmt: skip
+    client = MeshcatClient(server.zmq_url)
+    try:
+        deadline = time.monotonic() + 60
+        while client.sync() == 0:
+            if time.monotonic() > deadline:
+                raise RuntimeError("Chromium never opened the page")
+            time.sleep(0.2)
+        yield chrome, client
+    finally:
+        client.close()
+        chrome.terminate()
+        chrome.wait()
 
 
 def per_geom_commands(builder: FrameBuilder) -> list:
@@ -106,40 +129,28 @@ def main() -> None:
     for name in args.cases:
         case = CASES[name]
         scenario, field, starts = case_world(case, 1)
-        first = FirstFrame()
+        first = EverySteps(2)
         controller = make_controller(case.controller, scenario, field)
         run_controller(controller, scenario, field, starts, 1, observer=first)
         print(f"\n{name}: {case.scenario}, {scenario.robots.count} drones "
               f"({len(FrameBuilder(first.run, ViewStyle()).setup.shapes)} geoms each)")
         for multisample in (False, True):
             builder = FrameBuilder(first.run, ViewStyle())
-            update = builder.update(first.snapshot)
-            with MeshcatServer(multisample_on_cpu=multisample) as server:
-                chrome = subprocess.Popen([*CHROMIUM, server.web_url], stdout=subprocess.DEVNULL,
-                                          stderr=subprocess.DEVNULL)  # fmt: skip
-                client = MeshcatClient(server.zmq_url)
-                try:
-                    deadline = time.monotonic() + 60
-                    while client.sync() == 0:
-                        if time.monotonic() > deadline:
-                            raise RuntimeError("Chromium never opened the page")
-                        time.sleep(0.2)
-                    client.send(setup_commands(builder.setup) + frame_commands(update, "p1"))
-                    client.sync()
-                    page = "multisampling kept" if multisample else "page as served"
-                    merged = redraw_cpu_s(client, chrome, args.redraws, args.trials)
-                    client.send(per_geom_commands(builder))
-                    client.sync()
-                    per_geom = redraw_cpu_s(client, chrome, args.redraws, args.trials)
-                    client.send([mc.SetProperty("visible", False, path("drones"))])
-                    hidden = redraw_cpu_s(client, chrome, args.redraws, args.trials)
-                    print(f"  {page:>18}: CPU per redraw, drones one mesh per material "
-                          f"{merged:.3f} s, one mesh per geom (16-sided) {per_geom:.3f} s, "
-                          f"hidden {hidden:.3f} s")
-                finally:
-                    client.close()
-                    chrome.terminate()
-                    chrome.wait()
+            update = builder.update(first.snapshots[0])
+            with MeshcatServer(multisample_on_cpu=multisample) as server, \
+                    chromium_watching(server) as (chrome, client):  # fmt: skip
+                client.send(setup_commands(builder.setup) + frame_commands(update, "p1"))
+                client.sync()
+                page = "multisampling kept" if multisample else "page as served"
+                merged = redraw_cpu_s(client, chrome, args.redraws, args.trials)
+                client.send(per_geom_commands(builder))
+                client.sync()
+                per_geom = redraw_cpu_s(client, chrome, args.redraws, args.trials)
+                client.send([mc.SetProperty("visible", False, path("drones"))])
+                hidden = redraw_cpu_s(client, chrome, args.redraws, args.trials)
+                print(f"  {page:>18}: CPU per redraw, drones one mesh per material "
+                      f"{merged:.3f} s, one mesh per geom (16-sided) {per_geom:.3f} s, "
+                      f"hidden {hidden:.3f} s")
 
 
 if __name__ == "__main__":
