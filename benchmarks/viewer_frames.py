@@ -32,7 +32,13 @@ from viewer_redraw import CHROMIUM, EverySteps, chromium_watching
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
 from lpac_physics.viz.frames import FrameBuilder, Snapshot, ViewRun, ViewStyle
-from lpac_physics.viz.meshcat_scene import frame_commands, pack, path, setup_commands, tile_object
+from lpac_physics.viz.meshcat_scene import (
+    command_frames,
+    frame_commands,
+    path,
+    setup_commands,
+    tile_object,
+)
 from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer, MeshcatSink
 
 GAP_S = 0.4  # between frames: the page (10 frames/s at most) has drawn each before the next
@@ -41,8 +47,7 @@ STEPS = 600
 
 def one_request_each(socket: zmq.Socket, commands: list) -> None:
     for command in commands:
-        data = command.lower()
-        socket.send_multipart([data["type"].encode(), data["path"].encode(), pack(data)])
+        socket.send_multipart(command_frames(command))
         socket.recv()
 
 

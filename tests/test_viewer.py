@@ -334,7 +334,7 @@ def test_a_batch_builds_the_same_scene_as_one_request_per_command() -> None:
     from meshcat import commands as mc
 
     from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
-    from lpac_physics.viz.meshcat_scene import frame_commands, pack, path, setup_commands
+    from lpac_physics.viz.meshcat_scene import command_frames, frame_commands, path, setup_commands
     from lpac_physics.viz.meshcat_server import BATCH
     from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
 
@@ -362,10 +362,7 @@ def test_a_batch_builds_the_same_scene_as_one_request_per_command() -> None:
     commands += [mc.Delete(path("trajectories", "p1")),
                  mc.SetProperty("visible", False, path("voronoi")),
                  next(c for c in commands if c.lower()["path"] == "/meshcat/ground")]  # fmt: skip
-    frames = []
-    for command in commands:
-        data = command.lower()
-        frames.append([data["type"].encode(), data["path"].encode(), pack(data)])
+    frames = [command_frames(command) for command in commands]
     assert {f[0] for f in frames} >= {b"delete", b"set_object", b"set_transform",
                                       b"set_property"}  # fmt: skip
 

@@ -116,6 +116,7 @@ class DrawingProcess:
         """Sends the run's scene and waits until it is drawn (and the watching pages synced)."""
         self._history_sent = 0
         self.next_due_s = 0.0
+        self._started = False
         if self._put(("start", run)):
             self._wait(lambda: self._started)
 
@@ -160,8 +161,6 @@ class DrawingProcess:
         if not self._process.is_alive():
             self._fail_exited()
             return False
-        if isinstance(message, tuple) and message[0] == "start":
-            self._started = False
         self._commands.put(message)
         return True
 

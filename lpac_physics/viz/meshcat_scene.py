@@ -48,6 +48,12 @@ def pack(lowered: dict[str, Any]) -> bytes:
     return msgpack.packb(lowered, default=_as_ext)
 
 
+def command_frames(command: Any) -> list[bytes]:
+    """A Meshcat command as the three frames of meshcat's request: type, path, packed data."""
+    data = command.lower()
+    return [data["type"].encode(), data["path"].encode(), pack(data)]
+
+
 class _Placed(mg.Geometry):
     """A three.js geometry given as a dict, placed by a fixed matrix (meshcat puts a geometry's
     intrinsic transform in its object's matrix)."""
@@ -178,14 +184,14 @@ def pose_commands(poses: np.ndarray) -> list[Any]:
     return [mc.SetTransform(m, path("drones", f"d{i}")) for i, m in enumerate(poses)]
 
 
-def frame_commands(update: FrameUpdate, trail_name: str) -> list[Any]:
+def frame_commands(update: FrameUpdate, trail_name: str | None) -> list[Any]:
     """The live view's commands for one update: layers replaced in place, the new trajectory
-    piece added as ``trajectories/<trail_name>`` (none if ``trail_name`` is empty), changed
-    tiles replaced."""
+    piece added as ``trajectories/<trail_name>`` (not at all for None: the caller draws the
+    trajectories), changed tiles replaced."""
     out = pose_commands(update.drone_poses)
     for name in ("voronoi", "links", "footprints"):
         out.append(mc.SetObject(lines_object(getattr(update, name)), path=path(name)))
-    if trail_name and len(update.trail.segments):
+    if trail_name is not None and len(update.trail.segments):
         out.append(mc.SetObject(lines_object(update.trail), path=path("trajectories",
                                                                         trail_name)))
     out.extend(mc.SetObject(tile_object(t), path=path("sensed", t.name)) for t in update.tiles)

@@ -4,8 +4,8 @@
 127.0.0.1 only) in its own process, so serving browsers costs the simulation nothing.
 ``LiveViewer`` runs a ``MeshcatSink`` (the frames' building and sending) in a drawing process
 of its own, so that the run loop only copies snapshots; it throttles itself so that drawing
-takes at most ``duty`` of the wall time (and at most one frame per ``min_interval_s``),
-whatever the frame costs.
+takes at most ``duty`` of the wall time and waiting for the pages to show a frame at most
+``viewer_duty`` (and at most one frame per ``min_interval_s``), whatever the frame costs.
 """
 
 from __future__ import annotations
@@ -134,14 +134,13 @@ class MeshcatClient:
     def send(self, commands: list[Any]) -> None:
         """Sends the commands as one request (the server's ``batch``): applied in order, they
         reach an open page together."""
-        from lpac_physics.viz.meshcat_scene import pack
+        from lpac_physics.viz.meshcat_scene import command_frames
 
         if not commands:
             return
         frames = [BATCH, b""]
         for command in commands:
-            data = command.lower()
-            frames += [data["type"].encode(), data["path"].encode(), pack(data)]
+            frames += command_frames(command)
         reply = self._request(frames, f"the Meshcat server at {self.zmq_url} did not answer "
                                       "within TIMEOUT; was it stopped?")  # fmt: skip
         if reply != b"ok":
@@ -247,7 +246,7 @@ class MeshcatSink:
 
         from lpac_physics.viz.meshcat_scene import frame_commands, lines_object, path
 
-        commands = frame_commands(update, "")
+        commands = frame_commands(update, None)  # trajectories: ``TrailObjects``
         if len(update.trail.segments):
             deleted, created = self._trail.add(self._trail_step, update.step)
             commands += [mc.Delete(path("trajectories", name)) for name in deleted]
