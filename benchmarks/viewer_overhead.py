@@ -3,12 +3,13 @@
 Each case runs one controller on one scenario (same seed, world and starts) several times,
 alternating: no viewer, live viewer (``--viewer meshcat``: drawn in a process of its own),
 ``live-thread`` (the same drawing on a thread of this process, as the live viewer drew until
-2026-12-17, for comparison), replay recorder (``--record``), in turn, so that the machine's
-load drifts over all variants alike. The figure is the run loop's wall time
-(``ControllerResult.wall_time_s``: takeoff, controller, backend, sensing, cost and the
-observer's calls, while the drawing competes for the cores, and a drawing thread for the
-interpreter too); the viewer's own drawing time, the drawing process's CPU time and the time
-to finish drawing after the loop are printed too.
+2026-12-17, for comparison), replay recorder (``--record``), in turn, the order reversed every
+other repeat, so that the machine's load drifts over all variants alike. Besides medians it
+prints each variant's ratios to the no-viewer run of the same repeat, which ran next to it.
+The figure is the run loop's wall time (``ControllerResult.wall_time_s``: takeoff, controller,
+backend, sensing, cost and the observer's calls, while the drawing competes for the cores,
+and a drawing thread for the interpreter too); the viewer's own drawing time, the drawing
+process's CPU time and the time to finish drawing after the loop are printed too.
 ``--browser`` keeps a headless Chromium (Debian's) connected to the live view during the live
 runs, as a person watching would (it renders with SwiftShader on the CPU, so on a small machine
 it competes for the cores as well), and then also reports the CPU time Chromium's processes used
@@ -252,6 +253,22 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
             "viewers_s": getattr(sink, "viewers_s", 0.0)}  # fmt: skip
 
 
+def paired_line(plain: list[dict[str, float]], variant: list[dict[str, float]]) -> str:
+    """The variant's run against the no-viewer run of the same repeat, which ran next to it
+    (seconds apart, where the medians compare runs minutes apart): median and range of the
+    ratios, for the loop's wall time and for its thread's CPU time."""
+    def ratios(key: str) -> list[float]:
+        return sorted(v[key] / p[key] - 1 for p, v in zip(plain, variant, strict=True))
+
+    wall, cpu = ratios("loop_s"), ratios("cpu_s")
+    over = sum(r > 0.10 for r in wall)
+    return (f"paired with the no-viewer run of its repeat: wall "
+            f"{100 * statistics.median(wall):+.1f} % "
+            f"({100 * wall[0]:+.1f} to {100 * wall[-1]:+.1f}, {over} of {len(wall)} over +10 %), "
+            f"loop thread CPU {100 * statistics.median(cpu):+.1f} % "
+            f"({100 * cpu[0]:+.1f} to {100 * cpu[-1]:+.1f})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=3)
@@ -279,8 +296,11 @@ def main() -> None:
             for variant in args.variants:
                 one_run(scenario, field, starts, warm, variant, Path(tmp), False)
             runs: dict[str, list[dict[str, float]]] = {v: [] for v in args.variants}
-            for _ in range(args.repeats):
-                for variant in args.variants:
+            for repeat in range(args.repeats):
+                # ABBA: the order flips each repeat, so a steady drift of the machine's speed
+                # weighs on each variant alike within a pair of repeats
+                order = args.variants if repeat % 2 == 0 else args.variants[::-1]
+                for variant in order:
                     runs[variant].append(one_run(scenario, field, starts, case, variant,
                                                  Path(tmp), args.browser))  # fmt: skip
             plain = [r["loop_s"] for r in runs.get("none", [])] or [float("nan")]
@@ -305,6 +325,8 @@ def main() -> None:
                 if med["browser_cpu_s"]:
                     print(f"          Chromium CPU during the loop {med['browser_cpu_s']:5.2f} s "
                           f"({med['browser_cpu_s'] / med['loop_s']:.2f} of a core)")
+                if variant != "none" and "none" in runs:
+                    print("          " + paired_line(runs["none"], rs))
     steal1, total1 = steal_ticks()
     print(f"\nCPU steal during the benchmark: {100 * (steal1 - steal0) / (total1 - total0):.1f} %")
 

@@ -37,3 +37,20 @@ def deliverable_ctrl_c() -> Iterator[None]:
         signal.signal(signal.SIGINT, signal.default_int_handler)
     yield
     signal.signal(signal.SIGINT, previous)
+
+
+@pytest.fixture(autouse=True)
+def ctrl_c_left_deliverable() -> Iterator[None]:
+    """Fails a test that leaves SIGINT blocked or ignored in this (pytest's main) thread, and
+    puts it right for the next. A blocked mask and an ignored disposition both pass on to every
+    process started from here, so a later test's command would never see its Ctrl-C (serve,
+    started by test_mavlink_fly, once sat 60 s in its select loop after one)."""
+    yield
+    blocked = signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    handler = signal.getsignal(signal.SIGINT)
+    if blocked:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    if handler is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    assert not blocked and handler is not signal.SIG_IGN, (
+        f"this test left SIGINT {'blocked' if blocked else 'ignored'} in pytest's main thread")
