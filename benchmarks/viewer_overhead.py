@@ -15,10 +15,16 @@ runs, as a person watching would (it renders with SwiftShader on the CPU, so on 
 it competes for the cores as well), and then also reports the CPU time Chromium's processes used
 during the loop. Chromium decodes and uploads the scene's setup (textures, drone meshes) once,
 at the start of each run, which weighs on a short run; the ``-long`` cases (5x the steps) show
-what a longer run pays. Also prints the CPU steal time (/proc/stat, as vmstat's "st").
+what a longer run pays. ``--browser pinned`` puts this process (the simulation) on CPU 0 and
+Chromium and the drawing process on CPU 1; ``--browser nice`` starts Chromium at nice 19, and
+so does the ``live+nice`` variant, for a side-by-side comparison with ``live``;
+``live+idle`` starts it under SCHED_IDLE (``chrt --idle 0``: it runs only on a CPU with nothing
+else to run). Also
+prints the CPU steal time (/proc/stat, as vmstat's "st").
 
-python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32] [--browser]
-    [--variants none live live@0.1 live-thread record]
+python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32]
+    [--browser [shared|pinned|nice]]
+    [--variants none live live+nice live+idle live@0.1 live-thread record]
 """
 
 from __future__ import annotations
@@ -61,6 +67,13 @@ CASES = {
     "kinematic-32-long": Case("kinematic-32-long", "paper.toml", "kinematic", 4500),
 }
 CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
+# how Chromium shares the machine with the simulation (--browser PLACEMENT)
+BROWSER_PREFIX = {
+    "shared": [],  # wherever the scheduler puts it
+    "pinned": ["taskset", "-c", "1"],  # CPU 1, the simulation and its thread pools on CPU 0
+    "nice": ["nice", "-n", "19"],  # lowest priority: on the simulation's CPU it yields to it
+    "idle": ["chrt", "--idle", "0"],  # SCHED_IDLE: only on a CPU with nothing else to run
+}
 
 
 def steal_ticks() -> tuple[int, int]:
@@ -202,7 +215,7 @@ def case_world(case: Case, steps: int) -> tuple[Scenario, object, object]:
 
 
 def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Path,
-            browser: bool) -> dict[str, float]:  # fmt: skip
+            browser: str | None) -> dict[str, float]:  # fmt: skip
     from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatServer
     from lpac_physics.viz.replay import ReplayRecorder
 
@@ -217,17 +230,22 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
     live = variant.startswith("live")
     if live:
         server = MeshcatServer().start()
-        if variant.startswith("live@"):  # live@D: the live viewer with viewer_duty D
-            sink = LiveViewer(server.zmq_url, viewer_duty=float(variant[5:]))
-        elif variant == "live":
+        if variant.startswith("live@"):  # live@D: the pages' duty D, on the CPU or not
+            duty = float(variant[5:])
+            sink = LiveViewer(server.zmq_url, viewer_duty=duty, cpu_viewer_duty=duty)
+        elif variant in ("live", "live+nice", "live+idle"):
             sink = LiveViewer(server.zmq_url)
         else:
             sink = ThreadedLive(server.zmq_url)
+        if browser == "pinned":  # the drawing process (spawned on CPU 0, as this one) too
+            os.sched_setaffinity(sink.pid, {1})
         if browser:
+            placement = variant.partition("+")[2] or browser
             chrome = subprocess.Popen(
-                ["/usr/bin/chromium", "--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
-                 "--use-gl=angle", "--use-angle=swiftshader", "--window-size=900,600",
-                 server.web_url], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                [*BROWSER_PREFIX[placement], "/usr/bin/chromium", "--headless", "--no-sandbox",
+                 "--enable-unsafe-swiftshader", "--use-gl=angle", "--use-angle=swiftshader",
+                 "--window-size=900,600", server.web_url],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             )  # fmt: skip
             time.sleep(3.0)  # page loaded and connected before the run starts
     else:
@@ -275,15 +293,21 @@ def main() -> None:
     parser.add_argument("--cases", nargs="+", default=["mujoco-8", "kinematic-32"],
                         choices=sorted(CASES))  # fmt: skip
     parser.add_argument("--variants", nargs="+", default=["none", "live", "record"],
-                        help="none, live, live@D (viewer_duty D), live-thread, record")
+                        help="none, live, live+nice, live+idle (Chromium so placed), "
+                        "live@D (viewer_duty and cpu_viewer_duty D), live-thread, record")
 
-    parser.add_argument("--browser", action="store_true", help="Chromium watches the live runs")
+    parser.add_argument("--browser", nargs="?", const="shared", choices=sorted(BROWSER_PREFIX),
+                        help="Chromium watches the live runs, placed so (default shared)")
     parser.add_argument("--numba-threads", type=int, default=1)
     args = parser.parse_args()
     for variant in args.variants:
-        if variant not in ("none", "live", "live-thread", "record") and not (
+        if variant not in ("none", "live", "live+nice", "live+idle", "live-thread",
+                           "record") and not (
                 variant.startswith("live@") and 0 < float(variant[5:]) <= 1):  # fmt: skip
-            parser.error(f"unknown variant {variant!r}: none, live, live@D, live-thread, record")
+            parser.error(f"unknown variant {variant!r}: none, live, live+nice, live+idle, "
+                         "live@D, live-thread, record")
+    if args.browser == "pinned":
+        os.sched_setaffinity(0, {0})  # before Numba's and torch's threads start
     numba.set_num_threads(args.numba_threads)
     steal0, total0 = steal_ticks()
     print(f"{time.strftime('%Y-%m-%d %H:%M')}, repeats {args.repeats}, browser {args.browser}")
@@ -294,7 +318,7 @@ def main() -> None:
             # warm-up: Numba kernels, MuJoCo, the viewer's imports
             warm = Case(case.name, case.scenario, case.backend, 2, case.controller)
             for variant in args.variants:
-                one_run(scenario, field, starts, warm, variant, Path(tmp), False)
+                one_run(scenario, field, starts, warm, variant, Path(tmp), None)
             runs: dict[str, list[dict[str, float]]] = {v: [] for v in args.variants}
             for repeat in range(args.repeats):
                 # ABBA: the order flips each repeat, so a steady drift of the machine's speed

@@ -77,7 +77,7 @@ def chromium_watching(server: MeshcatServer) -> Iterator[tuple[subprocess.Popen,
     client = MeshcatClient(server.zmq_url)
     try:
         deadline = time.monotonic() + 60
-        while client.sync() == 0:
+        while client.sync().pages == 0:
             if time.monotonic() > deadline:
                 raise RuntimeError("Chromium never opened the page")
             time.sleep(0.2)

@@ -22,8 +22,10 @@ class KeepingSink:
     """A ``ProcessSink`` that keeps what it draws and writes it to ``out`` when closed; it fails
     on frame ``fail_at`` (counting from 1) when given."""
 
-    def __init__(self, out: Path, fail_at: int | None = None) -> None:
+    def __init__(self, out: Path, fail_at: int | None = None, viewers_s: float = 0.0,
+                 on_cpu: bool = False) -> None:  # fmt: skip
         self.out, self.fail_at = out, fail_at
+        self.viewers_s, self.viewers_on_cpu = viewers_s, on_cpu  # reported for each frame
         self.style = ViewStyle()
         self.pages_synced = 0
         self.kept: dict = {"pid": os.getpid(), "runs": [], "frames": []}
@@ -38,7 +40,7 @@ class KeepingSink:
         whole = builder.trail_between(snap.history, 0, snap.step).segments
         self.kept["frames"].append((update.step, update.drone_poses[:, :3, 3],
                                     update.trail.segments, whole))  # fmt: skip
-        return 0.0
+        return self.viewers_s
 
     def close(self) -> None:
         self.out.write_bytes(pickle.dumps(self.kept))
@@ -139,6 +141,28 @@ def test_drawing_process_arguments_are_checked() -> None:
         DrawingProcess(partial(KeepingSink, Path("x")), duty=0.0)
     with pytest.raises(ValueError, match="viewer_duty"):
         DrawingProcess(partial(KeepingSink, Path("x")), viewer_duty=1.5)
+    with pytest.raises(ValueError, match="cpu_viewer_duty"):
+        DrawingProcess(partial(KeepingSink, Path("x")), cpu_viewer_duty=0.0)
+
+
+@pytest.mark.parametrize("on_cpu", [False, True])
+def test_a_frame_shown_by_a_viewer_on_the_cpu_waits_by_the_cpu_viewer_duty(
+    tmp_path: Path, on_cpu: bool
+) -> None:
+    """Viewers that took 1 s to show a frame: the next waits 9 s at viewer_duty 10 %, 19 s at
+    cpu_viewer_duty 5 % when the sink says a viewer renders on the CPU (a page on SwiftShader).
+    The run's first and last frames are drawn (the last always is), none between."""
+    import time
+
+    scenario, field, starts = small_run(steps=20)
+    sink = partial(KeepingSink, tmp_path / "d.pkl", viewers_s=1.0, on_cpu=on_cpu)
+    live = DrawingProcess(sink, viewer_duty=0.1, cpu_viewer_duty=0.05)
+    with VizObserver([live]) as observer:
+        run_with(observer, scenario, field, starts)
+    wait_s = live.next_due_s - time.monotonic()  # set by the last frame's answer, read by close
+    assert live.frames == 2 and live.frames_on_cpu == (2 if on_cpu else 0)
+    expected = 19.0 if on_cpu else 9.0
+    assert expected - 3.0 < wait_s <= expected
 
 
 def test_frames_wait_in_proportion_to_drawing_and_to_the_viewers() -> None:

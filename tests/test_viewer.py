@@ -319,10 +319,10 @@ def test_sync_without_a_page_answers_at_once_and_the_client_goes_on() -> None:
     with MeshcatServer() as server:
         client = MeshcatClient(server.zmq_url)
         start = time.monotonic()
-        assert client.sync() == 0
+        assert client.sync() == (0, 0)  # pages, of which render on the CPU
         assert time.monotonic() - start < 2.0  # not the server's SYNC_TIMEOUT_S
         client.send([mc.SetProperty("visible", False, path("drones"))])
-        assert client.sync() == 0
+        assert client.sync() == (0, 0)
         client.close()
 
 
@@ -424,7 +424,7 @@ def test_the_live_sinks_trajectory_objects_are_the_whole_path() -> None:
     trajectory objects, once the commands are applied, hold each robot's path from step 0 to
     the last frame, each step's segment once."""
     from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
-    from lpac_physics.viz.meshcat_viewer import MeshcatSink
+    from lpac_physics.viz.meshcat_viewer import MeshcatSink, PagesDrawn
     from lpac_physics.viz.observer import capture, drawn_positions
 
     class Keep(Recording):
@@ -446,8 +446,8 @@ def test_the_live_sinks_trajectory_objects_are_the_whole_path() -> None:
         def send(self, commands: list) -> None:
             self.sent += [c.lower() for c in commands]
 
-        def sync(self) -> int:
-            return 0
+        def sync(self) -> PagesDrawn:
+            return PagesDrawn(0, 0)
 
     scenario, field, starts = small_run(steps=60)
     keep = Keep()

@@ -139,17 +139,20 @@ def test_a_run_starts_once_the_watching_page_has_drawn_its_scene(
         client = MeshcatClient(server.zmq_url)
         with watching(server.web_url, SIZE):
             deadline = time.monotonic() + 60.0
-            while client.sync() == 0:  # the page has not connected yet
+            while client.sync().pages == 0:  # the page has not connected yet
                 assert time.monotonic() < deadline, "the page never connected"
                 time.sleep(0.2)
             live = LiveViewer(server.zmq_url)
             with VizObserver([live]) as observer:
                 run_with(observer, scenario, field, starts)
             assert live.pages_synced == 1
+            # SwiftShader is WebGL on the CPU: the page says so, and frames waited by that duty
+            assert client.sync() == (1, 1)
+            assert live.frames >= 2 and live.frames_on_cpu == live.frames
             image = png_pixels(client.capture_png())
             assert image.std() > 20  # the scene, not a blank canvas
         deadline = time.monotonic() + 30.0
-        while client.sync() != 0:  # the server notices the closed page
+        while client.sync().pages != 0:  # the server notices the closed page
             assert time.monotonic() < deadline
             time.sleep(0.2)
         client.close()

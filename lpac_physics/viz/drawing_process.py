@@ -9,8 +9,8 @@ queueing never blocks). A snapshot carries only the history rows the child does 
 the child keeps the run's whole history for the trajectories.
 
 Messages to the child: ``("start", ViewRun)``, ``("frame", (Snapshot, first_history_row))``,
-``None`` (stop). From it: ``("started", pages_synced)``, ``("drew", (drawing_s, pages_s))``,
-``("error", message)``, after which it exits.
+``None`` (stop). From it: ``("started", pages_synced)``,
+``("drew", (drawing_s, pages_s, pages_on_cpu))``, ``("error", message)``, after which it exits.
 """
 
 from __future__ import annotations
@@ -34,10 +34,12 @@ if TYPE_CHECKING:
 class ProcessSink(Protocol):
     """What a drawing process draws with: ``begin`` once per run, before its loop (its
     ``pages_synced`` is then reported), ``frame`` for each frame (returning how long it then
-    waited for its viewers to show the frame, 0 if it does not wait), ``close`` at the end."""
+    waited for its viewers to show the frame, 0 if it does not wait; its ``viewers_on_cpu`` is
+    then reported), ``close`` at the end."""
 
     style: ViewStyle  # the child's FrameBuilder draws with it
     pages_synced: int
+    viewers_on_cpu: bool  # whether a viewer that showed the last frame renders on the CPU
 
     def begin(self, run: ViewRun, builder: FrameBuilder) -> None: ...
 
@@ -70,27 +72,34 @@ class DrawingProcess:
         seconds to build and send, the next waits b (1 - duty) / duty.
       viewer_duty: at most this fraction of wall time spent waiting for the viewers (a
         browser) to show a frame: after a wait of v seconds the next frame waits
-        v (1 - viewer_duty) / viewer_duty. A browser that renders on this machine's CPU
-        takes the cores from the simulation while it draws, one with a GPU hardly at all;
-        either way the frame rate follows what it can show.
+        v (1 - viewer_duty) / viewer_duty. Either way the frame rate follows what the
+        viewers can show.
+      cpu_viewer_duty: ``viewer_duty`` after a frame that a viewer rendering on the CPU
+        showed (the sink's ``viewers_on_cpu``). The Meshcat server binds 127.0.0.1, so such a
+        browser runs on the simulation's machine and takes its cores while it draws (on a
+        2-core machine, headless Chromium on SwiftShader slowed the run about as much as the
+        share of a core it used; BENCHMARKS.md); one with a GPU hardly takes them at all.
     """
 
     live = True
 
     def __init__(
         self, make_sink: Callable[[], ProcessSink], min_interval_s: float = 0.1,
-        duty: float = 0.05, viewer_duty: float = 0.1,
+        duty: float = 0.05, viewer_duty: float = 0.1, cpu_viewer_duty: float = 0.05,
     ) -> None:  # fmt: skip
-        for name, value in (("duty", duty), ("viewer_duty", viewer_duty)):
+        for name, value in (("duty", duty), ("viewer_duty", viewer_duty),
+                            ("cpu_viewer_duty", cpu_viewer_duty)):  # fmt: skip
             if not 0 < value <= 1:
                 raise ValueError(f"{name} must be in (0, 1], got {value}")
         self.viewer_duty = float(viewer_duty)
+        self.cpu_viewer_duty = float(cpu_viewer_duty)
         self.min_interval_s = float(min_interval_s)
         self.duty = float(duty)
         self.next_due_s = 0.0
         self.frames = 0  # frames drawn
         self.frames_s = 0.0  # the drawing process's time building and sending them
         self.viewers_s = 0.0  # its time waiting for the viewers to show them
+        self.frames_on_cpu = 0  # frames a viewer rendering on the CPU showed
         self.pages_synced = 0  # pages that had drawn the last run's scene before it started
         self.error: str | None = None
         self._sent = 0
@@ -179,12 +188,14 @@ class DrawingProcess:
             while self._acks.poll():
                 kind, value = self._acks.recv()
                 if kind == "drew":
-                    drawing_s, viewers_s = value
+                    drawing_s, viewers_s, on_cpu = value
                     self.frames += 1
                     self.frames_s += drawing_s
                     self.viewers_s += viewers_s
+                    self.frames_on_cpu += on_cpu
+                    viewer_duty = self.cpu_viewer_duty if on_cpu else self.viewer_duty
                     self.next_due_s = time.monotonic() + frame_wait_s(
-                        drawing_s, viewers_s, self.min_interval_s, self.duty, self.viewer_duty)
+                        drawing_s, viewers_s, self.min_interval_s, self.duty, viewer_duty)
                 elif kind == "started":
                     self.pages_synced, self._started = value, True
                 else:
@@ -220,7 +231,8 @@ def _draw(commands: Any, acks: Connection, make_sink: Callable[[], ProcessSink])
                 history[first : first + len(snap.history)] = snap.history
                 snap = replace(snap, history=history)
                 viewers_s = sink.frame(builder.update(snap), snap, builder)
-                acks.send(("drew", (time.monotonic() - start - viewers_s, viewers_s)))
+                acks.send(("drew", (time.monotonic() - start - viewers_s, viewers_s,
+                                    sink.viewers_on_cpu)))  # fmt: skip
     except Exception as error:  # reported by the parent's close(); the run goes on
         acks.send(("error", str(error) or type(error).__name__))
     finally:

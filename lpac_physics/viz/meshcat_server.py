@@ -8,11 +8,12 @@ another). It prints ``zmq_url=...`` and ``web_url=...`` lines, like meshcat's se
 until it is terminated.
 
 A ``sync`` request (one frame: ``sync``) is this server's own: it asks every connected page to
-answer once it has drawn the scene as it stands, and answers, as ASCII digits, how many did
-within ``SYNC_TIMEOUT_S``; ``0`` at once when none is connected. The page's side is
-``SYNC_SCRIPT``: the server sends the text message ``SYNC_PING``; the page, at its next draw,
-reads back one pixel (which waits until the GPU, or the CPU renderer, has finished the
-drawing) and answers ``SYNC_PONG``. The live viewer syncs after building a run's scene, so a
+answer once it has drawn the scene as it stands, and answers, as two ASCII numbers, how many
+did within ``SYNC_TIMEOUT_S`` and how many of those render WebGL on the CPU (``"2 1"``; ``"0 0"``
+at once when none is connected). The page's side is ``SYNC_SCRIPT``: the server sends the text
+message ``SYNC_PING``; the page, at its next draw, reads back one pixel (which waits until the
+GPU, or the CPU renderer, has finished the drawing) and answers ``SYNC_PONG`` followed by
+`` cpu`` or `` gpu``. The live viewer syncs after building a run's scene, so a
 watching browser does its one-off work on the scene (textures, meshes) before the simulation
 starts, and after each frame, so that it paces its frames by what the pages take to draw.
 
@@ -43,19 +44,33 @@ BATCH = b"batch"
 SYNC_TIMEOUT_S = 5.0  # a page that has not drawn the scene by then is not waited for
 SYNC_PING = "lpac-sync"  # a text message; meshcat's own messages are binary
 SYNC_PONG = "lpac-drawn"
+# what a WebGL renderer that draws on the CPU calls itself (UNMASKED_RENDERER_WEBGL): Chromium's
+# SwiftShader, Mesa's llvmpipe and softpipe, "Microsoft Basic Render Driver" and the like
+SOFTWARE_RENDERER_REGEX = "/swiftshader|llvmpipe|softpipe|software|basic render/i"
 
 # Runs before meshcat's script: the page's WebSocket (meshcat's connection) takes the server's
 # SYNC_PING text messages for itself: at the page's next draw it reads back one pixel, which
-# returns once the drawing is done, then answers SYNC_PONG in the form meshcat's server reads
-# a captured image in ({"type", "data"}). Everything else goes to meshcat's handler.
+# returns once the drawing is done, then answers SYNC_PONG and whether its WebGL renders on the
+# CPU, in the form meshcat's server reads a captured image in ({"type", "data"}). Everything
+# else goes to meshcat's handler.
 SYNC_SCRIPT = """<script>
 (function () {
   const NativeWebSocket = window.WebSocket;
+  let onCpu = null;
+  function rendersOnCpu(gl) {
+    if (onCpu === null) {
+      const info = gl.getExtension("WEBGL_debug_renderer_info");
+      const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+      onCpu = SOFTWARE_RENDERER_REGEX.test(name);
+    }
+    return onCpu;
+  }
   function drawn(socket) {
     const canvas = document.querySelector("canvas");
     const gl = canvas && (canvas.getContext("webgl2") || canvas.getContext("webgl"));
     if (gl) gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4));
-    socket.send(JSON.stringify({type: "PONG", data: "PONG"}));
+    const renderer = gl && rendersOnCpu(gl) ? " cpu" : " gpu";
+    socket.send(JSON.stringify({type: "PONG", data: "PONG" + renderer}));
   }
   function SyncingWebSocket(url, protocols) {
     const socket = new NativeWebSocket(url, protocols);
@@ -80,7 +95,9 @@ SYNC_SCRIPT = """<script>
   window.WebSocket = SyncingWebSocket;
 })();
 </script>
-""".replace("PING", SYNC_PING).replace("PONG", SYNC_PONG)
+""".replace("PING", SYNC_PING).replace("PONG", SYNC_PONG).replace(
+    "SOFTWARE_RENDERER_REGEX", SOFTWARE_RENDERER_REGEX
+)
 
 # Runs before meshcat's script: requestAnimationFrame callbacks (meshcat's draw loop) run on a
 # timer, MAX_FPS times a second, instead of on each of the display's frames; with nothing
@@ -108,7 +125,7 @@ SOFTWARE_GL_SCRIPT = """<script>
       const gl = getContext.call(document.createElement("canvas"), "webgl");
       const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
       const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
-      software = /swiftshader|llvmpipe|softpipe|software/i.test(name);
+      software = SOFTWARE_RENDERER_REGEX.test(name);
       const lose = gl && gl.getExtension("WEBGL_lose_context");
       if (lose) lose.loseContext();
     }
@@ -122,7 +139,7 @@ SOFTWARE_GL_SCRIPT = """<script>
   };
 })();
 </script>
-"""
+""".replace("SOFTWARE_RENDERER_REGEX", SOFTWARE_RENDERER_REGEX)
 
 
 def check_max_fps(max_fps: float) -> float:
@@ -170,6 +187,7 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = Fal
     class LoopbackBridge(zmqserver.ZMQWebSocketBridge):
         sync_waiting = 0  # pages yet to answer the pending sync
         sync_answered = 0
+        sync_on_cpu = 0  # of those answered, pages whose WebGL renders on the CPU
         sync_timer: Any = None
 
         def handle_zmq(self, frames: list[bytes]) -> None:
@@ -180,9 +198,10 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = Fal
             elif len(frames) != 1:
                 self.zmq_socket.send(b"error: sync is one frame")
             elif not self.websocket_pool:
-                self.zmq_socket.send(b"0")
+                self.zmq_socket.send(b"0 0")
             else:
                 self.sync_waiting, self.sync_answered = len(self.websocket_pool), 0
+                self.sync_on_cpu = 0
                 for websocket in self.websocket_pool:
                     websocket.write_message(SYNC_PING)
                 self.sync_timer = self.ioloop.call_later(SYNC_TIMEOUT_S, self.end_sync)
@@ -214,12 +233,13 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = Fal
             return b"ok"
 
         def send_image(self, data: str) -> None:
-            if data != SYNC_PONG:
+            if data not in (f"{SYNC_PONG} cpu", f"{SYNC_PONG} gpu"):
                 super().send_image(data)
                 return
             if not self.sync_waiting:  # a page that answered after the sync's timeout
                 return
             self.sync_answered += 1
+            self.sync_on_cpu += data.endswith(" cpu")
             if self.sync_answered == self.sync_waiting:
                 self.end_sync()
 
@@ -230,7 +250,7 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = Fal
                 # through the stream, as meshcat's send_image: this runs outside the stream's
                 # receive handler, and a send on the bare socket there can swallow the edge
                 # of ZeroMQ's file descriptor, so the next request would never be read
-                self.zmq_stream.send(str(self.sync_answered).encode())
+                self.zmq_stream.send(f"{self.sync_answered} {self.sync_on_cpu}".encode())
 
         def make_app(self) -> tornado.web.Application:
             return LoopbackApplication([

@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 from functools import partial
-from typing import Any
+from typing import Any, NamedTuple
 
 from lpac_physics.viz.drawing_process import DrawingProcess
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
@@ -105,6 +105,14 @@ def _capture_frames() -> list[bytes]:
     return [b"capture_image", b"", pack(CaptureImage().lower())]
 
 
+class PagesDrawn(NamedTuple):
+    """A sync's answer (``MeshcatClient.sync``): the pages that drew the scene in time, and how
+    many of them render WebGL on the CPU (so share the cores with whatever else runs here)."""
+
+    pages: int
+    on_cpu: int
+
+
 class MeshcatClient:
     """Sends Meshcat commands to a server's ZeroMQ socket (one request/reply each)."""
 
@@ -156,12 +164,19 @@ class MeshcatClient:
                              "no browser sent an image within TIMEOUT; open the viewer's page "
                              "first (this client cannot send more commands now)")  # fmt: skip
 
-    def sync(self) -> int:
+    def sync(self) -> PagesDrawn:
         """Waits until every connected page has drawn the scene sent so far (at most the
-        server's ``SYNC_TIMEOUT_S``); returns how many did (0 at once when none is open)."""
-        return int(self._request([SYNC],
-                                 f"the Meshcat server at {self.zmq_url} did not answer a sync "
-                                 "within TIMEOUT; was it stopped?"))  # fmt: skip
+        server's ``SYNC_TIMEOUT_S``); returns how many did (none at once when none is open)."""
+        reply = self._request([SYNC], f"the Meshcat server at {self.zmq_url} did not answer a "
+                                      "sync within TIMEOUT; was it stopped?")  # fmt: skip
+        try:
+            pages, on_cpu = (int(n) for n in reply.split())
+        except ValueError:
+            raise ViewerError(f"the server at {self.zmq_url} answered a sync with {reply!r}, "
+                              "not two counts: is it lpac-physics's Meshcat server "
+                              "(MeshcatServer, python -m lpac_physics.viz.meshcat_server)?"
+                              ) from None  # fmt: skip
+        return PagesDrawn(pages, on_cpu)
 
     def scene_html(self) -> str:
         """The server's current scene as one static HTML page (meshcat's ``get_scene``)."""
@@ -221,6 +236,7 @@ class MeshcatSink:
         self.client = client
         self.style = style
         self.pages_synced = 0  # pages that had drawn the last run's scene before it started
+        self.viewers_on_cpu = False  # whether a page that drew the last frame renders on the CPU
         self._trail = TrailObjects()
         self._trail_step = 0
 
@@ -236,7 +252,7 @@ class MeshcatSink:
 
         self.client.send(setup_commands(builder.setup))
         # a watching page builds the scene now, not while the simulation runs
-        self.pages_synced = self.client.sync()
+        self.pages_synced = self.client.sync().pages
         self._trail = TrailObjects()
         self._trail_step = 0
 
@@ -258,7 +274,8 @@ class MeshcatSink:
         self._trail_step = update.step
         self.client.send(commands)
         start = time.monotonic()
-        self.client.sync()  # the pages have drawn it: paces the next frame (``DrawingProcess``)
+        drawn = self.client.sync()  # the pages have drawn it: paces the next frame
+        self.viewers_on_cpu = drawn.on_cpu > 0  # (``DrawingProcess``)
         return time.monotonic() - start
 
 
@@ -270,15 +287,16 @@ class LiveViewer(DrawingProcess):
       zmq_url: the Meshcat server (``MeshcatServer.zmq_url``).
       style: drawing options.
       min_interval_s: at most one frame per this (wall) time.
-      duty, viewer_duty: the drawing process's and the pages' shares of wall time
-        (``DrawingProcess``): after each frame the drawing process waits until the open
-        pages have drawn it (``MeshcatClient.sync``), and the next frame waits in proportion.
+      duty, viewer_duty, cpu_viewer_duty: the drawing process's and the pages' shares of
+        wall time (``DrawingProcess``): after each frame the drawing process waits until the
+        open pages have drawn it (``MeshcatClient.sync``), and the next frame waits in
+        proportion; ``cpu_viewer_duty`` when one of them renders WebGL on the CPU.
     """
 
     def __init__(
         self, zmq_url: str, style: ViewStyle | None = None, min_interval_s: float = 0.1,
-        duty: float = 0.05, viewer_duty: float = 0.1,
+        duty: float = 0.05, viewer_duty: float = 0.1, cpu_viewer_duty: float = 0.05,
     ) -> None:  # fmt: skip
         self.style = style or ViewStyle()
         super().__init__(partial(MeshcatSink.connect, zmq_url, self.style), min_interval_s, duty,
-                         viewer_duty)  # fmt: skip
+                         viewer_duty, cpu_viewer_duty)  # fmt: skip
