@@ -133,8 +133,10 @@ class DrawingProcess:
         """Whether to send the frame of ``step`` now (cheap: called on every step)."""
         if now_s < self.next_due_s and step != steps:
             return False
-        self._drain()
-        return self.error is None and (step == steps or self._sent == self.frames)
+        self._drain()  # the previous frame's answer sets when the next is due
+        if self.error is not None:
+            return False
+        return step == steps or (self._sent == self.frames and now_s >= self.next_due_s)
 
     def frame(self, snap: Snapshot) -> None:
         """Queues a frame; the history rows the child lacks go with it."""
