@@ -77,8 +77,8 @@ class DrawingProcess:
       cpu_viewer_duty: ``viewer_duty`` after a frame that a viewer rendering on the CPU
         showed (the sink's ``viewers_on_cpu``). The Meshcat server binds 127.0.0.1, so such a
         browser runs on the simulation's machine and takes its cores while it draws (on a
-        2-core machine, headless Chromium on SwiftShader slowed the run about as much as the
-        share of a core it used; BENCHMARKS.md); one with a GPU hardly takes them at all.
+        2-core machine, headless Chromium on SwiftShader used about a tenth of a core and
+        slowed the run by 3 to 18 %; BENCHMARKS.md); one with a GPU hardly takes them.
     """
 
     live = True
