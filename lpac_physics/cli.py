@@ -49,7 +49,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from lpac_physics.sim.experiment import iter_scenario
     from lpac_physics.sim.outputs import summary_table, write_run
     from lpac_physics.sim.runner import ControllerResult
-    from lpac_physics.viz.session import open_viz
+    from lpac_physics.viz.session import live_view_line, open_viz
 
     scenario = _scenario_with_overrides(args)
     out = Path(args.out) if args.out else Path("runs") / scenario.name
@@ -65,6 +65,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                       complete=len(results) == len(scenario.run.controllers))  # fmt: skip
         if viz is not None and viz.web_url and sys.stdin.isatty() and sys.stdout.isatty():
             _hold_viewer(viz.web_url)
+    if viz is not None and viz.live is not None and not args.quiet:
+        print(live_view_line(viz.live.frames, viz.live.frames_on_cpu))
     if viz is not None and viz.recorder is not None and not args.quiet:
         print("replay: " + ", ".join(str(p) for p in viz.recorder.written))
     if not args.quiet:

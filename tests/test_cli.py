@@ -426,3 +426,30 @@ def test_a_reader_that_goes_away_ends_the_command_quietly():
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     assert "Broken pipe" not in err and "Traceback" not in err and "Exception" not in err, err
+
+
+# --------------------------------------------------------------------------- the live viewer
+
+
+def test_run_with_the_viewer_says_how_many_frames_it_drew(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``run --viewer meshcat`` without a terminal: the viewer's address, then, once the run
+    is done and the view closed, how many frames it drew (no page open: none on the CPU)."""
+    args = ["run", str(files["small"]), "--steps", "5", "--controller", "centralized-cvt",
+            "--out", str(tmp_path / "o"), "--viewer", "meshcat"]  # fmt: skip
+    assert main(args) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any(line.startswith("viewer: open http://127.0.0.1:") for line in lines)
+    drawn = [line for line in lines if line.endswith("drawn live")]
+    assert len(drawn) == 1 and int(drawn[0].split()[1]) >= 2  # the first and last steps'
+
+
+def test_the_viewer_line_names_a_page_that_renders_on_the_cpu() -> None:
+    from lpac_physics.viz.session import live_view_line
+
+    assert live_view_line(1, 0) == "viewer: 1 frame drawn live"
+    assert live_view_line(12, 0) == "viewer: 12 frames drawn live"
+    cpu = live_view_line(12, 12)
+    assert cpu.startswith("viewer: 12 frames drawn live; the page renders WebGL on the CPU")
+    assert "chrt --idle 0" in cpu

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 from lpac_physics.viz.observer import FrameSink, LiveSink, VizObserver
 
 if TYPE_CHECKING:
+    from lpac_physics.viz.meshcat_viewer import LiveViewer
     from lpac_physics.viz.replay import ReplayRecorder
 
 VIEWERS = ("meshcat",)
@@ -22,6 +23,18 @@ class VizSession:
     observer: VizObserver
     web_url: str | None  # the live view's address (None without --viewer)
     recorder: ReplayRecorder | None  # its ``written`` files; None without --record
+    live: LiveViewer | None = None  # its frame counts, once closed; None without --viewer
+
+
+def live_view_line(frames: int, frames_on_cpu: int) -> str:
+    """What ``run`` prints of the live view once it is closed: the frames drawn and, when a
+    page drew them with WebGL on the CPU, that it shared the simulation's cores (BENCHMARKS.md:
+    a few to 18 % slower on 2 cores) and how to keep it to idle ones."""
+    line = f"viewer: {frames} frame{'s' * (frames != 1)} drawn live"
+    if frames_on_cpu:
+        line += ("; the page renders WebGL on the CPU, sharing this machine's cores with the "
+                 "simulation (on Linux, `chrt --idle 0 <browser> URL` runs it on idle cores only)")
+    return line
 
 
 @contextmanager
@@ -46,7 +59,7 @@ def open_viz(viewer: str | None, record: str | Path | None) -> Iterator[VizSessi
 
     with ExitStack() as stack:
         sinks: list[FrameSink | LiveSink] = []
-        url = None
+        url, live = None, None
         recorder = ReplayRecorder(record) if record is not None else None
         if viewer is not None:
             server = stack.enter_context(MeshcatServer())
@@ -57,4 +70,4 @@ def open_viz(viewer: str | None, record: str | Path | None) -> Iterator[VizSessi
         if recorder is not None:
             sinks.append(recorder)
         observer = stack.enter_context(VizObserver(sinks))
-        yield VizSession(observer, url, recorder)
+        yield VizSession(observer, url, recorder, live)
