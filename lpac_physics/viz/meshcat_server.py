@@ -44,9 +44,14 @@ BATCH = b"batch"
 SYNC_TIMEOUT_S = 5.0  # a page that has not drawn the scene by then is not waited for
 SYNC_PING = "lpac-sync"  # a text message; meshcat's own messages are binary
 SYNC_PONG = "lpac-drawn"
-# what a WebGL renderer that draws on the CPU calls itself (UNMASKED_RENDERER_WEBGL): Chromium's
-# SwiftShader, Mesa's llvmpipe and softpipe, "Microsoft Basic Render Driver" and the like
-SOFTWARE_RENDERER_REGEX = "/swiftshader|llvmpipe|softpipe|software|basic render/i"
+# A JavaScript function of a WebGL context: whether it renders on the CPU, by the name of its
+# renderer (UNMASKED_RENDERER_WEBGL): Chromium's SwiftShader, Mesa's llvmpipe and softpipe,
+# "Microsoft Basic Render Driver" and the like. Both page scripts below ask it.
+RENDERS_ON_CPU_JS = """function (gl) {
+    const info = gl.getExtension("WEBGL_debug_renderer_info");
+    const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+    return /swiftshader|llvmpipe|softpipe|software|basic render/i.test(name);
+  }"""
 
 # Runs before meshcat's script: the page's WebSocket (meshcat's connection) takes the server's
 # SYNC_PING text messages for itself: at the page's next draw it reads back one pixel, which
@@ -56,20 +61,14 @@ SOFTWARE_RENDERER_REGEX = "/swiftshader|llvmpipe|softpipe|software|basic render/
 SYNC_SCRIPT = """<script>
 (function () {
   const NativeWebSocket = window.WebSocket;
+  const rendersOnCpu = RENDERS_ON_CPU;
   let onCpu = null;
-  function rendersOnCpu(gl) {
-    if (onCpu === null) {
-      const info = gl.getExtension("WEBGL_debug_renderer_info");
-      const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
-      onCpu = SOFTWARE_RENDERER_REGEX.test(name);
-    }
-    return onCpu;
-  }
   function drawn(socket) {
     const canvas = document.querySelector("canvas");
     const gl = canvas && (canvas.getContext("webgl2") || canvas.getContext("webgl"));
     if (gl) gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4));
-    const renderer = gl && rendersOnCpu(gl) ? " cpu" : " gpu";
+    if (gl && onCpu === null) onCpu = rendersOnCpu(gl);
+    const renderer = onCpu ? " cpu" : " gpu";
     socket.send(JSON.stringify({type: "PONG", data: "PONG" + renderer}));
   }
   function SyncingWebSocket(url, protocols) {
@@ -96,7 +95,7 @@ SYNC_SCRIPT = """<script>
 })();
 </script>
 """.replace("PING", SYNC_PING).replace("PONG", SYNC_PONG).replace(
-    "SOFTWARE_RENDERER_REGEX", SOFTWARE_RENDERER_REGEX
+    "RENDERS_ON_CPU", RENDERS_ON_CPU_JS
 )
 
 # Runs before meshcat's script: requestAnimationFrame callbacks (meshcat's draw loop) run on a
@@ -119,13 +118,12 @@ FRAME_CAP_SCRIPT = """<script>
 SOFTWARE_GL_SCRIPT = """<script>
 (function () {
   const getContext = HTMLCanvasElement.prototype.getContext;
+  const rendersOnCpu = RENDERS_ON_CPU;
   let software = null;
   function isSoftware() {
     if (software === null) {
       const gl = getContext.call(document.createElement("canvas"), "webgl");
-      const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
-      const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
-      software = SOFTWARE_RENDERER_REGEX.test(name);
+      software = Boolean(gl) && rendersOnCpu(gl);
       const lose = gl && gl.getExtension("WEBGL_lose_context");
       if (lose) lose.loseContext();
     }
@@ -139,7 +137,7 @@ SOFTWARE_GL_SCRIPT = """<script>
   };
 })();
 </script>
-""".replace("SOFTWARE_RENDERER_REGEX", SOFTWARE_RENDERER_REGEX)
+""".replace("RENDERS_ON_CPU", RENDERS_ON_CPU_JS)
 
 
 def check_max_fps(max_fps: float) -> float:
