@@ -26,8 +26,8 @@ from functools import partial
 
 import zmq
 from meshcat import commands as mc
-from viewer_overhead import CASES, case_world, process_tree_cpu_s
-from viewer_redraw import CHROMIUM, EverySteps, chromium_watching
+from viewer_overhead import CASES, CHROMIUM, case_world, process_tree_cpu_s
+from viewer_redraw import EverySteps, chromium_watching
 
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller

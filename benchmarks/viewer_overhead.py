@@ -67,6 +67,9 @@ CASES = {
     "kinematic-32-long": Case("kinematic-32-long", "paper.toml", "kinematic", 4500),
 }
 CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
+# Debian's headless Chromium, WebGL on the CPU (SwiftShader); the other viewer benchmarks too
+CHROMIUM = ["/usr/bin/chromium", "--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
+            "--use-gl=angle", "--use-angle=swiftshader", "--window-size=900,600"]  # fmt: skip
 # how Chromium shares the machine with the simulation (--browser PLACEMENT)
 BROWSER_PREFIX = {
     "shared": [],  # wherever the scheduler puts it
@@ -242,9 +245,7 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         if browser:
             placement = variant.partition("+")[2] or browser
             chrome = subprocess.Popen(
-                [*BROWSER_PREFIX[placement], "/usr/bin/chromium", "--headless", "--no-sandbox",
-                 "--enable-unsafe-swiftshader", "--use-gl=angle", "--use-angle=swiftshader",
-                 "--window-size=900,600", server.web_url],
+                [*BROWSER_PREFIX[placement], *CHROMIUM, server.web_url],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             )  # fmt: skip
             time.sleep(3.0)  # page loaded and connected before the run starts

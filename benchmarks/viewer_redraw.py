@@ -24,7 +24,7 @@ from contextlib import contextmanager
 
 import numpy as np
 from meshcat import commands as mc
-from viewer_overhead import CASES, case_world, process_tree_cpu_s
+from viewer_overhead import CASES, CHROMIUM, case_world, process_tree_cpu_s
 
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import RunStart, run_controller
@@ -40,8 +40,6 @@ from lpac_physics.viz.meshcat_scene import (
 from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
 from lpac_physics.viz.observer import capture, drawn_positions
 
-CHROMIUM = ["/usr/bin/chromium", "--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
-            "--use-gl=angle", "--use-angle=swiftshader", "--window-size=900,600"]  # fmt: skip
 GAP_S = 0.2  # the page draws at most 10 frames a second
 
 
