@@ -38,7 +38,8 @@ def terminal_sigint() -> None:
     """In the child before exec: SIGINT as a terminal's foreground job gets it (default action,
     not blocked), whatever state the test process's other tests left it in. In fresh-clone CI
     `serve` has ignored a SIGINT three times, sitting in its select loop 60 s later (the
-    faulthandler dump); a signal blocked or ignored in the parent would do that."""
+    faulthandler dump); a signal blocked or ignored in the parent would do that (conftest's
+    ``ctrl_c_left_deliverable`` fails any test that leaves pytest's process so)."""
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
@@ -47,9 +48,6 @@ def terminal_sigint() -> None:
 def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
     off = free_offset(np.random.default_rng(8), 8)
     stats = tmp_path / "serve.json"
-    # what this process would pass on: a SIGINT ignored or blocked here stays so in the child
-    inherited = (f"this test process's SIGINT handler {signal.getsignal(signal.SIGINT)!r}, "
-                 f"blocked {signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, [])}")
     server = subprocess.Popen(
         [sys.executable, "-X", "faulthandler", "-m", "lpac_physics.cli", "serve", SCENARIO,
          "--speed", "2", "--port-offset", str(off), "--no-gcs", "--quiet", "--stats", str(stats)],
@@ -70,8 +68,7 @@ def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
             except subprocess.TimeoutExpired:
                 server.kill()  # never leave a server running past the test
                 _, err = server.communicate()
-            err = (f"serve ignored SIGINT for 60 s and was stopped ({inherited}); its "
-                   f"threads:\n{err}")
+            err = f"serve ignored SIGINT for 60 s and was stopped; its threads:\n{err}"
     assert rc == 0 and server.returncode == 0, err
     summary = json.loads((tmp_path / "fly" / "summary.json").read_text())
     assert summary["flown_by"] == "mavlink" and summary["vehicles"] == 8
