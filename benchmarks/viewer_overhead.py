@@ -30,6 +30,7 @@ python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-3
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import queue
 import statistics
@@ -154,16 +155,16 @@ class ThreadedLive:
             self.sink.close()
 
     def _work(self) -> None:
-        from lpac_physics.viz.drawing_process import frame_wait_s
+        from lpac_physics.viz.drawing_process import Pacing
 
+        pacing = Pacing(self.min_interval_s, self.duty, viewer_duty=0.1)
         while (snap := self._queue.get()) is not None:
             start = time.monotonic()
             viewers = self.sink.frame(self._builder.update(snap), snap, self._builder)
             busy = time.monotonic() - start - viewers
             self.frames += 1
             self.frames_s += busy
-            self.next_due_s = time.monotonic() + frame_wait_s(busy, viewers, self.min_interval_s,
-                                                              self.duty, 0.1)  # fmt: skip
+            self.next_due_s = time.monotonic() + pacing.wait_s(busy, viewers)
             if self._queue.empty():
                 self._idle.set()
 
@@ -219,6 +220,7 @@ def case_world(case: Case, steps: int) -> tuple[Scenario, object, object]:
 
 def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Path,
             browser: str | None) -> dict[str, float]:  # fmt: skip
+    from lpac_physics.viz.drawing_process import Pacing
     from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatServer
     from lpac_physics.viz.replay import ReplayRecorder
 
@@ -228,14 +230,14 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         r = run_controller(controller, scenario, field, starts, case.steps, observer=clock)
         return {"loop_s": r.wall_time_s, "cpu_s": clock.cpu_s, "draw_s": 0.0,
                 "frames_s": 0.0, "drain_s": 0.0, "frames": 0, "browser_cpu_s": 0.0,
-                "child_cpu_s": 0.0, "viewers_s": 0.0}  # fmt: skip
+                "child_cpu_s": 0.0, "viewers_s": 0.0, "metered_loss": 0.0}  # fmt: skip
     server = chrome = None
     live = variant.startswith("live")
     if live:
         server = MeshcatServer().start()
-        if variant.startswith("live@"):  # live@D: the pages' duty D, on the CPU or not
-            duty = float(variant[5:])
-            sink = LiveViewer(server.zmq_url, viewer_duty=duty, cpu_viewer_duty=duty)
+        if variant.startswith("live@"):  # live@D: the pages' duty D, the loop's loss unpaced
+            pacing = Pacing(viewer_duty=float(variant[5:]), loop_duty=1.0)
+            sink = LiveViewer(server.zmq_url, pacing=pacing)
         elif variant in ("live", "live+nice", "live+idle"):
             sink = LiveViewer(server.zmq_url)
         else:
@@ -269,7 +271,16 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
             "frames_s": sink.frames_s if live else 0.0, "drain_s": drain,
             "frames": sink.frames if live else observer.frames_drawn,
             "browser_cpu_s": browser_cpu, "child_cpu_s": child_cpu,
-            "viewers_s": getattr(sink, "viewers_s", 0.0)}  # fmt: skip
+            "viewers_s": getattr(sink, "viewers_s", 0.0),
+            "metered_loss": metered_loss(sink)}  # fmt: skip
+
+
+def metered_loss(sink) -> float:
+    """The live viewer's own estimate of the loop time its frames cost, as a fraction of the
+    loop (``DrawingProcess.loop_loss``); NaN where it has none."""
+    meter = getattr(sink, "loop_loss", None)
+    fraction = meter.fraction if meter is not None else None
+    return float("nan") if fraction is None else fraction
 
 
 def paired_line(plain: list[dict[str, float]], variant: list[dict[str, float]]) -> str:
@@ -295,7 +306,7 @@ def main() -> None:
                         choices=sorted(CASES))  # fmt: skip
     parser.add_argument("--variants", nargs="+", default=["none", "live", "record"],
                         help="none, live, live+nice, live+idle (Chromium so placed), "
-                        "live@D (viewer_duty and cpu_viewer_duty D), live-thread, record")
+                        "live@D (viewer_duty D, the loop's loss not paced), live-thread, record")
 
     parser.add_argument("--browser", nargs="?", const="shared", choices=sorted(BROWSER_PREFIX),
                         help="Chromium watches the live runs, placed so (default shared)")
@@ -352,6 +363,12 @@ def main() -> None:
                           f"({med['browser_cpu_s'] / med['loop_s']:.2f} of a core)")
                 if variant != "none" and "none" in runs:
                     print("          " + paired_line(runs["none"], rs))
+                metered = sorted(r["metered_loss"] for r in rs
+                                 if not math.isnan(r["metered_loss"]))  # fmt: skip
+                if variant.startswith("live") and metered and variant != "live-thread":
+                    print(f"          the viewer's own estimate of the loop time its frames "
+                          f"cost: median {100 * statistics.median(metered):+.1f} % "
+                          f"({100 * metered[0]:+.1f} to {100 * metered[-1]:+.1f})")
     steal1, total1 = steal_ticks()
     print(f"\nCPU steal during the benchmark: {100 * (steal1 - steal0) / (total1 - total0):.1f} %")
 

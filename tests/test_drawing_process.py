@@ -6,6 +6,8 @@ from __future__ import annotations
 import os
 import pickle
 import signal
+import time
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 
@@ -13,9 +15,12 @@ import numpy as np
 import pytest
 from test_viewer import Recording, run_with, small_run
 
-from lpac_physics.viz.drawing_process import DrawingProcess
+from lpac_physics.viz.drawing_process import DrawingProcess, Pacing
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
 from lpac_physics.viz.observer import VizObserver
+
+# frames as fast as the child draws them, once the loop's step time is known (MIN_QUIET_STEPS)
+UNPACED = Pacing(min_interval_s=0.0, duty=1.0, viewer_duty=1.0, loop_duty=1.0)
 
 
 class KeepingSink:
@@ -67,7 +72,7 @@ def test_the_drawing_process_draws_what_the_run_did(tmp_path: Path) -> None:
     path = np.array(reference.positions)  # (steps + 1, N, 2)
 
     out = tmp_path / "drawn.pkl"
-    live = DrawingProcess(partial(KeepingSink, out), min_interval_s=0.0, duty=1.0)
+    live = DrawingProcess(partial(KeepingSink, out), pacing=UNPACED)
     with VizObserver([live]) as observer:
         run_with(observer, scenario, field, starts)
     assert live.frames >= 2 and live.pages_synced == 7 and live.error is None
@@ -86,8 +91,7 @@ def test_the_drawing_process_draws_what_the_run_did(tmp_path: Path) -> None:
 
 def test_a_sink_that_fails_in_the_child_is_reported_and_the_run_goes_on(tmp_path: Path) -> None:
     scenario, field, starts = small_run(steps=20)
-    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl", fail_at=2), min_interval_s=0.0,
-                          duty=1.0)  # fmt: skip
+    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl", fail_at=2), pacing=UNPACED)
     observer = VizObserver([live])
     result = run_with(observer, scenario, field, starts)
     assert len(result.normalized_cost) == 21
@@ -104,7 +108,7 @@ def test_a_killed_drawing_process_is_reported_and_the_run_goes_on(tmp_path: Path
             super().on_step(state)
 
     scenario, field, starts = small_run(steps=40)
-    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"), min_interval_s=0.0, duty=1.0)
+    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"), pacing=UNPACED)
     observer = KillAtStep5([live])
     result = run_with(observer, scenario, field, starts)
     assert len(result.normalized_cost) == 41
@@ -116,7 +120,7 @@ def test_the_drawing_process_ignores_ctrl_c(tmp_path: Path) -> None:
     """A terminal's Ctrl-C reaches the whole process group; the child must not die of it (with
     a traceback of its own) but go on until its parent stops it."""
     scenario, field, starts = small_run(steps=20)
-    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"), min_interval_s=0.0, duty=1.0)
+    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"), pacing=UNPACED)
     with VizObserver([live]) as observer:
         os.kill(live.pid, signal.SIGINT)
         run_with(observer, scenario, field, starts)
@@ -136,40 +140,95 @@ def test_an_interrupted_run_stops_the_drawing_process_at_once(tmp_path: Path) ->
         os.kill(pid, 0)
 
 
-def test_drawing_process_arguments_are_checked() -> None:
-    with pytest.raises(ValueError, match="duty"):
-        DrawingProcess(partial(KeepingSink, Path("x")), duty=0.0)
-    with pytest.raises(ValueError, match="viewer_duty"):
-        DrawingProcess(partial(KeepingSink, Path("x")), viewer_duty=1.5)
-    with pytest.raises(ValueError, match="cpu_viewer_duty"):
-        DrawingProcess(partial(KeepingSink, Path("x")), cpu_viewer_duty=0.0)
+def test_pacing_arguments_are_checked() -> None:
+    for name, value in (("duty", 0.0), ("viewer_duty", 1.5), ("loop_duty", -0.1),
+                        ("min_interval_s", float("nan"))):  # fmt: skip
+        with pytest.raises(ValueError, match=name):
+            Pacing(**{name: value})
 
 
 @pytest.mark.parametrize("on_cpu", [False, True])
-def test_a_frame_shown_by_a_viewer_on_the_cpu_waits_by_the_cpu_viewer_duty(
+def test_a_frame_waits_by_the_viewer_duty_and_frames_on_the_cpu_are_counted(
     tmp_path: Path, on_cpu: bool
 ) -> None:
-    """Viewers that took 1 s to show a frame: the next waits 9 s at viewer_duty 10 %, 19 s at
-    cpu_viewer_duty 5 % when the sink says a viewer renders on the CPU (a page on SwiftShader).
+    """Viewers that took 1 s to show a frame: the next waits 9 s at viewer_duty 10 %, whether
+    or not the sink says a viewer renders on the CPU (a page on SwiftShader), which is counted.
     The run's first and last frames are drawn (the last always is), none between."""
-    import time
-
     scenario, field, starts = small_run(steps=20)
     sink = partial(KeepingSink, tmp_path / "d.pkl", viewers_s=1.0, on_cpu=on_cpu)
-    live = DrawingProcess(sink, viewer_duty=0.1, cpu_viewer_duty=0.05)
+    live = DrawingProcess(sink, Pacing(viewer_duty=0.1))
     with VizObserver([live]) as observer:
         run_with(observer, scenario, field, starts)
     wait_s = live.next_due_s - time.monotonic()  # set by the last frame's answer, read by close
     assert live.frames == 2 and live.frames_on_cpu == (2 if on_cpu else 0)
-    expected = 19.0 if on_cpu else 9.0
-    assert expected - 3.0 < wait_s <= expected
+    assert 9.0 - 3.0 < wait_s <= 9.0
 
 
-def test_frames_wait_in_proportion_to_drawing_and_to_the_viewers() -> None:
-    """A frame that took 0.05 s to draw (5 %: the next after 0.95 s), or whose viewers took
-    0.3 s to show it (20 %: after 1.2 s); whichever is longer; never before the minimum."""
-    from lpac_physics.viz.drawing_process import frame_wait_s
+class SlowedClock:
+    """A monotonic clock that runs ``slowed_s`` ahead of the real one each time ``slow`` is
+    called: a step's time, as the run loop's observer and live sink see it, made longer."""
 
-    assert frame_wait_s(0.05, 0.0, 0.1, 0.05, 0.2) == pytest.approx(0.95)
-    assert frame_wait_s(0.05, 0.3, 0.1, 0.05, 0.2) == pytest.approx(1.2)
-    assert frame_wait_s(0.001, 0.001, 0.1, 0.05, 0.2) == 0.1
+    def __init__(self) -> None:
+        self.ahead_s = 0.0
+
+    def __call__(self) -> float:
+        return time.monotonic() + self.ahead_s
+
+    def slow(self, by_s: float) -> None:
+        self.ahead_s += by_s
+
+
+@pytest.mark.parametrize("loop_duty", [1.0, 0.05])
+def test_the_loop_time_frames_cost_is_measured_and_kept_to_the_loop_duty(
+    tmp_path: Path, loop_duty: float
+) -> None:
+    """On the clock the observer and the sink read, every step of the run takes 10 ms longer,
+    and a step while a frame is in flight 130 ms longer (120 ms on that clock, 10 ms slept, so
+    that the frame is drawn within the step). The sink's estimate of the loop time lost to
+    frames is those 120 ms a busy step, and the 10 ms slept; with ``loop_duty`` 5 % the frames
+    are spaced so that the loss stays near 5 % of the loop's time, without (1.0) they follow
+    each other ``MIN_QUIET_STEPS`` apart and the loss is most of it."""
+    clock = SlowedClock()
+    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"),
+                          replace(UNPACED, loop_duty=loop_duty), clock=clock)  # fmt: skip
+    phases: list[list[int]] = []  # the steps that ran while a frame was in flight
+    last_busy = False
+
+    class SlowSteps(VizObserver):
+        def on_step(self, state) -> None:
+            nonlocal last_busy
+            busy = live.loop_loss.in_flight  # as the step that ends now ran
+            clock.slow(0.13 if busy else 0.01)
+            if busy:
+                time.sleep(0.01)
+                if not last_busy:
+                    phases.append([])
+                phases[-1].append(state.step)
+            last_busy = busy
+            super().on_step(state)
+
+    scenario, field, starts = small_run(steps=1000)
+    with SlowSteps([live], clock=clock) as observer:
+        run_with(observer, scenario, field, starts)
+    meter = live.loop_loss
+    # the first frame's phase has no baseline before it; the last may be in flight at the end
+    estimated = phases[1:] if meter.estimated == len(phases) - 1 else phases[1:-1]
+    busy_steps = sum(len(p) for p in estimated)
+    assert meter.estimated == len(estimated) >= 2, (meter, phases)
+    lost_s = 0.13 * busy_steps  # what was added to those steps; real step times differ little
+    assert meter.lost_s == pytest.approx(lost_s, abs=0.01 * busy_steps + 0.02), (meter, phases)
+    if loop_duty == 1.0:
+        assert meter.fraction > 0.4, meter
+    else:
+        assert 0.02 < meter.fraction < 0.075, (meter, phases)
+
+
+def test_frames_wait_in_proportion_to_drawing_to_the_viewers_and_to_the_loop_loss() -> None:
+    """A frame that took 0.05 s to draw (5 %: the next after 0.95 s), whose viewers took 0.3 s
+    to show it (20 %: after 1.2 s), or that cost the loop 0.1 s (5 %: after 1.9 s); whichever
+    is longest; never before the minimum; a negative loss estimate is none."""
+    pacing = Pacing(min_interval_s=0.1, duty=0.05, viewer_duty=0.2, loop_duty=0.05)
+    assert pacing.wait_s(0.05, 0.0) == pytest.approx(0.95)
+    assert pacing.wait_s(0.05, 0.3) == pytest.approx(1.2)
+    assert pacing.wait_s(0.05, 0.3, 0.1) == pytest.approx(1.9)
+    assert pacing.wait_s(0.001, 0.001, -0.5) == 0.1

@@ -18,7 +18,7 @@ from __future__ import annotations
 import multiprocessing
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -26,6 +26,7 @@ import numpy as np
 
 from lpac_physics.parallel import ignore_sigint, sigint_blocked
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
+from lpac_physics.viz.loop_loss import MIN_QUIET_STEPS, LoopLossMeter
 
 if TYPE_CHECKING:
     from lpac_physics.sim.runner import ControllerResult
@@ -48,12 +49,40 @@ class ProcessSink(Protocol):
     def close(self) -> None: ...
 
 
-def frame_wait_s(drawing_s: float, viewers_s: float, min_interval_s: float, duty: float,
-                 viewer_duty: float) -> float:  # fmt: skip
-    """How long after a frame the next may be sent: each share of wall time (drawing, waiting
-    for the viewers) kept to its duty, and never sooner than ``min_interval_s``."""
-    return max(min_interval_s, drawing_s * (1.0 - duty) / duty,
-               viewers_s * (1.0 - viewer_duty) / viewer_duty)  # fmt: skip
+@dataclass(frozen=True)
+class Pacing:
+    """When the frame after one may be sent: each share kept to its duty, never sooner than
+    ``min_interval_s``.
+
+    Args:
+      min_interval_s: at most one frame per this (wall) time.
+      duty: at most this fraction of wall time spent building and sending frames.
+      viewer_duty: at most this fraction spent waiting for the viewers to show them.
+      loop_duty: at most this fraction of the run loop's time lost to frames, as measured on
+        its steps (``loop_loss``).
+    """
+
+    min_interval_s: float = 0.1
+    duty: float = 0.05
+    viewer_duty: float = 0.1
+    loop_duty: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not self.min_interval_s >= 0:
+            raise ValueError(f"min_interval_s must be >= 0 s, got {self.min_interval_s}")
+        for name in ("duty", "viewer_duty", "loop_duty"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
+
+    def wait_s(self, drawing_s: float, viewers_s: float, loss_s: float = 0.0) -> float:
+        """The wait after a frame that took ``drawing_s`` to build and send, ``viewers_s`` to
+        be shown, and cost the loop ``loss_s``: a share s of a duty d waits s (1 - d) / d."""
+        return max(self.min_interval_s, drawing_s * (1.0 - self.duty) / self.duty,
+                   viewers_s * (1.0 - self.viewer_duty) / self.viewer_duty,
+                   max(loss_s, 0.0) * (1.0 - self.loop_duty) / self.loop_duty)  # fmt: skip
+
+
+DEFAULT_PACING = Pacing()
 
 
 class DrawingProcess:
@@ -65,41 +94,33 @@ class DrawingProcess:
     has drawn the previous one and the throttle allows, so frames are dropped, never queued
     up (the last step's is always drawn). The child ignores Ctrl-C; ``close`` stops it.
 
+    Frames are paced (``Pacing``) by three measured shares: the drawing process's time on a
+    frame, the time its viewers (a browser) took to show it, and the run loop's time the frame
+    cost, which ``loop_loss`` measures on the loop's steps. The last is what keeps a browser
+    on this machine in check: the Meshcat server binds 127.0.0.1, and a page that renders WebGL
+    on the CPU (SwiftShader, llvmpipe) shares the loop's cores while it draws.
+
     Args:
       make_sink: makes the sink, in the child (picklable: a top-level function or a partial).
-      min_interval_s: at most one frame per this (wall) time.
-      duty: at most this fraction of wall time spent drawing: after a frame that took b
-        seconds to build and send, the next waits b (1 - duty) / duty.
-      viewer_duty: at most this fraction of wall time spent waiting for the viewers (a
-        browser) to show a frame: after a wait of v seconds the next frame waits
-        v (1 - viewer_duty) / viewer_duty. Either way the frame rate follows what the
-        viewers can show.
-      cpu_viewer_duty: ``viewer_duty`` after a frame that a viewer rendering on the CPU
-        showed (the sink's ``viewers_on_cpu``). The Meshcat server binds 127.0.0.1, so such a
-        browser runs on the simulation's machine and takes its cores while it draws (on a
-        2-core machine, headless Chromium on SwiftShader used about a tenth of a core and
-        slowed the run by 3 to 18 %; BENCHMARKS.md); one with a GPU hardly takes them.
+      pacing: the frame pacing's interval and duties.
+      clock: the run loop's clock (monotonic seconds), as the observer's that calls ``ready``.
     """
 
     live = True
 
     def __init__(
-        self, make_sink: Callable[[], ProcessSink], min_interval_s: float = 0.1,
-        duty: float = 0.05, viewer_duty: float = 0.1, cpu_viewer_duty: float = 0.05,
+        self, make_sink: Callable[[], ProcessSink], pacing: Pacing = DEFAULT_PACING,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:  # fmt: skip
-        for name, value in (("duty", duty), ("viewer_duty", viewer_duty),
-                            ("cpu_viewer_duty", cpu_viewer_duty)):  # fmt: skip
-            if not 0 < value <= 1:
-                raise ValueError(f"{name} must be in (0, 1], got {value}")
-        self.viewer_duty = float(viewer_duty)
-        self.cpu_viewer_duty = float(cpu_viewer_duty)
-        self.min_interval_s = float(min_interval_s)
-        self.duty = float(duty)
+        self.pacing = pacing
+        self.clock = clock
         self.next_due_s = 0.0
         self.frames = 0  # frames drawn
         self.frames_s = 0.0  # the drawing process's time building and sending them
         self.viewers_s = 0.0  # its time waiting for the viewers to show them
         self.frames_on_cpu = 0  # frames a viewer rendering on the CPU showed
+        self.loop_loss = LoopLossMeter()  # the last run's loop time lost to its frames
+        self._loss_s: float | None = None  # recent frames' loss, smoothed: paces the next
         self.pages_synced = 0  # pages that had drawn the last run's scene before it started
         self.error: str | None = None
         self._sent = 0
@@ -125,18 +146,24 @@ class DrawingProcess:
         """Sends the run's scene and waits until it is drawn (and the watching pages synced)."""
         self._history_sent = 0
         self.next_due_s = 0.0
+        self.loop_loss, self._loss_s = LoopLossMeter(), None
         self._started = False
         if self._put(("start", run)):
             self._wait(lambda: self._started)
 
     def ready(self, step: int, steps: int, now_s: float) -> bool:
         """Whether to send the frame of ``step`` now (cheap: called on every step)."""
+        self.loop_loss.step(now_s)
         if now_s < self.next_due_s and step != steps:
             return False
         self._drain()  # the previous frame's answer sets when the next is due
         if self.error is not None:
             return False
-        return step == steps or (self._sent == self.frames and now_s >= self.next_due_s)
+        # the first and last steps always; others after enough quiet steps that the loop's
+        # step time without a frame is known
+        known = self.loop_loss.quiet_steps >= MIN_QUIET_STEPS
+        return step in (0, steps) or (self._sent == self.frames and now_s >= self.next_due_s
+                                      and known)  # fmt: skip
 
     def frame(self, snap: Snapshot) -> None:
         """Queues a frame; the history rows the child lacks go with it."""
@@ -145,9 +172,11 @@ class DrawingProcess:
         self._history_sent = snap.step + 1
         if self._put(("frame", (replace(snap, history=rows), first))):
             self._sent += 1
+            self.loop_loss.sent()
 
     def end(self, result: ControllerResult) -> None:
         self.next_due_s = 0.0
+        self.loop_loss.finish()
 
     def close(self, wait_s: float = 30.0) -> None:
         """Lets the child draw what is queued (up to ``wait_s``; 0: not at all), then stops it.
@@ -195,9 +224,12 @@ class DrawingProcess:
                     self.frames_s += drawing_s
                     self.viewers_s += viewers_s
                     self.frames_on_cpu += on_cpu
-                    viewer_duty = self.cpu_viewer_duty if on_cpu else self.viewer_duty
-                    self.next_due_s = time.monotonic() + frame_wait_s(
-                        drawing_s, viewers_s, self.min_interval_s, self.duty, viewer_duty)
+                    loss_s = self.loop_loss.drawn()
+                    if loss_s is not None:  # halfway from the earlier frames' to this one's
+                        last = loss_s if self._loss_s is None else self._loss_s
+                        self._loss_s = 0.5 * (last + loss_s)
+                    self.next_due_s = self.clock() + self.pacing.wait_s(
+                        drawing_s, viewers_s, self._loss_s or 0.0)
                 elif kind == "started":
                     self.pages_synced, self._started = value, True
                 else:

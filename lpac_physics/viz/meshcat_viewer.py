@@ -3,9 +3,10 @@
 ``MeshcatServer`` runs ``lpac_physics.viz.meshcat_server`` (HTTP/WebSocket and ZeroMQ on
 127.0.0.1 only) in its own process, so serving browsers costs the simulation nothing.
 ``LiveViewer`` runs a ``MeshcatSink`` (the frames' building and sending) in a drawing process
-of its own, so that the run loop only copies snapshots; it throttles itself so that drawing
-takes at most ``duty`` of the wall time and waiting for the pages to show a frame at most
-``viewer_duty`` (and at most one frame per ``min_interval_s``), whatever the frame costs.
+of its own, so that the run loop only copies snapshots; it paces its frames so that drawing,
+waiting for the pages to show a frame, and the loop time the frames cost (measured on the
+loop's steps) each keep to a share of the time (``drawing_process.Pacing``), whatever a frame
+costs.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import time
 from functools import partial
 from typing import Any, NamedTuple
 
-from lpac_physics.viz.drawing_process import DrawingProcess
+from lpac_physics.viz.drawing_process import DEFAULT_PACING, DrawingProcess, Pacing
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
 from lpac_physics.viz.meshcat_server import BATCH, DEFAULT_MAX_FPS, SYNC, check_max_fps
 
@@ -286,17 +287,13 @@ class LiveViewer(DrawingProcess):
     Args:
       zmq_url: the Meshcat server (``MeshcatServer.zmq_url``).
       style: drawing options.
-      min_interval_s: at most one frame per this (wall) time.
-      duty, viewer_duty, cpu_viewer_duty: the drawing process's and the pages' shares of
-        wall time (``DrawingProcess``): after each frame the drawing process waits until the
-        open pages have drawn it (``MeshcatClient.sync``), and the next frame waits in
-        proportion; ``cpu_viewer_duty`` when one of them renders WebGL on the CPU.
+      pacing: the frame pacing (``drawing_process.Pacing``): after each frame the drawing
+        process waits until the open pages have drawn it (``MeshcatClient.sync``), and the
+        next frame waits in proportion to that, to its own drawing and to the run loop's
+        time the frame cost (``loop_loss``).
     """
 
-    def __init__(
-        self, zmq_url: str, style: ViewStyle | None = None, min_interval_s: float = 0.1,
-        duty: float = 0.05, viewer_duty: float = 0.1, cpu_viewer_duty: float = 0.05,
-    ) -> None:  # fmt: skip
+    def __init__(self, zmq_url: str, style: ViewStyle | None = None,
+                 pacing: Pacing = DEFAULT_PACING) -> None:  # fmt: skip
         self.style = style or ViewStyle()
-        super().__init__(partial(MeshcatSink.connect, zmq_url, self.style), min_interval_s, duty,
-                         viewer_duty, cpu_viewer_duty)  # fmt: skip
+        super().__init__(partial(MeshcatSink.connect, zmq_url, self.style), pacing)

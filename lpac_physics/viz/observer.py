@@ -15,7 +15,7 @@ loop for every frame.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
@@ -106,17 +106,20 @@ class VizObserver:
       sinks: live sinks and recorders (their ``live`` attribute tells which).
       altitude_m: drawing altitude of robots without poses; None: the scenario's cruise
         altitude (``physics.cruise_altitude_m``).
+      clock: monotonic seconds, read once per step and handed to the sinks as ``now_s``.
     """
 
     def __init__(
-        self, sinks: Sequence[FrameSink | LiveSink], altitude_m: float | None = None
-    ) -> None:
+        self, sinks: Sequence[FrameSink | LiveSink], altitude_m: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:  # fmt: skip
         if not sinks:
             raise ValueError("VizObserver needs at least one sink (a live viewer or a recorder)")
         self.sinks = tuple(sinks)
         self._live: tuple[LiveSink, ...] = tuple(s for s in sinks if s.live)
         self._recorders: tuple[FrameSink, ...] = tuple(s for s in sinks if not s.live)
         self.altitude_m = altitude_m
+        self.clock = clock
         self._run: ViewRun | None = None
         self._deferred: list[tuple[Snapshot, tuple[FrameSink, ...]]] = []
         self._error: BaseException | None = None
@@ -142,7 +145,7 @@ class VizObserver:
     def on_step(self, state: StepState) -> None:
         p = drawn_positions(state, self._altitude)
         self._history[state.step] = p
-        now = time.monotonic()
+        now = self.clock()
         step, steps = state.step, self._steps
         live = [s for s in self._live if s.ready(step, steps, now)]
         later = tuple(s for s in self._recorders if s.wants(step, steps, now))
