@@ -66,7 +66,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         if viz is not None and viz.web_url and sys.stdin.isatty() and sys.stdout.isatty():
             _hold_viewer(viz.web_url)
     if viz is not None and viz.live is not None and not args.quiet:
-        print(live_view_line(viz.live.frames, viz.live.frames_on_cpu))
+        live = viz.live
+        print(live_view_line(live.frames, live.frames_on_cpu, live.loop_loss_fraction))
     if viz is not None and viz.recorder is not None and not args.quiet:
         print("replay: " + ", ".join(str(p) for p in viz.recorder.written))
     if not args.quiet:

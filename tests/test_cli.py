@@ -6,6 +6,7 @@ import csv
 import itertools
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -435,14 +436,17 @@ def test_run_with_the_viewer_says_how_many_frames_it_drew(
     files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """``run --viewer meshcat`` without a terminal: the viewer's address, then, once the run
-    is done and the view closed, how many frames it drew (no page open: none on the CPU)."""
-    args = ["run", str(files["small"]), "--steps", "5", "--controller", "centralized-cvt",
+    is done and the view closed, how many frames it drew and the loop time they cost as it
+    measured them (no page open: none on the CPU)."""
+    args = ["run", str(files["small"]), "--steps", "200", "--controller", "centralized-cvt",
             "--out", str(tmp_path / "o"), "--viewer", "meshcat"]  # fmt: skip
     assert main(args) == 0
     lines = capsys.readouterr().out.splitlines()
     assert any(line.startswith("viewer: open http://127.0.0.1:") for line in lines)
-    drawn = [line for line in lines if line.endswith("drawn live")]
+    drawn = [line for line in lines if line.startswith("viewer: ") and "drawn live" in line]
     assert len(drawn) == 1 and int(drawn[0].split()[1]) >= 2  # the first and last steps'
+    measured = re.search(r"costing the run's loop (-?\d+\.\d) % of its time", drawn[0])
+    assert measured is not None and "CPU" not in drawn[0], drawn[0]
 
 
 def test_the_viewer_line_names_a_page_that_renders_on_the_cpu() -> None:
@@ -450,6 +454,8 @@ def test_the_viewer_line_names_a_page_that_renders_on_the_cpu() -> None:
 
     assert live_view_line(1, 0) == "viewer: 1 frame drawn live"
     assert live_view_line(12, 0) == "viewer: 12 frames drawn live"
+    assert live_view_line(12, 0, 0.0214) == (
+        "viewer: 12 frames drawn live, costing the run's loop 2.1 % of its time (measured)")
     cpu = live_view_line(12, 12)
     assert cpu.startswith("viewer: 12 frames drawn live; the page renders WebGL on the CPU")
     assert "chrt --idle 0" in cpu

@@ -19,7 +19,7 @@ from lpac_physics.viz.drawing_process import DrawingProcess, Pacing
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
 from lpac_physics.viz.observer import VizObserver
 
-# frames as fast as the child draws them, once the loop's step time is known (MIN_QUIET_STEPS)
+# frames as fast as the child draws them, once the loop's step time is known (MIN_CLEAN_STEPS)
 UNPACED = Pacing(min_interval_s=0.0, duty=1.0, viewer_duty=1.0, loop_duty=1.0)
 
 
@@ -187,7 +187,7 @@ def test_the_loop_time_frames_cost_is_measured_and_kept_to_the_loop_duty(
     that the frame is drawn within the step). The sink's estimate of the loop time lost to
     frames is those 120 ms a busy step, and the 10 ms slept; with ``loop_duty`` 5 % the frames
     are spaced so that the loss stays near 5 % of the loop's time, without (1.0) they follow
-    each other ``MIN_QUIET_STEPS`` apart and the loss is most of it."""
+    each other (``MIN_CLEAN_STEPS`` after each settling phase) and the loss is most of it."""
     clock = SlowedClock()
     live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"),
                           replace(UNPACED, loop_duty=loop_duty), clock=clock)  # fmt: skip
@@ -211,14 +211,14 @@ def test_the_loop_time_frames_cost_is_measured_and_kept_to_the_loop_duty(
     with SlowSteps([live], clock=clock) as observer:
         run_with(observer, scenario, field, starts)
     meter = live.loop_loss
-    # the first frame's phase has no baseline before it; the last may be in flight at the end
-    estimated = phases[1:] if meter.estimated == len(phases) - 1 else phases[1:-1]
+    # the last frame may be in flight, or settling, at the end
+    estimated = phases if meter.estimated == len(phases) else phases[:-1]
     busy_steps = sum(len(p) for p in estimated)
     assert meter.estimated == len(estimated) >= 2, (meter, phases)
     lost_s = 0.13 * busy_steps  # what was added to those steps; real step times differ little
     assert meter.lost_s == pytest.approx(lost_s, abs=0.01 * busy_steps + 0.02), (meter, phases)
     if loop_duty == 1.0:
-        assert meter.fraction > 0.4, meter
+        assert meter.fraction > 0.25, meter
     else:
         assert 0.02 < meter.fraction < 0.075, (meter, phases)
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from lpac_physics.parallel import ignore_sigint, sigint_blocked
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
-from lpac_physics.viz.loop_loss import MIN_QUIET_STEPS, LoopLossMeter
+from lpac_physics.viz.loop_loss import MIN_CLEAN_STEPS, LoopLossMeter
 
 if TYPE_CHECKING:
     from lpac_physics.sim.runner import ControllerResult
@@ -120,7 +120,11 @@ class DrawingProcess:
         self.viewers_s = 0.0  # its time waiting for the viewers to show them
         self.frames_on_cpu = 0  # frames a viewer rendering on the CPU showed
         self.loop_loss = LoopLossMeter()  # the last run's loop time lost to its frames
+        self.loop_lost_s = 0.0  # the runs' estimated losses, and the time of the runs that
+        self.loop_metered_s = 0.0  # had an estimate (``loop_loss_fraction``)
         self._loss_s: float | None = None  # recent frames' loss, smoothed: paces the next
+        self._estimates_seen = 0  # of the meter's
+        self._drawn = (0.0, 0.0, 0.0)  # the last frame's: when seen drawn, drawing_s, viewers_s
         self.pages_synced = 0  # pages that had drawn the last run's scene before it started
         self.error: str | None = None
         self._sent = 0
@@ -146,7 +150,7 @@ class DrawingProcess:
         """Sends the run's scene and waits until it is drawn (and the watching pages synced)."""
         self._history_sent = 0
         self.next_due_s = 0.0
-        self.loop_loss, self._loss_s = LoopLossMeter(), None
+        self.loop_loss, self._loss_s, self._estimates_seen = LoopLossMeter(), None, 0
         self._started = False
         if self._put(("start", run)):
             self._wait(lambda: self._started)
@@ -154,16 +158,19 @@ class DrawingProcess:
     def ready(self, step: int, steps: int, now_s: float) -> bool:
         """Whether to send the frame of ``step`` now (cheap: called on every step)."""
         self.loop_loss.step(now_s)
-        if now_s < self.next_due_s and step != steps:
+        if self.loop_loss.estimated != self._estimates_seen:
+            self._paced_by_loss()
+        waiting = self._sent != self.frames  # for a frame's answer: read it as soon as it comes
+        if now_s < self.next_due_s and step != steps and not waiting:
             return False
         self._drain()  # the previous frame's answer sets when the next is due
         if self.error is not None:
             return False
-        # the first and last steps always; others after enough quiet steps that the loop's
-        # step time without a frame is known
-        known = self.loop_loss.quiet_steps >= MIN_QUIET_STEPS
+        # the first and last steps always; others once the meter has the loop's step time
+        # without a frame to measure the next against
+        clean = self.loop_loss.clean_steps >= MIN_CLEAN_STEPS
         return step in (0, steps) or (self._sent == self.frames and now_s >= self.next_due_s
-                                      and known)  # fmt: skip
+                                      and clean)  # fmt: skip
 
     def frame(self, snap: Snapshot) -> None:
         """Queues a frame; the history rows the child lacks go with it."""
@@ -177,6 +184,15 @@ class DrawingProcess:
     def end(self, result: ControllerResult) -> None:
         self.next_due_s = 0.0
         self.loop_loss.finish()
+        if self.loop_loss.estimated:
+            self.loop_lost_s += self.loop_loss.lost_s
+            self.loop_metered_s += self.loop_loss.loop_s
+
+    @property
+    def loop_loss_fraction(self) -> float | None:
+        """The loop time its frames cost, as a fraction of the loops' time, over the runs so
+        far (``loop_loss``); None before any estimate."""
+        return self.loop_lost_s / self.loop_metered_s if self.loop_metered_s > 0 else None
 
     def close(self, wait_s: float = 30.0) -> None:
         """Lets the child draw what is queued (up to ``wait_s``; 0: not at all), then stops it.
@@ -224,12 +240,9 @@ class DrawingProcess:
                     self.frames_s += drawing_s
                     self.viewers_s += viewers_s
                     self.frames_on_cpu += on_cpu
-                    loss_s = self.loop_loss.drawn()
-                    if loss_s is not None:  # halfway from the earlier frames' to this one's
-                        last = loss_s if self._loss_s is None else self._loss_s
-                        self._loss_s = 0.5 * (last + loss_s)
-                    self.next_due_s = self.clock() + self.pacing.wait_s(
-                        drawing_s, viewers_s, self._loss_s or 0.0)
+                    self.loop_loss.drawn()
+                    self._drawn = (self.clock(), drawing_s, viewers_s)
+                    self._pace()
                 elif kind == "started":
                     self.pages_synced, self._started = value, True
                 else:
@@ -237,6 +250,19 @@ class DrawingProcess:
         except (EOFError, OSError):
             if not exiting:
                 self._fail_exited()
+
+    def _paced_by_loss(self) -> None:
+        """A new estimate of a frame's loss: halfway from the earlier ones' to it, and the
+        next frame due by it."""
+        self._estimates_seen = self.loop_loss.estimated
+        loss_s = self.loop_loss.last_loss_s
+        assert loss_s is not None
+        self._loss_s = 0.5 * ((loss_s if self._loss_s is None else self._loss_s) + loss_s)
+        self._pace()
+
+    def _pace(self) -> None:
+        drawn_s, drawing_s, viewers_s = self._drawn
+        self.next_due_s = drawn_s + self.pacing.wait_s(drawing_s, viewers_s, self._loss_s or 0.0)
 
     def _fail_exited(self) -> None:
         if self.error is None:

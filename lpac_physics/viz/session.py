@@ -26,11 +26,14 @@ class VizSession:
     live: LiveViewer | None = None  # its frame counts, once closed; None without --viewer
 
 
-def live_view_line(frames: int, frames_on_cpu: int) -> str:
-    """What ``run`` prints of the live view once it is closed: the frames drawn and, when a
-    page drew them with WebGL on the CPU, that it shared the simulation's cores (BENCHMARKS.md:
-    a few to 18 % slower on 2 cores) and how to keep it to idle ones."""
+def live_view_line(frames: int, frames_on_cpu: int, loop_loss: float | None = None) -> str:
+    """What ``run`` prints of the live view once it is closed: the frames drawn, the loop time
+    they cost as the live view measured it (``loop_loss``, a fraction; None: not measured),
+    and, when a page drew them with WebGL on the CPU, that it shares the simulation's cores and
+    how to keep it to idle ones."""
     line = f"viewer: {frames} frame{'s' * (frames != 1)} drawn live"
+    if loop_loss is not None:
+        line += f", costing the run's loop {100 * loop_loss:.1f} % of its time (measured)"
     if frames_on_cpu:
         line += ("; the page renders WebGL on the CPU, sharing this machine's cores with the "
                  "simulation (on Linux, `chrt --idle 0 <browser> URL` runs it on idle cores only)")
