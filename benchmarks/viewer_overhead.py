@@ -19,8 +19,11 @@ what a longer run pays. ``--browser pinned`` puts this process (the simulation) 
 Chromium and the drawing process on CPU 1; ``--browser nice`` starts Chromium at nice 19, and
 so does the ``live+nice`` variant, for a side-by-side comparison with ``live``;
 ``live+idle`` starts it under SCHED_IDLE (``chrt --idle 0``: it runs only on a CPU with nothing
-else to run). Also
-prints the CPU steal time (/proc/stat, as vmstat's "st").
+else to run). ``live@D`` paces the
+frames by the pages' duty D alone, the loop's measured loss not paced (``live@0.05`` is how
+pages that render on the CPU were paced before 2026-12-17 16:30). For each live variant it
+prints the live view's own estimate of the loop time its frames cost (``viz.loop_loss``), and
+also the CPU steal time (/proc/stat, as vmstat's "st").
 
 python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32]
     [--browser [shared|pinned|nice]]

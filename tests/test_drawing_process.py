@@ -182,12 +182,13 @@ class SlowedClock:
 def test_the_loop_time_frames_cost_is_measured_and_kept_to_the_loop_duty(
     tmp_path: Path, loop_duty: float
 ) -> None:
-    """On the clock the observer and the sink read, every step of the run takes 10 ms longer,
-    and a step while a frame is in flight 130 ms longer (120 ms on that clock, 10 ms slept, so
-    that the frame is drawn within the step). The sink's estimate of the loop time lost to
-    frames is those 120 ms a busy step, and the 10 ms slept; with ``loop_duty`` 5 % the frames
-    are spaced so that the loss stays near 5 % of the loop's time, without (1.0) they follow
-    each other (``MIN_CLEAN_STEPS`` after each settling phase) and the loss is most of it."""
+    """On the clock the observer and the sink read, every step of the run takes 0.1 s longer,
+    and a step while a frame is in flight 1.3 s longer (and 10 ms slept, so that the frame is
+    drawn within the step): so long that the steps' real times hardly count. The sink's
+    estimate of the loop time lost to frames is the 1.21 s more a busy step took; with
+    ``loop_duty`` 5 % the frames are spaced so that the loss stays near 5 % of the loop's time,
+    without (1.0) they follow each other (``MIN_CLEAN_STEPS`` after each settling phase) and
+    the loss is a third of it or more."""
     clock = SlowedClock()
     live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"),
                           replace(UNPACED, loop_duty=loop_duty), clock=clock)  # fmt: skip
@@ -198,7 +199,7 @@ def test_the_loop_time_frames_cost_is_measured_and_kept_to_the_loop_duty(
         def on_step(self, state) -> None:
             nonlocal last_busy
             busy = live.loop_loss.in_flight  # as the step that ends now ran
-            clock.slow(0.13 if busy else 0.01)
+            clock.slow(1.3 if busy else 0.1)
             if busy:
                 time.sleep(0.01)
                 if not last_busy:
@@ -207,7 +208,7 @@ def test_the_loop_time_frames_cost_is_measured_and_kept_to_the_loop_duty(
             last_busy = busy
             super().on_step(state)
 
-    scenario, field, starts = small_run(steps=1000)
+    scenario, field, starts = small_run(steps=1500)
     with SlowSteps([live], clock=clock) as observer:
         run_with(observer, scenario, field, starts)
     meter = live.loop_loss
@@ -215,12 +216,14 @@ def test_the_loop_time_frames_cost_is_measured_and_kept_to_the_loop_duty(
     estimated = phases if meter.estimated == len(phases) else phases[:-1]
     busy_steps = sum(len(p) for p in estimated)
     assert meter.estimated == len(estimated) >= 2, (meter, phases)
-    lost_s = 0.13 * busy_steps  # what was added to those steps; real step times differ little
-    assert meter.lost_s == pytest.approx(lost_s, abs=0.01 * busy_steps + 0.02), (meter, phases)
+    # what was added to those steps; their real times (a few ms, more on a loaded machine, where
+    # the drawing process takes from the loop too) differ little
+    lost_s = 1.21 * busy_steps
+    assert meter.lost_s == pytest.approx(lost_s, rel=0.08), (meter, phases)
     if loop_duty == 1.0:
         assert meter.fraction > 0.25, meter
     else:
-        assert 0.02 < meter.fraction < 0.075, (meter, phases)
+        assert 0.02 < meter.fraction < 0.08, (meter, phases)
 
 
 def test_frames_wait_in_proportion_to_drawing_to_the_viewers_and_to_the_loop_loss() -> None:

@@ -52,8 +52,9 @@ def test_a_frame_costs_its_busy_and_settling_steps_less_as_many_clean_steps() ->
 
 
 def test_the_first_frame_is_measured_against_the_clean_steps_after_it() -> None:
-    """The run's first frame, sent at its first step, has no clean phase before it: it waits
-    for the one after (at the next frame, or at the loop's end), which must be long enough."""
+    """The run's first frame, sent at its first step, has no clean phase before it: it is
+    measured against the clean steps after it, as soon as there are ``MIN_CLEAN_STEPS``; a
+    frame sent before that waits with it."""
     loop = Loop()
     meter = loop.meter
     meter.sent()
@@ -66,7 +67,10 @@ def test_the_first_frame_is_measured_against_the_clean_steps_after_it() -> None:
     loop.steps(1, 0.010)
     meter.drawn()
     loop.steps(1, 0.010)
-    loop.steps(MIN_CLEAN_STEPS, 0.001)
+    loop.steps(MIN_CLEAN_STEPS - 1, 0.001)
+    assert meter.estimated == 0
+    loop.steps(1, 0.001)
+    assert meter.estimated == 1
     meter.finish()
     assert meter.estimated == 1
     # 2 + 2 + 1 + 1 steps of 10 ms, and the 9 short clean steps between, against 1 ms each

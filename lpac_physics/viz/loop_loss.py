@@ -16,10 +16,11 @@ A frame's loss is its busy and settling time less what as many clean steps take:
 
 with B, S the busy and settling phases' times, n_B, n_S their steps, and C, m the time and
 steps of the clean phase before the frame (for the run's first frame, which has none before
-it, the one after it; at least ``MIN_CLEAN_STEPS`` steps). The baseline is taken seconds from
-the frame in the same run, so the machine's drift over minutes cancels. It does not see a cost
-that weighs on every step alike (a browser page's idle use) or work that outlasts the settling
-phase. Where steps vary in cost the estimates are noisy, and a single frame's loss can come
+it, the first ``MIN_CLEAN_STEPS`` of the one after it; at least that many steps). The baseline
+is taken seconds from the frame in the same run, so the machine's drift over minutes cancels.
+It does not see a cost that weighs on every step alike (a browser page's idle use) or work that
+outlasts the settling phase. Where steps vary in cost, or the machine's speed changes within
+seconds, the estimates are noisy, and a single frame's loss can come
 out negative: ``lost_s`` sums them signed.
 """
 
@@ -83,6 +84,9 @@ class LoopLossMeter:
             else:
                 self._clean_s += dt
                 self._clean_steps += 1
+                if self._waiting and self._clean_steps == MIN_CLEAN_STEPS:
+                    self._baseline_s = self._clean_s / self._clean_steps
+                    self._count()  # the first frame's, as soon as a baseline is known
             if self._settle_until_s is not None and now_s >= self._settle_until_s:
                 self._end_settling()
         self._last_s = now_s
@@ -109,8 +113,8 @@ class LoopLossMeter:
             self._settle_until_s = self._last_s + self._busy_s
 
     def finish(self) -> None:
-        """The loop has ended; a frame without a baseline yet gets the last clean phase's.
-        Later calls are ignored."""
+        """The loop has ended; a frame still without a baseline gets the last clean phase's,
+        if it is long enough. Later calls are ignored."""
         if self._finished:
             return
         if not self._in_flight and self._settle_until_s is None:
