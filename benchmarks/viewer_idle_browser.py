@@ -26,33 +26,13 @@ import statistics
 import subprocess
 import threading
 import time
-from pathlib import Path
 
 import numba
 import numpy as np
-from viewer_overhead import CASES, CHROMIUM, case_world
+from viewer_overhead import CASES, CHROMIUM, case_world, process_tree
 
 SKIP_S = 2.5  # the run's first seconds, with its first frame, are left out
 SETTLE_S = 0.5  # an off window's start is left out: the frame before may still settle
-
-
-def process_tree(root: int) -> set[int]:
-    """Process ``root`` and its live descendants (/proc)."""
-    parents: dict[int, int] = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                parents[int(entry.name)] = int(
-                    (entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except OSError:
-                continue  # exited meanwhile
-    tree, frontier = {root}, [root]
-    while frontier:
-        parent = frontier.pop()
-        children = [p for p, pp in parents.items() if pp == parent and p not in tree]
-        tree.update(children)
-        frontier.extend(children)
-    return tree
 
 
 def signal_all(pids: set[int], sig: signal.Signals) -> None:

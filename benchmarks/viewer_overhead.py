@@ -89,29 +89,37 @@ def steal_ticks() -> tuple[int, int]:
     return fields[7], sum(fields[:8])
 
 
-def process_tree_cpu_s(root: int) -> float:
-    """User + system CPU seconds of process ``root`` and its live descendants (/proc), plus
-    the children it has reaped."""
+def process_tree(root: int) -> set[int]:
+    """Process ``root`` and its live descendants (/proc)."""
     parents: dict[int, int] = {}
-    times: dict[int, float] = {}
     for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue  # exited meanwhile
-        pid = int(entry.name)
-        parents[pid] = int(fields[1])
-        utime, stime, cutime, cstime = (int(v) for v in fields[11:15])
-        times[pid] = (utime + stime + (cutime + cstime if pid == root else 0)) / CLOCK_TICKS_PER_S
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue  # exited meanwhile
+            parents[int(entry.name)] = int(fields[1])
     tree, frontier = {root}, [root]
     while frontier:
         parent = frontier.pop()
         children = [p for p, pp in parents.items() if pp == parent and p not in tree]
         tree.update(children)
         frontier.extend(children)
-    return sum(times.get(p, 0.0) for p in tree)
+    return tree
+
+
+def process_tree_cpu_s(root: int) -> float:
+    """User + system CPU seconds of process ``root`` and its live descendants (/proc), plus
+    the children it has reaped."""
+    total = 0.0
+    for pid in process_tree(root):
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # exited meanwhile
+        utime, stime, cutime, cstime = (int(v) for v in fields[11:15])
+        total += (utime + stime + (cutime + cstime if pid == root else 0)) / CLOCK_TICKS_PER_S
+    return total
 
 
 class ThreadedLive:
