@@ -288,9 +288,8 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
 
 def metered_loss(sink) -> float:
     """The live viewer's own estimate of the loop time its frames cost, as a fraction of the
-    loop (``DrawingProcess.loop_loss``); NaN where it has none."""
-    meter = getattr(sink, "loop_loss", None)
-    fraction = meter.fraction if meter is not None else None
+    loop (``DrawingProcess.loop_loss_fraction``); NaN where it has none."""
+    fraction = getattr(sink, "loop_loss_fraction", None)
     return float("nan") if fraction is None else fraction
 
 

@@ -113,12 +113,7 @@ class LoopLossMeter:
             self._settle_until_s = self._last_s + self._busy_s
 
     def finish(self) -> None:
-        """The loop has ended; a frame still without a baseline gets the last clean phase's,
-        if it is long enough. Later calls are ignored."""
-        if self._finished:
-            return
-        if not self._in_flight and self._settle_until_s is None:
-            self._end_clean_phase()
+        """The loop has ended; later calls are ignored."""
         self._finished = True
 
     def _end_settling(self) -> None:
@@ -129,10 +124,9 @@ class LoopLossMeter:
             self._count()
 
     def _end_clean_phase(self) -> None:
+        # a frame awaiting a baseline was counted at its clean phase's MIN_CLEAN_STEPS-th step
         if self._clean_steps >= MIN_CLEAN_STEPS:
             self._baseline_s = self._clean_s / self._clean_steps
-            if self._waiting:
-                self._count()
         self._clean_s, self._clean_steps = 0.0, 0
 
     def _count(self) -> None:
