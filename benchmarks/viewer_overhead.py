@@ -19,15 +19,18 @@ what a longer run pays. ``--browser pinned`` puts this process (the simulation) 
 Chromium and the drawing process on CPU 1; ``--browser nice`` starts Chromium at nice 19, and
 so does the ``live+nice`` variant, for a side-by-side comparison with ``live``;
 ``live+idle`` starts it under SCHED_IDLE (``chrt --idle 0``: it runs only on a CPU with nothing
-else to run). ``live@D`` paces the
-frames by the pages' duty D alone, the loop's measured loss not paced (``live@0.05`` is how
-pages that render on the CPU were paced before 2026-12-17 16:30). For each live variant it
-prints the live view's own estimate of the loop time its frames cost (``viz.loop_loss``), and
-also the CPU steal time (/proc/stat, as vmstat's "st").
+else to run). ``live+warm`` keeps one Chromium on one server's page for the whole case
+(opened before the warm-up runs, so its start, page load and shader compiles are done once, as
+for a person who keeps the page open across runs; idle between its runs), so ``live`` against
+``live+warm`` shows what a browser's start costs the run after it.
+``live@D`` paces the frames by the pages' duty D alone, the loop's measured loss not paced
+(``live@0.05`` is how pages that render on the CPU were paced before 2026-12-17 16:30).
+For each live variant it prints the live view's own estimate of the loop time its frames cost
+(``viz.loop_loss``), and also the CPU steal time (/proc/stat, as vmstat's "st").
 
 python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32]
     [--browser [shared|pinned|nice]]
-    [--variants none live live+nice live+idle live@0.1 live-thread record]
+    [--variants none live live+nice live+idle live+warm live@0.1 live-thread record]
 """
 
 from __future__ import annotations
@@ -120,6 +123,27 @@ def process_tree_cpu_s(root: int) -> float:
         utime, stime, cutime, cstime = (int(v) for v in fields[11:15])
         total += (utime + stime + (cutime + cstime if pid == root else 0)) / CLOCK_TICKS_PER_S
     return total
+
+
+class WarmBrowser:
+    """One Meshcat server with Chromium on its page for a whole case (``live+warm``). Between
+    its runs the page is idle (no frames come); it is not stopped, as Chromium's hang watchdog
+    closes a page stopped for seconds."""
+
+    def __init__(self, profile_dir: Path) -> None:
+        from lpac_physics.viz.meshcat_viewer import MeshcatServer
+
+        self.server = MeshcatServer().start()
+        self.chrome = subprocess.Popen(
+            [*CHROMIUM, f"--user-data-dir={profile_dir}", self.server.web_url],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        time.sleep(3.0)  # page loaded and connected
+
+    def close(self) -> None:
+        self.chrome.terminate()
+        self.chrome.wait()
+        self.server.close()
 
 
 class ThreadedLive:
@@ -230,7 +254,7 @@ def case_world(case: Case, steps: int) -> tuple[Scenario, object, object]:
 
 
 def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Path,
-            browser: str | None) -> dict[str, float]:  # fmt: skip
+            browser: str | None, warm: WarmBrowser | None = None) -> dict[str, float]:  # fmt: skip
     from lpac_physics.viz.drawing_process import Pacing
     from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatServer
     from lpac_physics.viz.replay import ReplayRecorder
@@ -244,7 +268,10 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
                 "child_cpu_s": 0.0, "viewers_s": 0.0, "metered_loss": 0.0}  # fmt: skip
     server = chrome = None
     live = variant.startswith("live")
-    if live:
+    if variant == "live+warm":
+        assert warm is not None
+        sink = LiveViewer(warm.server.zmq_url)
+    elif live:
         server = MeshcatServer().start()
         if variant.startswith("live@"):  # live@D: the pages' duty D, the loop's loss unpaced
             pacing = Pacing(viewer_duty=float(variant[5:]), loop_duty=1.0)
@@ -265,6 +292,8 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
     else:
         sink = ReplayRecorder(tmp / f"{case.name}.html")
     chrome_pid = chrome.pid if chrome is not None else None
+    if variant == "live+warm":
+        chrome_pid = warm.chrome.pid
     observer = make_loop_times([sink], chrome_pid, getattr(sink, "pid", None))
     try:
         r = run_controller(controller, scenario, field, starts, case.steps, observer=observer)
@@ -316,6 +345,7 @@ def main() -> None:
                         choices=sorted(CASES))  # fmt: skip
     parser.add_argument("--variants", nargs="+", default=["none", "live", "record"],
                         help="none, live, live+nice, live+idle (Chromium so placed), "
+                        "live+warm (one Chromium kept on the page for the case), "
                         "live@D (viewer_duty D, the loop's loss not paced), live-thread, record")
 
     parser.add_argument("--browser", nargs="?", const="shared", choices=sorted(BROWSER_PREFIX),
@@ -323,11 +353,11 @@ def main() -> None:
     parser.add_argument("--numba-threads", type=int, default=1)
     args = parser.parse_args()
     for variant in args.variants:
-        if variant not in ("none", "live", "live+nice", "live+idle", "live-thread",
-                           "record") and not (
+        if variant not in ("none", "live", "live+nice", "live+idle", "live+warm",
+                           "live-thread", "record") and not (
                 variant.startswith("live@") and 0 < float(variant[5:]) <= 1):  # fmt: skip
             parser.error(f"unknown variant {variant!r}: none, live, live+nice, live+idle, "
-                         "live@D, live-thread, record")
+                         "live+warm, live@D, live-thread, record")
     if args.browser == "pinned":
         os.sched_setaffinity(0, {0})  # before Numba's and torch's threads start
     numba.set_num_threads(args.numba_threads)
@@ -337,18 +367,24 @@ def main() -> None:
         for name in args.cases:
             case = CASES[name]
             scenario, field, starts = case_world(case, case.steps)
-            # warm-up: Numba kernels, MuJoCo, the viewer's imports
+            warm_browser = None
+            if "live+warm" in args.variants:
+                warm_browser = WarmBrowser(Path(tmp) / f"profile-{name}")
+            # warm-up: Numba kernels, MuJoCo, the viewer's imports (and the kept page's scene)
             warm = Case(case.name, case.scenario, case.backend, 2, case.controller)
             for variant in args.variants:
-                one_run(scenario, field, starts, warm, variant, Path(tmp), None)
+                one_run(scenario, field, starts, warm, variant, Path(tmp), None, warm_browser)
             runs: dict[str, list[dict[str, float]]] = {v: [] for v in args.variants}
             for repeat in range(args.repeats):
                 # ABBA: the order flips each repeat, so a steady drift of the machine's speed
                 # weighs on each variant alike within a pair of repeats
                 order = args.variants if repeat % 2 == 0 else args.variants[::-1]
                 for variant in order:
-                    runs[variant].append(one_run(scenario, field, starts, case, variant,
-                                                 Path(tmp), args.browser))  # fmt: skip
+                    run = one_run(scenario, field, starts, case, variant, Path(tmp),
+                                  args.browser, warm_browser)
+                    runs[variant].append(run)
+            if warm_browser is not None:
+                warm_browser.close()
             plain = [r["loop_s"] for r in runs.get("none", [])] or [float("nan")]
             base, base_min = statistics.median(plain), min(plain)
             print(f"\n{case.name}: {case.scenario} on {case.backend}, {case.controller}, "

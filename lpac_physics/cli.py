@@ -67,7 +67,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             _hold_viewer(viz.web_url)
     if viz is not None and viz.live is not None and not args.quiet:
         live = viz.live
-        print(live_view_line(live.frames, live.frames_on_cpu, live.loop_loss_fraction))
+        print(live_view_line(live.frames, live.frames_on_cpu, live.loop_loss_fraction,
+                             viz.observer.step_fraction))
     if viz is not None and viz.recorder is not None and not args.quiet:
         print("replay: " + ", ".join(str(p) for p in viz.recorder.written))
     if not args.quiet:

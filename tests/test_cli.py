@@ -445,8 +445,11 @@ def test_run_with_the_viewer_says_how_many_frames_it_drew(
     assert any(line.startswith("viewer: open http://127.0.0.1:") for line in lines)
     drawn = [line for line in lines if line.startswith("viewer: ") and "drawn live" in line]
     assert len(drawn) == 1 and int(drawn[0].split()[1]) >= 2  # the first and last steps'
-    measured = re.search(r"costing the run's loop (-?\d+\.\d) % of its time", drawn[0])
+    measured = re.search(r"costing the run's loop (-?\d+\.\d) % of its time \(measured: "
+                         r"(-?\d+\.\d) % its frames, (\d+\.\d) % copying", drawn[0])
     assert measured is not None and "CPU" not in drawn[0], drawn[0]
+    total, frames, copying = (float(v) for v in measured.groups())
+    assert 0 < copying < 20 and abs(total - frames - copying) <= 0.11, drawn[0]
 
 
 def test_the_viewer_line_names_a_page_that_renders_on_the_cpu() -> None:
@@ -456,6 +459,12 @@ def test_the_viewer_line_names_a_page_that_renders_on_the_cpu() -> None:
     assert live_view_line(12, 0) == "viewer: 12 frames drawn live"
     assert live_view_line(12, 0, 0.0214) == (
         "viewer: 12 frames drawn live, costing the run's loop 2.1 % of its time (measured)")
+    assert live_view_line(12, 0, 0.0214, 0.0093) == (
+        "viewer: 12 frames drawn live, costing the run's loop 3.1 % of its time (measured: "
+        "2.1 % its frames, 0.9 % copying the run's state)")
+    assert live_view_line(1, 0, None, 0.0093) == (
+        "viewer: 1 frame drawn live, costing the run's loop 0.9 % of its time copying its "
+        "state (measured; its frames' cost was not)")
     cpu = live_view_line(12, 12)
     assert cpu.startswith("viewer: 12 frames drawn live; the page renders WebGL on the CPU")
     assert "chrt --idle 0" in cpu

@@ -255,6 +255,47 @@ def test_viewer_draws_mujoco_poses() -> None:
     assert last.run.num_robots == 8 and len(last.result.normalized_cost) == 4
 
 
+@pytest.mark.parametrize("backend", ["kinematic", "mujoco"])
+def test_the_observers_history_is_the_plain_drawn_positions(backend: str) -> None:
+    """The observer's per-step fast path (the backend's kind decided once per run, positions
+    written into the history's row) stores what ``drawn_positions`` gives, at every step, on a
+    backend with poses and on one without; it times itself and the loop."""
+    from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
+    from lpac_physics.viz.observer import VizObserver, drawn_positions
+
+    class Never:
+        live = False
+        style = ViewStyle()
+
+        def wants(self, step: int, steps: int, now_s: float) -> bool:
+            return False
+
+        def begin(self, run: ViewRun, builder: FrameBuilder) -> None: ...
+
+        def frame(self, update, snap, builder) -> None: ...
+
+        def end(self, result: ControllerResult) -> None: ...
+
+    plain: list[np.ndarray] = []
+
+    class AlsoPlain(VizObserver):
+        def on_step(self, state: StepState) -> None:
+            super().on_step(state)
+            plain.append(drawn_positions(state, 20.0))
+
+    scenario, field, starts = small_run(steps=6, backend=backend)
+    with AlsoPlain([Never()], altitude_m=20.0) as observer:
+        run_with(observer, scenario, field, starts)
+    assert len(plain) == 7
+    np.testing.assert_array_equal(observer._history, np.stack(plain))
+    if backend == "kinematic":
+        assert (observer._history[:, :, 2] == 20.0).all()
+    else:  # flying: the poses, not the drawing altitude
+        assert not np.isclose(observer._history[-1, :, 2], 20.0).any()
+    assert 0 < observer.step_s < observer.loop_s
+    assert observer.step_fraction == observer.step_s / observer.loop_s
+
+
 def test_a_failing_sink_stops_drawing_and_is_reported() -> None:
     from lpac_physics.viz.observer import VizObserver
     from lpac_physics.viz.replay import ReplayRecorder

@@ -1,7 +1,9 @@
 """The run loop's viewer hook: copy a little state on the loop's thread, draw elsewhere.
 
 ``VizObserver`` is a ``sim.runner.StepObserver``. On every step it stores the drones' positions
-in the run's history (one (N, 3) copy); only when a sink wants a frame does it copy the rest
+in the run's history (one (N, 3) copy, a few microseconds: what kind of backend it reads is
+decided once per run, as a protocol ``isinstance`` costs ~10 us); only when a sink wants a
+frame does it copy the rest
 (attitudes, the team's sensed runs, the links) into a ``Snapshot``. A live sink
 (``meshcat_viewer.LiveViewer``) is handed the snapshot and draws it in a process of its own;
 it asks for a frame only when it has drawn the previous one and its throttle allows, so
@@ -74,7 +76,8 @@ class PosedBackend(Protocol):
 
 
 def drawn_positions(state: StepState, altitude_m: float) -> np.ndarray:
-    """(N, 3) where the drones are drawn: their poses, or points lifted to ``altitude_m``."""
+    """(N, 3) where the drones are drawn: their poses, or points lifted to ``altitude_m`` (the
+    plain form of what ``VizObserver`` stores on every step)."""
     backend = state.backend
     if isinstance(backend, PosedBackend):
         return backend.positions_3d_m
@@ -107,6 +110,11 @@ class VizObserver:
       altitude_m: drawing altitude of robots without poses; None: the scenario's cruise
         altitude (``physics.cruise_altitude_m``).
       clock: monotonic seconds, read once per step and handed to the sinks as ``now_s``.
+
+    Attributes:
+      step_s: its own time on the loop's thread (``time.perf_counter``), summed over the runs'
+        steps, less the steps that sent a live frame (a live sink measures those).
+      loop_s: the runs' loop time, from each run's first step to its last (the same clock).
     """
 
     def __init__(
@@ -125,7 +133,11 @@ class VizObserver:
         self._error: BaseException | None = None
         self._history = np.zeros((1, 0, 3))
         self._steps = 0
-        self._altitude = 0.0
+        self._posed = False  # the backend has poses (``PosedBackend``)
+        self._first_s: float | None = None  # this run's first and last steps (perf_counter)
+        self._last_s = 0.0
+        self.step_s = 0.0
+        self.loop_s = 0.0
         self.frames_drawn = 0  # recorded frames drawn
         self.busy_s = 0.0  # time spent drawing recorded frames, after the loops
 
@@ -134,8 +146,11 @@ class VizObserver:
         self._run = ViewRun.of(run)
         self._steps = run.steps
         self._history = np.zeros((run.steps + 1, run.backend.num_robots, 3))
-        alt = self.altitude_m
-        self._altitude = run.scenario.physics.cruise_altitude_m if alt is None else alt
+        self._posed = isinstance(run.backend, PosedBackend)
+        if not self._posed:
+            alt = self.altitude_m
+            self._history[:, :, 2] = run.scenario.physics.cruise_altitude_m if alt is None else alt
+        self._first_s = None
         self._deferred = []
         # the live scene is built before the loop starts (textures, drone geometry: the costly,
         # one-off part), so it never competes with the simulation
@@ -143,21 +158,36 @@ class VizObserver:
             sink.begin(self._run)
 
     def on_step(self, state: StepState) -> None:
-        p = drawn_positions(state, self._altitude)
-        self._history[state.step] = p
+        entered = time.perf_counter()
+        if self._first_s is None:
+            self._first_s = entered
+        self._last_s = entered
+        p = self._history[state.step]  # ``drawn_positions``, into the history's row
+        if self._posed:
+            p[:] = state.backend.positions_3d_m
+        else:
+            p[:, :2] = state.backend.true_positions_m  # at the altitude ``on_start`` wrote
         now = self.clock()
         step, steps = state.step, self._steps
         live = [s for s in self._live if s.ready(step, steps, now)]
         later = tuple(s for s in self._recorders if s.wants(step, steps, now))
-        if not (live or later):
-            return
-        snap = capture(state, p, self._history)
-        for sink in live:
-            sink.frame(snap)
-        if later:
-            self._deferred.append((snap, later))
+        if live or later:
+            snap = capture(state, p, self._history)
+            for sink in live:
+                sink.frame(snap)
+            if later:
+                self._deferred.append((snap, later))
+        if not live:
+            self.step_s += time.perf_counter() - entered
+
+    @property
+    def step_fraction(self) -> float | None:
+        """``step_s`` as a fraction of ``loop_s``; None before a run has ended."""
+        return self.step_s / self.loop_s if self.loop_s > 0 else None
 
     def on_end(self, result: ControllerResult) -> None:
+        if self._first_s is not None:
+            self.loop_s += self._last_s - self._first_s
         for sink in self._live:
             sink.end(result)
         # recorded frames are drawn once the loop is over: a replay never slows the run

@@ -26,14 +26,24 @@ class VizSession:
     live: LiveViewer | None = None  # its frame counts, once closed; None without --viewer
 
 
-def live_view_line(frames: int, frames_on_cpu: int, loop_loss: float | None = None) -> str:
+def live_view_line(frames: int, frames_on_cpu: int, loop_loss: float | None = None,
+                   copying: float | None = None) -> str:  # fmt: skip
     """What ``run`` prints of the live view once it is closed: the frames drawn, the loop time
-    they cost as the live view measured it (``loop_loss``, a fraction; None: not measured),
-    and, when a page drew them with WebGL on the CPU, that it shares the simulation's cores and
-    how to keep it to idle ones."""
+    the view cost as it measured it (fractions; None: not measured): ``loop_loss``, what its
+    frames cost the loop's steps (``DrawingProcess.loop_loss_fraction``), and ``copying``, the
+    observer's own time on the loop's thread (``VizObserver.step_fraction``); and, when a page
+    drew the frames with WebGL on the CPU, that it shares the simulation's cores and how to
+    keep it to idle ones."""
     line = f"viewer: {frames} frame{'s' * (frames != 1)} drawn live"
-    if loop_loss is not None:
+    if loop_loss is not None and copying is not None:
+        line += (f", costing the run's loop {100 * (loop_loss + copying):.1f} % of its time "
+                 f"(measured: {100 * loop_loss:.1f} % its frames, {100 * copying:.1f} % "
+                 "copying the run's state)")
+    elif loop_loss is not None:
         line += f", costing the run's loop {100 * loop_loss:.1f} % of its time (measured)"
+    elif copying is not None:
+        line += (f", costing the run's loop {100 * copying:.1f} % of its time copying its "
+                 "state (measured; its frames' cost was not)")
     if frames_on_cpu:
         line += ("; the page renders WebGL on the CPU, sharing this machine's cores with the "
                  "simulation (on Linux, `chrt --idle 0 <browser> URL` runs it on idle cores only)")
