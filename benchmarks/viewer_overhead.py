@@ -265,7 +265,8 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         r = run_controller(controller, scenario, field, starts, case.steps, observer=clock)
         return {"loop_s": r.wall_time_s, "cpu_s": clock.cpu_s, "draw_s": 0.0,
                 "frames_s": 0.0, "drain_s": 0.0, "frames": 0, "browser_cpu_s": 0.0,
-                "child_cpu_s": 0.0, "viewers_s": 0.0, "metered_loss": 0.0}  # fmt: skip
+                "child_cpu_s": 0.0, "viewers_s": 0.0, "metered_loss": 0.0,
+                "copying": 0.0}  # fmt: skip
     server = chrome = None
     live = variant.startswith("live")
     if variant == "live+warm":
@@ -312,7 +313,8 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
             "frames": sink.frames if live else observer.frames_drawn,
             "browser_cpu_s": browser_cpu, "child_cpu_s": child_cpu,
             "viewers_s": getattr(sink, "viewers_s", 0.0),
-            "metered_loss": metered_loss(sink)}  # fmt: skip
+            "metered_loss": metered_loss(sink),
+            "copying": observer.step_fraction or float("nan")}  # fmt: skip
 
 
 def metered_loss(sink) -> float:
@@ -325,15 +327,19 @@ def metered_loss(sink) -> float:
 def paired_line(plain: list[dict[str, float]], variant: list[dict[str, float]]) -> str:
     """The variant's run against the no-viewer run of the same repeat, which ran next to it
     (seconds apart, where the medians compare runs minutes apart): median and range of the
-    ratios, for the loop's wall time and for its thread's CPU time."""
+    ratios, for the loop's wall time and for its thread's CPU time, and the wall ratios' mean
+    and its standard error (the repeats' order alternates, so a steady drift of the machine's
+    speed cancels in the mean of an even number of repeats, not in the median)."""
     def ratios(key: str) -> list[float]:
         return sorted(v[key] / p[key] - 1 for p, v in zip(plain, variant, strict=True))
 
     wall, cpu = ratios("loop_s"), ratios("cpu_s")
     over = sum(r > 0.10 for r in wall)
+    error = statistics.stdev(wall) / math.sqrt(len(wall)) if len(wall) > 1 else float("nan")
     return (f"paired with the no-viewer run of its repeat: wall "
             f"{100 * statistics.median(wall):+.1f} % "
-            f"({100 * wall[0]:+.1f} to {100 * wall[-1]:+.1f}, {over} of {len(wall)} over +10 %), "
+            f"({100 * wall[0]:+.1f} to {100 * wall[-1]:+.1f}, {over} of {len(wall)} over +10 %; "
+            f"mean {100 * statistics.mean(wall):+.1f} +- {100 * error:.1f} %), "
             f"loop thread CPU {100 * statistics.median(cpu):+.1f} % "
             f"({100 * cpu[0]:+.1f} to {100 * cpu[-1]:+.1f})")
 
@@ -414,7 +420,8 @@ def main() -> None:
                 if variant.startswith("live") and metered and variant != "live-thread":
                     print(f"          the viewer's own estimate of the loop time its frames "
                           f"cost: median {100 * statistics.median(metered):+.1f} % "
-                          f"({100 * metered[0]:+.1f} to {100 * metered[-1]:+.1f})")
+                          f"({100 * metered[0]:+.1f} to {100 * metered[-1]:+.1f}); its "
+                          f"observer's own time on the loop's thread {100 * med['copying']:.1f} %")
     steal1, total1 = steal_ticks()
     print(f"\nCPU steal during the benchmark: {100 * (steal1 - steal0) / (total1 - total0):.1f} %")
 
