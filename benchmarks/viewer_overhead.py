@@ -72,6 +72,8 @@ CASES = {
     "kinematic-32": Case("kinematic-32", "paper.toml", "kinematic", 900),  # 1024 m, 32 robots
     "mujoco-8-long": Case("mujoco-8-long", "px4-demo.toml", "mujoco", 3000),  # 600 s
     "kinematic-32-long": Case("kinematic-32-long", "paper.toml", "kinematic", 4500),
+    # the README's main command, whole: 16 X500s fly the shipped LPAC policy for 180 s
+    "quickstart": Case("quickstart", "quickstart.toml", "mujoco", 900, "lpac"),
 }
 CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 # Debian's headless Chromium, WebGL on the CPU (SwiftShader); the other viewer benchmarks too
@@ -166,11 +168,12 @@ class ThreadedLive:
         self._thread = threading.Thread(target=self._work, daemon=True)
         self._thread.start()
 
-    def begin(self, run) -> None:
+    def begin(self, run, start) -> None:
         from lpac_physics.viz.frames import FrameBuilder
 
         self._builder = FrameBuilder(run, self.sink.style)
         self.sink.begin(run, self._builder)
+        self.sink.frame(self._builder.update(start), start, self._builder)
 
     def ready(self, step: int, steps: int, now_s: float) -> bool:
         return (now_s >= self.next_due_s and self._idle.is_set()) or step == steps

@@ -17,6 +17,7 @@ from test_viewer import Recording, run_with, small_run
 
 from lpac_physics.viz.drawing_process import DrawingProcess, Pacing
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
+from lpac_physics.viz.loop_loss import MIN_CLEAN_STEPS
 from lpac_physics.viz.observer import VizObserver
 
 # frames as fast as the child draws them, once the loop's step time is known (MIN_CLEAN_STEPS)
@@ -33,7 +34,7 @@ class KeepingSink:
         self.viewers_s, self.viewers_on_cpu = viewers_s, on_cpu  # reported for each frame
         self.style = ViewStyle()
         self.pages_synced = 0
-        self.kept: dict = {"pid": os.getpid(), "runs": [], "frames": []}
+        self.kept: dict = {"pid": os.getpid(), "runs": [], "frames": [], "times": []}
 
     def begin(self, run: ViewRun, builder: FrameBuilder) -> None:
         self.kept["runs"].append((run.controller, run.steps, run.num_robots))
@@ -45,6 +46,7 @@ class KeepingSink:
         whole = builder.trail_between(snap.history, 0, snap.step).segments
         self.kept["frames"].append((update.step, update.drone_poses[:, :3, 3],
                                     update.trail.segments, whole))  # fmt: skip
+        self.kept["times"].append(time.monotonic())  # system-wide: the parent can compare
         return self.viewers_s
 
     def close(self) -> None:
@@ -65,7 +67,9 @@ def test_the_drawing_process_draws_what_the_run_did(tmp_path: Path) -> None:
     """As many frames as the child can draw (no throttle): each frame's drone positions, its
     trajectory piece since the frame before and the whole trajectory so far equal the run's
     positions (the same run, recorded in this process), so the history rows the child gets
-    with each snapshot add up to the run's history."""
+    with each snapshot add up to the run's history. The first frame, the drones where they
+    start, is drawn before the loop's first step; the loop's own frames wait for the meter's
+    clean steps."""
     scenario, field, starts = small_run(steps=60)
     reference = Recording()
     run_with(reference, scenario, field, starts)
@@ -73,7 +77,15 @@ def test_the_drawing_process_draws_what_the_run_did(tmp_path: Path) -> None:
 
     out = tmp_path / "drawn.pkl"
     live = DrawingProcess(partial(KeepingSink, out), pacing=UNPACED)
-    with VizObserver([live]) as observer:
+    first_step_s = []
+
+    class Stamped(VizObserver):
+        def on_step(self, state) -> None:
+            if not first_step_s:
+                first_step_s.append(time.monotonic())
+            super().on_step(state)
+
+    with Stamped([live]) as observer:
         run_with(observer, scenario, field, starts)
     assert live.frames >= 2 and live.pages_synced == 7 and live.error is None
     kept = drawn(out)
@@ -81,6 +93,8 @@ def test_the_drawing_process_draws_what_the_run_did(tmp_path: Path) -> None:
     assert kept["runs"] == [("centralized-cvt", 60, 8)]
     steps = [f[0] for f in kept["frames"]]
     assert steps[0] == 0 and steps[-1] == 60 and steps == sorted(set(steps))
+    assert kept["times"][0] < first_step_s[0] < kept["times"][1]
+    assert steps[1] >= MIN_CLEAN_STEPS
     previous = 0
     for step, positions, piece, whole in kept["frames"]:
         np.testing.assert_allclose(positions[:, :2], path[step])
@@ -153,14 +167,15 @@ def test_a_frame_waits_by_the_viewer_duty_and_frames_on_the_cpu_are_counted(
 ) -> None:
     """Viewers that took 1 s to show a frame: the next waits 9 s at viewer_duty 10 %, whether
     or not the sink says a viewer renders on the CPU (a page on SwiftShader), which is counted.
-    The run's first and last frames are drawn (the last always is), none between."""
+    The start frame (before the loop) and the last are drawn (the last always is), none
+    between."""
     scenario, field, starts = small_run(steps=20)
     sink = partial(KeepingSink, tmp_path / "d.pkl", viewers_s=1.0, on_cpu=on_cpu)
     live = DrawingProcess(sink, Pacing(viewer_duty=0.1))
     with VizObserver([live]) as observer:
         run_with(observer, scenario, field, starts)
     wait_s = live.next_due_s - time.monotonic()  # set by the last frame's answer, read by close
-    assert live.frames == 2 and live.frames_on_cpu == (2 if on_cpu else 0)
+    assert live.frames == 2 and live.frames_on_cpu == (2 if on_cpu else 0)  # start and last
     assert 9.0 - 3.0 < wait_s <= 9.0
 
 

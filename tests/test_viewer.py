@@ -296,6 +296,51 @@ def test_the_observers_history_is_the_plain_drawn_positions(backend: str) -> Non
     assert observer.step_fraction == observer.step_s / observer.loop_s
 
 
+@pytest.mark.parametrize("backend", ["kinematic", "mujoco"])
+def test_the_start_frame_is_the_drones_where_they_start_with_nothing_sensed(backend: str) -> None:
+    """A live sink is given, before the loop, the run's start: the drones at their initial
+    positions (MuJoCo: on the ground, before takeoff; points: at the drawing altitude), nothing
+    sensed and no links; its frame has no sensed tiles, links or trajectory, and a footprint
+    per drone."""
+    from lpac_physics.viz.frames import FrameBuilder, ViewStyle
+    from lpac_physics.viz.observer import VizObserver
+
+    class KeepStart:
+        live, error = True, None
+
+        def begin(self, run, start) -> None:
+            self.run, self.start = run, start
+
+        def ready(self, step: int, steps: int, now_s: float) -> bool:
+            return False
+
+        def frame(self, snap) -> None: ...
+
+        def end(self, result) -> None: ...
+
+        def close(self, wait_s: float = 0.0) -> None: ...
+
+    scenario, field, starts = small_run(steps=3, backend=backend)
+    sink = KeepStart()
+    with VizObserver([sink], altitude_m=20.0) as observer:
+        run_with(observer, scenario, field, starts)
+    start = sink.start
+    assert start.step == 0 and start.time_s == 0.0 and start.active.all()
+    np.testing.assert_allclose(start.positions_m[:, :2], starts)
+    if backend == "kinematic":
+        assert (start.positions_m[:, 2] == 20.0).all()
+        np.testing.assert_array_equal(start.quats_wxyz, np.tile([1.0, 0, 0, 0], (8, 1)))
+    else:  # on the ground, before takeoff
+        assert (start.positions_m[:, 2] < 1.0).all()
+        np.testing.assert_allclose(np.linalg.norm(start.quats_wxyz, axis=1), 1.0)
+    assert start.union_counts.sum() == 0 and len(start.edges) == 0
+    np.testing.assert_array_equal(start.history, start.positions_m[None])
+    update = FrameBuilder(sink.run, ViewStyle()).update(start)
+    assert update.tiles == () and len(update.links.segments) == 0
+    assert len(update.trail.segments) == 0 and len(update.footprints.segments) >= 4 * 8
+    np.testing.assert_allclose(update.drone_poses[:, :3, 3], start.positions_m)
+
+
 def test_a_failing_sink_stops_drawing_and_is_reported() -> None:
     from lpac_physics.viz.observer import VizObserver
     from lpac_physics.viz.replay import ReplayRecorder
@@ -343,12 +388,12 @@ def test_server_listens_on_loopback_only() -> None:
     with MeshcatServer() as server:
         assert server.web_url.startswith("http://127.0.0.1:")
         assert server.zmq_url.startswith("tcp://127.0.0.1:")
-        addresses = listening_addresses(server._proc.pid)
+        addresses = listening_addresses(server.pid)
         assert len(addresses) == 2 and set(addresses) == {"127.0.0.1"}
         client = MeshcatClient(server.zmq_url)
         assert "MeshCat" in client.scene_html()
         client.close()
-    assert server._proc is None
+    assert server.pid is None
 
 
 def test_sync_without_a_page_answers_at_once_and_the_client_goes_on() -> None:

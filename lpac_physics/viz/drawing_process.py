@@ -8,9 +8,11 @@ waits. ``DrawingProcess`` spawns a child that owns a ``ProcessSink`` (the Meshca
 queueing never blocks). A snapshot carries only the history rows the child does not have yet;
 the child keeps the run's whole history for the trajectories.
 
-Messages to the child: ``("start", ViewRun)``, ``("frame", (Snapshot, first_history_row))``,
-``None`` (stop). From it: ``("started", pages_synced)``,
-``("drew", (drawing_s, pages_s, pages_on_cpu))``, ``("error", message)``, after which it exits.
+Messages to the child: ``("start", (ViewRun, start Snapshot))``,
+``("frame", (Snapshot, first_history_row))``, ``None`` (stop). From it:
+``("started", (pages_synced, drawing_s, pages_s, pages_on_cpu))`` (the last three: of the start
+frame), ``("drew", (drawing_s, pages_s, pages_on_cpu))``, ``("error", message)``, after which it
+exits.
 """
 
 from __future__ import annotations
@@ -146,13 +148,15 @@ class DrawingProcess:
         """The drawing process's id (None once closed)."""
         return None if self._process is None else self._process.pid
 
-    def begin(self, run: ViewRun) -> None:
-        """Sends the run's scene and waits until it is drawn (and the watching pages synced)."""
+    def begin(self, run: ViewRun, start: Snapshot) -> None:
+        """Sends the run's scene and its ``start`` frame and waits until both are drawn (and
+        the watching pages synced): the loop's first frame is then due by the start frame's
+        times, as any frame after another."""
         self._history_sent = 0
         self.next_due_s = 0.0
         self.loop_loss, self._loss_s, self._estimates_seen = LoopLossMeter(), None, 0
         self._started = False
-        if self._put(("start", run)):
+        if self._put(("start", (run, start))):
             self._wait(lambda: self._started)
 
     def ready(self, step: int, steps: int, now_s: float) -> bool:
@@ -166,11 +170,11 @@ class DrawingProcess:
         self._drain()  # the previous frame's answer sets when the next is due
         if self.error is not None:
             return False
-        # the first and last steps always; others once the meter has the loop's step time
-        # without a frame to measure the next against
+        # the last step always; others once the meter has the loop's step time without a
+        # frame to measure the next against (the start frame was drawn before the loop)
         clean = self.loop_loss.clean_steps >= MIN_CLEAN_STEPS
-        return step in (0, steps) or (self._sent == self.frames and now_s >= self.next_due_s
-                                      and clean)  # fmt: skip
+        return step == steps or (self._sent == self.frames and now_s >= self.next_due_s
+                                 and clean)  # fmt: skip
 
     def frame(self, snap: Snapshot) -> None:
         """Queues a frame; the history rows the child lacks go with it."""
@@ -235,21 +239,26 @@ class DrawingProcess:
             while self._acks.poll():
                 kind, value = self._acks.recv()
                 if kind == "drew":
-                    drawing_s, viewers_s, on_cpu = value
-                    self.frames += 1
-                    self.frames_s += drawing_s
-                    self.viewers_s += viewers_s
-                    self.frames_on_cpu += on_cpu
+                    self._count_drawn(*value)
                     self.loop_loss.drawn()
-                    self._drawn = (self.clock(), drawing_s, viewers_s)
-                    self._pace()
                 elif kind == "started":
-                    self.pages_synced, self._started = value, True
+                    self.pages_synced, *start = value
+                    self._count_drawn(*start)
+                    self._sent += 1  # the start frame: drawn before the loop
+                    self._started = True
                 else:
                     self.error = self.error or value
         except (EOFError, OSError):
             if not exiting:
                 self._fail_exited()
+
+    def _count_drawn(self, drawing_s: float, viewers_s: float, on_cpu: bool) -> None:
+        self.frames += 1
+        self.frames_s += drawing_s
+        self.viewers_s += viewers_s
+        self.frames_on_cpu += on_cpu
+        self._drawn = (self.clock(), drawing_s, viewers_s)
+        self._pace()
 
     def _paced_by_loss(self) -> None:
         """A new estimate of a frame's loss: halfway from the earlier ones' to it, and the
@@ -282,10 +291,15 @@ def _draw(commands: Any, acks: Connection, make_sink: Callable[[], ProcessSink])
             kind, payload = message
             start = time.monotonic()
             if kind == "start":
-                history = np.zeros((payload.steps + 1, payload.num_robots, 3))
-                builder = FrameBuilder(payload, sink.style)
-                sink.begin(payload, builder)
-                acks.send(("started", sink.pages_synced))
+                run, start_snap = payload
+                history = np.zeros((run.steps + 1, run.num_robots, 3))
+                builder = FrameBuilder(run, sink.style)
+                sink.begin(run, builder)
+                pages = sink.pages_synced
+                start = time.monotonic()
+                viewers_s = sink.frame(builder.update(start_snap), start_snap, builder)
+                acks.send(("started", (pages, time.monotonic() - start - viewers_s, viewers_s,
+                                       sink.viewers_on_cpu)))  # fmt: skip
             else:
                 snap, first = payload
                 history[first : first + len(snap.history)] = snap.history

@@ -77,6 +77,11 @@ class MeshcatServer:
         self.zmq_url, self.web_url = urls["zmq_url"], urls["web_url"]
         return self
 
+    @property
+    def pid(self) -> int | None:
+        """The server process's id (None when not started)."""
+        return None if self._proc is None else self._proc.pid
+
     def close(self) -> None:
         if self._proc is None:
             return

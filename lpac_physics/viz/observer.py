@@ -47,13 +47,15 @@ class FrameSink(Protocol):
 
 class LiveSink(Protocol):
     """A consumer that draws while the loop runs, elsewhere (``meshcat_viewer.LiveViewer``).
-    ``ready`` and ``frame`` run on the loop's thread: they must return at once. A failure is
-    kept in ``error`` (the run goes on undrawn) and raised by the observer's ``close``."""
+    ``begin`` runs before the loop's clock starts: it may wait until the run's scene and its
+    ``start`` (``start_snapshot``) are drawn. ``ready`` and ``frame`` run on the loop's thread:
+    they must return at once. A failure is kept in ``error`` (the run goes on undrawn) and
+    raised by the observer's ``close``."""
 
     live: bool  # True
     error: str | None
 
-    def begin(self, run: ViewRun) -> None: ...
+    def begin(self, run: ViewRun, start: Snapshot) -> None: ...
 
     def ready(self, step: int, steps: int, now_s: float) -> bool: ...
 
@@ -83,6 +85,25 @@ def drawn_positions(state: StepState, altitude_m: float) -> np.ndarray:
         return backend.positions_3d_m
     xy = backend.true_positions_m
     return np.column_stack([xy, np.full(len(xy), altitude_m)])
+
+
+def start_snapshot(run: RunStart, positions_m: np.ndarray) -> Snapshot:
+    """The run before its loop (and a MuJoCo swarm's takeoff): the drones where they start
+    (``positions_m``, as drawn), nothing sensed, no links. Its history is its one row."""
+    from lpac_physics.sensing.masks import RunMasks
+
+    backend = run.backend
+    if isinstance(backend, PosedBackend):
+        quats = backend.quaternions_wxyz
+    else:
+        quats = np.tile([1.0, 0.0, 0.0, 0.0], (len(positions_m), 1))
+    union = RunMasks(1, run.field.shape)
+    return Snapshot(
+        step=0, time_s=backend.time_s, positions_m=positions_m, quats_wxyz=quats,
+        active=np.asarray(backend.active, dtype=bool).copy(),
+        union_runs=union.runs[0].copy(), union_counts=union.counts[0].copy(),
+        edges=np.zeros((0, 2), dtype=np.int64), history=positions_m[None].copy(),
+    )  # fmt: skip
 
 
 def capture(state: StepState, positions_m: np.ndarray, history: np.ndarray) -> Snapshot:
@@ -147,15 +168,25 @@ class VizObserver:
         self._steps = run.steps
         self._history = np.zeros((run.steps + 1, run.backend.num_robots, 3))
         self._posed = isinstance(run.backend, PosedBackend)
+        alt = self.altitude_m
+        altitude_m = run.scenario.physics.cruise_altitude_m if alt is None else alt
         if not self._posed:
-            alt = self.altitude_m
-            self._history[:, :, 2] = run.scenario.physics.cruise_altitude_m if alt is None else alt
+            self._history[:, :, 2] = altitude_m
         self._first_s = None
         self._deferred = []
-        # the live scene is built before the loop starts (textures, drone geometry: the costly,
-        # one-off part), so it never competes with the simulation
-        for sink in self._live:
-            sink.begin(self._run)
+        # the live scene is built, and the drones drawn where they start, before the loop
+        # starts (textures, drone geometry, the overlays' first objects: the costly, one-off
+        # part), so it never competes with the simulation
+        if self._live:
+            backend = run.backend
+            if self._posed:
+                start_m = backend.positions_3d_m
+            else:
+                xy = backend.true_positions_m
+                start_m = np.column_stack([xy, np.full(len(xy), altitude_m)])
+            start = start_snapshot(run, start_m)
+            for sink in self._live:
+                sink.begin(self._run, start)
 
     def on_step(self, state: StepState) -> None:
         entered = time.perf_counter()
