@@ -9,9 +9,10 @@ sent, Chromium stopped with SIGSTOP once a frame in flight is drawn). The loop's
 time in the on windows is set against the off windows' (their first ``SETTLE_S`` left out),
 so the machine's drift weighs on both alike. The frames fall in the on windows only, so these
 hold more of them than a run's average stretch does. The run's first ``SKIP_S`` (its first
-frame) are left out. Without ``--frames`` only the run's first and last frames are drawn: the
-on windows then show what an idle page costs. The live viewer's own estimate of its frames'
-cost (``viz.loop_loss``, over the whole run) is printed next to it.
+frame) are left out. Without ``--frames`` only the run's start frame (drawn before the loop)
+and last frame are drawn: the on windows then show what an idle page costs. The live viewer's
+own estimate of its frames' cost (``viz.loop_loss``, over the whole run) is printed next to
+it.
 
 python benchmarks/viewer_idle_browser.py [--cases mujoco-8-long kinematic-32-long]
     [--period 3.0] [--steps-factor 3] [--repeats 2] [--frames]
@@ -60,7 +61,8 @@ def one_run(name: str, period_s: float, steps_factor: int, frames: bool
     off = threading.Event()
     done = threading.Event()
     with MeshcatServer() as server:
-        pacing = Pacing() if frames else Pacing(min_interval_s=1e9)  # else first, last only
+        # else the start frame (drawn before the loop) and the last only
+        pacing = Pacing() if frames else Pacing(min_interval_s=1e9)
 
         class GatedViewer(LiveViewer):
             def ready(self, step: int, steps: int, now_s: float) -> bool:
@@ -134,7 +136,7 @@ def main() -> None:
     args = parser.parse_args()
     numba.set_num_threads(1)
     print(f"{time.strftime('%Y-%m-%d %H:%M')}, period {args.period} s, repeats {args.repeats}, "
-          f"frames {'paced' if args.frames else 'first and last only'}")
+          f"frames {'paced' if args.frames else 'start and last only'}")
     for name in args.cases:
         ratios = []
         for _ in range(args.repeats):

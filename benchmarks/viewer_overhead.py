@@ -195,7 +195,7 @@ class ThreadedLive:
     def _work(self) -> None:
         from lpac_physics.viz.drawing_process import Pacing
 
-        pacing = Pacing(self.min_interval_s, self.duty, viewer_duty=0.1)
+        pacing = Pacing(min_interval_s=self.min_interval_s, duty=self.duty, viewer_duty=0.1)
         while (snap := self._queue.get()) is not None:
             start = time.monotonic()
             viewers = self.sink.frame(self._builder.update(snap), snap, self._builder)

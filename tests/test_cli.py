@@ -436,8 +436,8 @@ def test_run_with_the_viewer_says_how_many_frames_it_drew(
     files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """``run --viewer meshcat`` without a terminal: the viewer's address, then, once the run
-    is done and the view closed, how many frames it drew and the loop time they cost as it
-    measured them (no page open: none on the CPU)."""
+    is done and the view closed, how many frames it drew and the loop time the view cost as
+    it measured it (no page open: none on the CPU)."""
     args = ["run", str(files["small"]), "--steps", "200", "--controller", "centralized-cvt",
             "--out", str(tmp_path / "o"), "--viewer", "meshcat"]  # fmt: skip
     assert main(args) == 0
@@ -445,11 +445,19 @@ def test_run_with_the_viewer_says_how_many_frames_it_drew(
     assert any(line.startswith("viewer: open http://127.0.0.1:") for line in lines)
     drawn = [line for line in lines if line.startswith("viewer: ") and "drawn live" in line]
     assert len(drawn) == 1 and int(drawn[0].split()[1]) >= 2  # the first and last steps'
-    measured = re.search(r"costing the run's loop (-?\d+\.\d) % of its time \(measured: "
-                         r"(-?\d+\.\d) % its frames, (\d+\.\d) % copying", drawn[0])
-    assert measured is not None and "CPU" not in drawn[0], drawn[0]
-    total, frames, copying = (float(v) for v in measured.groups())
-    assert 0 < copying < 20 and abs(total - frames - copying) <= 0.11, drawn[0]
+    assert "CPU" not in drawn[0], drawn[0]
+    # with no page open, frames come at most once a second: a short run may have no frame in
+    # its loop to measure, only the observer's own time
+    both = re.search(r"costing the run's loop (-?\d+\.\d) % of its time \(measured: "
+                     r"(-?\d+\.\d) % its frames, (\d+\.\d) % copying", drawn[0])
+    copying_only = re.search(r"costing the run's loop (\d+\.\d) % of its time copying its "
+                             r"state \(measured; its frames' cost was not\)", drawn[0])
+    assert (both is None) != (copying_only is None), drawn[0]
+    if both is not None:
+        total, frames, copying = (float(v) for v in both.groups())
+        assert 0 < copying < 20 and abs(total - frames - copying) <= 0.11, drawn[0]
+    else:
+        assert 0 < float(copying_only.group(1)) < 20, drawn[0]
 
 
 def test_the_viewer_line_names_a_page_that_renders_on_the_cpu() -> None:

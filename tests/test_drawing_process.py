@@ -21,7 +21,8 @@ from lpac_physics.viz.loop_loss import MIN_CLEAN_STEPS
 from lpac_physics.viz.observer import VizObserver
 
 # frames as fast as the child draws them, once the loop's step time is known (MIN_CLEAN_STEPS)
-UNPACED = Pacing(min_interval_s=0.0, duty=1.0, viewer_duty=1.0, loop_duty=1.0)
+UNPACED = Pacing(min_interval_s=0.0, unwatched_interval_s=0.0, duty=1.0, viewer_duty=1.0,
+                 loop_duty=1.0)  # fmt: skip
 
 
 class KeepingSink:
@@ -29,9 +30,10 @@ class KeepingSink:
     on frame ``fail_at`` (counting from 1) when given."""
 
     def __init__(self, out: Path, fail_at: int | None = None, viewers_s: float = 0.0,
-                 on_cpu: bool = False) -> None:  # fmt: skip
+                 on_cpu: bool = False, viewers: int = 0) -> None:  # fmt: skip
         self.out, self.fail_at = out, fail_at
-        self.viewers_s, self.viewers_on_cpu = viewers_s, on_cpu  # reported for each frame
+        # reported for each frame
+        self.viewers_s, self.viewers_on_cpu, self.viewers = viewers_s, on_cpu, viewers
         self.style = ViewStyle()
         self.pages_synced = 0
         self.kept: dict = {"pid": os.getpid(), "runs": [], "frames": [], "times": []}
@@ -156,7 +158,8 @@ def test_an_interrupted_run_stops_the_drawing_process_at_once(tmp_path: Path) ->
 
 def test_pacing_arguments_are_checked() -> None:
     for name, value in (("duty", 0.0), ("viewer_duty", 1.5), ("loop_duty", -0.1),
-                        ("min_interval_s", float("nan"))):  # fmt: skip
+                        ("min_interval_s", float("nan")),
+                        ("unwatched_interval_s", -1.0)):  # fmt: skip
         with pytest.raises(ValueError, match=name):
             Pacing(**{name: value})
 
@@ -170,7 +173,7 @@ def test_a_frame_waits_by_the_viewer_duty_and_frames_on_the_cpu_are_counted(
     The start frame (before the loop) and the last are drawn (the last always is), none
     between."""
     scenario, field, starts = small_run(steps=20)
-    sink = partial(KeepingSink, tmp_path / "d.pkl", viewers_s=1.0, on_cpu=on_cpu)
+    sink = partial(KeepingSink, tmp_path / "d.pkl", viewers_s=1.0, on_cpu=on_cpu, viewers=1)
     live = DrawingProcess(sink, Pacing(viewer_duty=0.1))
     with VizObserver([live]) as observer:
         run_with(observer, scenario, field, starts)
@@ -250,3 +253,34 @@ def test_frames_wait_in_proportion_to_drawing_to_the_viewers_and_to_the_loop_los
     assert pacing.wait_s(0.05, 0.3) == pytest.approx(1.2)
     assert pacing.wait_s(0.05, 0.3, 0.1) == pytest.approx(1.9)
     assert pacing.wait_s(0.001, 0.001, -0.5) == 0.1
+    # a frame no viewer showed: the next after unwatched_interval_s (1 s) at least
+    assert pacing.wait_s(0.05, 0.0, watched=False) == 1.0
+    assert pacing.wait_s(0.05, 0.3, 0.1, watched=False) == pytest.approx(1.9)
+
+
+@pytest.mark.parametrize("viewers", [0, 1])
+def test_frames_no_viewer_watches_come_at_most_every_unwatched_interval(
+    tmp_path: Path, viewers: int
+) -> None:
+    """On the loop's clock every step takes 0.02 s longer. With no viewer showing the frames
+    they are at least ``unwatched_interval_s`` (1 s, 50 such steps) apart; with one watching,
+    nothing else paces them (``UNPACED``) and they come every few clean steps (the child's
+    first frame of sensed area, compiling its kernels, may take longer)."""
+    clock = SlowedClock()
+    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl", viewers=viewers),
+                          replace(UNPACED, unwatched_interval_s=1.0), clock=clock)  # fmt: skip
+
+    class SlowSteps(VizObserver):
+        def on_step(self, state) -> None:
+            clock.slow(0.02)
+            super().on_step(state)
+
+    scenario, field, starts = small_run(steps=400)
+    with SlowSteps([live], clock=clock) as observer:
+        run_with(observer, scenario, field, starts)
+    steps = [f[0] for f in drawn(tmp_path / "d.pkl")["frames"]][:-1]  # the last always comes
+    gaps = np.diff(steps)
+    if viewers:
+        assert len(steps) > 9 and np.median(gaps) < 30, steps
+    else:
+        assert 3 <= len(steps) <= 9 and gaps.min() >= 30, steps

@@ -10,9 +10,9 @@ the child keeps the run's whole history for the trajectories.
 
 Messages to the child: ``("start", (ViewRun, start Snapshot))``,
 ``("frame", (Snapshot, first_history_row))``, ``None`` (stop). From it:
-``("started", (pages_synced, drawing_s, pages_s, pages_on_cpu))`` (the last three: of the start
-frame), ``("drew", (drawing_s, pages_s, pages_on_cpu))``, ``("error", message)``, after which it
-exits.
+``("started", (pages_synced, drawing_s, pages_s, pages_on_cpu, pages))`` (all but the first: of
+the start frame), ``("drew", (drawing_s, pages_s, pages_on_cpu, pages))``, ``("error", message)``,
+after which it exits.
 """
 
 from __future__ import annotations
@@ -37,11 +37,12 @@ if TYPE_CHECKING:
 class ProcessSink(Protocol):
     """What a drawing process draws with: ``begin`` once per run, before its loop (its
     ``pages_synced`` is then reported), ``frame`` for each frame (returning how long it then
-    waited for its viewers to show the frame, 0 if it does not wait; its ``viewers_on_cpu`` is
-    then reported), ``close`` at the end."""
+    waited for its viewers to show the frame, 0 if it does not wait; its ``viewers`` and
+    ``viewers_on_cpu`` are then reported), ``close`` at the end."""
 
     style: ViewStyle  # the child's FrameBuilder draws with it
     pages_synced: int
+    viewers: int  # viewers that showed the last frame
     viewers_on_cpu: bool  # whether a viewer that showed the last frame renders on the CPU
 
     def begin(self, run: ViewRun, builder: FrameBuilder) -> None: ...
@@ -51,13 +52,16 @@ class ProcessSink(Protocol):
     def close(self) -> None: ...
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Pacing:
     """When the frame after one may be sent: each share kept to its duty, never sooner than
-    ``min_interval_s``.
+    ``min_interval_s``, nor than ``unwatched_interval_s`` after a frame no viewer showed.
 
     Args:
       min_interval_s: at most one frame per this (wall) time.
+      unwatched_interval_s: at most one frame per this time while no viewer watches (the
+        server keeps the scene for a page that opens later: it is at most this stale, and the
+        frame after one that a page showed is paced as usual).
       duty: at most this fraction of wall time spent building and sending frames.
       viewer_duty: at most this fraction spent waiting for the viewers to show them.
       loop_duty: at most this fraction of the run loop's time lost to frames, as measured on
@@ -65,21 +69,27 @@ class Pacing:
     """
 
     min_interval_s: float = 0.1
+    unwatched_interval_s: float = 1.0
     duty: float = 0.05
     viewer_duty: float = 0.1
     loop_duty: float = 0.05
 
     def __post_init__(self) -> None:
-        if not self.min_interval_s >= 0:
-            raise ValueError(f"min_interval_s must be >= 0 s, got {self.min_interval_s}")
+        for name in ("min_interval_s", "unwatched_interval_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0 s, got {getattr(self, name)}")
         for name in ("duty", "viewer_duty", "loop_duty"):
             if not 0 < getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
 
-    def wait_s(self, drawing_s: float, viewers_s: float, loss_s: float = 0.0) -> float:
+    def wait_s(self, drawing_s: float, viewers_s: float, loss_s: float = 0.0,
+               watched: bool = True) -> float:  # fmt: skip
         """The wait after a frame that took ``drawing_s`` to build and send, ``viewers_s`` to
-        be shown, and cost the loop ``loss_s``: a share s of a duty d waits s (1 - d) / d."""
-        return max(self.min_interval_s, drawing_s * (1.0 - self.duty) / self.duty,
+        be shown, and cost the loop ``loss_s``, and that a viewer showed (``watched``) or
+        none did: a share s of a duty d waits s (1 - d) / d."""
+        least = self.min_interval_s if watched else max(self.min_interval_s,
+                                                        self.unwatched_interval_s)  # fmt: skip
+        return max(least, drawing_s * (1.0 - self.duty) / self.duty,
                    viewers_s * (1.0 - self.viewer_duty) / self.viewer_duty,
                    max(loss_s, 0.0) * (1.0 - self.loop_duty) / self.loop_duty)  # fmt: skip
 
@@ -100,7 +110,8 @@ class DrawingProcess:
     frame, the time its viewers (a browser) took to show it, and the run loop's time the frame
     cost, which ``loop_loss`` measures on the loop's steps. The last is what keeps a browser
     on this machine in check: the Meshcat server binds 127.0.0.1, and a page that renders WebGL
-    on the CPU (SwiftShader, llvmpipe) shares the loop's cores while it draws.
+    on the CPU (SwiftShader, llvmpipe) shares the loop's cores while it draws. While no viewer
+    watches, frames come at most every ``Pacing.unwatched_interval_s``.
 
     Args:
       make_sink: makes the sink, in the child (picklable: a top-level function or a partial).
@@ -126,7 +137,8 @@ class DrawingProcess:
         self.loop_metered_s = 0.0  # had an estimate (``loop_loss_fraction``)
         self._loss_s: float | None = None  # recent frames' loss, smoothed: paces the next
         self._estimates_seen = 0  # of the meter's
-        self._drawn = (0.0, 0.0, 0.0)  # the last frame's: when seen drawn, drawing_s, viewers_s
+        # the last frame's: when seen drawn, drawing_s, viewers_s, whether a viewer showed it
+        self._drawn = (0.0, 0.0, 0.0, True)
         self.pages_synced = 0  # pages that had drawn the last run's scene before it started
         self.error: str | None = None
         self._sent = 0
@@ -252,12 +264,13 @@ class DrawingProcess:
             if not exiting:
                 self._fail_exited()
 
-    def _count_drawn(self, drawing_s: float, viewers_s: float, on_cpu: bool) -> None:
+    def _count_drawn(self, drawing_s: float, viewers_s: float, on_cpu: bool,
+                     viewers: int) -> None:  # fmt: skip
         self.frames += 1
         self.frames_s += drawing_s
         self.viewers_s += viewers_s
         self.frames_on_cpu += on_cpu
-        self._drawn = (self.clock(), drawing_s, viewers_s)
+        self._drawn = (self.clock(), drawing_s, viewers_s, viewers > 0)
         self._pace()
 
     def _paced_by_loss(self) -> None:
@@ -270,8 +283,9 @@ class DrawingProcess:
         self._pace()
 
     def _pace(self) -> None:
-        drawn_s, drawing_s, viewers_s = self._drawn
-        self.next_due_s = drawn_s + self.pacing.wait_s(drawing_s, viewers_s, self._loss_s or 0.0)
+        drawn_s, drawing_s, viewers_s, watched = self._drawn
+        self.next_due_s = drawn_s + self.pacing.wait_s(drawing_s, viewers_s, self._loss_s or 0.0,
+                                                       watched)  # fmt: skip
 
     def _fail_exited(self) -> None:
         if self.error is None:
@@ -299,14 +313,14 @@ def _draw(commands: Any, acks: Connection, make_sink: Callable[[], ProcessSink])
                 start = time.monotonic()
                 viewers_s = sink.frame(builder.update(start_snap), start_snap, builder)
                 acks.send(("started", (pages, time.monotonic() - start - viewers_s, viewers_s,
-                                       sink.viewers_on_cpu)))  # fmt: skip
+                                       sink.viewers_on_cpu, sink.viewers)))  # fmt: skip
             else:
                 snap, first = payload
                 history[first : first + len(snap.history)] = snap.history
                 snap = replace(snap, history=history)
                 viewers_s = sink.frame(builder.update(snap), snap, builder)
                 acks.send(("drew", (time.monotonic() - start - viewers_s, viewers_s,
-                                    sink.viewers_on_cpu)))  # fmt: skip
+                                    sink.viewers_on_cpu, sink.viewers)))  # fmt: skip
     except Exception as error:  # reported by the parent's close(); the run goes on
         acks.send(("error", str(error) or type(error).__name__))
     finally:

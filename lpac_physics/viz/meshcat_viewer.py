@@ -243,6 +243,7 @@ class MeshcatSink:
         self.style = style
         self.pages_synced = 0  # pages that had drawn the last run's scene before it started
         self.viewers_on_cpu = False  # whether a page that drew the last frame renders on the CPU
+        self.viewers = 0  # pages that drew the last frame
         self._trail = TrailObjects()
         self._trail_step = 0
 
@@ -281,7 +282,7 @@ class MeshcatSink:
         self.client.send(commands)
         start = time.monotonic()
         drawn = self.client.sync()  # the pages have drawn it: paces the next frame
-        self.viewers_on_cpu = drawn.on_cpu > 0  # (``DrawingProcess``)
+        self.viewers, self.viewers_on_cpu = drawn.pages, drawn.on_cpu > 0  # (``DrawingProcess``)
         return time.monotonic() - start
 
 
