@@ -24,13 +24,15 @@ else to run). ``live+warm`` keeps one Chromium on one server's page for the whol
 for a person who keeps the page open across runs; idle between its runs), so ``live`` against
 ``live+warm`` shows what a browser's start costs the run after it.
 ``live@D`` paces the frames by the pages' duty D alone, the loop's measured loss not paced
-(``live@0.05`` is how pages that render on the CPU were paced before 2026-12-17 16:30).
+(``live@0.05`` is how pages that render on the CPU were paced before 2026-12-17 16:30);
+``live-loop@D`` paces them as ``live`` does but with the loop's duty D (``Pacing.loop_duty``).
 For each live variant it prints the live view's own estimate of the loop time its frames cost
 (``viz.loop_loss``), and also the CPU steal time (/proc/stat, as vmstat's "st").
 
 python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32]
     [--browser [shared|pinned|nice]]
-    [--variants none live live+nice live+idle live+warm live@0.1 live-thread record]
+    [--variants none live live+nice live+idle live+warm live@0.1 live-loop@0.03 live-thread
+     record]
 """
 
 from __future__ import annotations
@@ -277,7 +279,9 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         sink = LiveViewer(warm.server.zmq_url)
     elif live:
         server = MeshcatServer().start()
-        if variant.startswith("live@"):  # live@D: the pages' duty D, the loop's loss unpaced
+        if variant.startswith("live-loop@"):  # live-loop@D: the loop's duty D
+            sink = LiveViewer(server.zmq_url, pacing=Pacing(loop_duty=float(variant[10:])))
+        elif variant.startswith("live@"):  # live@D: the pages' duty D, the loop's loss unpaced
             pacing = Pacing(viewer_duty=float(variant[5:]), loop_duty=1.0)
             sink = LiveViewer(server.zmq_url, pacing=pacing)
         elif variant in ("live", "live+nice", "live+idle"):
@@ -355,7 +359,8 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=["none", "live", "record"],
                         help="none, live, live+nice, live+idle (Chromium so placed), "
                         "live+warm (one Chromium kept on the page for the case), "
-                        "live@D (viewer_duty D, the loop's loss not paced), live-thread, record")
+                        "live@D (viewer_duty D, the loop's loss not paced), live-loop@D "
+                        "(loop_duty D), live-thread, record")
 
     parser.add_argument("--browser", nargs="?", const="shared", choices=sorted(BROWSER_PREFIX),
                         help="Chromium watches the live runs, placed so (default shared)")
@@ -364,9 +369,10 @@ def main() -> None:
     for variant in args.variants:
         if variant not in ("none", "live", "live+nice", "live+idle", "live+warm",
                            "live-thread", "record") and not (
-                variant.startswith("live@") and 0 < float(variant[5:]) <= 1):  # fmt: skip
+                variant.startswith("live@") and 0 < float(variant[5:]) <= 1) and not (
+                variant.startswith("live-loop@") and 0 < float(variant[10:]) <= 1):  # fmt: skip
             parser.error(f"unknown variant {variant!r}: none, live, live+nice, live+idle, "
-                         "live+warm, live@D, live-thread, record")
+                         "live+warm, live@D, live-loop@D, live-thread, record")
     if args.browser == "pinned":
         os.sched_setaffinity(0, {0})  # before Numba's and torch's threads start
     numba.set_num_threads(args.numba_threads)
