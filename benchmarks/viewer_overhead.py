@@ -30,7 +30,7 @@ For each live variant it prints the live view's own estimate of the loop time it
 (``viz.loop_loss``), and also the CPU steal time (/proc/stat, as vmstat's "st").
 
 python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32]
-    [--browser [shared|pinned|nice]]
+    [--browser [shared|pinned|nice]] [--torch-threads N]
     [--variants none live live+nice live+idle live+warm live@0.1 live-loop@0.03 live-thread
      record]
 """
@@ -365,6 +365,8 @@ def main() -> None:
     parser.add_argument("--browser", nargs="?", const="shared", choices=sorted(BROWSER_PREFIX),
                         help="Chromium watches the live runs, placed so (default shared)")
     parser.add_argument("--numba-threads", type=int, default=1)
+    parser.add_argument("--torch-threads", type=int, default=None,
+                        help="PyTorch's threads for the LPAC policy (default: PyTorch's own)")
     args = parser.parse_args()
     for variant in args.variants:
         if variant not in ("none", "live", "live+nice", "live+idle", "live+warm",
@@ -376,8 +378,15 @@ def main() -> None:
     if args.browser == "pinned":
         os.sched_setaffinity(0, {0})  # before Numba's and torch's threads start
     numba.set_num_threads(args.numba_threads)
+    if args.torch_threads is not None:
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
     steal0, total0 = steal_ticks()
-    print(f"{time.strftime('%Y-%m-%d %H:%M')}, repeats {args.repeats}, browser {args.browser}")
+    import torch
+
+    print(f"{time.strftime('%Y-%m-%d %H:%M')}, repeats {args.repeats}, browser {args.browser}, "
+          f"PyTorch threads {torch.get_num_threads()}")
     with TemporaryDirectory() as tmp:
         for name in args.cases:
             case = CASES[name]
