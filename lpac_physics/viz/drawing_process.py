@@ -65,8 +65,8 @@ class Pacing:
       duty: at most this fraction of wall time spent building and sending frames.
       viewer_duty: at most this fraction spent waiting for the viewers to show them.
       loop_duty: at most this fraction of the run loop's time lost to frames, as measured on
-        its steps (``loop_loss``). 3 %, not 5 %: with a page on the CPU of a 2-vCPU machine the
-        meter saw about half of what paired runs did (BENCHMARKS.md, 2026-12-17 20:20).
+        its steps (``loop_loss``). 3 %, not 5 %: with a page on the CPU of a 2-vCPU machine,
+        paired runs found up to three times what the meter saw (BENCHMARKS.md, 2026-12-17).
     """
 
     min_interval_s: float = 0.1
