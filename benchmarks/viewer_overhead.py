@@ -30,7 +30,8 @@ For each live variant it prints the live view's own estimate of the loop time it
 (``viz.loop_loss``), and also the CPU steal time (/proc/stat, as vmstat's "st").
 
 python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32]
-    [--browser [shared|pinned|nice]] [--torch-threads N]
+    [--browser [shared|pinned|nice]] [--torch-threads N]   (VARIANT:tN: that variant's runs
+    with PyTorch on N threads, paired with none:tN where it is given)
     [--variants none live live+nice live+idle live+warm live@0.1 live-loop@0.03 live-thread
      record]
 """
@@ -45,6 +46,8 @@ import statistics
 import subprocess
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from tempfile import TemporaryDirectory
@@ -324,6 +327,23 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
             "copying": observer.step_fraction or float("nan")}  # fmt: skip
 
 
+@contextmanager
+def torch_threads(variant: str) -> Iterator[None]:
+    """PyTorch on N threads for a ``VARIANT:tN`` run (as given otherwise)."""
+    threads = variant.partition(":t")[2]
+    if not threads:
+        yield
+        return
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(int(threads))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 def metered_loss(sink) -> float:
     """The live viewer's own estimate of the loop time its frames cost, as a fraction of the
     loop (``DrawingProcess.loop_loss_fraction``); NaN where it has none."""
@@ -369,6 +389,9 @@ def main() -> None:
                         help="PyTorch's threads for the LPAC policy (default: PyTorch's own)")
     args = parser.parse_args()
     for variant in args.variants:
+        variant, _, threads = variant.partition(":t")  # VARIANT:tN: PyTorch on N threads
+        if threads and not threads.isdigit():
+            parser.error(f"a variant's :tN suffix takes a thread count, got {threads!r}")
         if variant not in ("none", "live", "live+nice", "live+idle", "live+warm",
                            "live-thread", "record") and not (
                 variant.startswith("live@") and 0 < float(variant[5:]) <= 1) and not (
@@ -397,15 +420,18 @@ def main() -> None:
             # warm-up: Numba kernels, MuJoCo, the viewer's imports (and the kept page's scene)
             warm = Case(case.name, case.scenario, case.backend, 2, case.controller)
             for variant in args.variants:
-                one_run(scenario, field, starts, warm, variant, Path(tmp), None, warm_browser)
+                with torch_threads(variant):
+                    one_run(scenario, field, starts, warm, variant.partition(":t")[0],
+                            Path(tmp), None, warm_browser)  # fmt: skip
             runs: dict[str, list[dict[str, float]]] = {v: [] for v in args.variants}
             for repeat in range(args.repeats):
                 # ABBA: the order flips each repeat, so a steady drift of the machine's speed
                 # weighs on each variant alike within a pair of repeats
                 order = args.variants if repeat % 2 == 0 else args.variants[::-1]
                 for variant in order:
-                    run = one_run(scenario, field, starts, case, variant, Path(tmp),
-                                  args.browser, warm_browser)
+                    with torch_threads(variant):
+                        run = one_run(scenario, field, starts, case, variant.partition(":t")[0],
+                                      Path(tmp), args.browser, warm_browser)  # fmt: skip
                     runs[variant].append(run)
             if warm_browser is not None:
                 warm_browser.close()
@@ -431,8 +457,10 @@ def main() -> None:
                 if med["browser_cpu_s"]:
                     print(f"          Chromium CPU during the loop {med['browser_cpu_s']:5.2f} s "
                           f"({med['browser_cpu_s'] / med['loop_s']:.2f} of a core)")
-                if variant != "none" and "none" in runs:
-                    print("          " + paired_line(runs["none"], rs))
+                threads = variant.partition(":t")[2]
+                plain_key = f"none:t{threads}" if f"none:t{threads}" in runs else "none"
+                if variant != plain_key and plain_key in runs:
+                    print(f"          against {plain_key}, " + paired_line(runs[plain_key], rs))
                 metered = sorted(r["metered_loss"] for r in rs
                                  if not math.isnan(r["metered_loss"]))  # fmt: skip
                 if variant.startswith("live") and metered and variant != "live-thread":
