@@ -328,18 +328,18 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
 
 
 @contextmanager
-def torch_threads(variant: str) -> Iterator[None]:
-    """PyTorch on N threads for a ``VARIANT:tN`` run (as given otherwise)."""
-    threads = variant.partition(":t")[2]
+def torch_threads(variant: str) -> Iterator[str]:
+    """PyTorch on N threads for a ``VARIANT:tN`` run (as given otherwise); yields VARIANT."""
+    base, _, threads = variant.partition(":t")
     if not threads:
-        yield
+        yield base
         return
     import torch
 
     previous = torch.get_num_threads()
     torch.set_num_threads(int(threads))
     try:
-        yield
+        yield base
     finally:
         torch.set_num_threads(previous)
 
@@ -401,13 +401,11 @@ def main() -> None:
     if args.browser == "pinned":
         os.sched_setaffinity(0, {0})  # before Numba's and torch's threads start
     numba.set_num_threads(args.numba_threads)
-    if args.torch_threads is not None:
-        import torch
-
-        torch.set_num_threads(args.torch_threads)
-    steal0, total0 = steal_ticks()
     import torch
 
+    if args.torch_threads is not None:
+        torch.set_num_threads(args.torch_threads)
+    steal0, total0 = steal_ticks()
     print(f"{time.strftime('%Y-%m-%d %H:%M')}, repeats {args.repeats}, browser {args.browser}, "
           f"PyTorch threads {torch.get_num_threads()}")
     with TemporaryDirectory() as tmp:
@@ -420,18 +418,18 @@ def main() -> None:
             # warm-up: Numba kernels, MuJoCo, the viewer's imports (and the kept page's scene)
             warm = Case(case.name, case.scenario, case.backend, 2, case.controller)
             for variant in args.variants:
-                with torch_threads(variant):
-                    one_run(scenario, field, starts, warm, variant.partition(":t")[0],
-                            Path(tmp), None, warm_browser)  # fmt: skip
+                with torch_threads(variant) as base_variant:
+                    one_run(scenario, field, starts, warm, base_variant, Path(tmp), None,
+                            warm_browser)  # fmt: skip
             runs: dict[str, list[dict[str, float]]] = {v: [] for v in args.variants}
             for repeat in range(args.repeats):
                 # ABBA: the order flips each repeat, so a steady drift of the machine's speed
                 # weighs on each variant alike within a pair of repeats
                 order = args.variants if repeat % 2 == 0 else args.variants[::-1]
                 for variant in order:
-                    with torch_threads(variant):
-                        run = one_run(scenario, field, starts, case, variant.partition(":t")[0],
-                                      Path(tmp), args.browser, warm_browser)  # fmt: skip
+                    with torch_threads(variant) as base_variant:
+                        run = one_run(scenario, field, starts, case, base_variant, Path(tmp),
+                                      args.browser, warm_browser)  # fmt: skip
                     runs[variant].append(run)
             if warm_browser is not None:
                 warm_browser.close()

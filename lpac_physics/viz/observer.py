@@ -25,6 +25,8 @@ import numpy as np
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
 
 if TYPE_CHECKING:
+    from lpac_physics.sensing.masks import RunMasks
+    from lpac_physics.sim.backend import Backend
     from lpac_physics.sim.runner import ControllerResult, RunStart, StepState
 
 
@@ -93,32 +95,28 @@ def start_snapshot(run: RunStart, positions_m: np.ndarray) -> Snapshot:
     from lpac_physics.sensing.masks import RunMasks
 
     backend = run.backend
-    if isinstance(backend, PosedBackend):
-        quats = backend.quaternions_wxyz
-    else:
-        quats = np.tile([1.0, 0.0, 0.0, 0.0], (len(positions_m), 1))
-    union = RunMasks(1, run.field.shape)
-    return Snapshot(
-        step=0, time_s=backend.time_s, positions_m=positions_m, quats_wxyz=quats,
-        active=np.asarray(backend.active, dtype=bool).copy(),
-        union_runs=union.runs[0].copy(), union_counts=union.counts[0].copy(),
-        edges=np.zeros((0, 2), dtype=np.int64), history=positions_m[None].copy(),
-    )  # fmt: skip
+    return _snapshot(0, backend.time_s, backend, positions_m, RunMasks(1, run.field.shape),
+                     np.zeros((0, 2), dtype=np.int64), positions_m[None].copy())  # fmt: skip
 
 
 def capture(state: StepState, positions_m: np.ndarray, history: np.ndarray) -> Snapshot:
-    backend = state.backend
+    edges = state.observation.graph.edges()
+    return _snapshot(state.step, state.time_s, state.backend, positions_m, state.sensed.union,
+                     edges[edges[:, 0] < edges[:, 1]], history)  # fmt: skip
+
+
+def _snapshot(step: int, time_s: float, backend: Backend, positions_m: np.ndarray,
+              union: RunMasks, edges: np.ndarray, history: np.ndarray) -> Snapshot:  # fmt: skip
+    """A ``Snapshot`` with copies of the backend's attitudes and flags and the union's runs."""
     if isinstance(backend, PosedBackend):
         quats = backend.quaternions_wxyz
     else:
         quats = np.tile([1.0, 0.0, 0.0, 0.0], (len(positions_m), 1))
-    union = state.sensed.union
-    edges = state.observation.graph.edges()
     return Snapshot(
-        step=state.step, time_s=state.time_s, positions_m=positions_m, quats_wxyz=quats,
+        step=step, time_s=time_s, positions_m=positions_m, quats_wxyz=quats,
         active=np.asarray(backend.active, dtype=bool).copy(),
         union_runs=union.runs[0].copy(), union_counts=union.counts[0].copy(),
-        edges=edges[edges[:, 0] < edges[:, 1]], history=history,
+        edges=edges, history=history,
     )  # fmt: skip
 
 
@@ -169,22 +167,16 @@ class VizObserver:
         self._history = np.zeros((run.steps + 1, run.backend.num_robots, 3))
         self._posed = isinstance(run.backend, PosedBackend)
         alt = self.altitude_m
-        altitude_m = run.scenario.physics.cruise_altitude_m if alt is None else alt
         if not self._posed:
-            self._history[:, :, 2] = altitude_m
+            self._history[:, :, 2] = run.scenario.physics.cruise_altitude_m if alt is None else alt
         self._first_s = None
         self._deferred = []
         # the live scene is built, and the drones drawn where they start, before the loop
         # starts (textures, drone geometry, the overlays' first objects: the costly, one-off
         # part), so it never competes with the simulation
         if self._live:
-            backend = run.backend
-            if self._posed:
-                start_m = backend.positions_3d_m
-            else:
-                xy = backend.true_positions_m
-                start_m = np.column_stack([xy, np.full(len(xy), altitude_m)])
-            start = start_snapshot(run, start_m)
+            self._store_drawn(self._history[0], run.backend)  # step 0 writes its own again
+            start = start_snapshot(run, self._history[0].copy())
             for sink in self._live:
                 sink.begin(self._run, start)
 
@@ -193,11 +185,8 @@ class VizObserver:
         if self._first_s is None:
             self._first_s = entered
         self._last_s = entered
-        p = self._history[state.step]  # ``drawn_positions``, into the history's row
-        if self._posed:
-            p[:] = state.backend.positions_3d_m
-        else:
-            p[:, :2] = state.backend.true_positions_m  # at the altitude ``on_start`` wrote
+        p = self._history[state.step]
+        self._store_drawn(p, state.backend)
         now = self.clock()
         step, steps = state.step, self._steps
         live = [s for s in self._live if s.ready(step, steps, now)]
@@ -210,6 +199,14 @@ class VizObserver:
                 self._deferred.append((snap, later))
         if not live:
             self.step_s += time.perf_counter() - entered
+
+    def _store_drawn(self, row: np.ndarray, backend: Backend) -> None:
+        """``drawn_positions``, into a history row: the poses, or the points' xy under the
+        altitude ``on_start`` wrote."""
+        if self._posed:
+            row[:] = backend.positions_3d_m
+        else:
+            row[:, :2] = backend.true_positions_m
 
     @property
     def step_fraction(self) -> float | None:
