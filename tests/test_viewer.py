@@ -8,6 +8,7 @@ import itertools
 import json
 import socket
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -505,12 +506,96 @@ def test_trail_objects_merge_log_structured() -> None:
         TrailObjects(fanout=1)
 
 
+class KeptCommands:
+    """A ``MeshcatClient`` stand-in that keeps the (lowered) commands sent to it."""
+
+    def __init__(self) -> None:
+        self.sent: list[dict] = []
+
+    def send(self, commands: list) -> None:
+        self.sent += [c.lower() for c in commands]
+
+    def sync(self) -> tuple[int, int]:  # a PagesDrawn
+        from lpac_physics.viz.meshcat_viewer import PagesDrawn
+
+        return PagesDrawn(0, 0)
+
+
+def drawn_with(command: dict) -> list[str]:
+    """The materials (with their textures' settings) a lowered ``set_object`` draws with, as
+    JSON without the uuids and images that differ between objects."""
+    obj = command["object"]
+    textures = {t["uuid"]: {k: v for k, v in t.items() if k not in ("uuid", "image")}
+                for t in obj.get("textures", [])}  # fmt: skip
+    out = []
+    for material in obj["materials"]:
+        kept = {k: v for k, v in material.items() if k not in ("uuid", "map")}
+        if "map" in material:
+            kept["map"] = textures[material["map"]]
+        out.append(json.dumps(kept, sort_keys=True))
+    return out
+
+
+def test_the_live_scene_draws_every_material_its_frames_bring() -> None:
+    """What ``MeshcatSink.begin`` sends (the scene, then the start frame) already draws with
+    every material a later frame brings (sensed tiles, coloured trajectories), so a page on the
+    CPU compiles them before the loop; the specks that do so (``warm_up_commands``) are
+    smaller than a centimetre."""
+    from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
+    from lpac_physics.viz.meshcat_viewer import MeshcatSink
+    from lpac_physics.viz.observer import capture, drawn_positions
+
+    class Keep(Recording):
+        def on_start(self, run: RunStart) -> None:
+            self.view = ViewRun.of(run)
+            self.history = np.zeros((run.steps + 1, 8, 3))
+            self.snaps = []
+
+        def on_step(self, state: StepState) -> None:
+            p = drawn_positions(state, 20.0)
+            self.history[state.step] = p
+            if state.step in (0, 12):
+                self.snaps.append(capture(state, p, self.history))
+
+    scenario, field, starts = small_run(steps=12)
+    keep = Keep()
+    run_with(keep, scenario, field, starts)
+    client = KeptCommands()
+    sink = MeshcatSink(client, ViewStyle())
+    builder = FrameBuilder(keep.view, sink.style)
+    sink.begin(keep.view, builder)
+    scene = len(client.sent)
+    start, later = keep.snaps
+    start = replace(start, union_runs=start.union_runs[:, :0], union_counts=0 * start.union_counts)
+    sink.frame(builder.update(start), start, builder)  # nothing sensed yet: no tiles
+    before_loop = len(client.sent)
+    sink.frame(builder.update(later), later, builder)
+    early = {m for c in client.sent[:before_loop] if c["type"] == "set_object"
+             for m in drawn_with(c)}  # fmt: skip
+    brought = {m for c in client.sent[before_loop:] if c["type"] == "set_object"
+               for m in drawn_with(c)}  # fmt: skip
+    paths = {c["path"] for c in client.sent[before_loop:]}
+    assert any(p.startswith("/meshcat/sensed/") for p in paths)
+    assert any(p.startswith("/meshcat/trajectories/") for p in paths)
+    assert brought <= early
+    specks = [c for c in client.sent[:scene] if c["path"].startswith("/meshcat/warmup/")]
+    assert len(specks) == 2
+    for c in specks:
+        geometry = c["object"]["geometries"][0]
+        if "width" in geometry:  # the tile's plane
+            assert max(geometry["width"], geometry["height"]) < 0.01
+        else:
+            raw = geometry["data"]["attributes"]["position"]["array"]
+            points = np.frombuffer(raw.data, np.float32).reshape(-1, 3)
+            assert np.ptp(points, axis=0).max() < 0.01
+
+
 def test_the_live_sinks_trajectory_objects_are_the_whole_path() -> None:
     """``MeshcatSink`` over a run's frames (to a client that keeps the commands): the page's
     trajectory objects, once the commands are applied, hold each robot's path from step 0 to
     the last frame, each step's segment once."""
     from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
-    from lpac_physics.viz.meshcat_viewer import MeshcatSink, PagesDrawn
+    from lpac_physics.viz.meshcat_viewer import MeshcatSink
     from lpac_physics.viz.observer import capture, drawn_positions
 
     class Keep(Recording):
@@ -525,20 +610,10 @@ def test_the_live_sinks_trajectory_objects_are_the_whole_path() -> None:
             if state.step % 2 == 0:
                 self.snaps.append(capture(state, p, self.history))
 
-    class Commands:
-        def __init__(self) -> None:
-            self.sent: list = []
-
-        def send(self, commands: list) -> None:
-            self.sent += [c.lower() for c in commands]
-
-        def sync(self) -> PagesDrawn:
-            return PagesDrawn(0, 0)
-
     scenario, field, starts = small_run(steps=60)
     keep = Keep()
     run_with(keep, scenario, field, starts)
-    client = Commands()
+    client = KeptCommands()
     sink = MeshcatSink(client, ViewStyle())
     builder = FrameBuilder(keep.view, sink.style)
     sink.begin(keep.view, builder)

@@ -7,6 +7,7 @@ the replay). Scene paths:
   /meshcat/drones/d<i>            drone i's pose; ./body its drawing scale; ./body/m<k> its
                                   geoms of material k, as one mesh
   /meshcat/voronoi, links, footprints, trajectories
+  /meshcat/warmup/tile, trail      specks drawn with the materials of a live frame (live only)
 """
 
 from __future__ import annotations
@@ -178,6 +179,22 @@ def setup_commands(setup: SceneSetup) -> list[Any]:
         for name, obj in objects:
             out.append(mc.SetObject(obj, path=path("drones", f"d{i}", "body", name)))
     return out
+
+
+def warm_up_commands(tile_px: int) -> list[Any]:
+    """Two specks at the world's corner, too small to cover a pixel: a sensed tile
+    (``tile_px`` pixels a side, transparent) and a trajectory segment (vertex colours). The
+    live view sends them with the scene, which the setup and start frame lack: a page that
+    renders on the CPU compiles a material's program (and SwiftShader its pipelines) the
+    first time it draws with it, so it does that before the loop, not in its first frame
+    (0.2 s of Chromium's CPU on the quick start: BENCHMARKS.md, 2026-12-17)."""
+    speck = 1e-3  # m
+    tile = Tile("warmup", (0.0, 0.0, speck, speck), np.zeros((tile_px, tile_px, 4), np.uint8))
+    segment = np.zeros((1, 2, 3), np.float32)
+    segment[0, 1, 0] = speck
+    trail = Lines(segment, 0xFFFFFF, np.ones((1, 2, 3), np.float32))
+    return [mc.SetObject(tile_object(tile), path=path("warmup", "tile")),
+            mc.SetObject(lines_object(trail), path=path("warmup", "trail"))]
 
 
 def pose_commands(poses: np.ndarray) -> list[Any]:

@@ -236,7 +236,9 @@ class MeshcatSink:
     scene is rebuilt for each controller's run, then updated in place (drones posed, layers
     replaced, trajectory pieces added and merged, changed sensed tiles replaced). The rebuild
     waits for the pages watching to draw it (``MeshcatClient.sync``), so a browser on the same
-    cores does its one-off work on the scene before the run's loop, not during it."""
+    cores does its one-off work on the scene before the run's loop, not during it; the scene
+    comes with specks drawn with the materials only a later frame has
+    (``meshcat_scene.warm_up_commands``), for the same reason."""
 
     def __init__(self, client: MeshcatClient, style: ViewStyle) -> None:
         self.client = client
@@ -255,9 +257,9 @@ class MeshcatSink:
         self.client.close()
 
     def begin(self, run: ViewRun, builder: FrameBuilder) -> None:
-        from lpac_physics.viz.meshcat_scene import setup_commands
+        from lpac_physics.viz.meshcat_scene import setup_commands, warm_up_commands
 
-        self.client.send(setup_commands(builder.setup))
+        self.client.send(setup_commands(builder.setup) + warm_up_commands(builder.overlay.tile_px))
         # a watching page builds the scene now, not while the simulation runs
         self.pages_synced = self.client.sync().pages
         self._trail = TrailObjects()
