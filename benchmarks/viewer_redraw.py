@@ -6,11 +6,14 @@ page redraw ``--redraws`` times, ``GAP_S`` apart, by setting one property, and r
 Chromium's CPU time from /proc: the figure is its CPU per redraw, less what it uses idle over
 the same time, the median of ``--trials``. Side by side, in one run, for
 
-- the page as served (no multisampling on a software renderer) and with ``multisample_on_cpu``;
+- the page as served (no multisampling on a software renderer, one pixel per CSS pixel), with
+  ``multisample_on_cpu`` and, with ``--scale-factor`` above 1 (a high-density screen:
+  Chromium's ``--force-device-scale-factor``), with ``full_resolution_on_cpu``;
 - the drones as served (one mesh per material, 8-sided cylinders), one mesh per MuJoCo geom
   with 16-sided cylinders (as drawn before 2026-12-17), and hidden.
 
-python benchmarks/viewer_redraw.py [--cases kinematic-32 mujoco-8] [--redraws 20] [--trials 3]
+python benchmarks/viewer_redraw.py [--cases kinematic-32 mujoco-8 quickstart] [--redraws 20]
+    [--trials 3] [--scale-factor 1]
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
 from lpac_physics.viz.observer import capture, drawn_positions
 
 GAP_S = 0.2  # the page draws at most 10 frames a second
+EXTRA_FLAGS: list[str] = []  # Chromium's, besides CHROMIUM (``--scale-factor``)
 
 
 class EverySteps:
@@ -70,7 +74,7 @@ class EverySteps:
 @contextmanager
 def chromium_watching(server: MeshcatServer) -> Iterator[tuple[subprocess.Popen, MeshcatClient]]:
     """Headless Chromium on the server's page and a client, once the page is open."""
-    chrome = subprocess.Popen([*CHROMIUM, server.web_url], stdout=subprocess.DEVNULL,
+    chrome = subprocess.Popen([*CHROMIUM, *EXTRA_FLAGS, server.web_url], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)  # fmt: skip
     client = MeshcatClient(server.zmq_url)
     try:
@@ -118,12 +122,16 @@ def redraw_cpu_s(client: MeshcatClient, chrome: subprocess.Popen, redraws: int,
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--cases", nargs="+", default=["kinematic-32", "mujoco-8"],
-                        choices=["kinematic-32", "mujoco-8"])  # fmt: skip
+                        choices=["kinematic-32", "mujoco-8", "quickstart"])  # fmt: skip
     parser.add_argument("--redraws", type=int, default=20)
     parser.add_argument("--trials", type=int, default=3)
+    parser.add_argument("--scale-factor", type=float, default=1.0,
+                        help="the screen's device pixel ratio Chromium emulates")
     args = parser.parse_args()
+    if args.scale_factor != 1.0:
+        EXTRA_FLAGS.append(f"--force-device-scale-factor={args.scale_factor}")
     print(f"{time.strftime('%Y-%m-%d %H:%M')}, {args.redraws} redraws x {args.trials} trials, "
-          f"Chromium at {CHROMIUM[-1].split('=')[1]}")
+          f"Chromium at {CHROMIUM[-1].split('=')[1]}, device pixel ratio {args.scale_factor}")
     for name in args.cases:
         case = CASES[name]
         scenario, field, starts = case_world(case, 1)
@@ -132,21 +140,23 @@ def main() -> None:
         run_controller(controller, scenario, field, starts, 1, observer=first)
         print(f"\n{name}: {case.scenario}, {scenario.robots.count} drones "
               f"({len(FrameBuilder(first.run, ViewStyle()).setup.shapes)} geoms each)")
-        for multisample in (False, True):
+        pages = {"page as served": {}, "multisampling kept": {"multisample_on_cpu": True}}
+        if args.scale_factor > 1:
+            pages["full resolution kept"] = {"full_resolution_on_cpu": True}
+        for page, served in pages.items():
             builder = FrameBuilder(first.run, ViewStyle())
             update = builder.update(first.snapshots[0])
-            with MeshcatServer(multisample_on_cpu=multisample) as server, \
+            with MeshcatServer(**served) as server, \
                     chromium_watching(server) as (chrome, client):  # fmt: skip
                 client.send(setup_commands(builder.setup) + frame_commands(update, "p1"))
                 client.sync()
-                page = "multisampling kept" if multisample else "page as served"
                 merged = redraw_cpu_s(client, chrome, args.redraws, args.trials)
                 client.send(per_geom_commands(builder))
                 client.sync()
                 per_geom = redraw_cpu_s(client, chrome, args.redraws, args.trials)
                 client.send([mc.SetProperty("visible", False, path("drones"))])
                 hidden = redraw_cpu_s(client, chrome, args.redraws, args.trials)
-                print(f"  {page:>18}: CPU per redraw, drones one mesh per material "
+                print(f"  {page:>20}: CPU per redraw, drones one mesh per material "
                       f"{merged:.3f} s, one mesh per geom (16-sided) {per_geom:.3f} s, "
                       f"hidden {hidden:.3f} s")
 

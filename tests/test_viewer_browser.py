@@ -208,6 +208,54 @@ def test_the_served_page_turns_off_multisampling_on_software_webgl(
     assert antialias(SOFTWARE_GL_SCRIPT) == "false"
 
 
+RATIO_PROBE = """<html><head>SCRIPT</head><body><script>
+document.body.setAttribute("data-ratio", String(window.devicePixelRatio));
+</script></body></html>"""
+
+
+def test_the_served_page_draws_a_pixel_per_css_pixel_on_software_webgl(
+    chromium: Path, tmp_path: Path
+) -> None:
+    """On a screen of pixel ratio 2 (Chromium's ``--force-device-scale-factor``), the page's
+    script makes this Chromium's page (WebGL on the CPU) read a ratio of 1; without it, 2. And
+    the served page itself, with meshcat's canvas, is sized so, unless the server keeps the
+    full resolution."""
+    import subprocess
+
+    from browser import GL_FLAGS
+
+    from lpac_physics.viz.meshcat_server import PIXEL_RATIO_SCRIPT, SOFTWARE_GL_SCRIPT
+    from lpac_physics.viz.meshcat_viewer import MeshcatServer
+
+    def dom(url: str) -> str:
+        done = subprocess.run(
+            [str(chromium), "--headless", "--no-sandbox", *GL_FLAGS, "--window-size=600,400",
+             "--force-device-scale-factor=2", "--virtual-time-budget=3000", "--dump-dom", url],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        return done.stdout
+
+    def ratio(script: str) -> str:
+        page = tmp_path / "probe.html"
+        page.write_text(RATIO_PROBE.replace("SCRIPT", script), encoding="utf-8")
+        return dom(page.as_uri()).split('data-ratio="')[1].split('"')[0]
+
+    assert ratio("") == "2"
+    assert ratio(PIXEL_RATIO_SCRIPT) == "1"
+    assert ratio(SOFTWARE_GL_SCRIPT + PIXEL_RATIO_SCRIPT) == "1"  # the check is made once
+
+    def canvas_scale(**server: bool) -> float:
+        with MeshcatServer(**server) as s:
+            page = dom(s.web_url)
+        canvas = page[page.index("<canvas"):].split(">")[0]
+        width = float(canvas.split(' width="')[1].split('"')[0])
+        css = float(canvas.split("width: ")[1].split("px")[0])
+        return width / css
+
+    assert canvas_scale() == 1.0
+    assert canvas_scale(full_resolution_on_cpu=True) == 2.0
+
+
 class NoInternet:
     """A local HTTP proxy that only records what the browser asks it for."""
 

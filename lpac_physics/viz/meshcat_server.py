@@ -27,7 +27,8 @@ its draw loop on every animation frame (60 a second); a browser that renders Web
 (SwiftShader, on a machine without a GPU) then spends about 0.4 of a core on it even when
 nothing changes, which is taken from the simulation when both share the cores. The live view
 sends at most 10 frames a second anyway (``LiveViewer``). Where WebGL is drawn on the CPU the
-page also turns off multisampling (``SOFTWARE_GL_SCRIPT``).
+page also turns off multisampling (``SOFTWARE_GL_SCRIPT``) and draws one pixel per CSS pixel
+on a high-density screen (``PIXEL_RATIO_SCRIPT``).
 """
 
 from __future__ import annotations
@@ -112,15 +113,16 @@ FRAME_CAP_SCRIPT = """<script>
 </script>
 """
 
-# Runs before meshcat's script: where WebGL is drawn on the CPU (no GPU: SwiftShader, llvmpipe),
-# the page's WebGL context is made without multisampling, which there costs a few times the
-# drawing of each frame; with a GPU it is left as meshcat asks (antialiased).
-SOFTWARE_GL_SCRIPT = """<script>
+# Defines ``window.lpacSoftwareWebGL()``, once: whether this browser's WebGL renders on the
+# CPU, asked of a throwaway context made with the native ``getContext`` (so before the scripts
+# below replace it) and kept. Each script below starts with it.
+SOFTWARE_CHECK_SCRIPT = """<script>
 (function () {
+  if (window.lpacSoftwareWebGL) return;
   const getContext = HTMLCanvasElement.prototype.getContext;
   const rendersOnCpu = RENDERS_ON_CPU;
   let software = null;
-  function isSoftware() {
+  window.lpacSoftwareWebGL = function () {
     if (software === null) {
       const gl = getContext.call(document.createElement("canvas"), "webgl");
       software = Boolean(gl) && rendersOnCpu(gl);
@@ -128,16 +130,47 @@ SOFTWARE_GL_SCRIPT = """<script>
       if (lose) lose.loseContext();
     }
     return software;
-  }
+  };
+})();
+</script>
+""".replace("RENDERS_ON_CPU", RENDERS_ON_CPU_JS)
+
+# Runs before meshcat's script: where WebGL is drawn on the CPU (no GPU: SwiftShader, llvmpipe),
+# the page's WebGL context is made without multisampling, which there costs a few times the
+# drawing of each frame; with a GPU it is left as meshcat asks (antialiased).
+SOFTWARE_GL_SCRIPT = SOFTWARE_CHECK_SCRIPT + """<script>
+(function () {
+  const getContext = HTMLCanvasElement.prototype.getContext;
   HTMLCanvasElement.prototype.getContext = function (type, attributes) {
-    if ((type === "webgl" || type === "webgl2") && isSoftware()) {
+    if ((type === "webgl" || type === "webgl2") && window.lpacSoftwareWebGL()) {
       attributes = Object.assign({}, attributes, {antialias: false});
     }
     return getContext.call(this, type, attributes);
   };
 })();
 </script>
-""".replace("RENDERS_ON_CPU", RENDERS_ON_CPU_JS)
+"""
+
+# Runs before meshcat's script: where WebGL is drawn on the CPU, the page reads a device pixel
+# ratio of at most 1, so it draws one pixel per CSS pixel (the browser scales the canvas up).
+# meshcat sizes its canvas by the ratio: on a screen of ratio 2 a page on the CPU would fill
+# four times the pixels, and a frame cost such a browser about three times the CPU
+# (BENCHMARKS.md, 2026-12-17); with a GPU the screen's ratio is kept.
+PIXEL_RATIO_SCRIPT = SOFTWARE_CHECK_SCRIPT + """<script>
+(function () {
+  const own = Object.getOwnPropertyDescriptor(window, "devicePixelRatio")
+    || Object.getOwnPropertyDescriptor(Window.prototype, "devicePixelRatio");
+  if (!own || !own.get) return;
+  Object.defineProperty(window, "devicePixelRatio", {
+    configurable: true,
+    get: function () {
+      const ratio = own.get.call(window);
+      return window.lpacSoftwareWebGL() ? Math.min(ratio, 1) : ratio;
+    },
+  });
+})();
+</script>
+"""
 
 
 def check_max_fps(max_fps: float) -> float:
@@ -147,9 +180,11 @@ def check_max_fps(max_fps: float) -> float:
     return float(max_fps)
 
 
-def served_page(html: str, max_fps: float, multisample_on_cpu: bool = False) -> str:
+def served_page(html: str, max_fps: float, multisample_on_cpu: bool = False,
+                full_resolution_on_cpu: bool = False) -> str:  # fmt: skip
     """meshcat's viewer page with, injected before meshcat's own script, the frame cap unless
-    ``max_fps`` is 0 (no cap) and the software-WebGL script unless ``multisample_on_cpu``."""
+    ``max_fps`` is 0 (no cap), the software-WebGL script unless ``multisample_on_cpu`` and the
+    pixel-ratio script unless ``full_resolution_on_cpu``."""
     marker = '<script type="text/javascript" src="main.min.js"></script>'
     if marker not in html:
         raise RuntimeError(
@@ -158,18 +193,21 @@ def served_page(html: str, max_fps: float, multisample_on_cpu: bool = False) -> 
         )
     cap = FRAME_CAP_SCRIPT.replace("MAX_FPS", repr(max_fps)) if max_fps else ""
     software = "" if multisample_on_cpu else SOFTWARE_GL_SCRIPT
-    return html.replace(marker, SYNC_SCRIPT + software + cap + marker)
+    ratio = "" if full_resolution_on_cpu else PIXEL_RATIO_SCRIPT
+    return html.replace(marker, SYNC_SCRIPT + software + ratio + cap + marker)
 
 
-def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = False) -> Any:
+def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = False,
+                full_resolution_on_cpu: bool = False) -> Any:  # fmt: skip
     """A meshcat bridge whose ZeroMQ and HTTP sockets are both bound to 127.0.0.1 and whose
-    page draws at most ``max_fps`` frames a second (0 = as often as the browser does)."""
+    page draws at most ``max_fps`` frames a second (0 = as often as the browser does); see
+    ``served_page`` for the other two."""
     import tornado.web
     from meshcat.servers import zmqserver
 
     page = served_page(
         (Path(zmqserver.VIEWER_ROOT) / zmqserver.VIEWER_HTML).read_text(), check_max_fps(max_fps),
-        multisample_on_cpu,
+        multisample_on_cpu, full_resolution_on_cpu,
     )
 
     class LoopbackApplication(tornado.web.Application):
@@ -267,9 +305,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="frames a second the page draws at most (0 = no cap)")  # fmt: skip
     parser.add_argument("--multisample-on-cpu", action="store_true",
                         help="keep multisampling where WebGL runs on the CPU (slower)")  # fmt: skip
+    parser.add_argument("--full-resolution-on-cpu", action="store_true",
+                        help="keep the screen's pixel ratio where WebGL runs on the CPU "
+                        "(slower on a high-density screen)")  # fmt: skip
     args = parser.parse_args(argv)
     try:
-        bridge = make_bridge(args.max_fps, args.multisample_on_cpu)
+        bridge = make_bridge(args.max_fps, args.multisample_on_cpu, args.full_resolution_on_cpu)
     except ValueError as error:
         parser.error(str(error))
     print(f"zmq_url={bridge.zmq_url}", flush=True)

@@ -38,11 +38,15 @@ class MeshcatServer:
     Args:
       max_fps: frames a second its page draws at most (0 = no cap; see ``meshcat_server``).
       multisample_on_cpu: keep the page's multisampling where WebGL runs on the CPU.
+      full_resolution_on_cpu: keep the screen's pixel ratio where WebGL runs on the CPU (by
+        default such a page draws one pixel per CSS pixel).
     """
 
-    def __init__(self, max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = False) -> None:
+    def __init__(self, max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = False,
+                 full_resolution_on_cpu: bool = False) -> None:  # fmt: skip
         self.max_fps = check_max_fps(max_fps)
         self.multisample_on_cpu = multisample_on_cpu
+        self.full_resolution_on_cpu = full_resolution_on_cpu
         self.zmq_url = ""
         self.web_url = ""
         self._proc: subprocess.Popen[bytes] | None = None
@@ -54,6 +58,8 @@ class MeshcatServer:
                "--max-fps", repr(self.max_fps)]  # fmt: skip
         if self.multisample_on_cpu:
             cmd.append("--multisample-on-cpu")
+        if self.full_resolution_on_cpu:
+            cmd.append("--full-resolution-on-cpu")
         try:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                     stdin=subprocess.DEVNULL, env=dict(os.environ))  # fmt: skip
