@@ -8,6 +8,7 @@ import itertools
 import json
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -420,28 +421,15 @@ def test_a_batch_builds_the_same_scene_as_one_request_per_command() -> None:
     import zmq
     from meshcat import commands as mc
 
-    from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
+    from lpac_physics.viz.frames import FrameBuilder, ViewStyle
     from lpac_physics.viz.meshcat_scene import command_frames, frame_commands, path, setup_commands
     from lpac_physics.viz.meshcat_server import BATCH
     from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
 
     scenario, field, starts = small_run(steps=4)
-    snaps = []
-
-    class Keep(Recording):
-        def on_start(self, run: RunStart) -> None:
-            self.view = ViewRun.of(run)
-            self.history = np.zeros((run.steps + 1, 8, 3))
-
-        def on_step(self, state: StepState) -> None:
-            from lpac_physics.viz.observer import capture, drawn_positions
-
-            p = drawn_positions(state, 20.0)
-            self.history[state.step] = p
-            snaps.append(capture(state, p, self.history))
-
-    keep = Keep()
+    keep = KeptSnapshots()
     run_with(keep, scenario, field, starts)
+    snaps = keep.snaps
     builder = FrameBuilder(keep.view, ViewStyle())
     commands = setup_commands(builder.setup)
     for k, snap in enumerate(snaps):
@@ -506,6 +494,30 @@ def test_trail_objects_merge_log_structured() -> None:
         TrailObjects(fanout=1)
 
 
+class KeptSnapshots(Recording):
+    """Keeps the run's ``ViewRun``, its drawn history (kinematic robots at 20 m) and the
+    snapshots of the steps ``keep`` picks, as the live view would take them."""
+
+    def __init__(self, keep: Callable[[int], bool] = lambda step: True) -> None:
+        super().__init__()
+        self.keep = keep
+        self.snaps: list = []
+
+    def on_start(self, run: RunStart) -> None:
+        from lpac_physics.viz.frames import ViewRun
+
+        self.view = ViewRun.of(run)
+        self.history = np.zeros((run.steps + 1, run.backend.num_robots, 3))
+
+    def on_step(self, state: StepState) -> None:
+        from lpac_physics.viz.observer import capture, drawn_positions
+
+        p = drawn_positions(state, 20.0)
+        self.history[state.step] = p
+        if self.keep(state.step):
+            self.snaps.append(capture(state, p, self.history))
+
+
 class KeptCommands:
     """A ``MeshcatClient`` stand-in that keeps the (lowered) commands sent to it."""
 
@@ -541,24 +553,11 @@ def test_the_live_scene_draws_every_material_its_frames_bring() -> None:
     every material a later frame brings (sensed tiles, coloured trajectories), so a page on the
     CPU compiles them before the loop; the specks that do so (``warm_up_commands``) are
     smaller than a centimetre."""
-    from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
+    from lpac_physics.viz.frames import FrameBuilder, ViewStyle
     from lpac_physics.viz.meshcat_viewer import MeshcatSink
-    from lpac_physics.viz.observer import capture, drawn_positions
-
-    class Keep(Recording):
-        def on_start(self, run: RunStart) -> None:
-            self.view = ViewRun.of(run)
-            self.history = np.zeros((run.steps + 1, 8, 3))
-            self.snaps = []
-
-        def on_step(self, state: StepState) -> None:
-            p = drawn_positions(state, 20.0)
-            self.history[state.step] = p
-            if state.step in (0, 12):
-                self.snaps.append(capture(state, p, self.history))
 
     scenario, field, starts = small_run(steps=12)
-    keep = Keep()
+    keep = KeptSnapshots(lambda step: step in (0, 12))
     run_with(keep, scenario, field, starts)
     client = KeptCommands()
     sink = MeshcatSink(client, ViewStyle())
@@ -594,24 +593,11 @@ def test_the_live_sinks_trajectory_objects_are_the_whole_path() -> None:
     """``MeshcatSink`` over a run's frames (to a client that keeps the commands): the page's
     trajectory objects, once the commands are applied, hold each robot's path from step 0 to
     the last frame, each step's segment once."""
-    from lpac_physics.viz.frames import FrameBuilder, ViewRun, ViewStyle
+    from lpac_physics.viz.frames import FrameBuilder, ViewStyle
     from lpac_physics.viz.meshcat_viewer import MeshcatSink
-    from lpac_physics.viz.observer import capture, drawn_positions
-
-    class Keep(Recording):
-        def on_start(self, run: RunStart) -> None:
-            self.view = ViewRun.of(run)
-            self.history = np.zeros((run.steps + 1, 8, 3))
-            self.snaps = []
-
-        def on_step(self, state: StepState) -> None:
-            p = drawn_positions(state, 20.0)
-            self.history[state.step] = p
-            if state.step % 2 == 0:
-                self.snaps.append(capture(state, p, self.history))
 
     scenario, field, starts = small_run(steps=60)
-    keep = Keep()
+    keep = KeptSnapshots(lambda step: step % 2 == 0)
     run_with(keep, scenario, field, starts)
     client = KeptCommands()
     sink = MeshcatSink(client, ViewStyle())
