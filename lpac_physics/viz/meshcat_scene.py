@@ -187,7 +187,7 @@ def warm_up_commands(tile_px: int) -> list[Any]:
     live view sends them with the scene, which the setup and start frame lack: a page that
     renders on the CPU compiles a material's program (and SwiftShader its pipelines) the
     first time it draws with it, so it does that before the loop, not in its first frame
-    (0.2 s of Chromium's CPU on the quick start: BENCHMARKS.md, 2026-12-17)."""
+    (0.05 to 0.08 s of Chromium's CPU on the quick start's: BENCHMARKS.md, 2026-12-17)."""
     speck = 1e-3  # m
     tile = Tile("warmup", (0.0, 0.0, speck, speck), np.zeros((tile_px, tile_px, 4), np.uint8))
     segment = np.zeros((1, 2, 3), np.float32)

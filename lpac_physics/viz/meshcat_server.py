@@ -154,7 +154,7 @@ SOFTWARE_GL_SCRIPT = SOFTWARE_CHECK_SCRIPT + """<script>
 # Runs before meshcat's script: where WebGL is drawn on the CPU, the page reads a device pixel
 # ratio of at most 1, so it draws one pixel per CSS pixel (the browser scales the canvas up).
 # meshcat sizes its canvas by the ratio: on a screen of ratio 2 a page on the CPU would fill
-# four times the pixels, and a frame cost such a browser about three times the CPU
+# four times the pixels, and a redraw cost such a browser up to 2.6 times the CPU
 # (BENCHMARKS.md, 2026-12-17); with a GPU the screen's ratio is kept.
 PIXEL_RATIO_SCRIPT = SOFTWARE_CHECK_SCRIPT + """<script>
 (function () {
