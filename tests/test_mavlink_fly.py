@@ -160,7 +160,16 @@ def test_ctrl_c_on_fly_lands_every_vehicle_and_keeps_the_steps_flown(tmp_path):
                 assert fly.poll() is None, fly.communicate()
                 assert time.monotonic() < deadline, "the vehicles never entered offboard"
                 time.sleep(0.1)
-            time.sleep(2.0)  # some steps flown
+            # some steps flown: 3 control periods (simulated) after the controller's first
+            # command, however slowly this machine runs the server today
+            dt, first_s = load_scenario(three).control.dt_s, None
+            deadline = time.monotonic() + 60.0
+            while first_s is None or server.stats().sim_time_s < first_s + 3 * dt:
+                if first_s is None and np.abs(state.setpoint_velocity).sum() > 0:
+                    first_s = server.stats().sim_time_s
+                assert fly.poll() is None, fly.communicate()
+                assert time.monotonic() < deadline, "fly sent no controller command"
+                time.sleep(0.05)
             fly.send_signal(signal.SIGINT)
             _, err = fly.communicate(timeout=90)
         finally:

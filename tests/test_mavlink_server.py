@@ -248,9 +248,11 @@ def test_mavsdk_offboard_velocity_example(fleet, client_factory):
     assert time.perf_counter() - t_ack < 1.0  # sent right after the ACK, not a second later
     # -- Go up 2 m/s: in the air (from lift-off) and climbing at 2 m/s, until vz returns to 0
     c.velocity(0, 0, -2, 0)
+    # wall-time caps for 2 and 8 simulated seconds: generous, as the server's real-time
+    # factor falls far below its speed of 4 on this VM in its slow hours
     wait([c], lambda: c.last["EXTENDED_SYS_STATE"].landed_state
-         == mavlink.MAV_LANDED_STATE_IN_AIR, "in air", 30)  # fmt: skip
-    wait([c], lambda: c.last["GLOBAL_POSITION_INT"].relative_alt > 16000, "16 m up", 30)
+         == mavlink.MAV_LANDED_STATE_IN_AIR, "in air", 90)  # fmt: skip
+    wait([c], lambda: c.last["GLOBAL_POSITION_INT"].relative_alt > 16000, "16 m up", 90)
     assert c.last["LOCAL_POSITION_NED"].vz == pytest.approx(-2.0, abs=0.2)
     # four legs of 4 s at 2 m/s, turning to the yaw given (deg, NED)
     legs = [((2, 0), 90), ((-2, 0), 270), ((0, -2), 90), ((0, 2), 0)]
