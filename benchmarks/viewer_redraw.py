@@ -44,7 +44,6 @@ from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
 from lpac_physics.viz.observer import capture, drawn_positions
 
 GAP_S = 0.2  # the page draws at most 10 frames a second
-EXTRA_FLAGS: list[str] = []  # Chromium's, besides CHROMIUM (``--scale-factor``)
 
 
 class EverySteps:
@@ -72,9 +71,11 @@ class EverySteps:
 
 
 @contextmanager
-def chromium_watching(server: MeshcatServer) -> Iterator[tuple[subprocess.Popen, MeshcatClient]]:
-    """Headless Chromium on the server's page and a client, once the page is open."""
-    chrome = subprocess.Popen([*CHROMIUM, *EXTRA_FLAGS, server.web_url], stdout=subprocess.DEVNULL,
+def chromium_watching(server: MeshcatServer, flags: tuple[str, ...] = ()
+                      ) -> Iterator[tuple[subprocess.Popen, MeshcatClient]]:  # fmt: skip
+    """Headless Chromium (``CHROMIUM``, then ``flags``) on the server's page and a client, once
+    the page is open."""
+    chrome = subprocess.Popen([*CHROMIUM, *flags, server.web_url], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)  # fmt: skip
     client = MeshcatClient(server.zmq_url)
     try:
@@ -128,8 +129,8 @@ def main() -> None:
     parser.add_argument("--scale-factor", type=float, default=1.0,
                         help="the screen's device pixel ratio Chromium emulates")
     args = parser.parse_args()
-    if args.scale_factor != 1.0:
-        EXTRA_FLAGS.append(f"--force-device-scale-factor={args.scale_factor}")
+    screen = () if args.scale_factor == 1.0 else (
+        f"--force-device-scale-factor={args.scale_factor}",)  # fmt: skip
     print(f"{time.strftime('%Y-%m-%d %H:%M')}, {args.redraws} redraws x {args.trials} trials, "
           f"Chromium at {CHROMIUM[-1].split('=')[1]}, device pixel ratio {args.scale_factor}")
     for name in args.cases:
@@ -147,7 +148,7 @@ def main() -> None:
             builder = FrameBuilder(first.run, ViewStyle())
             update = builder.update(first.snapshots[0])
             with MeshcatServer(**served) as server, \
-                    chromium_watching(server) as (chrome, client):  # fmt: skip
+                    chromium_watching(server, screen) as (chrome, client):  # fmt: skip
                 client.send(setup_commands(builder.setup) + frame_commands(update, "p1"))
                 client.sync()
                 merged = redraw_cpu_s(client, chrome, args.redraws, args.trials)

@@ -59,6 +59,18 @@ def screenshot(
     return np.asarray(Image.open(out).convert("RGB"))
 
 
+def dump_dom(url: str, extra: tuple[str, ...] = ()) -> str:
+    """Load ``url`` headless and return its DOM as Chromium serialises it (``--dump-dom``)."""
+    cmd = [
+        str(ensure_chromium()), "--headless", "--no-sandbox", "--disable-gpu-sandbox",
+        *GL_FLAGS, "--no-first-run", "--disable-extensions", *extra, "--dump-dom", url,
+    ]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    if done.returncode != 0:
+        raise RuntimeError(f"chromium failed ({done.returncode}): {done.stderr[-2000:]}")
+    return done.stdout
+
+
 @contextlib.contextmanager
 def watching(url: str, size: tuple[int, int] = (900, 600)) -> Iterator[subprocess.Popen]:
     """Headless Chromium with ``url`` open (in real time) until the block ends."""

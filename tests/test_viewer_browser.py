@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from browser import ensure_chromium, screenshot, watching
+from browser import dump_dom, ensure_chromium, screenshot, watching
 from test_viewer import run_with, small_run
 
 pytest.importorskip("meshcat")
@@ -189,23 +189,22 @@ def test_the_served_page_turns_off_multisampling_on_software_webgl(
 ) -> None:
     """In this Chromium (WebGL on the CPU, SwiftShader) the page's script makes contexts
     without multisampling; without the script the same request gets it."""
-    import subprocess
-
-    from browser import GL_FLAGS
-
     from lpac_physics.viz.meshcat_server import SOFTWARE_GL_SCRIPT
 
     def antialias(script: str) -> str:
-        page = tmp_path / "probe.html"
-        page.write_text(ANTIALIAS_PROBE.replace("SCRIPT", script), encoding="utf-8")
-        done = subprocess.run(
-            [str(chromium), "--headless", "--no-sandbox", *GL_FLAGS, "--dump-dom", page.as_uri()],
-            capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
-        return done.stdout.split('data-antialias="')[1].split('"')[0]
+        return probed(tmp_path, ANTIALIAS_PROBE, script, "data-antialias")
 
     assert antialias("") == "true"
     assert antialias(SOFTWARE_GL_SCRIPT) == "false"
+
+
+def probed(tmp_path: Path, probe: str, script: str, attribute: str,
+           extra: tuple[str, ...] = ()) -> str:  # fmt: skip
+    """The ``attribute`` a probe page (``SCRIPT`` in its head replaced by ``script``) sets on
+    its body, as Chromium, run with ``extra`` flags, leaves its DOM."""
+    page = tmp_path / "probe.html"
+    page.write_text(probe.replace("SCRIPT", script), encoding="utf-8")
+    return dump_dom(page.as_uri(), extra).split(f'{attribute}="')[1].split('"')[0]
 
 
 RATIO_PROBE = """<html><head>SCRIPT</head><body><script>
@@ -220,25 +219,14 @@ def test_the_served_page_draws_a_pixel_per_css_pixel_on_software_webgl(
     script makes this Chromium's page (WebGL on the CPU) read a ratio of 1; without it, 2. And
     the served page itself, with meshcat's canvas, is sized so, unless the server keeps the
     full resolution."""
-    import subprocess
-
-    from browser import GL_FLAGS
-
     from lpac_physics.viz.meshcat_server import PIXEL_RATIO_SCRIPT, SOFTWARE_GL_SCRIPT
     from lpac_physics.viz.meshcat_viewer import MeshcatServer
 
-    def dom(url: str) -> str:
-        done = subprocess.run(
-            [str(chromium), "--headless", "--no-sandbox", *GL_FLAGS, "--window-size=600,400",
-             "--force-device-scale-factor=2", "--virtual-time-budget=3000", "--dump-dom", url],
-            capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
-        return done.stdout
+    screen = ("--window-size=600,400", "--force-device-scale-factor=2",
+              "--virtual-time-budget=3000")  # fmt: skip
 
     def ratio(script: str) -> str:
-        page = tmp_path / "probe.html"
-        page.write_text(RATIO_PROBE.replace("SCRIPT", script), encoding="utf-8")
-        return dom(page.as_uri()).split('data-ratio="')[1].split('"')[0]
+        return probed(tmp_path, RATIO_PROBE, script, "data-ratio", screen)
 
     assert ratio("") == "2"
     assert ratio(PIXEL_RATIO_SCRIPT) == "1"
@@ -246,7 +234,7 @@ def test_the_served_page_draws_a_pixel_per_css_pixel_on_software_webgl(
 
     def canvas_scale(**server: bool) -> float:
         with MeshcatServer(**server) as s:
-            page = dom(s.web_url)
+            page = dump_dom(s.web_url, screen)
         canvas = page[page.index("<canvas"):].split(">")[0]
         width = float(canvas.split(' width="')[1].split('"')[0])
         css = float(canvas.split("width: ")[1].split("px")[0])
