@@ -271,3 +271,101 @@ def test_ctrl_c_stops_a_process_map_without_worker_tracebacks(tmp_path: Path) ->
     assert first.read_text() == "1"
     assert ended.returncode == 130, ended.stderr
     assert ended.stderr == ""
+
+
+def code_enums() -> list[type]:
+    """Every CodeEnum the package defines."""
+    from lpac_physics.enums import CodeEnum
+    from lpac_physics.mavlink import px4, vehicle  # noqa: F401  (imported: they define some)
+    from lpac_physics.physics import swarm  # noqa: F401
+
+    found, todo = [], list(CodeEnum.__subclasses__())
+    while todo:
+        cls = todo.pop()
+        found.append(cls)
+        todo.extend(cls.__subclasses__())
+    return found
+
+
+def test_numpy_runs_no_python_code_on_code_enum_members() -> None:
+    """NumPy clears any error raised while it looks up ``__array_ufunc__`` on an operand's type,
+    so a Ctrl-C handled in Python code run by that lookup is lost (``lpac_physics.enums``). On
+    Python 3.11 an IntEnum's lookup runs ``EnumType.__getattr__``; a CodeEnum's runs none."""
+    classes = code_enums()
+    assert {c.__name__ for c in classes} >= {"Mode", "Setpoint", "MainMode", "AutoMode",
+                                             "OffboardLossAction"}  # fmt: skip
+    codes = np.arange(8, dtype=np.int8)
+    calls: list[str] = []
+
+    def profile(frame, event, arg) -> None:
+        if event == "call":
+            calls.append(f"{frame.f_code.co_filename}:{frame.f_code.co_name}")
+
+    for cls in classes:
+        members = list(cls)
+        first, last = members[0], members[-1]
+        sys.setprofile(profile)
+        try:
+            same, above, either = codes == first, codes >= last, first == codes
+            codes[same] = last
+        finally:
+            sys.setprofile(None)
+        assert calls == [], f"{cls.__name__}: NumPy ran Python code: {calls}"
+        assert same.dtype == bool and above.shape == either.shape == (8,)
+        assert all(getattr(cls, m.name) is m and cls(int(m)) is m for m in cls)
+        with pytest.raises(AttributeError, match="no attribute 'NOT_A_MEMBER'"):
+            cls.NOT_A_MEMBER  # noqa: B018  (the lookup is the test)
+
+
+CATCHING_SERVER = """\
+import os, sys
+from lpac_physics.config import load_scenario
+from lpac_physics.mavlink.config import ServeConfig
+from lpac_physics.mavlink.server import build_server
+
+scenario = load_scenario(sys.argv[1])
+config = ServeConfig(speed=2.0, gcs=False, port_offset=int(sys.argv[2]))
+with build_server(scenario, config) as server:
+    os.write(1, b"r")
+    while True:
+        try:
+            server.run()
+        except KeyboardInterrupt:
+            os.write(1, b"k")
+"""
+
+
+@pytest.mark.slow  # ~20 s
+def test_no_sigint_to_a_serving_loop_is_lost(tmp_path: Path) -> None:
+    """300 SIGINTs to `serve`'s loop (8 MuJoCo drones at 2x, no client), each sent once the
+    last was answered: every one raises KeyboardInterrupt within 2 s. Before CodeEnum, 49 of
+    1000 were lost (raised inside NumPy's attribute lookup and cleared there)."""
+    import random
+    import select
+
+    from test_mavlink_server import SCENARIO, free_offset
+
+    script = tmp_path / "catching_server.py"
+    script.write_text(CATCHING_SERVER, encoding="utf-8")
+    offset = free_offset(np.random.default_rng(3), 8)
+    proc = subprocess.Popen([sys.executable, str(script), SCENARIO, str(offset)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    pacing = random.Random(0)
+    lost: list[int] = []
+    try:
+        ready, _, _ = select.select([proc.stdout], [], [], 120)
+        assert ready and proc.stdout.read(1) == b"r", proc.stderr.read().decode()
+        for i in range(300):
+            proc.send_signal(signal.SIGINT)
+            answered, _, _ = select.select([proc.stdout], [], [], 2.0)
+            if not answered:
+                lost.append(i)
+                if len(lost) > 3:
+                    break
+            elif os.read(proc.stdout.fileno(), 1) != b"k":
+                pytest.fail(f"the server ended: {proc.stderr.read().decode()}")
+            time.sleep(pacing.uniform(0.005, 0.05))  # lands anywhere in the loop
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert lost == [], f"SIGINTs {lost} raised no KeyboardInterrupt within 2 s"

@@ -36,10 +36,10 @@ TOLERANCE = 0.05
 
 def terminal_sigint() -> None:
     """In the child before exec: SIGINT as a terminal's foreground job gets it (default action,
-    not blocked), whatever state the test process's other tests left it in. In fresh-clone CI
-    `serve` has ignored a SIGINT three times, sitting in its select loop 60 s later (the
-    faulthandler dump); a signal blocked or ignored in the parent would do that (conftest's
-    ``ctrl_c_left_deliverable`` fails any test that leaves pytest's process so)."""
+    not blocked), whatever state the test process's other tests left it in. (`serve` ignoring
+    a SIGINT here, four times in fresh-clone CI, was most likely a KeyboardInterrupt cleared
+    inside NumPy, which lost 5 % of the SIGINTs sent to the same loop:
+    ``lpac_physics.enums`` and ``test_interrupt``'s lost-SIGINT test.)"""
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 

@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import socket
 from dataclasses import dataclass
-from enum import IntEnum
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
+
+from lpac_physics.enums import CodeEnum
 
 AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1: the only component MAVSDK treats as autopilot
 # PX4 SITL instance i: the API (offboard) link binds 14580 + i and sends to 14540 + i; the GCS
@@ -23,7 +24,7 @@ GCS_REMOTE_PORT = 14550
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 
 
-class MainMode(IntEnum):
+class MainMode(CodeEnum):
     MANUAL = 1
     ALTCTL = 2
     POSCTL = 3
@@ -33,7 +34,7 @@ class MainMode(IntEnum):
     STABILIZED = 7
 
 
-class AutoMode(IntEnum):
+class AutoMode(CodeEnum):
     READY = 1
     TAKEOFF = 2
     LOITER = 3  # Hold
@@ -96,7 +97,7 @@ GCS_RATES_HZ: dict[int, float] = {
 MAX_STREAM_HZ = 500.0
 
 
-class OffboardLossAction(IntEnum):
+class OffboardLossAction(CodeEnum):
     """COM_OBL_RC_ACT values this simulator flies (no RC: Position mode holds)."""
 
     POSITION = 0

@@ -21,12 +21,12 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from lpac_physics.enums import CodeEnum
 from lpac_physics.mavlink.frames import ned_to_enu, wrap_pi, yaw_ned_to_enu
 from lpac_physics.mavlink.params import ParamStore
 from lpac_physics.mavlink.px4 import AutoMode, MainMode, OffboardLossAction
@@ -99,7 +99,7 @@ class FlyableSwarm(Protocol):
     def step_slices(self, velocities_mps: np.ndarray, slices: int) -> Iterator[None]: ...
 
 
-class Setpoint(IntEnum):
+class Setpoint(CodeEnum):
     NONE = 0
     VELOCITY = 1
     POSITION = 2

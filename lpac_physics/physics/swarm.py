@@ -45,12 +45,12 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from enum import IntEnum
 
 import mujoco
 import numpy as np
 from scipy.spatial import cKDTree
 
+from lpac_physics.enums import CodeEnum
 from lpac_physics.physics.camera import (
     camera_footprints,
     camera_rotations,
@@ -68,7 +68,7 @@ PARK_SPEED = 0.05  # m/s and rad/s (norm of qvel); an excluded drone this still 
 COLLISION_DEBOUNCE_S = 1.0  # s; a pair touching again within this is the same collision
 
 
-class Mode(IntEnum):
+class Mode(CodeEnum):
     TAKEOFF = 0
     COVER = 1
     LANDING = 2
