@@ -6,8 +6,9 @@ that is not a plain Python scalar, and clears whatever error that lookup raises 
 ``TODO[gh-14801]`` in its source). Python 3.11's ``EnumType`` answers a missing class
 attribute in Python (``EnumType.__getattr__``), so ``modes == Mode.COVER`` runs bytecode inside
 the lookup. A SIGINT handled there raises KeyboardInterrupt, and NumPy clears it: the Ctrl-C is
-gone. ``serve`` lost 49 of 1000 SIGINTs that way (2026-12-18), and a test that stopped it with
-one hung. ``CodeEnumType`` answers a missing attribute in C instead.
+gone: 10 and 34 of 1000 SIGINTs to ``serve``'s loop, in two runs of
+``benchmarks/sigint_delivery.py`` (2026-12-18), and a test that stopped ``serve`` with one
+hung. ``CodeEnumType`` answers a missing attribute in C instead: none of 1000 lost.
 """
 
 from __future__ import annotations

@@ -338,8 +338,9 @@ with build_server(scenario, config) as server:
 @pytest.mark.slow  # ~20 s
 def test_no_sigint_to_a_serving_loop_is_lost(tmp_path: Path) -> None:
     """300 SIGINTs to `serve`'s loop (8 MuJoCo drones at 2x, no client), each sent once the
-    last was answered: every one raises KeyboardInterrupt within 2 s. Before CodeEnum, 49 of
-    1000 were lost (raised inside NumPy's attribute lookup and cleared there)."""
+    last was answered: every one raises KeyboardInterrupt within 2 s. With Python's own enum
+    lookup, 10 and 34 of 1000 were lost, raised inside NumPy's attribute lookup and cleared
+    there (``benchmarks/sigint_delivery.py``)."""
     import random
     import select
 

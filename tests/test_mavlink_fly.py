@@ -38,7 +38,7 @@ def terminal_sigint() -> None:
     """In the child before exec: SIGINT as a terminal's foreground job gets it (default action,
     not blocked), whatever state the test process's other tests left it in. (`serve` ignoring
     a SIGINT here, four times in fresh-clone CI, was most likely a KeyboardInterrupt cleared
-    inside NumPy, which lost 5 % of the SIGINTs sent to the same loop:
+    inside NumPy, which lost 1 to 3.4 % of the SIGINTs sent to the same loop:
     ``lpac_physics.enums`` and ``test_interrupt``'s lost-SIGINT test.)"""
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     signal.signal(signal.SIGINT, signal.SIG_DFL)
