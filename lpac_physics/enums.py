@@ -5,10 +5,10 @@ NumPy looks up ``__array_ufunc__`` and ``__array_function__`` on the type of eve
 that is not a plain Python scalar, and clears whatever error that lookup raises (the
 ``TODO[gh-14801]`` in its source). Python 3.11's ``EnumType`` answers a missing class
 attribute in Python (``EnumType.__getattr__``), so ``modes == Mode.COVER`` runs bytecode inside
-the lookup. A SIGINT handled there raises KeyboardInterrupt, and NumPy clears it: the Ctrl-C is
-gone: 10 and 34 of 1000 SIGINTs to ``serve``'s loop, in two runs of
-``benchmarks/sigint_delivery.py`` (2026-12-18), and a test that stopped ``serve`` with one
-hung. ``CodeEnumType`` answers a missing attribute in C instead: none of 1000 lost.
+the lookup. A SIGINT handled there raises KeyboardInterrupt, and NumPy clears it, so the
+Ctrl-C is gone. That lost 10 and 34 of 1000 SIGINTs to ``serve``'s loop in two runs of
+``benchmarks/sigint_delivery.py`` (2026-12-18), and hung a test that stopped ``serve`` with
+one. ``CodeEnumType`` answers a missing attribute in C instead: none of 1000 lost.
 """
 
 from __future__ import annotations
