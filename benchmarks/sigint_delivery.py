@@ -50,14 +50,16 @@ with build_server(scenario, ServeConfig(speed=2.0, gcs=False, port_offset=int(sy
 
 
 def lost_signals(script: Path, lookup: str, signals: int, rng: random.Random) -> tuple[int, int]:
-    """(signals sent, signals that raised nothing within 2 s)."""
+    """(signals sent, signals that raised nothing within 2 s) for ``CHILD``, written to
+    ``script``, with the enum lookup ``lookup`` ("c": as served, "python": as before)."""
     offset = free_port_offset(np.random.default_rng(rng.randrange(2**32)), 8)
     proc = subprocess.Popen([sys.executable, str(script), str(offset), lookup],
                             stdout=subprocess.PIPE, cwd=Path(__file__).parents[1])  # fmt: skip
     lost = 0
     try:
-        if proc.stdout.read(1) != b"r":
-            raise RuntimeError("the server did not start")
+        started, _, _ = select.select([proc.stdout], [], [], 120.0)
+        if not started or proc.stdout.read(1) != b"r":
+            raise RuntimeError("the server did not start within 120 s")
         for _ in range(signals):
             proc.send_signal(signal.SIGINT)
             answered, _, _ = select.select([proc.stdout], [], [], 2.0)

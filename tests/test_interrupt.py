@@ -317,56 +317,28 @@ def test_numpy_runs_no_python_code_on_code_enum_members() -> None:
             cls.NOT_A_MEMBER  # noqa: B018  (the lookup is the test)
 
 
-CATCHING_SERVER = """\
-import os, sys
-from lpac_physics.config import load_scenario
-from lpac_physics.mavlink.config import ServeConfig
-from lpac_physics.mavlink.server import build_server
+def sigint_delivery():
+    """``benchmarks/sigint_delivery.py`` as a module: the test counts with the benchmark's own
+    code."""
+    import importlib.util
 
-scenario = load_scenario(sys.argv[1])
-config = ServeConfig(speed=2.0, gcs=False, port_offset=int(sys.argv[2]))
-with build_server(scenario, config) as server:
-    os.write(1, b"r")
-    while True:
-        try:
-            server.run()
-        except KeyboardInterrupt:
-            os.write(1, b"k")
-"""
+    path = Path(__file__).parents[1] / "benchmarks" / "sigint_delivery.py"
+    spec = importlib.util.spec_from_file_location("sigint_delivery", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-@pytest.mark.slow  # ~20 s
+@pytest.mark.slow  # ~10 s
 def test_no_sigint_to_a_serving_loop_is_lost(tmp_path: Path) -> None:
     """300 SIGINTs to `serve`'s loop (8 MuJoCo drones at 2x, no client), each sent once the
     last was answered: every one raises KeyboardInterrupt within 2 s. With Python's own enum
     lookup, 10 and 34 of 1000 were lost, raised inside NumPy's attribute lookup and cleared
-    there (``benchmarks/sigint_delivery.py``)."""
+    there (``benchmarks/sigint_delivery.py``, whose counting this is)."""
     import random
-    import select
 
-    from test_mavlink_server import SCENARIO, free_offset
-
+    bench = sigint_delivery()
     script = tmp_path / "catching_server.py"
-    script.write_text(CATCHING_SERVER, encoding="utf-8")
-    offset = free_offset(np.random.default_rng(3), 8)
-    proc = subprocess.Popen([sys.executable, str(script), SCENARIO, str(offset)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
-    pacing = random.Random(0)
-    lost: list[int] = []
-    try:
-        ready, _, _ = select.select([proc.stdout], [], [], 120)
-        assert ready and proc.stdout.read(1) == b"r", proc.stderr.read().decode()
-        for i in range(300):
-            proc.send_signal(signal.SIGINT)
-            answered, _, _ = select.select([proc.stdout], [], [], 2.0)
-            if not answered:
-                lost.append(i)
-                if len(lost) > 3:
-                    break
-            elif os.read(proc.stdout.fileno(), 1) != b"k":
-                pytest.fail(f"the server ended: {proc.stderr.read().decode()}")
-            time.sleep(pacing.uniform(0.005, 0.05))  # lands anywhere in the loop
-    finally:
-        proc.kill()
-        proc.communicate()
-    assert lost == [], f"SIGINTs {lost} raised no KeyboardInterrupt within 2 s"
+    script.write_text(bench.CHILD, encoding="utf-8")
+    sent, lost = bench.lost_signals(script, "c", 300, random.Random(0))
+    assert (sent, lost) == (300, 0), f"{lost} of {sent} SIGINTs raised no KeyboardInterrupt"
