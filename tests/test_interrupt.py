@@ -329,7 +329,7 @@ def sigint_delivery():
     return module
 
 
-@pytest.mark.slow  # ~10 s
+@pytest.mark.slow  # 10 to 40 s here (2026-12-18)
 def test_no_sigint_to_a_serving_loop_is_lost(tmp_path: Path) -> None:
     """300 SIGINTs to `serve`'s loop (8 MuJoCo drones at 2x, no client), each sent once the
     last was answered: every one raises KeyboardInterrupt within 2 s. With Python's own enum
