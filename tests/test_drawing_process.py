@@ -6,6 +6,8 @@ from __future__ import annotations
 import os
 import pickle
 import signal
+import subprocess
+import sys
 import time
 from dataclasses import replace
 from functools import partial
@@ -154,6 +156,41 @@ def test_an_interrupted_run_stops_the_drawing_process_at_once(tmp_path: Path) ->
     assert live.pid is None
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)
+
+
+# a program whose drawing process crashes while it starts, before reading the run's scene
+CRASHING_CHILD = """
+import os, sys, time
+sys.path.insert(0, sys.argv[1])
+from test_viewer import run_with, small_run
+from lpac_physics.viz.drawing_process import DrawingProcess
+from lpac_physics.viz.observer import VizObserver
+
+def crash_while_starting():
+    time.sleep(2.0)  # the parent has queued the scene (its world: megabytes) by then
+    os._exit(3)  # as a crash in a native library would: no error reported
+
+if __name__ == "__main__":
+    scenario, field, starts = small_run(steps=5)
+    observer = VizObserver([DrawingProcess(crash_while_starting)])
+    run_with(observer, scenario, field, starts)
+    try:
+        observer.close()
+    except RuntimeError as error:
+        print(error, flush=True)
+"""
+
+
+def test_a_program_whose_drawing_process_crashed_exits(tmp_path: Path) -> None:
+    """The scene queued for a child that died before reading it is more than a pipe holds, so
+    the queue's feeder thread blocks writing it; the program must still exit (it hung at
+    interpreter exit, joining that thread, before ``close`` cancelled the join)."""
+    script = tmp_path / "crashing_child.py"
+    script.write_text(CRASHING_CHILD)
+    done = subprocess.run([sys.executable, str(script), str(Path(__file__).parent)],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "the drawing process exited (exit code 3)" in done.stdout
 
 
 def test_pacing_arguments_are_checked() -> None:

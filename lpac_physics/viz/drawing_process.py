@@ -220,8 +220,10 @@ class DrawingProcess:
             self._process.join(wait_s)
         if self._process.is_alive():
             self._process.terminate()
-            self._commands.cancel_join_thread()
         self._process.join()
+        # what the child left unread never will be: a feeder thread blocked writing it (to a
+        # child that died, or was stopped, before reading it) must not hold up the exit
+        self._commands.cancel_join_thread()
         self._drain(exiting=True)
         self._commands.close()
         self._acks.close()
