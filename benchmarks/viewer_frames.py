@@ -39,7 +39,7 @@ from lpac_physics.viz.meshcat_scene import (
     setup_commands,
     tile_object,
 )
-from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer, MeshcatSink
+from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer, MeshcatSink, PagesDrawn
 
 GAP_S = 0.4  # between frames: the page (10 frames/s at most) has drawn each before the next
 STEPS = 600
@@ -60,8 +60,8 @@ class Commands:
     def send(self, commands: list) -> None:
         self.calls.append(list(commands))
 
-    def sync(self) -> int:
-        return 0
+    def sync(self) -> PagesDrawn:
+        return PagesDrawn(0, 0)
 
 
 def sink_commands(run: ViewRun, snapshots: list[Snapshot]) -> tuple[list, list[list]]:
