@@ -340,7 +340,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
     scenario = scenario.replace(**{"run.steps": done, "run.controllers": (args.controller,)})
     out = Path(args.out) if args.out else Path("runs") / f"fly-{scenario.name}"
     write_run(out, scenario, [result], flown_by="mavlink", vehicles=args.vehicles,
-              late_commands=driver.late_commands, interrupted=driver.interrupted)  # fmt: skip
+              late_commands=driver.late_commands, skipped_periods=driver.skipped_periods,
+              interrupted=driver.interrupted)  # fmt: skip
     if not args.quiet:
         print(summary_table([result]))
         print(f"wrote {out}/summary.json, cost.csv, cost.png, scenario.toml")

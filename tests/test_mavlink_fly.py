@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -13,11 +14,13 @@ import time
 
 import numpy as np
 import pytest
-from test_mavlink_server import SCENARIO, free_offset, served
+from pymavlink.dialects.v20 import common as mavlink
+from test_mavlink_server import SCENARIO, SPEED, free_offset, served
 
 from lpac_physics.cli import main
 from lpac_physics.config import load_scenario, to_toml
 from lpac_physics.mavlink import px4
+from lpac_physics.mavlink.codec import Codec
 from lpac_physics.mavlink.config import FlyConfig
 from lpac_physics.mavlink.driver import OffboardDriver
 from lpac_physics.physics.swarm import Mode
@@ -80,18 +83,20 @@ def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
     served_stats = json.loads(stats.read_text())
     assert served_stats["rx"]["malformed"] == 0 and served_stats["wrong_target"] == 0
     assert served_stats["bad_values"] == 0 and served_stats["handler_errors"] == 0
+    # the flight took STEPS control periods and the ones the driver skipped (woke too late for)
+    skipped = summary["skipped_periods"]
     scenario = load_scenario(SCENARIO).replace(
-        **{"run.steps": STEPS, "run.controllers": ("clairvoyant",)}
+        **{"run.steps": STEPS + skipped, "run.controllers": ("clairvoyant",)}
     )
     (ref,) = run_scenario(scenario)
     assert fly["normalized_cost"][-1] == pytest.approx(ref.normalized_cost[-1], abs=TOLERANCE)
     assert fly["normalized_cost"][-1] < 0.6  # and it did cover
-    # A command is "late" when the vehicles' clock passed its boundary before the driver woke
+    # A period is skipped when the vehicles' clock passed its boundary before the driver woke
     # 0.04 simulated s (20 ms wall at --speed 2) ahead of it, so the count measures this
-    # machine's timing, not the driver: 2 of 150 here alone, 9-18 in shared runs at --speed 3,
-    # and 38 (at 3x) and 109 (at 2x) in fresh-clone CI runs on a slow day (2026-12-17), each
-    # with the flight still correct. Only a driver late for nearly every boundary fails here.
-    assert summary["late_commands"] <= STEPS * 9 // 10
+    # machine's timing, not the driver: such late wake-ups were 2 of 150 here alone, 9-18 in
+    # shared runs at --speed 3, and 38 (at 3x) and 109 (at 2x) in fresh-clone CI runs on a
+    # slow day (2026-12-17). Only a driver that skips nearly every boundary fails here.
+    assert skipped <= STEPS * 9 // 10
 
 
 @pytest.mark.slow  # ~30 s on this loaded VM
@@ -136,6 +141,112 @@ def test_fly_keeps_going_when_a_vehicle_drops_out():
         cost = result.normalized_cost
         assert np.isfinite(cost).all() and cost.min() < 0.99, cost
         assert (a.swarm.modes == Mode.LANDED).all() and not a.vehicles.state.armed.any()
+
+
+class StallingOnce:
+    """A controller that keeps every observation's positions and, at step ``stall_at``, stalls
+    for ``stall_s`` of wall time before answering (a driver descheduled on a loaded machine)."""
+
+    def __init__(self, inner, stall_at: int, stall_s: float) -> None:
+        self.inner, self.stall_at, self.stall_s = inner, stall_at, stall_s
+        self.name = inner.name
+        self.seen: list[np.ndarray] = []
+
+    def reset(self, observation) -> None:
+        self.inner.reset(observation)
+
+    def actions(self, observation) -> np.ndarray:
+        self.seen.append(observation.positions_m.copy())
+        if observation.step == self.stall_at:
+            time.sleep(self.stall_s)
+        return self.inner.actions(observation)
+
+    @property
+    def converged(self) -> bool:
+        return self.inner.converged
+
+
+@pytest.mark.slow  # ~20 s
+def test_a_driver_that_falls_behind_skips_the_missed_periods_and_flies_on_fresh_positions():
+    """A stall of the driver for 10 control periods, twice PX4's offboard loss timeout
+    (COM_OF_LOSS_T, 1 s): the setpoint stream's thread keeps the vehicles in offboard; the
+    boundaries the driver missed are skipped (the vehicles hold the last setpoint through
+    them), and every step after it is computed on positions reported after the step before.
+    Computing the missed steps back to back on the same reports (as the driver did) froze
+    Clairvoyant's drones: the reference's oscillation test takes a robot whose position repeats
+    three times in six steps for stopped, and it stays stopped."""
+    off = free_offset(np.random.default_rng(5), 3)
+    scenario = load_scenario(SCENARIO).replace(**{"robots.count": 3})
+    field = build_field(scenario, scenario_rngs(scenario.seed)[0])
+    stall_s = 10 * scenario.control.dt_s / SPEED  # in wall time, at the bridge's speed
+    controller = StallingOnce(make_controller("clairvoyant", scenario, field), 3, stall_s)
+    config = FlyConfig(vehicles=3, port_offset=off, ready_timeout_s=60.0)
+    with served(3, port_offset=off) as (server, _):
+        with OffboardDriver(scenario, field, controller, config) as driver:
+            driver.connect()
+            driver.take_off()
+            driver.start_offboard()
+            try:
+                result = driver.cover(40)
+                in_offboard = (server.vehicles.state.main_mode == px4.MainMode.OFFBOARD).all()
+            finally:
+                driver.land()
+    assert result.events == () and in_offboard
+    assert driver.skipped_periods >= 8, driver.skipped_periods
+    seen = np.array(controller.seen)  # (40, 3, 2)
+    repeated = np.all(seen[1:] == seen[:-1], axis=(1, 2))  # every report the same as before
+    assert not repeated[:20].any(), np.flatnonzero(repeated)
+    assert result.converged_step is None or result.converged_step > 20, result.converged_step
+    assert result.normalized_cost[-1] < 0.9, result.normalized_cost
+
+
+@pytest.mark.slow  # ~20 s
+def test_a_vehicle_switched_out_of_offboard_is_left_alone_and_landed_at_the_end():
+    """A ground station switches vehicle 1 to hold mid-flight: the driver stops flying it and
+    scoring it (event ``left_offboard``), flies the others on, and lands all three."""
+    off = free_offset(np.random.default_rng(9), 3)
+    scenario = load_scenario(SCENARIO).replace(**{"robots.count": 3})
+    field = build_field(scenario, scenario_rngs(scenario.seed)[0])
+    config = FlyConfig(vehicles=3, port_offset=off, ready_timeout_s=60.0)
+    controller = make_controller("clairvoyant", scenario, field)
+    with served(3, port_offset=off, gcs=True) as (server, serve_config):
+        gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        codec = Codec(255, 190)
+        hold = mavlink.MAVLink_command_long_message(
+            2, px4.AUTOPILOT_COMPONENT, mavlink.MAV_CMD_DO_SET_MODE, 0,
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4.MainMode.AUTO, px4.AutoMode.LOITER,
+            0, 0, 0, 0)  # fmt: skip
+        t0, flying = server.stats().sim_time_s, threading.Event()
+
+        def switch_vehicle_1() -> None:  # 10 control periods into the flight, simulated time
+            while flying.is_set() and server.stats().sim_time_s < t0 + 10 * scenario.control.dt_s:
+                time.sleep(0.01)
+            for _ in range(3):  # UDP: the GCS repeats, as QGroundControl does
+                gcs.sendto(codec.encode(hold), ("127.0.0.1", serve_config.gcs_ports(1)[0]))
+                time.sleep(0.05)
+
+        try:
+            with OffboardDriver(scenario, field, controller, config) as driver:
+                driver.connect()
+                driver.take_off()
+                driver.start_offboard()
+                t0 = server.stats().sim_time_s
+                flying.set()
+                switcher = threading.Thread(target=switch_vehicle_1, daemon=True)
+                switcher.start()
+                try:
+                    result = driver.cover(40)
+                    modes = server.vehicles.state.main_mode.copy()
+                finally:
+                    flying.clear()
+                    switcher.join()
+                    driver.land()
+        finally:
+            gcs.close()
+        assert (server.swarm.modes == Mode.LANDED).all() and not server.vehicles.state.armed.any()
+    assert [(e["robot"], e["kind"]) for e in result.events] == [(1, "left_offboard")]
+    assert list(modes) == [px4.MainMode.OFFBOARD, px4.MainMode.AUTO, px4.MainMode.OFFBOARD]
+    assert len(result.normalized_cost) == 41 and result.normalized_cost.min() < 0.95
 
 
 @pytest.mark.slow  # ~20 s

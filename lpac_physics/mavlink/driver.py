@@ -7,7 +7,13 @@ off, streams zero setpoints, enters offboard, and then each control period sense
 the reported positions, asks the controller for velocities and streams them as
 SET_POSITION_TARGET_LOCAL_NED. Time is the vehicles' own (time_boot_ms), so the same driver
 flies a bridge at any --speed or PX4 SITL in real time; each command is computed ``lead_s``
-before the control-period boundary, where the bridge applies the latest setpoint.
+before the control-period boundary, where the bridge applies the latest setpoint. A boundary
+the vehicles' clock has passed before the driver woke for it (a stall, a loaded machine) is
+skipped, not caught up on: the vehicles hold the last setpoint through it, and the next step
+is computed for the next boundary, on the positions reported by then. (Computed back to back,
+the missed steps all saw the same reports, which the CVTs' oscillation test takes for robots
+that stopped, and it stops them for good.) ``skipped_periods`` counts them, so a step is one
+command, not always one control period, of the vehicles' time.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ from __future__ import annotations
 import math
 import selectors
 import socket
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -68,7 +75,9 @@ class VehicleView:
     home_seen: bool = False
     sensors_ok: bool = False
     acks: dict[int, int] = field(default_factory=dict)  # command -> latest result
-    lost: bool = False
+    lost: bool = False  # no longer heard (or never ready): out of the flight
+    released: bool = False  # left offboard in the flight (a failsafe, a pilot): out of it too,
+    # but still heard, so it is landed at the end
 
     @property
     def ready(self) -> bool:
@@ -85,6 +94,7 @@ class VehicleLink:
         self.codec = Codec(GCS_SYSTEM, GCS_COMPONENT, config.signing_key, link_id=index)
         self.remote: tuple[str, int] | None = None
         self.sock: socket.socket | None = None
+        self._send_lock = threading.Lock()  # the setpoint stream's thread sends too
 
     def open(self) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -147,7 +157,8 @@ class VehicleLink:
         if self.remote is None or self.sock is None:
             return
         try:
-            self.sock.sendto(self.codec.encode(message), self.remote)
+            with self._send_lock:  # the codec numbers (and signs) each message
+                self.sock.sendto(self.codec.encode(message), self.remote)
         except OSError:
             pass  # UDP: a lost datagram is a lost datagram; the stream repeats
 
@@ -168,7 +179,15 @@ class VehicleLink:
 
 class OffboardDriver:
     """Flies the vehicles of ``config`` with ``controller`` on ``field`` (the scenario's world,
-    whose origin is ``config.home``). Use as a context manager (sockets open in ``__enter__``)."""
+    whose origin is ``config.home``). Use as a context manager (sockets open in ``__enter__``).
+
+    A thread of its own sends the ground station's heartbeat (1 Hz) and, to vehicles in
+    offboard, the latest velocity setpoints (``setpoint_rate_hz``), as MAVSDK's offboard plugin
+    does: a controller step or a stall of the caller longer than PX4's offboard loss timeout
+    (COM_OF_LOSS_T, 1 s) would otherwise make the vehicles leave offboard. A vehicle that
+    leaves offboard during ``cover`` all the same (a failsafe, a pilot's switch) is out of the
+    flight from then on, as a lost one is (event ``left_offboard``), but is landed at the end.
+    """
 
     def __init__(self, scenario: Scenario, field_: ImportanceField, controller: Controller,
                  config: FlyConfig) -> None:  # fmt: skip
@@ -178,12 +197,17 @@ class OffboardDriver:
         self.config = config
         self.links = [VehicleLink(i, config) for i in range(config.vehicles)]
         self.events: list[dict[str, Any]] = []
-        self.late_commands = 0
+        self.late_commands = 0  # commands the vehicles' clock had passed the boundary of
+        self.skipped_periods = 0  # boundaries passed before the driver woke for them
         self._selector: selectors.BaseSelector | None = None
         self._last_stream = -math.inf
         self._last_heartbeat = -math.inf
         self._u = np.zeros((config.vehicles, 2))
+        self._u_lock = threading.Lock()  # self._u is read by the stream's thread
         self._streaming = False  # stream self._u even before the vehicles show offboard
+        self._covering = False  # in ``cover``: a vehicle that leaves offboard is released
+        self._stream_stop = threading.Event()
+        self._stream: threading.Thread | None = None
         self.interrupted = False
 
     def __enter__(self) -> OffboardDriver:
@@ -196,9 +220,17 @@ class OffboardDriver:
         except BaseException:
             self.__exit__()
             raise
+        self._stream_stop.clear()
+        self._stream = threading.Thread(target=self._stream_loop, name="fly-setpoints",
+                                        daemon=True)  # fmt: skip
+        self._stream.start()
         return self
 
     def __exit__(self, *exc: object) -> None:
+        if self._stream is not None:
+            self._stream_stop.set()
+            self._stream.join()
+            self._stream = None
         for link in self.links:
             link.close()
         if self._selector is not None:
@@ -208,37 +240,61 @@ class OffboardDriver:
     # --- plumbing --------------------------------------------------------------------------------
     @property
     def alive(self) -> list[VehicleLink]:
+        """The vehicles still heard (those released included: they are landed at the end)."""
         return [link for link in self.links if not link.view.lost]
 
+    @property
+    def flown(self) -> list[VehicleLink]:
+        """The vehicles the controller flies: heard and not released."""
+        return [link for link in self.links if not (link.view.lost or link.view.released)]
+
     def pump(self, seconds: float = 0.0) -> None:
-        """Receive for ``seconds`` of wall time (at least once); keep the setpoint stream alive
-        while in offboard; mark vehicles whose heartbeats stopped as lost."""
+        """Receive for ``seconds`` of wall time (at least once); mark vehicles whose heartbeats
+        stopped as lost, and in ``cover`` those that left offboard as released."""
         assert self._selector is not None
         end = time.perf_counter() + seconds
         while True:
             for key, _ in self._selector.select(max(0.0, end - time.perf_counter())):
                 key.data.receive()
             now = time.perf_counter()
-            if now - self._last_heartbeat >= 1.0:  # a client announces itself, as MAVSDK does
-                self._last_heartbeat = now
-                hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS,
-                                                       mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
-                for link in self.alive:
-                    link.send(hb)
-            if now - self._last_stream >= 1.0 / self.config.setpoint_rate_hz:
-                self._last_stream = now
-                for link in self.alive:
-                    if link.view.custom_mode == OFFBOARD or self._streaming:
-                        link.velocity(self._u[link.index])
             for link in self.alive:
                 seen = link.view.seen_wall_s
                 if math.isfinite(seen) and now - seen > self.config.lost_after_s:
                     self._lose(link, "link_lost")
+            if self._covering:
+                for link in self.flown:
+                    if link.view.custom_mode != OFFBOARD:
+                        link.view.released = True
+                        self._event(link, "left_offboard")
             if now >= end:
                 return
 
+    def _stream_loop(self) -> None:
+        """The stream's thread: heartbeats, and the latest setpoints to vehicles in offboard
+        (or about to be switched to it), until ``__exit__``."""
+        period = 1.0 / self.config.setpoint_rate_hz
+        heartbeat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS,
+                                                      mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+        while not self._stream_stop.is_set():
+            now = time.perf_counter()
+            if now - self._last_heartbeat >= 1.0:  # a client announces itself, as MAVSDK does
+                self._last_heartbeat = now
+                for link in self.alive:
+                    link.send(heartbeat)
+            if now - self._last_stream >= period:
+                self._last_stream = now
+                with self._u_lock:
+                    u = self._u.copy()
+                for link in self.flown:
+                    if link.view.custom_mode == OFFBOARD or self._streaming:
+                        link.velocity(u[link.index])
+            self._stream_stop.wait(max(0.0, self._last_stream + period - time.perf_counter()))
+
     def _lose(self, link: VehicleLink, kind: str) -> None:
         link.view.lost = True
+        self._event(link, kind)
+
+    def _event(self, link: VehicleLink, kind: str) -> None:
         p = link.view.position_enu
         self.events.append({"robot": link.index, "kind": kind, "time_s": link.view.time_boot_s,
                             "position_m": None if p is None else p.tolist()})  # fmt: skip
@@ -305,7 +361,8 @@ class OffboardDriver:
 
     def start_offboard(self) -> None:
         """Stream zero velocities, then switch to offboard (PX4 refuses it before a stream)."""
-        self._u[:] = 0.0
+        with self._u_lock:
+            self._u[:] = 0.0
         self._streaming = True
         self.pump(0.3)
         self._command_all("start offboard", mavlink.MAV_CMD_DO_SET_MODE,
@@ -354,9 +411,11 @@ class OffboardDriver:
         boundary = (math.floor(sim0 / dt) + 2) * dt  # the first boundary surely in reach
         self._j0, self._converged = 1.0, None
         done = -1
+        self._covering = True
         with Progress(steps, f"fly {self.controller.name}", enabled=progress) as bar:
             try:
                 for t in range(steps + 1):
+                    boundary = self._wait_for(boundary)
                     costs[t], observed[t] = self._step(t, boundary, last=t == steps)
                     done = t
                     boundary += dt
@@ -365,6 +424,8 @@ class OffboardDriver:
                 if not is_interrupt(err):
                     raise
                 self.interrupted = True
+            finally:
+                self._covering = False
         wall = time.perf_counter() - wall0
         sim = self._clock() - sim0
         done = max(done, 0)
@@ -376,17 +437,29 @@ class OffboardDriver:
             events=tuple(self.events), backend="mavlink",
         )  # fmt: skip
 
-    def _step(self, t: int, boundary: float, last: bool) -> tuple[float, float]:
-        """Wait until ``lead_s`` before ``boundary``, sense and score the reported positions,
-        and (unless ``last``) send the controller's commands; (J_t / J_0, observed)."""
-        size = np.array(self.field.size_m, dtype=np.float64)
-        while self._clock() < boundary - self.config.lead_s:
+    def _wait_for(self, boundary: float) -> float:
+        """Waits until ``lead_s`` before ``boundary`` or, where the vehicles' clock has passed
+        it, before the first boundary after it that it has not (those passed are skipped);
+        returns the boundary waited for."""
+        dt, lead = self.scenario.control.dt_s, self.config.lead_s
+        self.pump()  # what has arrived meanwhile: the clock as the vehicles report it now
+        while True:
+            clock = self._clock()
+            if clock > boundary:
+                missed = math.floor((clock - boundary) / dt) + 1
+                self.skipped_periods += missed
+                boundary += missed * dt
+            if clock >= boundary - lead:
+                return boundary
             self.pump(0.001)
-        if self._clock() > boundary:
-            self.late_commands += 1
+
+    def _step(self, t: int, boundary: float, last: bool) -> tuple[float, float]:
+        """Sense and score the reported positions and (unless ``last``) send the controller's
+        commands for ``boundary``; (J_t / J_0, observed)."""
+        size = np.array(self.field.size_m, dtype=np.float64)
         self._p = self._positions(self._p)
         p = np.clip(self._p, 0.0, size)
-        active = np.array([not k.view.lost for k in self.links])
+        active = np.array([not (k.view.lost or k.view.released) for k in self.links])
         _sense(self._sensed, p, active, self.scenario.sensor.fov_m)
         cost = coverage_cost(self.field, p[active] if active.any() else p)
         obs = Observation(t, p, self._sensed, disk_graph(p, self.scenario.comm.range_m))
@@ -394,12 +467,16 @@ class OffboardDriver:
             self._j0 = cost
             self.controller.reset(obs)
         if not last:
-            self._u[:] = self.controller.actions(obs)
+            u = self.controller.actions(obs)
+            with self._u_lock:
+                self._u[:] = u
             if self._converged is None and self.controller.converged:
                 self._converged = t
-            for link in self.alive:
-                link.velocity(self._u[link.index])
-            self._last_stream = time.perf_counter()
+            for link in self.flown:
+                link.velocity(u[link.index])
+            self.pump()
+            if self._clock() > boundary:  # sent after the boundary: the bridge held the last
+                self.late_commands += 1
         return (cost / self._j0 if self._j0 > 0 else 1.0), self._sensed.observed_fraction()
 
 
