@@ -527,14 +527,16 @@ def main(argv: list[str] | None = None) -> int:
         # stdout goes to /dev/null so that flushing it at exit does not raise again
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (ConfigError, ValueError, OSError) as err:
-        print(f"lpac-physics: error: {err}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, SystemError) as err:  # SystemError: see ``interrupts``
-        if not is_interrupt(err):
-            raise
-        print("lpac-physics: interrupted", file=sys.stderr)
-        return 130
+    except BaseException as err:
+        # Ctrl-C, also where it surfaces as another error it caused: a SystemError out of a
+        # Numba kernel (``interrupts``), an ImportError out of an extension module's start
+        if is_interrupt(err):
+            print("lpac-physics: interrupted", file=sys.stderr)
+            return 130
+        if isinstance(err, (ConfigError, ValueError, OSError)):
+            print(f"lpac-physics: error: {err}", file=sys.stderr)
+            return 2
+        raise
 
 
 if __name__ == "__main__":

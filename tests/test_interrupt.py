@@ -246,6 +246,84 @@ def test_a_system_error_not_caused_by_ctrl_c_is_not_hidden(monkeypatch) -> None:
         main(["schema"])
 
 
+def test_ctrl_c_inside_an_extension_module_import_ends_as_an_interrupt(monkeypatch, capsys):
+    """A SIGINT during ``import mujoco`` surfaced as ImportError("initialization failed")
+    caused by the KeyboardInterrupt, with a traceback and exit status 1."""
+    from lpac_physics import cli
+
+    def interrupted_import(args) -> int:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as err:
+            raise ImportError("initialization failed") from err
+
+    monkeypatch.setattr(cli, "cmd_schema", interrupted_import)
+    assert main(["schema"]) == 130
+    assert capsys.readouterr().err == INTERRUPTED
+
+
+def test_errors_not_caused_by_ctrl_c_are_reported_as_before(monkeypatch, capsys) -> None:
+    from lpac_physics import cli
+
+    def missing(args) -> int:
+        raise ImportError("no module named nowhere")
+
+    monkeypatch.setattr(cli, "cmd_schema", missing)
+    with pytest.raises(ImportError, match="nowhere"):
+        main(["schema"])
+
+    def bad_value(args) -> int:
+        raise ValueError("steps must be >= 1, got 0")
+
+    monkeypatch.setattr(cli, "cmd_schema", bad_value)
+    assert main(["schema"]) == 2
+    assert capsys.readouterr().err == "lpac-physics: error: steps must be >= 1, got 0\n"
+
+
+# records the calling thread's signal mask at every subprocess start while MuJoCo is imported
+MUJOCO_IMPORT_SCRIPT = """\
+import signal, subprocess, sys
+masks = []
+original = subprocess.Popen._execute_child
+def recording(self, *args, **kwargs):
+    masks.append(signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, []))
+    return original(self, *args, **kwargs)
+subprocess.Popen._execute_child = recording
+import lpac_physics.physics.swarm
+print(len(masks), all(masks))
+"""
+
+
+def test_mujoco_is_imported_with_sigint_blocked_in_the_probes_it_starts() -> None:
+    """With MUJOCO_GL unset, mujoco's GLFW binding starts child Pythons to probe library
+    versions; a Ctrl-C while one started up ended it with a "Fatal Python error" on the
+    terminal. Every process started during the import must start with SIGINT blocked."""
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    done = subprocess.run([sys.executable, "-c", MUJOCO_IMPORT_SCRIPT], capture_output=True,
+                          text=True, env=env, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    started, all_blocked = done.stdout.split()
+    if started == "0":
+        pytest.skip("importing mujoco started no process here (no GLFW probe)")
+    assert all_blocked == "True", done.stdout
+
+
+def test_the_viewers_server_ignores_ctrl_c_meant_for_its_parent() -> None:
+    """A terminal's Ctrl-C reaches the Meshcat server too; the command that started it handles
+    it and closes the server, so the server must not die of it."""
+    pytest.importorskip("meshcat")
+    from lpac_physics.viz.meshcat_viewer import MeshcatServer
+
+    with MeshcatServer() as server:
+        os.kill(server.pid, signal.SIGINT)
+        time.sleep(1.0)
+        assert server._proc.poll() is None, "the server died of SIGINT"
+        blocked_or_ignored = Path(f"/proc/{server.pid}/status").read_text()
+        ignored = int(next(line.split()[1] for line in blocked_or_ignored.splitlines()
+                           if line.startswith("SigIgn")), 16)  # fmt: skip
+        assert ignored & (1 << (signal.SIGINT - 1))
+
+
 POOL_SCRIPT = """\
 import sys, time
 from pathlib import Path

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import importlib
 
-import mujoco
 import numpy as np
 
+from lpac_physics.physics._mujoco import mujoco
 from lpac_physics.physics.camera import CameraParams
 from lpac_physics.world.field import ImportanceField
 

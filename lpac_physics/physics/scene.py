@@ -15,8 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import mujoco
 import numpy as np
+
+from lpac_physics.physics._mujoco import mujoco
 
 
 def _assets_dir() -> Path:

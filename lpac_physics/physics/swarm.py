@@ -46,11 +46,11 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 from scipy.spatial import cKDTree
 
 from lpac_physics.enums import CodeEnum
+from lpac_physics.physics._mujoco import mujoco
 from lpac_physics.physics.camera import (
     camera_footprints,
     camera_rotations,

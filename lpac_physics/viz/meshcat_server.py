@@ -38,6 +38,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from lpac_physics.parallel import ignore_sigint
+
 LOOPBACK = "127.0.0.1"
 DEFAULT_MAX_FPS = 10.0
 SYNC = b"sync"
@@ -308,7 +310,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--full-resolution-on-cpu", action="store_true",
                         help="keep the screen's pixel ratio where WebGL runs on the CPU "
                         "(slower on a high-density screen)")  # fmt: skip
+    parser.add_argument("--ignore-sigint", action="store_true",
+                        help="ignore Ctrl-C: a parent that started this with SIGINT blocked "
+                        "handles it and terminates the server")  # fmt: skip
     args = parser.parse_args(argv)
+    if args.ignore_sigint:
+        ignore_sigint()
     try:
         bridge = make_bridge(args.max_fps, args.multisample_on_cpu, args.full_resolution_on_cpu)
     except ValueError as error:

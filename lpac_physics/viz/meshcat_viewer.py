@@ -19,6 +19,7 @@ import time
 from functools import partial
 from typing import Any, NamedTuple
 
+from lpac_physics.parallel import sigint_blocked
 from lpac_physics.viz.drawing_process import DEFAULT_PACING, DrawingProcess, Pacing
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
 from lpac_physics.viz.meshcat_server import BATCH, DEFAULT_MAX_FPS, SYNC, check_max_fps
@@ -54,15 +55,19 @@ class MeshcatServer:
     def start(self) -> MeshcatServer:
         if self._proc is not None:
             return self
+        # a terminal's Ctrl-C reaches the whole process group: the server starts with SIGINT
+        # blocked and then ignores it (a SIGINT while it imports would end it with a fatal
+        # error of its own); the caller handles it and closes the server
         cmd = [sys.executable, "-u", "-m", "lpac_physics.viz.meshcat_server",
-               "--max-fps", repr(self.max_fps)]  # fmt: skip
+               "--max-fps", repr(self.max_fps), "--ignore-sigint"]  # fmt: skip
         if self.multisample_on_cpu:
             cmd.append("--multisample-on-cpu")
         if self.full_resolution_on_cpu:
             cmd.append("--full-resolution-on-cpu")
         try:
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                    stdin=subprocess.DEVNULL, env=dict(os.environ))  # fmt: skip
+            with sigint_blocked():
+                proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                        stdin=subprocess.DEVNULL, env=dict(os.environ))  # fmt: skip
         except OSError as error:
             raise ViewerError(f"could not start the Meshcat server ({' '.join(cmd)}): {error}") \
                 from error

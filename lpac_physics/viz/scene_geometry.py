@@ -49,8 +49,7 @@ class GeomShape:
 
 def drone_shapes(xml_path: Path | None = None, body: str | None = None) -> tuple[GeomShape, ...]:
     """Visual geoms of the drone body in ``xml_path`` (default: the shipped X500 model)."""
-    import mujoco
-
+    from lpac_physics.physics._mujoco import mujoco
     from lpac_physics.physics.scene import DRONE_BODY, QUADROTOR_XML
 
     path = Path(xml_path) if xml_path is not None else QUADROTOR_XML
