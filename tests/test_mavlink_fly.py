@@ -22,7 +22,7 @@ from lpac_physics.config import load_scenario, to_toml
 from lpac_physics.mavlink import px4
 from lpac_physics.mavlink.codec import Codec
 from lpac_physics.mavlink.config import FlyConfig
-from lpac_physics.mavlink.driver import OffboardDriver
+from lpac_physics.mavlink.driver import GCS_COMPONENT, GCS_SYSTEM, OffboardDriver
 from lpac_physics.physics.swarm import Mode
 from lpac_physics.sim.experiment import run_scenario
 from lpac_physics.sim.registry import make_controller
@@ -99,12 +99,17 @@ def test_fly_against_serve_on_px4_demo_matches_the_in_process_run(tmp_path):
     assert skipped <= STEPS * 9 // 10
 
 
+def three_robot_world():
+    """px4-demo with 3 robots, and its world, as ``fly`` builds them."""
+    scenario = load_scenario(SCENARIO).replace(**{"robots.count": 3})
+    return scenario, build_field(scenario, scenario_rngs(scenario.seed)[0])
+
+
 @pytest.mark.slow  # ~30 s on this loaded VM
 def test_fly_keeps_going_when_a_vehicle_drops_out():
     """Vehicles 0 and 1 on one bridge, vehicle 2 (instance 2) on another that stops mid-flight."""
     off = free_offset(np.random.default_rng(3), 3)
-    scenario = load_scenario(SCENARIO).replace(**{"robots.count": 3})
-    field = build_field(scenario, scenario_rngs(scenario.seed)[0])
+    scenario, field = three_robot_world()
     controller = make_controller("decentralized-cvt", scenario, field)
     stop_b = threading.Event()
     config = FlyConfig(vehicles=3, port_offset=off, lost_after_s=1.0, ready_timeout_s=60.0)
@@ -176,8 +181,7 @@ def test_a_driver_that_falls_behind_skips_the_missed_periods_and_flies_on_fresh_
     Clairvoyant's drones: the reference's oscillation test takes a robot whose position repeats
     three times in six steps for stopped, and it stays stopped."""
     off = free_offset(np.random.default_rng(5), 3)
-    scenario = load_scenario(SCENARIO).replace(**{"robots.count": 3})
-    field = build_field(scenario, scenario_rngs(scenario.seed)[0])
+    scenario, field = three_robot_world()
     stall_s = 10 * scenario.control.dt_s / SPEED  # in wall time, at the bridge's speed
     controller = StallingOnce(make_controller("clairvoyant", scenario, field), 3, stall_s)
     config = FlyConfig(vehicles=3, port_offset=off, ready_timeout_s=60.0)
@@ -205,18 +209,17 @@ def test_a_vehicle_switched_out_of_offboard_is_left_alone_and_landed_at_the_end(
     """A ground station switches vehicle 1 to hold mid-flight: the driver stops flying it and
     scoring it (event ``left_offboard``), flies the others on, and lands all three."""
     off = free_offset(np.random.default_rng(9), 3)
-    scenario = load_scenario(SCENARIO).replace(**{"robots.count": 3})
-    field = build_field(scenario, scenario_rngs(scenario.seed)[0])
+    scenario, field = three_robot_world()
     config = FlyConfig(vehicles=3, port_offset=off, ready_timeout_s=60.0)
     controller = make_controller("clairvoyant", scenario, field)
     with served(3, port_offset=off, gcs=True) as (server, serve_config):
         gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        codec = Codec(255, 190)
+        codec = Codec(GCS_SYSTEM, GCS_COMPONENT)
         hold = mavlink.MAVLink_command_long_message(
             2, px4.AUTOPILOT_COMPONENT, mavlink.MAV_CMD_DO_SET_MODE, 0,
             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4.MainMode.AUTO, px4.AutoMode.LOITER,
             0, 0, 0, 0)  # fmt: skip
-        t0, flying = server.stats().sim_time_s, threading.Event()
+        flying = threading.Event()
 
         def switch_vehicle_1() -> None:  # 10 control periods into the flight, simulated time
             while flying.is_set() and server.stats().sim_time_s < t0 + 10 * scenario.control.dt_s:

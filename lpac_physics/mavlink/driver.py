@@ -83,6 +83,11 @@ class VehicleView:
     def ready(self) -> bool:
         return self.position_enu is not None and self.home_seen and self.sensors_ok
 
+    @property
+    def flown(self) -> bool:
+        """Still in the flight: heard and not released."""
+        return not (self.lost or self.released)
+
 
 class VehicleLink:
     """One vehicle's socket: receives its telemetry into ``view``, sends to its address."""
@@ -246,7 +251,7 @@ class OffboardDriver:
     @property
     def flown(self) -> list[VehicleLink]:
         """The vehicles the controller flies: heard and not released."""
-        return [link for link in self.links if not (link.view.lost or link.view.released)]
+        return [link for link in self.links if link.view.flown]
 
     def pump(self, seconds: float = 0.0) -> None:
         """Receive for ``seconds`` of wall time (at least once); mark vehicles whose heartbeats
@@ -459,7 +464,7 @@ class OffboardDriver:
         size = np.array(self.field.size_m, dtype=np.float64)
         self._p = self._positions(self._p)
         p = np.clip(self._p, 0.0, size)
-        active = np.array([not (k.view.lost or k.view.released) for k in self.links])
+        active = np.array([k.view.flown for k in self.links])
         _sense(self._sensed, p, active, self.scenario.sensor.fov_m)
         cost = coverage_cost(self.field, p[active] if active.any() else p)
         obs = Observation(t, p, self._sensed, disk_graph(p, self.scenario.comm.range_m))
