@@ -318,8 +318,8 @@ def test_the_viewers_server_ignores_ctrl_c_meant_for_its_parent() -> None:
         os.kill(server.pid, signal.SIGINT)
         time.sleep(1.0)
         assert server._proc.poll() is None, "the server died of SIGINT"
-        blocked_or_ignored = Path(f"/proc/{server.pid}/status").read_text()
-        ignored = int(next(line.split()[1] for line in blocked_or_ignored.splitlines()
+        status = Path(f"/proc/{server.pid}/status").read_text()
+        ignored = int(next(line.split()[1] for line in status.splitlines()
                            if line.startswith("SigIgn")), 16)  # fmt: skip
         assert ignored & (1 << (signal.SIGINT - 1))
 
