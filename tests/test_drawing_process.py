@@ -193,6 +193,81 @@ def test_a_program_whose_drawing_process_crashed_exits(tmp_path: Path) -> None:
     assert "the drawing process exited (exit code 3)" in done.stdout
 
 
+# a program killed (SIGKILL: no cleanup of its own) while its drawing process waits for a frame
+KILLED_PARENT = """
+import os, signal, sys
+sys.path.insert(0, sys.argv[1])
+from functools import partial
+from pathlib import Path
+from test_drawing_process import KeepingSink
+from test_viewer import run_with, small_run
+from lpac_physics.viz.drawing_process import DrawingProcess
+from lpac_physics.viz.observer import VizObserver
+
+if __name__ == "__main__":
+    scenario, field, starts = small_run(steps=5)
+    live = DrawingProcess(partial(KeepingSink, Path(sys.argv[2])))
+    run_with(VizObserver([live]), scenario, field, starts)
+    print(live.pid, flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def running(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie no longer does: an orphan's reaper may be slow)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def test_a_drawing_process_whose_parent_was_killed_exits(tmp_path: Path) -> None:
+    """The child reads its parent's messages from a pipe, whose end it sees when the parent
+    dies: it closes its sink and exits instead of waiting for a frame for ever (as it did
+    reading a multiprocessing queue)."""
+    script, out, printed = tmp_path / "killed_parent.py", tmp_path / "d.pkl", tmp_path / "out"
+    script.write_text(KILLED_PARENT)
+    with printed.open("w") as stdout:  # a file, not a pipe: an orphan would hold a pipe open
+        done = subprocess.run([sys.executable, str(script), str(Path(__file__).parent),
+                               str(out)], stdout=stdout, stderr=subprocess.STDOUT,
+                              timeout=60)  # fmt: skip
+    assert done.returncode == -signal.SIGKILL, printed.read_text()
+    child = int(printed.read_text())
+    try:
+        deadline = time.monotonic() + 20
+        while running(child):
+            assert time.monotonic() < deadline, "the orphaned drawing process went on running"
+            time.sleep(0.05)
+    finally:
+        if running(child):
+            os.kill(child, signal.SIGKILL)
+    assert drawn(out)["frames"][0][0] == 0  # it closed its sink on the way out
+
+
+def test_the_drawing_process_leaves_nothing_to_the_resource_tracker(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No named semaphores (a multiprocessing queue makes three): the resource tracker has
+    nothing to warn of, whenever and however the program ends."""
+    from multiprocessing import get_context, resource_tracker
+
+    registered: list[tuple[str, str]] = []
+    register = resource_tracker.register
+    monkeypatch.setattr(resource_tracker, "register",
+                        lambda name, rtype: (registered.append((name, rtype)),
+                                             register(name, rtype)))  # fmt: skip
+    get_context("spawn").Queue().close()
+    assert [rtype for _, rtype in registered] == ["semaphore"] * 3  # the check sees them
+    registered.clear()
+    scenario, field, starts = small_run(steps=20)
+    live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"), pacing=UNPACED)
+    with VizObserver([live]) as observer:
+        run_with(observer, scenario, field, starts)
+    assert live.frames >= 2 and live.error is None
+    assert registered == []
+
+
 def test_pacing_arguments_are_checked() -> None:
     for name, value in (("duty", 0.0), ("viewer_duty", 1.5), ("loop_duty", -0.1),
                         ("min_interval_s", float("nan")),

@@ -4,9 +4,9 @@ A drawing thread in the simulation's process would share its interpreter lock: f
 frame it holds the lock through the frame's NumPy and msgpack work, and the run loop
 waits. ``DrawingProcess`` spawns a child that owns a ``ProcessSink`` (the Meshcat one:
 ``meshcat_viewer.MeshcatSink``) and a ``FrameBuilder``; the run loop's thread only copies a
-``Snapshot`` and queues it (a multiprocessing queue: its feeder thread writes the pipe, so
-queueing never blocks). A snapshot carries only the history rows the child does not have yet;
-the child keeps the run's whole history for the trajectories.
+``Snapshot`` and queues it (``Outbox``: a thread of its own writes the pipe, so queueing never
+blocks). A snapshot carries only the history rows the child does not have yet; the child keeps
+the run's whole history for the trajectories.
 
 Messages to the child: ``("start", (ViewRun, start Snapshot))``,
 ``("frame", (Snapshot, first_history_row))``, ``None`` (stop). From it:
@@ -18,7 +18,9 @@ after which it exits.
 from __future__ import annotations
 
 import multiprocessing
+import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection
@@ -98,6 +100,58 @@ class Pacing:
 DEFAULT_PACING = Pacing()
 
 
+class Outbox:
+    """Messages to a child process, written to a pipe by a thread of their own, so that ``put``
+    never blocks (a run's scene is megabytes: more than a pipe holds).
+
+    A multiprocessing queue does the same with a feeder thread, but it also makes three named
+    semaphores, which the resource tracker warns of ("leaked semaphore objects") if the process
+    ends without their finalizers having run; a pipe has nothing to leak. The thread owns the
+    connection from here on and closes it when it stops: once the outbox is closed, after the
+    message it is writing, or at once if the child has gone (the pipe is broken).
+    """
+
+    def __init__(self, connection: Connection) -> None:
+        self._connection = connection
+        self._pending: deque[object] = deque()
+        self._changed = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._write, name="lpac-viewer-outbox",
+                                        daemon=True)  # fmt: skip
+        self._thread.start()
+
+    def put(self, message: object) -> None:
+        with self._changed:
+            if self._closed:
+                raise ValueError("the outbox is closed")
+            self._pending.append(message)
+            self._changed.notify()
+
+    def close(self, wait_s: float = 1.0) -> None:
+        """Drops what is not written yet (the child will never read it) and stops the thread,
+        waiting up to ``wait_s`` for the message it may be writing. Idempotent."""
+        with self._changed:
+            self._closed = True
+            self._pending.clear()
+            self._changed.notify()
+        self._thread.join(wait_s)
+
+    def _write(self) -> None:
+        try:
+            while True:
+                with self._changed:
+                    while not self._pending and not self._closed:
+                        self._changed.wait()
+                    if self._closed:
+                        return
+                    message = self._pending.popleft()
+                self._connection.send(message)
+        except OSError:  # the child has gone: nothing more will be read
+            pass
+        finally:
+            self._connection.close()
+
+
 class DrawingProcess:
     """A live sink (``observer.LiveSink``): a ``ProcessSink`` in a drawing process of its own.
 
@@ -146,15 +200,17 @@ class DrawingProcess:
         self._started = False
         self._history_sent = 0  # history rows the child has
         context = multiprocessing.get_context("spawn")
-        self._commands = context.Queue()  # a feeder thread writes: sending never blocks
+        child_commands, commands = context.Pipe(duplex=False)
         self._acks, child_acks = context.Pipe(duplex=False)
         self._process = context.Process(
-            target=_draw, args=(self._commands, child_acks, make_sink),
+            target=_draw, args=(child_commands, child_acks, make_sink),
             name="lpac-viewer", daemon=True,
         )  # fmt: skip
         with sigint_blocked():
             self._process.start()
+        child_commands.close()
         child_acks.close()
+        self._commands = Outbox(commands)  # its thread writes: sending never blocks
 
     @property
     def pid(self) -> int | None:
@@ -221,11 +277,10 @@ class DrawingProcess:
         if self._process.is_alive():
             self._process.terminate()
         self._process.join()
-        # what the child left unread never will be: a feeder thread blocked writing it (to a
-        # child that died, or was stopped, before reading it) must not hold up the exit
-        self._commands.cancel_join_thread()
-        self._drain(exiting=True)
+        # what the child left unread never will be: the outbox's thread, writing it to a
+        # child that died (or was stopped) before reading it, stops on the broken pipe
         self._commands.close()
+        self._drain(exiting=True)
         self._acks.close()
         self._process = None
 
@@ -296,15 +351,24 @@ class DrawingProcess:
             self.error = f"the drawing process exited (exit code {code})"
 
 
-def _draw(commands: Any, acks: Connection, make_sink: Callable[[], ProcessSink]) -> None:
-    """The drawing process: builds frames and hands them to its sink until told to stop."""
+def _next_command(commands: Connection) -> Any:
+    """The parent's next message; None (stop) at the pipe's end, when the parent has died."""
+    try:
+        return commands.recv()
+    except EOFError:
+        return None
+
+
+def _draw(commands: Connection, acks: Connection, make_sink: Callable[[], ProcessSink]) -> None:
+    """The drawing process: builds frames and hands them to its sink until told to stop, or
+    until its parent has gone."""
     ignore_sigint()
     sink: ProcessSink | None = None
     try:
         sink = make_sink()
         builder: FrameBuilder | None = None
         history = np.zeros((1, 0, 3))
-        while (message := commands.get()) is not None:
+        while (message := _next_command(commands)) is not None:
             kind, payload = message
             start = time.monotonic()
             if kind == "start":
@@ -325,7 +389,10 @@ def _draw(commands: Any, acks: Connection, make_sink: Callable[[], ProcessSink])
                 acks.send(("drew", (time.monotonic() - start - viewers_s, viewers_s,
                                     sink.viewers_on_cpu, sink.viewers)))  # fmt: skip
     except Exception as error:  # reported by the parent's close(); the run goes on
-        acks.send(("error", str(error) or type(error).__name__))
+        try:
+            acks.send(("error", str(error) or type(error).__name__))
+        except OSError:  # the parent has gone (the error was most likely the same)
+            pass
     finally:
         if sink is not None:
             sink.close()
