@@ -18,6 +18,7 @@ from lpac_physics.config import (
     use_field_file,
 )
 from lpac_physics.interrupts import is_interrupt
+from lpac_physics.policy.threads import request_thread_invariant_products
 from lpac_physics.viz.figures import FIGURE_FORMATS
 
 
@@ -519,6 +520,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # before PyTorch's first product: an LPAC run is then the same on any thread count
+    request_thread_invariant_products()
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
