@@ -26,17 +26,14 @@ for a person who keeps the page open across runs; idle between its runs), so ``l
 ``live@D`` paces the frames by the pages' duty D alone, the loop's measured loss not paced
 (``live@0.05`` is how pages that render on the CPU were paced before 2026-12-17 16:30);
 ``live-loop@D`` paces them as ``live`` does but with the loop's duty D (``Pacing.loop_duty``).
-Every live variant lends a page on the CPU one of PyTorch's threads while it draws, as ``run
---viewer`` does (``policy.threads.TorchThreadLender``; the benchmark asks MKL for
-thread-invariant products first, as the command line does), but ``live-nolend``, which does not.
 For each live variant it prints the live view's own estimate of the loop time its frames cost
 (``viz.loop_loss``), and also the CPU steal time (/proc/stat, as vmstat's "st").
 
 python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32]
     [--browser [shared|pinned|nice]] [--torch-threads N]   (VARIANT:tN: that variant's runs
     with PyTorch on N threads, paired with none:tN where it is given)
-    [--variants none live live-nolend live+nice live+idle live+warm live@0.1 live-loop@0.03
-     live-thread record]
+    [--variants none live live+nice live+idle live+warm live@0.1 live-loop@0.03 live-thread
+     record]
 """
 
 from __future__ import annotations
@@ -266,7 +263,6 @@ def case_world(case: Case, steps: int) -> tuple[Scenario, object, object]:
 
 def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Path,
             browser: str | None, warm: WarmBrowser | None = None) -> dict[str, float]:  # fmt: skip
-    from lpac_physics.policy.threads import TorchThreadLender
     from lpac_physics.viz.drawing_process import Pacing
     from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatServer
     from lpac_physics.viz.replay import ReplayRecorder
@@ -276,26 +272,22 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         clock = LoopClock()
         r = run_controller(controller, scenario, field, starts, case.steps, observer=clock)
         return {"loop_s": r.wall_time_s, "cpu_s": clock.cpu_s, "draw_s": 0.0,
-                "frames_s": 0.0, "drain_s": 0.0, "frames": 0, "frames_lent": 0,
-                "browser_cpu_s": 0.0,
+                "frames_s": 0.0, "drain_s": 0.0, "frames": 0, "browser_cpu_s": 0.0,
                 "child_cpu_s": 0.0, "viewers_s": 0.0, "metered_loss": 0.0,
                 "copying": 0.0}  # fmt: skip
     server = chrome = None
     live = variant.startswith("live")
     if variant == "live+warm":
         assert warm is not None
-        sink = LiveViewer(warm.server.zmq_url, lender=TorchThreadLender())
+        sink = LiveViewer(warm.server.zmq_url)
     elif live:
         server = MeshcatServer().start()
         if variant.startswith("live-loop@"):  # live-loop@D: the loop's duty D
-            sink = LiveViewer(server.zmq_url, pacing=Pacing(loop_duty=float(variant[10:])),
-                              lender=TorchThreadLender())  # fmt: skip
+            sink = LiveViewer(server.zmq_url, pacing=Pacing(loop_duty=float(variant[10:])))
         elif variant.startswith("live@"):  # live@D: the pages' duty D, the loop's loss unpaced
             pacing = Pacing(viewer_duty=float(variant[5:]), loop_duty=1.0)
-            sink = LiveViewer(server.zmq_url, pacing=pacing, lender=TorchThreadLender())
+            sink = LiveViewer(server.zmq_url, pacing=pacing)
         elif variant in ("live", "live+nice", "live+idle"):
-            sink = LiveViewer(server.zmq_url, lender=TorchThreadLender())
-        elif variant == "live-nolend":
             sink = LiveViewer(server.zmq_url)
         else:
             sink = ThreadedLive(server.zmq_url)
@@ -329,7 +321,6 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
     return {"loop_s": r.wall_time_s, "cpu_s": cpu, "draw_s": observer.busy_s,
             "frames_s": sink.frames_s if live else 0.0, "drain_s": drain,
             "frames": sink.frames if live else observer.frames_drawn,
-            "frames_lent": getattr(sink, "frames_lent", 0),
             "browser_cpu_s": browser_cpu, "child_cpu_s": child_cpu,
             "viewers_s": getattr(sink, "viewers_s", 0.0),
             "metered_loss": metered_loss(sink),
@@ -399,8 +390,7 @@ def main() -> None:
     parser.add_argument("--cases", nargs="+", default=["mujoco-8", "kinematic-32"],
                         choices=sorted(CASES))  # fmt: skip
     parser.add_argument("--variants", nargs="+", default=["none", "live", "record"],
-                        help="none, live, live-nolend (no thread lent to a page on the CPU), "
-                        "live+nice, live+idle (Chromium so placed), "
+                        help="none, live, live+nice, live+idle (Chromium so placed), "
                         "live+warm (one Chromium kept on the page for the case), "
                         "live@D (viewer_duty D, the loop's loss not paced), live-loop@D "
                         "(loop_duty D), live-thread, record")
@@ -415,12 +405,12 @@ def main() -> None:
         variant, _, threads = variant.partition(":t")  # VARIANT:tN: PyTorch on N threads
         if threads and not threads.isdigit():
             parser.error(f"a variant's :tN suffix takes a thread count, got {threads!r}")
-        if variant not in ("none", "live", "live-nolend", "live+nice", "live+idle",
-                           "live+warm", "live-thread", "record") and not (
+        if variant not in ("none", "live", "live+nice", "live+idle", "live+warm",
+                           "live-thread", "record") and not (
                 variant.startswith("live@") and 0 < float(variant[5:]) <= 1) and not (
                 variant.startswith("live-loop@") and 0 < float(variant[10:]) <= 1):  # fmt: skip
-            parser.error(f"unknown variant {variant!r}: none, live, live-nolend, live+nice, "
-                         "live+idle, live+warm, live@D, live-loop@D, live-thread, record")
+            parser.error(f"unknown variant {variant!r}: none, live, live+nice, live+idle, "
+                         "live+warm, live@D, live-loop@D, live-thread, record")
     if args.browser == "pinned":
         os.sched_setaffinity(0, {0})  # before Numba's and torch's threads start
     numba.set_num_threads(args.numba_threads)
@@ -470,8 +460,7 @@ def main() -> None:
                 print(f"          loop thread CPU {med['cpu_s']:5.2f} s; drawing: all "
                       f"{med['draw_s']:5.2f} s, live frames {med['frames_s']:5.2f} s "
                       f"({100 * med['frames_s'] / med['loop_s']:.1f} % of the loop), "
-                      f"after the loop {med['drain_s']:4.2f} s; frames {med['frames']:.0f}"
-                      f" ({med['frames_lent']:.0f} lent a thread)")
+                      f"after the loop {med['drain_s']:4.2f} s; frames {med['frames']:.0f}")
                 if med["child_cpu_s"]:
                     print(f"          drawing process CPU during the loop "
                           f"{med['child_cpu_s']:5.2f} s; waiting for the page to draw "

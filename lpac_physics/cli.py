@@ -18,7 +18,10 @@ from lpac_physics.config import (
     use_field_file,
 )
 from lpac_physics.interrupts import is_interrupt
-from lpac_physics.policy.threads import request_thread_invariant_products
+from lpac_physics.policy.threads import (
+    request_thread_invariant_products,
+    start_numba_keeping_torch_threads,
+)
 from lpac_physics.viz.figures import FIGURE_FORMATS
 
 
@@ -166,15 +169,12 @@ def cmd_policy(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    import torch
-
     from lpac_physics.policy.allocator import retain_freed_memory
     from lpac_physics.policy.model import LPACConfig
     from lpac_physics.policy.train import Trainer, TrainSpec
 
     retain_freed_memory()
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    start_numba_keeping_torch_threads(args.threads or None)  # holds through the maps' kernels
     architecture = LPACConfig(
         hops=args.hops, neighbour_maps=not args.no_neighbour_maps, positions=not args.no_positions
     )

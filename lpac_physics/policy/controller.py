@@ -12,6 +12,7 @@ from lpac_physics.policy.graph_filter import shift_operator
 from lpac_physics.policy.inference import InferenceModel
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.policy.policy_file import Policy
+from lpac_physics.policy.threads import start_numba_keeping_torch_threads
 from lpac_physics.sim.commands import saturate
 from lpac_physics.sim.observation import Observation
 
@@ -48,6 +49,7 @@ class LPACController:
         bf16: bool | None = None,
         group_average: bool = False,
     ) -> None:
+        start_numba_keeping_torch_threads()  # so that OMP_NUM_THREADS holds through the run
         self.policy = policy
         self.policy.model.eval()
         self.network = InferenceModel(policy.model, bf16)

@@ -1,5 +1,4 @@
-"""PyTorch's threads: products whose bits do not depend on how many there are, and a thread lent
-to a browser on this machine while it draws a live frame.
+"""PyTorch's threads: products whose bits do not depend on how many there are.
 
 MKL sums a float32 matrix product in an order that depends on its thread count, unless it is
 asked for strict conditional numerical reproducibility before its first call: with
@@ -13,7 +12,6 @@ CPUs with other instruction sets (AVX2, AVX-512): ``AUTO`` picks the code path p
 from __future__ import annotations
 
 import os
-import sys
 
 STRICT_CNR = "AUTO,STRICT"  # MKL_CBWR: this CPU's fastest code path, thread-count invariant
 
@@ -46,47 +44,18 @@ def products_thread_invariant() -> bool:
     return torch.equal(one, two)
 
 
-class TorchThreadLender:
-    """Lends one of PyTorch's threads (``viz.drawing_process.ThreadLender``): while a page that
-    renders WebGL on the CPU draws a live frame, PyTorch runs on one thread fewer.
+def start_numba_keeping_torch_threads(threads: int | None = None) -> None:
+    """Starts Numba's threading layer now, then runs PyTorch on ``threads`` threads (None: the
+    count it has, from ``OMP_NUM_THREADS``, ``torch.set_num_threads`` or its default).
 
-    A policy on all of a small machine's cores waits at each parallel region for the thread
-    whose core the browser took; with one thread fewer it goes on at the pace of the cores it
-    has (BENCHMARKS.md, 2026-12-18: about 40 % less loop time lost per frame on the quick
-    start). It acts only where it cannot change a result or cost a stall: PyTorch already
-    imported (by the run's policy), on 2 threads or more, with thread-invariant products
-    (``products_thread_invariant``, checked at the first ``lend``). Otherwise it does nothing.
-    """
+    Numba's OpenMP layer, where it is the one in use, sets the process's OpenMP thread count
+    to ``NUMBA_NUM_THREADS`` (all CPUs) when it starts, at the first parallel kernel, and
+    PyTorch's parallel regions and MKL follow that count: ``OMP_NUM_THREADS=1`` would otherwise
+    hold only until the run's first Voronoi step. Starting it is idempotent; Numba's kernels
+    keep their own count (``numba.set_num_threads``)."""
+    import numba
+    import torch
 
-    def __init__(self) -> None:
-        self._usable: bool | None = None  # decided at the first lend
-        self._threads = 0  # the count lent from, while lent
-
-    @property
-    def lent(self) -> bool:
-        return self._threads > 0
-
-    def lend(self) -> None:
-        if self.lent or "torch" not in sys.modules:  # no policy in this run: nothing to lend
-            return
-        import torch
-
-        threads = torch.get_num_threads()
-        if threads < 2:
-            return
-        if self._usable is None:
-            self._usable = products_thread_invariant()
-        if self._usable:
-            self._threads = threads
-            torch.set_num_threads(threads - 1)
-
-    def give_back(self) -> None:
-        if self.lent:
-            import torch
-
-            torch.set_num_threads(self._threads)
-            self._threads = 0
-
-    def __repr__(self) -> str:
-        usable = {None: "unchecked", True: "usable", False: "unusable"}[self._usable]
-        return f"TorchThreadLender({usable}, lent={self.lent})"
+    threads = torch.get_num_threads() if threads is None else threads
+    numba.get_num_threads()  # starts the threading layer
+    torch.set_num_threads(threads)

@@ -100,17 +100,6 @@ class Pacing:
 DEFAULT_PACING = Pacing()
 
 
-class ThreadLender(Protocol):
-    """Frees a core of the run loop's for a browser on this machine while it draws a frame
-    (``policy.threads.TorchThreadLender``): ``lend`` when a frame goes to a page that renders on
-    the CPU, ``give_back`` when the frame has stopped costing the loop (``loop_loss``: its busy
-    and settling phases are over). Both are idempotent, and must not change the run's result."""
-
-    def lend(self) -> None: ...
-
-    def give_back(self) -> None: ...
-
-
 class Outbox:
     """Messages to a child process, written to a pipe by a thread of their own, so that ``put``
     never blocks (a run's scene is megabytes: more than a pipe holds).
@@ -179,28 +168,20 @@ class DrawingProcess:
     on the CPU (SwiftShader, llvmpipe) shares the loop's cores while it draws. While no viewer
     watches, frames come at most every ``Pacing.unwatched_interval_s``.
 
-    A ``lender`` frees a core of the loop's for such a page while it draws: from the step that
-    sends a frame to a page that showed the last on the CPU until the frame's busy and
-    settling phases are over.
-
     Args:
       make_sink: makes the sink, in the child (picklable: a top-level function or a partial).
       pacing: the frame pacing's interval and duties.
       clock: the run loop's clock (monotonic seconds), as the observer's that calls ``ready``.
-      lender: lends the browser a core of the loop's while it draws (None: never).
     """
 
     live = True
 
     def __init__(
         self, make_sink: Callable[[], ProcessSink], pacing: Pacing = DEFAULT_PACING,
-        clock: Callable[[], float] = time.monotonic, lender: ThreadLender | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:  # fmt: skip
         self.pacing = pacing
         self.clock = clock
-        self.lender = lender
-        self._lent = False  # the lender has lent, for the frame in flight or settling
-        self.frames_lent = 0  # frames a core was lent for
         self.next_due_s = 0.0
         self.frames = 0  # frames drawn
         self.frames_s = 0.0  # the drawing process's time building and sending them
@@ -213,7 +194,6 @@ class DrawingProcess:
         self._estimates_seen = 0  # of the meter's
         # the last frame's: when seen drawn, drawing_s, viewers_s, whether a viewer showed it
         self._drawn = (0.0, 0.0, 0.0, True)
-        self._drawn_on_cpu = False  # whether a viewer that showed it renders on the CPU
         self.pages_synced = 0  # pages that had drawn the last run's scene before it started
         self.error: str | None = None
         self._sent = 0
@@ -251,8 +231,6 @@ class DrawingProcess:
     def ready(self, step: int, steps: int, now_s: float) -> bool:
         """Whether to send the frame of ``step`` now (cheap: called on every step)."""
         self.loop_loss.step(now_s)
-        if self._lent and not self.loop_loss.costing:
-            self._give_back()
         if self.loop_loss.estimated != self._estimates_seen:
             self._paced_by_loss()
         waiting = self._sent != self.frames  # for a frame's answer: read it as soon as it comes
@@ -275,13 +253,8 @@ class DrawingProcess:
         if self._put(("frame", (replace(snap, history=rows), first))):
             self._sent += 1
             self.loop_loss.sent()
-            if self.lender is not None and self._drawn_on_cpu and not self._lent:
-                self.lender.lend()
-                self._lent = True
-                self.frames_lent += 1
 
     def end(self, result: ControllerResult) -> None:
-        self._give_back()
         self.next_due_s = 0.0
         self.loop_loss.finish()
         if self.loop_loss.estimated:
@@ -297,7 +270,6 @@ class DrawingProcess:
     def close(self, wait_s: float = 30.0) -> None:
         """Lets the child draw what is queued (up to ``wait_s``; 0: not at all), then stops it.
         Idempotent; ``error`` keeps what failed."""
-        self._give_back()
         if self._process is None:
             return
         if wait_s > 0 and self._put(None):
@@ -357,14 +329,7 @@ class DrawingProcess:
         self.viewers_s += viewers_s
         self.frames_on_cpu += on_cpu
         self._drawn = (self.clock(), drawing_s, viewers_s, viewers > 0)
-        self._drawn_on_cpu = on_cpu
         self._pace()
-
-    def _give_back(self) -> None:
-        if self._lent:
-            assert self.lender is not None
-            self.lender.give_back()
-            self._lent = False
 
     def _paced_by_loss(self) -> None:
         """A new estimate of a frame's loss: halfway from the earlier ones' to it, and the

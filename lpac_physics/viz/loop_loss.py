@@ -60,11 +60,6 @@ class LoopLossMeter:
         return self._in_flight > 0
 
     @property
-    def costing(self) -> bool:
-        """Whether a frame is busy or settling: the current step is not a clean one."""
-        return self._in_flight > 0 or self._settle_until_s is not None
-
-    @property
     def clean_steps(self) -> int:
         """The steps of the clean phase so far (0 while a frame is busy or settling)."""
         return self._clean_steps

@@ -20,12 +20,7 @@ from functools import partial
 from typing import Any, NamedTuple
 
 from lpac_physics.parallel import sigint_blocked
-from lpac_physics.viz.drawing_process import (
-    DEFAULT_PACING,
-    DrawingProcess,
-    Pacing,
-    ThreadLender,
-)
+from lpac_physics.viz.drawing_process import DEFAULT_PACING, DrawingProcess, Pacing
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
 from lpac_physics.viz.meshcat_server import BATCH, DEFAULT_MAX_FPS, SYNC, check_max_fps
 
@@ -315,12 +310,9 @@ class LiveViewer(DrawingProcess):
         process waits until the open pages have drawn it (``MeshcatClient.sync``), and the
         next frame waits in proportion to that, to its own drawing and to the run loop's
         time the frame cost (``loop_loss``).
-      lender: lends a page on the CPU a core of the loop's while it draws (``DrawingProcess``).
     """
 
     def __init__(self, zmq_url: str, style: ViewStyle | None = None,
-                 pacing: Pacing = DEFAULT_PACING,
-                 lender: ThreadLender | None = None) -> None:  # fmt: skip
+                 pacing: Pacing = DEFAULT_PACING) -> None:  # fmt: skip
         self.style = style or ViewStyle()
-        super().__init__(partial(MeshcatSink.connect, zmq_url, self.style), pacing,
-                         lender=lender)  # fmt: skip
+        super().__init__(partial(MeshcatSink.connect, zmq_url, self.style), pacing)

@@ -67,7 +67,6 @@ def open_viz(viewer: str | None, record: str | Path | None) -> Iterator[VizSessi
             f"the viewer needs the {error.name} package: "
             "pip install -c constraints.txt -e '.[viewer]'"
         ) from error
-    from lpac_physics.policy.threads import TorchThreadLender
     from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatServer
     from lpac_physics.viz.replay import ReplayRecorder
 
@@ -77,7 +76,7 @@ def open_viz(viewer: str | None, record: str | Path | None) -> Iterator[VizSessi
         recorder = ReplayRecorder(record) if record is not None else None
         if viewer is not None:
             server = stack.enter_context(MeshcatServer())
-            live = LiveViewer(server.zmq_url, lender=TorchThreadLender())
+            live = LiveViewer(server.zmq_url)
             stack.callback(live.close)
             sinks.append(live)
             url = server.web_url
