@@ -137,6 +137,31 @@ def test_omp_num_threads_holds_for_pytorch_once_numba_has_started() -> None:
     assert python(AFTER_NUMBA, "kept", env=env) == {**plain, "torch": 1}
 
 
+# the thread counts the LPAC policy saw in a CLI evaluation where C-CVT's kernels ran first
+COUNTS_SEEN = """
+import json, sys
+import torch
+from lpac_physics.policy import controller
+seen = set()
+actions = controller.LPACController.actions
+def counting(self, observation):
+    seen.add(torch.get_num_threads())
+    return actions(self, observation)
+controller.LPACController.actions = counting
+from lpac_physics.cli import main
+assert main(["eval", "scenarios/quickstart.toml", "--backend", "kinematic", "--steps", "5",
+             "--worlds", "1", "--workers", "1", "--controller", "centralized-cvt", "--controller",
+             "lpac", "--out", sys.argv[1], "--quiet"]) == 0
+print(json.dumps(sorted(seen)))
+"""
+
+
+def test_the_command_line_keeps_omp_num_threads_for_the_policy(tmp_path: Path) -> None:
+    """C-CVT's kernels run before the policy's first step: without ``LPACController`` keeping
+    the count (``start_numba_keeping_torch_threads``) the policy saw 2 threads."""
+    assert python(COUNTS_SEEN, str(tmp_path / "run"), env={"OMP_NUM_THREADS": "1"}) == [1]
+
+
 @pytest.mark.slow
 def test_an_lpac_run_is_the_same_on_any_thread_count_and_when_it_changes_during_the_run() -> None:
     runs = python(LPAC_RUNS)

@@ -49,7 +49,8 @@ class LPACController:
         bf16: bool | None = None,
         group_average: bool = False,
     ) -> None:
-        start_numba_keeping_torch_threads()  # so that OMP_NUM_THREADS holds through the run
+        # OMP_NUM_THREADS holds through the run, if no Numba kernel ran before (as in the CLI)
+        start_numba_keeping_torch_threads()
         self.policy = policy
         self.policy.model.eval()
         self.network = InferenceModel(policy.model, bf16)

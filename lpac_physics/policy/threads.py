@@ -51,8 +51,10 @@ def start_numba_keeping_torch_threads(threads: int | None = None) -> None:
     Numba's OpenMP layer, where it is the one in use, sets the process's OpenMP thread count
     to ``NUMBA_NUM_THREADS`` (all CPUs) when it starts, at the first parallel kernel, and
     PyTorch's parallel regions and MKL follow that count: ``OMP_NUM_THREADS=1`` would otherwise
-    hold only until the run's first Voronoi step. Starting it is idempotent; Numba's kernels
-    keep their own count (``numba.set_num_threads``)."""
+    hold only until the run's first Voronoi step. So call this before any Numba kernel runs
+    (``LPACController`` does: the command line builds a run's controllers before running them);
+    once the layer has started, the count it set is the one kept. Starting it is idempotent;
+    Numba's kernels keep their own count (``numba.set_num_threads``)."""
     import numba
     import torch
 
