@@ -103,7 +103,8 @@ def one_run(steps: int, loop_duty: float) -> tuple[list[float], list[float], int
         server.close()
     lent, plain = [], []
     for offered, loss in losses:
-        # the estimate is of the latest frame offered to the lender; the run's first is left out
+        # the estimate is of the latest frame sent to the page on the CPU; the run's first is
+        # left out
         if offered >= 2:
             (lent if live.lent_frames[offered - 1] else plain).append(loss)
     return lent, plain, live.frames

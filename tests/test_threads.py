@@ -60,13 +60,17 @@ print(json.dumps(out))
 """
 
 
+def fresh_env(**settings: str) -> dict[str, str]:
+    """This process's environment without ``MKL_CBWR`` (the command line, run in-process by
+    other tests, may have set it here), plus ``settings``."""
+    return {**{k: v for k, v in os.environ.items() if k != "MKL_CBWR"}, **settings}
+
+
 def python(script: str, *args: str, mkl_cbwr: str | None = None,
            env: dict[str, str] | None = None) -> dict:  # fmt: skip
-    env = {**{k: v for k, v in os.environ.items() if k != "MKL_CBWR"}, **(env or {})}
-    if mkl_cbwr is not None:
-        env["MKL_CBWR"] = mkl_cbwr
+    settings = {**(env or {}), **({} if mkl_cbwr is None else {"MKL_CBWR": mkl_cbwr})}
     done = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True,
-                          cwd=REPO, env=env, timeout=300)  # fmt: skip
+                          cwd=REPO, env=fresh_env(**settings), timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout.splitlines()[-1])
 
@@ -92,8 +96,7 @@ def test_a_user_set_mkl_cbwr_is_kept() -> None:
 def lpac_run(tmp_path: Path, threads: int) -> dict:
     """``lpac-physics run`` of the quick start (kinematic, 40 steps) on ``threads`` threads."""
     out = tmp_path / f"threads-{threads}"
-    env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"}
-    env["OMP_NUM_THREADS"] = str(threads)  # PyTorch's thread count
+    env = fresh_env(OMP_NUM_THREADS=str(threads))  # PyTorch's thread count
     done = subprocess.run([sys.executable, "-m", "lpac_physics.cli", "run",
                            "scenarios/quickstart.toml", "--backend", "kinematic", "--steps", "40",
                            "--out", str(out), "--quiet"], cwd=REPO, env=env, capture_output=True,
