@@ -6,14 +6,15 @@ page redraw ``--redraws`` times, ``GAP_S`` apart, by setting one property, and r
 Chromium's CPU time from /proc: the figure is its CPU per redraw, less what it uses idle over
 the same time, the median of ``--trials``. Side by side, in one run, for
 
-- the page as served (no multisampling on a software renderer, one pixel per CSS pixel), with
-  ``multisample_on_cpu`` and, with ``--scale-factor`` above 1 (a high-density screen:
-  Chromium's ``--force-device-scale-factor``), with ``full_resolution_on_cpu``;
+- the page as served (no multisampling on a software renderer, one pixel per CSS pixel, at most
+  ``CPU_MAX_PIXELS`` in all), with ``multisample_on_cpu`` and, with ``--scale-factor`` above 1
+  (a high-density screen: Chromium's ``--force-device-scale-factor``) or a ``--window`` larger
+  than the budget, with ``full_resolution_on_cpu``;
 - the drones as served (one mesh per material, 8-sided cylinders), one mesh per MuJoCo geom
   with 16-sided cylinders (as drawn before 2026-12-17), and hidden.
 
 python benchmarks/viewer_redraw.py [--cases kinematic-32 mujoco-8 quickstart] [--redraws 20]
-    [--trials 3] [--scale-factor 1]
+    [--trials 3] [--scale-factor 1] [--window 900x600]
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from lpac_physics.viz.meshcat_scene import (
     setup_commands,
     triangle_mesh,
 )
+from lpac_physics.viz.meshcat_server import CPU_MAX_PIXELS
 from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
 from lpac_physics.viz.observer import capture, drawn_positions
 
@@ -120,6 +122,18 @@ def redraw_cpu_s(client: MeshcatClient, chrome: subprocess.Popen, redraws: int,
     return statistics.median(window(True) for _ in range(trials)) - idle
 
 
+def window_size(text: str) -> tuple[int, int]:
+    """``WIDTHxHEIGHT`` (CSS pixels, each 100 to 8000) as two ints."""
+    try:
+        width, height = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected WIDTHxHEIGHT, e.g. 1920x1080, got {text!r}") from None
+    if not (100 <= width <= 8000 and 100 <= height <= 8000):
+        raise argparse.ArgumentTypeError(f"width and height must be 100 to 8000, got {text!r}")
+    return width, height
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--cases", nargs="+", default=["kinematic-32", "mujoco-8"],
@@ -128,11 +142,15 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=3)
     parser.add_argument("--scale-factor", type=float, default=1.0,
                         help="the screen's device pixel ratio Chromium emulates")
+    parser.add_argument("--window", default="900x600", type=window_size,
+                        help="Chromium's window, WIDTHxHEIGHT in CSS pixels")  # fmt: skip
     args = parser.parse_args()
-    screen = () if args.scale_factor == 1.0 else (
-        f"--force-device-scale-factor={args.scale_factor}",)  # fmt: skip
+    width, height = args.window
+    # Chromium takes a switch's last value: this one, not CHROMIUM's
+    screen = (f"--window-size={width},{height}",) + (() if args.scale_factor == 1.0 else (
+        f"--force-device-scale-factor={args.scale_factor}",))  # fmt: skip
     print(f"{time.strftime('%Y-%m-%d %H:%M')}, {args.redraws} redraws x {args.trials} trials, "
-          f"Chromium at {CHROMIUM[-1].split('=')[1]}, device pixel ratio {args.scale_factor}")
+          f"Chromium at {width} x {height}, device pixel ratio {args.scale_factor}")
     for name in args.cases:
         case = CASES[name]
         scenario, field, starts = case_world(case, 1)
@@ -142,7 +160,7 @@ def main() -> None:
         print(f"\n{name}: {case.scenario}, {scenario.robots.count} drones "
               f"({len(FrameBuilder(first.run, ViewStyle()).setup.shapes)} geoms each)")
         pages = {"page as served": {}, "multisampling kept": {"multisample_on_cpu": True}}
-        if args.scale_factor > 1:
+        if args.scale_factor > 1 or width * height > CPU_MAX_PIXELS:
             pages["full resolution kept"] = {"full_resolution_on_cpu": True}
         for page, served in pages.items():
             builder = FrameBuilder(first.run, ViewStyle())

@@ -6,6 +6,7 @@ drones project, so a blank page, a missing drone or a misplaced camera all fail.
 from __future__ import annotations
 
 import io
+import math
 import socket
 import threading
 import time
@@ -211,6 +212,19 @@ RATIO_PROBE = """<html><head>SCRIPT</head><body><script>
 document.body.setAttribute("data-ratio", String(window.devicePixelRatio));
 </script></body></html>"""
 
+AREA_PROBE = """<html><head>SCRIPT</head><body><script>
+document.body.setAttribute("data-area", window.innerWidth + "x" + window.innerHeight);
+</script></body></html>"""
+
+# a stand-in for meshcat's viewer: records the ratio the page's resize listener sets
+RESIZE_PROBE = """<html><head>SCRIPT</head><body><script>
+window.viewer = {renderer: {setPixelRatio: function (r) {
+  document.body.setAttribute("data-set", String(r));
+}}};
+document.body.setAttribute("data-set", "none");
+window.dispatchEvent(new Event("resize"));
+</script></body></html>"""
+
 
 def test_the_served_page_draws_a_pixel_per_css_pixel_on_software_webgl(
     chromium: Path, tmp_path: Path
@@ -220,7 +234,6 @@ def test_the_served_page_draws_a_pixel_per_css_pixel_on_software_webgl(
     the served page itself, with meshcat's canvas, is sized so, unless the server keeps the
     full resolution."""
     from lpac_physics.viz.meshcat_server import PIXEL_RATIO_SCRIPT, SOFTWARE_GL_SCRIPT
-    from lpac_physics.viz.meshcat_viewer import MeshcatServer
 
     screen = ("--window-size=600,400", "--force-device-scale-factor=2",
               "--virtual-time-budget=3000")  # fmt: skip
@@ -231,26 +244,65 @@ def test_the_served_page_draws_a_pixel_per_css_pixel_on_software_webgl(
     assert ratio("") == "2"
     assert ratio(PIXEL_RATIO_SCRIPT) == "1"
     assert ratio(SOFTWARE_GL_SCRIPT + PIXEL_RATIO_SCRIPT) == "1"  # the check is made once
+    assert canvas_scale(screen) == 1.0
+    assert canvas_scale(screen, full_resolution_on_cpu=True) == 2.0
 
-    def canvas_scale(**server: bool) -> float:
-        with MeshcatServer(**server) as s:
-            page = dump_dom(s.web_url, screen)
-        canvas = page[page.index("<canvas"):].split(">")[0]
-        width = float(canvas.split(' width="')[1].split('"')[0])
-        css = float(canvas.split("width: ")[1].split("px")[0])
-        return width / css
 
-    assert canvas_scale() == 1.0
-    assert canvas_scale(full_resolution_on_cpu=True) == 2.0
+def test_the_served_page_fills_at_most_its_pixel_budget_on_software_webgl(
+    chromium: Path, tmp_path: Path
+) -> None:
+    """In a window of more than ``CPU_MAX_PIXELS`` CSS pixels (at a screen ratio of 1) this
+    Chromium's page reads the ratio that fills the budget; in one of the budget's size, 1. The
+    served page's canvas is sized so unless the server keeps the full resolution, and the page
+    sets the ratio again when the window is resized."""
+    from lpac_physics.viz.meshcat_server import CPU_MAX_PIXELS, PIXEL_RATIO_SCRIPT
+
+    large = ("--window-size=1800,1200", "--virtual-time-budget=3000")
+    budget = ("--window-size=900,600", "--virtual-time-budget=3000")
+    width, height = (int(v) for v in probed(tmp_path, AREA_PROBE, "", "data-area", large)
+                     .split("x"))  # fmt: skip
+    assert width * height > 3 * CPU_MAX_PIXELS, (width, height)  # the flag sized the window
+    fill = math.sqrt(CPU_MAX_PIXELS / (width * height))
+    read = float(probed(tmp_path, RATIO_PROBE, PIXEL_RATIO_SCRIPT, "data-ratio", large))
+    assert read == pytest.approx(fill, rel=1e-9)
+    assert probed(tmp_path, RATIO_PROBE, PIXEL_RATIO_SCRIPT, "data-ratio", budget) == "1"
+    assert probed(tmp_path, RATIO_PROBE, "", "data-ratio", large) == "1"
+    assert float(probed(tmp_path, RESIZE_PROBE, PIXEL_RATIO_SCRIPT, "data-set",
+                        large)) == pytest.approx(fill, rel=1e-9)  # fmt: skip
+    assert probed(tmp_path, RESIZE_PROBE, "", "data-set", large) == "none"
+    # three.js sizes the canvas to whole pixels
+    assert canvas_scale(large) == pytest.approx(fill, abs=2 / width)
+    assert canvas_scale(large, full_resolution_on_cpu=True) == 1.0
+
+
+def canvas_scale(screen: tuple[str, ...], **server: bool) -> float:
+    """The served page's canvas pixels per CSS pixel, in Chromium run with ``screen`` flags,
+    from a ``MeshcatServer(**server)``."""
+    from lpac_physics.viz.meshcat_viewer import MeshcatServer
+
+    with MeshcatServer(**server) as s:
+        page = dump_dom(s.web_url, screen)
+    canvas = page[page.index("<canvas"):].split(">")[0]
+    width = float(canvas.split(' width="')[1].split('"')[0])
+    css = float(canvas.split("width: ")[1].split("px")[0])
+    return width / css
 
 
 class NoInternet:
-    """A local HTTP proxy that only records what the browser asks it for."""
+    """A local HTTP proxy that records what the browser asks it for and refuses it all.
+
+    Each connection is answered on a thread of its own with a 403, at once, so that a browser's
+    idle connections cannot hold up the requests behind them and a refused request fails with
+    an answer. (When connections were read one at a time and closed unanswered, headless
+    Chromium's screenshot of a page fetching an image hung until its 120 s timeout, once in 12
+    runs on a loaded machine.)
+    """
 
     # Chromium's own background services (time, updates, sign-in, optimisation hints) live
     # under these domains; a page under test must not name them (checked), so a request of
     # the page's cannot hide among them
     BROWSER_DOMAINS = ("google.com", "googleapis.com", "gvt1.com", "gstatic.com")
+    REFUSAL = b"HTTP/1.1 403 Forbidden\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
 
     def __init__(self) -> None:
         self.requests: list[str] = []
@@ -264,12 +316,18 @@ class NoInternet:
                 conn, _ = self._server.accept()
             except OSError:
                 return
-            with conn:
-                conn.settimeout(2.0)
-                try:
-                    self.requests.append(conn.recv(400).decode(errors="replace").split("\r\n")[0])
-                except OSError:
-                    pass
+            threading.Thread(target=self._refuse, args=(conn,), daemon=True).start()
+
+    def _refuse(self, conn: socket.socket) -> None:
+        with conn:
+            conn.settimeout(5.0)
+            try:
+                request = conn.recv(400).decode(errors="replace").split("\r\n")[0]
+                if request:
+                    self.requests.append(request)
+                conn.sendall(self.REFUSAL)
+            except OSError:
+                pass
 
     def page_requests(self) -> list[str]:
         def host(request: str) -> str:

@@ -28,7 +28,8 @@ its draw loop on every animation frame (60 a second); a browser that renders Web
 nothing changes, which is taken from the simulation when both share the cores. The live view
 sends at most 10 frames a second anyway (``LiveViewer``). Where WebGL is drawn on the CPU the
 page also turns off multisampling (``SOFTWARE_GL_SCRIPT``) and draws one pixel per CSS pixel
-on a high-density screen (``PIXEL_RATIO_SCRIPT``).
+on a high-density screen, fewer in a window larger than ``CPU_MAX_PIXELS``
+(``PIXEL_RATIO_SCRIPT``).
 """
 
 from __future__ import annotations
@@ -154,10 +155,15 @@ SOFTWARE_GL_SCRIPT = SOFTWARE_CHECK_SCRIPT + """<script>
 """
 
 # Runs before meshcat's script: where WebGL is drawn on the CPU, the page reads a device pixel
-# ratio of at most 1, so it draws one pixel per CSS pixel (the browser scales the canvas up).
-# meshcat sizes its canvas by the ratio: on a screen of ratio 2 a page on the CPU would fill
-# four times the pixels, and a redraw cost such a browser up to 2.6 times the CPU
-# (BENCHMARKS.md, 2026-12-17); with a GPU the screen's ratio is kept.
+# ratio of at most 1, and less where its window has more than CPU_MAX_PIXELS CSS pixels, so it
+# fills at most that many (the browser scales the canvas up). Most of a redraw's cost on the CPU
+# is filling pixels: on a screen of ratio 2 a page filled four times the pixels and a redraw cost
+# up to 2.6 times the CPU (BENCHMARKS.md, 2026-12-17), and so would a window of four times the
+# area. meshcat sets its renderer's ratio once, so the page sets it again when the window is
+# resized (this listener runs before meshcat's, which then sizes the canvas at the new ratio).
+# With a GPU the screen's ratio is kept.
+# about the page of the 900 x 600 window every browser benchmark used (900 x 513 CSS pixels)
+CPU_MAX_PIXELS = 500_000
 PIXEL_RATIO_SCRIPT = SOFTWARE_CHECK_SCRIPT + """<script>
 (function () {
   const own = Object.getOwnPropertyDescriptor(window, "devicePixelRatio")
@@ -167,12 +173,18 @@ PIXEL_RATIO_SCRIPT = SOFTWARE_CHECK_SCRIPT + """<script>
     configurable: true,
     get: function () {
       const ratio = own.get.call(window);
-      return window.lpacSoftwareWebGL() ? Math.min(ratio, 1) : ratio;
+      if (!window.lpacSoftwareWebGL()) return ratio;
+      const area = window.innerWidth * window.innerHeight;
+      return Math.min(ratio, 1, area > 0 ? Math.sqrt(MAX_PIXELS / area) : 1);
     },
+  });
+  window.addEventListener("resize", function () {
+    const renderer = window.viewer && window.viewer.renderer;
+    if (renderer && window.lpacSoftwareWebGL()) renderer.setPixelRatio(window.devicePixelRatio);
   });
 })();
 </script>
-"""
+""".replace("MAX_PIXELS", repr(CPU_MAX_PIXELS))
 
 
 def check_max_fps(max_fps: float) -> float:
@@ -308,8 +320,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--multisample-on-cpu", action="store_true",
                         help="keep multisampling where WebGL runs on the CPU (slower)")  # fmt: skip
     parser.add_argument("--full-resolution-on-cpu", action="store_true",
-                        help="keep the screen's pixel ratio where WebGL runs on the CPU "
-                        "(slower on a high-density screen)")  # fmt: skip
+                        help="draw at the screen's pixel ratio where WebGL runs on the CPU, "
+                        "whatever the window's size (slower on a high-density screen or in a "
+                        "large window)")  # fmt: skip
     parser.add_argument("--ignore-sigint", action="store_true",
                         help="ignore Ctrl-C: a parent that started this with SIGINT blocked "
                         "handles it and terminates the server")  # fmt: skip

@@ -40,7 +40,8 @@ class MeshcatServer:
       max_fps: frames a second its page draws at most (0 = no cap; see ``meshcat_server``).
       multisample_on_cpu: keep the page's multisampling where WebGL runs on the CPU.
       full_resolution_on_cpu: keep the screen's pixel ratio where WebGL runs on the CPU (by
-        default such a page draws one pixel per CSS pixel).
+        default such a page draws one pixel per CSS pixel, and at most
+        ``meshcat_server.CPU_MAX_PIXELS`` in all).
     """
 
     def __init__(self, max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = False,
