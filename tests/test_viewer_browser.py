@@ -252,7 +252,7 @@ def test_the_served_page_fills_at_most_its_pixel_budget_on_software_webgl(
     chromium: Path, tmp_path: Path
 ) -> None:
     """In a window of more than ``CPU_MAX_PIXELS`` CSS pixels (at a screen ratio of 1) this
-    Chromium's page reads the ratio that fills the budget; in one of the budget's size, 1. The
+    Chromium's page reads the ratio that fills the budget; in a 900 x 600 one, below it, 1. The
     served page's canvas is sized so unless the server keeps the full resolution, and the page
     sets the ratio again when the window is resized."""
     from lpac_physics.viz.meshcat_server import CPU_MAX_PIXELS, PIXEL_RATIO_SCRIPT

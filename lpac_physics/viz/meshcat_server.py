@@ -156,14 +156,13 @@ SOFTWARE_GL_SCRIPT = SOFTWARE_CHECK_SCRIPT + """<script>
 
 # Runs before meshcat's script: where WebGL is drawn on the CPU, the page reads a device pixel
 # ratio of at most 1, and less where its window has more than CPU_MAX_PIXELS CSS pixels, so it
-# fills at most that many (the browser scales the canvas up). Most of a redraw's cost on the CPU
-# is filling pixels: on a screen of ratio 2 a page filled four times the pixels and a redraw cost
-# up to 2.6 times the CPU (BENCHMARKS.md, 2026-12-17), and so would a window of four times the
-# area. meshcat sets its renderer's ratio once, so the page sets it again when the window is
-# resized (this listener runs before meshcat's, which then sizes the canvas at the new ratio).
-# With a GPU the screen's ratio is kept.
-# about the page of the 900 x 600 window every browser benchmark used (900 x 513 CSS pixels)
-CPU_MAX_PIXELS = 500_000
+# fills at most that many (the browser scales the canvas up). On the CPU a redraw's cost grows
+# with the pixels it fills: on a screen of ratio 2 it cost up to 2.6 times the CPU, and in a
+# 1920 x 1080 window up to twice (BENCHMARKS.md, 2026-12-17 and 2026-12-18). meshcat sets its
+# renderer's ratio once, so the page sets it again when the window is resized (this listener
+# runs before meshcat's, which then sizes the canvas at the new ratio). With a GPU the screen's
+# ratio is kept.
+CPU_MAX_PIXELS = 500_000  # above the 900 x 513 page of the benchmarks' 900 x 600 window
 PIXEL_RATIO_SCRIPT = SOFTWARE_CHECK_SCRIPT + """<script>
 (function () {
   const own = Object.getOwnPropertyDescriptor(window, "devicePixelRatio")
