@@ -33,12 +33,18 @@ python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-3
     [--browser [shared|pinned|nice]] [--torch-threads N]   (VARIANT:tN: that variant's runs
     with PyTorch on N threads, paired with none:tN where it is given)
     [--variants none live live+nice live+idle live+warm live@0.1 live-loop@0.03 live-thread
-     record]
+     record] [--log runs.jsonl]
+
+``--log FILE`` appends each run to FILE as one JSON line, written as the run ends (so an
+interrupted benchmark keeps the runs it finished): the benchmark's start, the case, variant,
+repeat and the figures above. ``benchmarks/viewer_pool.py FILE`` pools the pairs of many such
+benchmarks, taken at different hours.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import queue
@@ -381,6 +387,16 @@ def paired_line(plain: list[dict[str, float]], variant: list[dict[str, float]]) 
             f"({100 * cpu[0]:+.1f} to {100 * cpu[-1]:+.1f})")
 
 
+def log_run(log: Path, record: dict[str, object]) -> None:
+    """Appends ``record`` to ``log`` as one JSON line, flushed to disk (NaN written as null)."""
+    line = json.dumps({k: None if isinstance(v, float) and math.isnan(v) else v
+                       for k, v in record.items()})  # fmt: skip
+    with log.open("a", encoding="utf-8") as f:
+        f.write(line + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def main() -> None:
     from lpac_physics.policy.threads import request_thread_invariant_products
 
@@ -400,6 +416,8 @@ def main() -> None:
     parser.add_argument("--numba-threads", type=int, default=1)
     parser.add_argument("--torch-threads", type=int, default=None,
                         help="PyTorch's threads for the LPAC policy (default: PyTorch's own)")
+    parser.add_argument("--log", type=Path, default=None,
+                        help="append each run to this file as a JSON line (viewer_pool.py)")
     args = parser.parse_args()
     for variant in args.variants:
         variant, _, threads = variant.partition(":t")  # VARIANT:tN: PyTorch on N threads
@@ -419,7 +437,8 @@ def main() -> None:
     if args.torch_threads is not None:
         torch.set_num_threads(args.torch_threads)
     steal0, total0 = steal_ticks()
-    print(f"{time.strftime('%Y-%m-%d %H:%M')}, repeats {args.repeats}, browser {args.browser}, "
+    started = time.strftime("%Y-%m-%dT%H:%M:%S")
+    print(f"{started[:16].replace('T', ' ')}, repeats {args.repeats}, browser {args.browser}, "
           f"PyTorch threads {torch.get_num_threads()}")
     with TemporaryDirectory() as tmp:
         for name in args.cases:
@@ -444,6 +463,10 @@ def main() -> None:
                         run = one_run(scenario, field, starts, case, base_variant, Path(tmp),
                                       args.browser, warm_browser)  # fmt: skip
                     runs[variant].append(run)
+                    if args.log is not None:
+                        log_run(args.log, {"started": started, "case": name,
+                                           "variant": variant, "repeat": repeat,
+                                           "browser": args.browser, **run})  # fmt: skip
             if warm_browser is not None:
                 warm_browser.close()
             plain = [r["loop_s"] for r in runs.get("none", [])] or [float("nan")]
