@@ -23,6 +23,8 @@ else to run). ``live+warm`` keeps one Chromium on one server's page for the whol
 (opened before the warm-up runs, so its start, page load and shader compiles are done once, as
 for a person who keeps the page open across runs; idle between its runs), so ``live`` against
 ``live+warm`` shows what a browser's start costs the run after it.
+``live-still`` keeps the page open on the run's scene but sends no frame in the loop but the
+last (``Pacing.min_interval_s`` of 1e9 s): what a watching browser's mere presence costs.
 ``live@D`` paces the frames by the pages' duty D alone, the loop's measured loss not paced
 (``live@0.05`` is how pages that render on the CPU were paced before 2026-12-17 16:30);
 ``live-loop@D`` paces them as ``live`` does but with the loop's duty D (``Pacing.loop_duty``).
@@ -293,6 +295,8 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         elif variant.startswith("live@"):  # live@D: the pages' duty D, the loop's loss unpaced
             pacing = Pacing(viewer_duty=float(variant[5:]), loop_duty=1.0)
             sink = LiveViewer(server.zmq_url, pacing=pacing)
+        elif variant == "live-still":  # the page open on the scene, no frame in the loop
+            sink = LiveViewer(server.zmq_url, pacing=Pacing(min_interval_s=1e9))
         elif variant in ("live", "live+nice", "live+idle"):
             sink = LiveViewer(server.zmq_url)
         else:
@@ -408,6 +412,7 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=["none", "live", "record"],
                         help="none, live, live+nice, live+idle (Chromium so placed), "
                         "live+warm (one Chromium kept on the page for the case), "
+                        "live-still (the page open, no frame in the loop but the last), "
                         "live@D (viewer_duty D, the loop's loss not paced), live-loop@D "
                         "(loop_duty D), live-thread, record")
 
@@ -424,11 +429,11 @@ def main() -> None:
         if threads and not threads.isdigit():
             parser.error(f"a variant's :tN suffix takes a thread count, got {threads!r}")
         if variant not in ("none", "live", "live+nice", "live+idle", "live+warm",
-                           "live-thread", "record") and not (
+                           "live-still", "live-thread", "record") and not (
                 variant.startswith("live@") and 0 < float(variant[5:]) <= 1) and not (
                 variant.startswith("live-loop@") and 0 < float(variant[10:]) <= 1):  # fmt: skip
             parser.error(f"unknown variant {variant!r}: none, live, live+nice, live+idle, "
-                         "live+warm, live@D, live-loop@D, live-thread, record")
+                         "live+warm, live-still, live@D, live-loop@D, live-thread, record")
     if args.browser == "pinned":
         os.sched_setaffinity(0, {0})  # before Numba's and torch's threads start
     numba.set_num_threads(args.numba_threads)
