@@ -61,6 +61,7 @@ from pathlib import Path
 from tempfile import TemporaryDirectory
 
 import numba
+from viewer_pool import mean_bound
 
 from lpac_physics.config import Scenario, load_scenario
 from lpac_physics.sim.registry import make_controller
@@ -361,13 +362,6 @@ def metered_loss(sink) -> float:
     return float("nan") if fraction is None else fraction
 
 
-def upper_t(dof: int) -> float:
-    """Student's t quantile for a one-sided 95 % bound with ``dof`` degrees of freedom."""
-    from scipy.stats import t
-
-    return float(t.ppf(0.95, dof))
-
-
 def paired_line(plain: list[dict[str, float]], variant: list[dict[str, float]]) -> str:
     """The variant's run against the no-viewer run of the same repeat, which ran next to it
     (seconds apart, where the medians compare runs minutes apart): median and range of the
@@ -380,12 +374,11 @@ def paired_line(plain: list[dict[str, float]], variant: list[dict[str, float]]) 
 
     wall, cpu = ratios("loop_s"), ratios("cpu_s")
     over = sum(r > 0.10 for r in wall)
-    error = statistics.stdev(wall) / math.sqrt(len(wall)) if len(wall) > 1 else float("nan")
-    bound = statistics.mean(wall) + upper_t(len(wall) - 1) * error if len(wall) > 1 else math.nan
+    mean, error, bound = mean_bound(wall)
     return (f"paired with the no-viewer run of its repeat: wall "
             f"{100 * statistics.median(wall):+.1f} % "
             f"({100 * wall[0]:+.1f} to {100 * wall[-1]:+.1f}, {over} of {len(wall)} over +10 %; "
-            f"mean {100 * statistics.mean(wall):+.1f} +- {100 * error:.1f} %, one-sided 95 % "
+            f"mean {100 * mean:+.1f} +- {100 * error:.1f} %, one-sided 95 % "
             f"upper bound on the mean {100 * bound:+.1f} %), "
             f"loop thread CPU {100 * statistics.median(cpu):+.1f} % "
             f"({100 * cpu[0]:+.1f} to {100 * cpu[-1]:+.1f})")

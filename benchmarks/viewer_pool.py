@@ -59,11 +59,16 @@ def paired_ratios(runs: list[dict]) -> dict[tuple[str, str], list[tuple[str, flo
     return out
 
 
-def upper_t(dof: int) -> float:
-    """Student's t quantile for a one-sided 95 % bound with ``dof`` degrees of freedom."""
+def mean_bound(ratios: list[float]) -> tuple[float, float, float]:
+    """The ratios' mean, its standard error and the mean's one-sided 95 % upper bound
+    (Student's t: the ratios taken as independent draws); the last two NaN for one ratio."""
+    mean = statistics.mean(ratios)
+    if len(ratios) < 2:
+        return mean, math.nan, math.nan
     from scipy.stats import t
 
-    return float(t.ppf(0.95, dof))
+    error = statistics.stdev(ratios) / math.sqrt(len(ratios))
+    return mean, error, mean + float(t.ppf(0.95, len(ratios) - 1)) * error
 
 
 def main() -> None:
@@ -88,9 +93,7 @@ def main() -> None:
         line = (f"  pooled: median {100 * statistics.median(ratios):+.1f} %, "
                 f"{over} of {len(ratios)} over +10 %")
         if len(ratios) > 1:
-            mean = statistics.mean(ratios)
-            error = statistics.stdev(ratios) / math.sqrt(len(ratios))
-            bound = mean + upper_t(len(ratios) - 1) * error
+            mean, error, bound = mean_bound(ratios)
             line += (f"; mean {100 * mean:+.1f} +- {100 * error:.1f} %, one-sided 95 % upper "
                      f"bound {100 * bound:+.1f} %")
         print(line)
