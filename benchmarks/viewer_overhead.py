@@ -61,7 +61,7 @@ from pathlib import Path
 from tempfile import TemporaryDirectory
 
 import numba
-from viewer_pool import mean_bound
+from viewer_pool import mean_bound, median_bound
 
 from lpac_physics.config import Scenario, load_scenario
 from lpac_physics.sim.registry import make_controller
@@ -367,8 +367,9 @@ def paired_line(plain: list[dict[str, float]], variant: list[dict[str, float]]) 
     (seconds apart, where the medians compare runs minutes apart): median and range of the
     ratios, for the loop's wall time and for its thread's CPU time, and the wall ratios' mean
     and its standard error (the repeats' order alternates, so a steady drift of the machine's
-    speed cancels in the mean of an even number of repeats, not in the median), and the mean's
-    one-sided 95 % upper bound (Student's t: the ratios taken as independent draws)."""
+    speed cancels in the mean of an even number of repeats, not in the median), and one-sided
+    95 % upper bounds on the median (distribution-free, ``viewer_pool.median_bound``) and on the
+    mean (Student's t: the ratios taken as independent draws)."""
     def ratios(key: str) -> list[float]:
         return sorted(v[key] / p[key] - 1 for p, v in zip(plain, variant, strict=True))
 
@@ -377,7 +378,8 @@ def paired_line(plain: list[dict[str, float]], variant: list[dict[str, float]]) 
     mean, error, bound = mean_bound(wall)
     return (f"paired with the no-viewer run of its repeat: wall "
             f"{100 * statistics.median(wall):+.1f} % "
-            f"({100 * wall[0]:+.1f} to {100 * wall[-1]:+.1f}, {over} of {len(wall)} over +10 %; "
+            f"(upper bound {100 * median_bound(wall):+.1f} %; "
+            f"{100 * wall[0]:+.1f} to {100 * wall[-1]:+.1f}, {over} of {len(wall)} over +10 %; "
             f"mean {100 * mean:+.1f} +- {100 * error:.1f} %, one-sided 95 % "
             f"upper bound on the mean {100 * bound:+.1f} %), "
             f"loop thread CPU {100 * statistics.median(cpu):+.1f} % "

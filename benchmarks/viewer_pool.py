@@ -3,10 +3,11 @@
 Each variant's run is paired with the no-viewer run of the same benchmark, case and repeat (and
 PyTorch thread suffix, ``VARIANT:tN`` with ``none:tN`` where both ran), as ``viewer_overhead.py``
 pairs them; the figure is the loop's wall time over its pair's, less 1. For each benchmark it
-prints the paired median, and over all of them, per case and variant, the pooled median, the
-pairs over +10 %, the mean with its standard error and one-sided 95 % upper bound (the pairs
-taken as independent draws; a pair in which the machine stalled weighs on the mean, not the
-median), and the medians by the hour the benchmark started.
+prints the paired median, and over all of them, per case and variant, the pooled median with
+its one-sided 95 % upper bound (``median_bound``), the pairs over +10 %, the mean with its
+standard error and one-sided 95 % upper bound (the pairs taken as independent draws; a pair in
+which the machine stalled weighs on the mean, not on the median or its bound), and the medians
+by the hour the benchmark started.
 
 python benchmarks/viewer_pool.py runs.jsonl [more.jsonl ...]
 """
@@ -71,6 +72,21 @@ def mean_bound(ratios: list[float]) -> tuple[float, float, float]:
     return mean, error, mean + float(t.ppf(0.95, len(ratios) - 1)) * error
 
 
+def median_bound(ratios: list[float], confidence: float = 0.95) -> float:
+    """A one-sided upper confidence bound on the ratios' median, distribution-free: the k-th
+    smallest ratio, k the least with P(Binomial(n, 1/2) <= k - 1) >= ``confidence`` (the
+    median exceeds it only if k or more of n independent draws fall below the median). Robust
+    to the pairs in which this VM stalled, which the mean's bound is not; NaN for fewer than
+    the log2(1 / (1 - confidence)) ratios a bound needs (5 at 95 %)."""
+    from scipy.stats import binom
+
+    n = len(ratios)
+    if n == 0 or binom.cdf(n - 1, n, 0.5) < confidence:
+        return math.nan
+    k = int(binom.ppf(confidence, n, 0.5)) + 1  # ppf: the least k - 1 whose cdf reaches it
+    return sorted(ratios)[k - 1]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("logs", nargs="+", type=Path, help="viewer_overhead.py --log files")
@@ -90,8 +106,10 @@ def main() -> None:
         for started, rs in sorted(by_benchmark.items()):
             print(f"  {started}: median {100 * statistics.median(rs):+.1f} % of {len(rs)}")
         over = sum(r > 0.10 for r in ratios)
-        line = (f"  pooled: median {100 * statistics.median(ratios):+.1f} %, "
-                f"{over} of {len(ratios)} over +10 %")
+        line = f"  pooled: median {100 * statistics.median(ratios):+.1f} %"
+        if not math.isnan(bound := median_bound(ratios)):
+            line += f" (one-sided 95 % upper bound {100 * bound:+.1f} %)"
+        line += f", {over} of {len(ratios)} over +10 %"
         if len(ratios) > 1:
             mean, error, bound = mean_bound(ratios)
             line += (f"; mean {100 * mean:+.1f} +- {100 * error:.1f} %, one-sided 95 % upper "

@@ -66,3 +66,40 @@ def test_the_command_pools_logs_and_names_a_malformed_line(tmp_path: Path) -> No
                           text=True)  # fmt: skip
     assert done.returncode == 2
     assert f"{missing}:1: a run needs started, variant, repeat, loop_s" in done.stderr
+
+
+def test_the_median_bound_is_the_binomial_order_statistic_and_covers_the_median() -> None:
+    from math import comb, isnan
+
+    import numpy as np
+
+    pool = viewer_pool()
+
+    def plain_k(n: int) -> int:  # the least k with P(Binomial(n, 1/2) <= k - 1) >= 0.95
+        return next(k for k in range(1, n + 1)
+                    if sum(comb(n, i) for i in range(k)) / 2**n >= 0.95)  # fmt: skip
+
+    ratios = [0.01 * i for i in range(40, 0, -1)]  # unsorted on purpose
+    for n in (5, 6, 12, 20, 32, 40):
+        assert pool.median_bound(ratios[:n]) == sorted(ratios[:n])[plain_k(n) - 1]
+    assert pool.median_bound(ratios[:32]) == sorted(ratios[:32])[21]  # the 22nd of 32
+    assert isnan(pool.median_bound(ratios[:4])) and isnan(pool.median_bound([]))
+    # a stalled pair moves the mean's bound, not the median's
+    assert pool.median_bound([*ratios[:11], 2.0]) == pool.median_bound([*ratios[:11], 0.5])
+    # coverage: the bound lies at or above the true median in at least 95 % of samples
+    rng = np.random.default_rng(6)
+    samples = rng.lognormal(mean=0.0, sigma=0.5, size=(4000, 16)) - 1.0  # median 0
+    covered = np.mean([pool.median_bound(list(s)) >= 0.0 for s in samples])
+    assert 0.95 <= covered < 0.99
+
+
+def test_the_command_prints_the_median_bound_where_there_are_enough_pairs(tmp_path: Path) -> None:
+    log = tmp_path / "runs.jsonl"
+    lines = [run("2026-12-18T10:32:00", "none", r, 10.0) for r in range(6)]
+    walls = (10.1, 10.2, 10.3, 10.4, 10.5, 13.0)
+    lines += [run("2026-12-18T10:32:00", "live", r, t) for r, t in enumerate(walls)]
+    log.write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    done = subprocess.run([sys.executable, str(POOL), str(log)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    # 6 pairs: the bound is the 6th smallest (P(Binomial(6, 1/2) <= 4) = 0.89 < 0.95)
+    assert "pooled: median +3.5 % (one-sided 95 % upper bound +30.0 %), 1 of 6 over" in done.stdout
