@@ -10,9 +10,10 @@ time in the on windows is set against the off windows' (their first ``SETTLE_S``
 so the machine's drift weighs on both alike. The frames fall in the on windows only, so these
 hold more of them than a run's average stretch does. The run's first ``SKIP_S`` (its first
 frame) are left out. Without ``--frames`` only the run's start frame (drawn before the loop)
-and last frame are drawn: the on windows then show what an idle page costs. The live viewer's
-own estimate of its frames' cost (``viz.loop_loss``, over the whole run) is printed next to
-it.
+and last frame are drawn: the on windows then show what an idle page costs. The on windows'
+extra time (their steps times the difference of the means) is also given as a share of the
+kept steps' time, which compares with the live viewer's own estimate of its frames' cost
+(``viz.loop_loss``, over the whole run), printed next to it with the frames drawn.
 
 python benchmarks/viewer_idle_browser.py [--cases mujoco-8-long kinematic-32-long]
     [--period 3.0] [--steps-factor 3] [--repeats 2] [--frames]
@@ -45,9 +46,9 @@ def signal_all(pids: set[int], sig: signal.Signals) -> None:
 
 
 def one_run(name: str, period_s: float, steps_factor: int, frames: bool
-            ) -> tuple[float, int, float, int, float | None]:  # fmt: skip
+            ) -> tuple[float, int, float, int, float | None, int]:  # fmt: skip
     """(mean step time in the on windows, their steps, in the off windows, their steps, the
-    live view's estimate of its frames' cost as a fraction of the loop)."""
+    live view's estimate of its frames' cost as a fraction of the loop, the frames drawn)."""
     from lpac_physics.sim.registry import make_controller
     from lpac_physics.sim.runner import run_controller
     from lpac_physics.viz.drawing_process import Pacing
@@ -122,7 +123,7 @@ def one_run(name: str, period_s: float, steps_factor: int, frames: bool
     same = halted[1:] == halted[:-1]
     on, stopped = kept & same & ~halted[1:], kept & same & halted[1:]
     return (float(dt[on].mean()), int(on.sum()), float(dt[stopped].mean()), int(stopped.sum()),
-            sink.loop_loss.fraction)  # fmt: skip
+            sink.loop_loss.fraction, sink.frames)  # fmt: skip
 
 
 def main() -> None:
@@ -140,13 +141,15 @@ def main() -> None:
     for name in args.cases:
         ratios = []
         for _ in range(args.repeats):
-            on_s, on_n, off_s, off_n, metered = one_run(name, args.period, args.steps_factor,
-                                                        args.frames)  # fmt: skip
+            on_s, on_n, off_s, off_n, metered, drawn = one_run(
+                name, args.period, args.steps_factor, args.frames)  # fmt: skip
             ratios.append(on_s / off_s - 1)
+            share = on_n * (on_s - off_s) / (on_n * on_s + off_n * off_s)
             estimate = "none" if metered is None else f"{100 * metered:+.1f} %"
             print(f"  {name}: step in the on windows {1e3 * on_s:.3f} ms ({on_n} steps), "
-                  f"off {1e3 * off_s:.3f} ms ({off_n}): {100 * ratios[-1]:+.1f} %; the live "
-                  f"view's own estimate {estimate}", flush=True)  # fmt: skip
+                  f"off {1e3 * off_s:.3f} ms ({off_n}): {100 * ratios[-1]:+.1f} %, "
+                  f"{100 * share:+.1f} % of the kept steps' time; the live view's own "
+                  f"estimate {estimate}, {drawn} frames", flush=True)  # fmt: skip
         print(f"{name}: on against off, median {100 * statistics.median(ratios):+.1f} %")
 
 

@@ -30,12 +30,15 @@ last (``Pacing.min_interval_s`` of 1e9 s): what a watching browser's mere presen
 ``live-loop@D`` paces them as ``live`` does but with the loop's duty D (``Pacing.loop_duty``).
 For each live variant it prints the live view's own estimate of the loop time its frames cost
 (``viz.loop_loss``), and also the CPU steal time (/proc/stat, as vmstat's "st").
+``again`` is a second run without a viewer in each repeat, an A/A control: its pairs with
+``none`` show how far two runs that differ in nothing fall apart on this machine, so how many
+of a live variant's pairs over +10 % the noise alone would give.
 
 python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32]
     [--browser [shared|pinned|nice]] [--torch-threads N]   (VARIANT:tN: that variant's runs
     with PyTorch on N threads, paired with none:tN where it is given)
-    [--variants none live live+nice live+idle live+warm live@0.1 live-loop@0.03 live-thread
-     record] [--log runs.jsonl]
+    [--variants none again live live+nice live+idle live+warm live@0.1 live-loop@0.03
+     live-thread record] [--log runs.jsonl]
 
 ``--log FILE`` appends each run to FILE as one JSON line, written as the run ends (so an
 interrupted benchmark keeps the runs it finished): the benchmark's start, the case, variant,
@@ -277,7 +280,7 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
     from lpac_physics.viz.replay import ReplayRecorder
 
     controller = make_controller(case.controller, scenario, field)
-    if variant == "none":
+    if variant in ("none", "again"):
         clock = LoopClock()
         r = run_controller(controller, scenario, field, starts, case.steps, observer=clock)
         return {"loop_s": r.wall_time_s, "cpu_s": clock.cpu_s, "draw_s": 0.0,
@@ -405,7 +408,8 @@ def main() -> None:
     parser.add_argument("--cases", nargs="+", default=["mujoco-8", "kinematic-32"],
                         choices=sorted(CASES))  # fmt: skip
     parser.add_argument("--variants", nargs="+", default=["none", "live", "record"],
-                        help="none, live, live+nice, live+idle (Chromium so placed), "
+                        help="none, again (none once more: an A/A control), live, "
+                        "live+nice, live+idle (Chromium so placed), "
                         "live+warm (one Chromium kept on the page for the case), "
                         "live-still (the page open, no frame in the loop but the last), "
                         "live@D (viewer_duty D, the loop's loss not paced), live-loop@D "
@@ -423,11 +427,11 @@ def main() -> None:
         variant, _, threads = variant.partition(":t")  # VARIANT:tN: PyTorch on N threads
         if threads and not threads.isdigit():
             parser.error(f"a variant's :tN suffix takes a thread count, got {threads!r}")
-        if variant not in ("none", "live", "live+nice", "live+idle", "live+warm",
+        if variant not in ("none", "again", "live", "live+nice", "live+idle", "live+warm",
                            "live-still", "live-thread", "record") and not (
                 variant.startswith("live@") and 0 < float(variant[5:]) <= 1) and not (
                 variant.startswith("live-loop@") and 0 < float(variant[10:]) <= 1):  # fmt: skip
-            parser.error(f"unknown variant {variant!r}: none, live, live+nice, live+idle, "
+            parser.error(f"unknown variant {variant!r}: none, again, live, live+nice, live+idle, "
                          "live+warm, live-still, live@D, live-loop@D, live-thread, record")
     if args.browser == "pinned":
         os.sched_setaffinity(0, {0})  # before Numba's and torch's threads start
