@@ -32,13 +32,16 @@ For each live variant it prints the live view's own estimate of the loop time it
 (``viz.loop_loss``), and also the CPU steal time (/proc/stat, as vmstat's "st").
 ``again`` is a second run without a viewer in each repeat, an A/A control: its pairs with
 ``none`` show how far two runs that differ in nothing fall apart on this machine, so how many
-of a live variant's pairs over +10 % the noise alone would give.
+of a live variant's pairs over +10 % the noise alone would give. Before each run of every
+variant the benchmark waits ``--settle`` seconds (default 2), and after a run with Chromium it
+first waits for all of Chromium's processes to be gone, so that no run starts in the wake of a
+browser's exit (BENCHMARKS.md, 2026-12-18, the A/A control).
 
 python benchmarks/viewer_overhead.py [--repeats 3] [--cases mujoco-8 kinematic-32]
     [--browser [shared|pinned|nice]] [--torch-threads N]   (VARIANT:tN: that variant's runs
     with PyTorch on N threads, paired with none:tN where it is given)
     [--variants none again live live+nice live+idle live+warm live@0.1 live-loop@0.03
-     live-thread record] [--log runs.jsonl]
+     live-thread record] [--settle 2.0] [--log runs.jsonl]
 
 ``--log FILE`` appends each run to FILE as one JSON line, written as the run ends (so an
 interrupted benchmark keeps the runs it finished): the benchmark's start, the case, variant,
@@ -144,6 +147,26 @@ def process_tree_cpu_s(root: int) -> float:
     return total
 
 
+def stop_browser(chrome: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """Ends Chromium and waits until all its processes are gone (or zombies), not only the
+    first: its renderer and GPU processes outlive it briefly, and a run started meanwhile
+    shares the CPUs with their exit."""
+    tree = process_tree(chrome.pid)
+    chrome.terminate()
+    chrome.wait()
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and any(alive(pid) for pid in tree - {chrome.pid}):
+        time.sleep(0.05)
+
+
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie (/proc)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
 class WarmBrowser:
     """One Meshcat server with Chromium on its page for a whole case (``live+warm``). Between
     its runs the page is idle (no frames come); it is not stopped, as Chromium's hang watchdog
@@ -160,8 +183,7 @@ class WarmBrowser:
         time.sleep(3.0)  # page loaded and connected
 
     def close(self) -> None:
-        self.chrome.terminate()
-        self.chrome.wait()
+        stop_browser(self.chrome)
         self.server.close()
 
 
@@ -328,8 +350,7 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         drain = time.perf_counter() - t
     finally:
         if chrome is not None:
-            chrome.terminate()
-            chrome.wait()
+            stop_browser(chrome)
         if server is not None:
             server.close()
     return {"loop_s": r.wall_time_s, "cpu_s": cpu, "draw_s": observer.busy_s,
@@ -420,9 +441,13 @@ def main() -> None:
     parser.add_argument("--numba-threads", type=int, default=1)
     parser.add_argument("--torch-threads", type=int, default=None,
                         help="PyTorch's threads for the LPAC policy (default: PyTorch's own)")
+    parser.add_argument("--settle", type=float, default=2.0,
+                        help="seconds to wait before each run, every variant alike (default 2)")
     parser.add_argument("--log", type=Path, default=None,
                         help="append each run to this file as a JSON line (viewer_pool.py)")
     args = parser.parse_args()
+    if not 0 <= args.settle < math.inf:
+        parser.error(f"--settle takes seconds >= 0, got {args.settle}")
     for variant in args.variants:
         variant, _, threads = variant.partition(":t")  # VARIANT:tN: PyTorch on N threads
         if threads and not threads.isdigit():
@@ -463,6 +488,7 @@ def main() -> None:
                 # weighs on each variant alike within a pair of repeats
                 order = args.variants if repeat % 2 == 0 else args.variants[::-1]
                 for variant in order:
+                    time.sleep(args.settle)
                     with torch_threads(variant) as base_variant:
                         run = one_run(scenario, field, starts, case, base_variant, Path(tmp),
                                       args.browser, warm_browser)  # fmt: skip
@@ -470,7 +496,8 @@ def main() -> None:
                     if args.log is not None:
                         log_run(args.log, {"started": started, "case": name,
                                            "variant": variant, "repeat": repeat,
-                                           "browser": args.browser, **run})  # fmt: skip
+                                           "browser": args.browser,
+                                           "settle_s": args.settle, **run})  # fmt: skip
             if warm_browser is not None:
                 warm_browser.close()
             plain = [r["loop_s"] for r in runs.get("none", [])] or [float("nan")]

@@ -2,7 +2,9 @@
 
 Each variant's run is paired with the no-viewer run of the same benchmark, case and repeat (and
 PyTorch thread suffix, ``VARIANT:tN`` with ``none:tN`` where both ran), as ``viewer_overhead.py``
-pairs them; the figure is the loop's wall time over its pair's, less 1. For each benchmark it
+pairs them; the figure is the loop's wall time over its pair's, less 1. Benchmarks run with a
+settling wait before each run (``--settle``; runs logged without one had none) are pooled
+apart from those without, by its length. For each benchmark it
 prints the paired median, and over all of them, per case and variant, the pooled median with
 its one-sided 95 % upper bound (``median_bound``), the pairs over +10 %, the mean with its
 standard error and one-sided 95 % upper bound (the pairs taken as independent draws; a pair in
@@ -45,7 +47,8 @@ def read_runs(paths: list[Path]) -> list[dict]:
 
 def paired_ratios(runs: list[dict]) -> dict[tuple[str, str], list[tuple[str, float]]]:
     """(case, variant) -> [(benchmark start, wall ratio - 1)] for every variant run whose
-    no-viewer run of the same benchmark, case and repeat was logged."""
+    no-viewer run of the same benchmark, case and repeat was logged; a variant run with a
+    settling wait before it (``settle_s``) is keyed ``VARIANT, settled S s``."""
     plain = {(r["started"], r["case"], r["repeat"], r["variant"].partition(":t")[2]): r
              for r in runs if r["variant"].partition(":t")[0] == "none"}  # fmt: skip
     out: dict[tuple[str, str], list[tuple[str, float]]] = defaultdict(list)
@@ -56,7 +59,9 @@ def paired_ratios(runs: list[dict]) -> dict[tuple[str, str], list[tuple[str, flo
         pair = plain.get((r["started"], r["case"], r["repeat"], threads)) or plain.get(
             (r["started"], r["case"], r["repeat"], ""))
         if pair is not None:
-            out[r["case"], r["variant"]].append((r["started"], r["loop_s"] / pair["loop_s"] - 1))
+            settle_s = r.get("settle_s") or 0.0
+            variant = f"{r['variant']}, settled {settle_s:g} s" if settle_s else r["variant"]
+            out[r["case"], variant].append((r["started"], r["loop_s"] / pair["loop_s"] - 1))
     return out
 
 

@@ -103,3 +103,17 @@ def test_the_command_prints_the_median_bound_where_there_are_enough_pairs(tmp_pa
     assert done.returncode == 0, done.stderr
     # 6 pairs: the bound is the 6th smallest (P(Binomial(6, 1/2) <= 4) = 0.89 < 0.95)
     assert "pooled: median +3.5 % (one-sided 95 % upper bound +30.0 %), 1 of 6 over" in done.stdout
+
+
+def test_runs_with_a_settling_wait_are_pooled_apart_by_its_length() -> None:
+    pool = viewer_pool()
+    settled = [{**run("2026-12-18T11:55:00", v, 0, t), "settle_s": 2.0}
+               for v, t in (("none", 10.0), ("live", 10.4), ("again", 9.9))]  # fmt: skip
+    earlier = "2026-12-18T10:50:00"
+    runs = [run(earlier, "none", 0, 10.0), run(earlier, "live", 0, 11.0), *settled]
+    pairs = pool.paired_ratios(runs)
+    assert sorted(pairs) == [("quickstart", "again, settled 2 s"), ("quickstart", "live"),
+                             ("quickstart", "live, settled 2 s")]  # fmt: skip
+    assert pairs["quickstart", "live, settled 2 s"] == [("2026-12-18T11:55:00",
+                                                         pytest.approx(0.04))]  # fmt: skip
+    assert pairs["quickstart", "live"] == [(earlier, pytest.approx(0.1))]
