@@ -149,8 +149,7 @@ def process_tree_cpu_s(root: int) -> float:
 
 def stop_browser(chrome: subprocess.Popen, timeout_s: float = 10.0) -> None:
     """Ends Chromium and waits until all its processes are gone (or zombies), not only the
-    first: its renderer and GPU processes outlive it briefly, and a run started meanwhile
-    shares the CPUs with their exit."""
+    first, which the others outlived by up to 0.03 s in a check (BENCHMARKS.md, 2026-12-18)."""
     tree = process_tree(chrome.pid)
     chrome.terminate()
     chrome.wait()
@@ -400,10 +399,12 @@ def paired_line(plain: list[dict[str, float]], variant: list[dict[str, float]]) 
     wall, cpu = ratios("loop_s"), ratios("cpu_s")
     over = sum(r > 0.10 for r in wall)
     mean, error, bound = mean_bound(wall)
+    median_up = median_bound(wall)  # NaN below 5 pairs
+    median_text = "" if math.isnan(median_up) else f"upper bound {100 * median_up:+.1f} %; "
     return (f"paired with the no-viewer run of its repeat: wall "
             f"{100 * statistics.median(wall):+.1f} % "
-            f"(upper bound {100 * median_bound(wall):+.1f} %; "
-            f"{100 * wall[0]:+.1f} to {100 * wall[-1]:+.1f}, {over} of {len(wall)} over +10 %; "
+            f"({median_text}{100 * wall[0]:+.1f} to {100 * wall[-1]:+.1f}, "
+            f"{over} of {len(wall)} over +10 %; "
             f"mean {100 * mean:+.1f} +- {100 * error:.1f} %, one-sided 95 % "
             f"upper bound on the mean {100 * bound:+.1f} %), "
             f"loop thread CPU {100 * statistics.median(cpu):+.1f} % "

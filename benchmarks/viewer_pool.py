@@ -4,12 +4,12 @@ Each variant's run is paired with the no-viewer run of the same benchmark, case 
 PyTorch thread suffix, ``VARIANT:tN`` with ``none:tN`` where both ran), as ``viewer_overhead.py``
 pairs them; the figure is the loop's wall time over its pair's, less 1. Benchmarks run with a
 settling wait before each run (``--settle``; runs logged without one had none) are pooled
-apart from those without, by its length. For each benchmark it
-prints the paired median, and over all of them, per case and variant, the pooled median with
-its one-sided 95 % upper bound (``median_bound``), the pairs over +10 %, the mean with its
-standard error and one-sided 95 % upper bound (the pairs taken as independent draws; a pair in
-which the machine stalled weighs on the mean, not on the median or its bound), and the medians
-by the hour the benchmark started.
+apart from those without, by its length. For each benchmark it prints the paired median, and
+over all of them, per case and variant, the pooled median with its one-sided 95 % upper bound
+(``median_bound``), the pairs over +10 %, the mean with its standard error and one-sided 95 %
+upper bound (the pairs taken as independent draws; a pair in which the machine stalled weighs
+on the mean, not on the median or its bound), and the medians by the hour the benchmark
+started.
 
 python benchmarks/viewer_pool.py runs.jsonl [more.jsonl ...]
 """
