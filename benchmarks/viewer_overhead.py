@@ -114,15 +114,20 @@ def steal_ticks() -> tuple[int, int]:
     return fields[7], sum(fields[:8])
 
 
+def stat_fields(pid: int) -> list[str] | None:
+    """The fields of /proc/PID/stat after the command's name (state first); None once the
+    process has exited."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+
+
 def process_tree(root: int) -> set[int]:
     """Process ``root`` and its live descendants (/proc)."""
     parents: dict[int, int] = {}
     for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue  # exited meanwhile
+        if entry.name.isdigit() and (fields := stat_fields(int(entry.name))) is not None:
             parents[int(entry.name)] = int(fields[1])
     tree, frontier = {root}, [root]
     while frontier:
@@ -138,9 +143,7 @@ def process_tree_cpu_s(root: int) -> float:
     the children it has reaped."""
     total = 0.0
     for pid in process_tree(root):
-        try:
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
+        if (fields := stat_fields(pid)) is None:
             continue  # exited meanwhile
         utime, stime, cutime, cstime = (int(v) for v in fields[11:15])
         total += (utime + stime + (cutime + cstime if pid == root else 0)) / CLOCK_TICKS_PER_S
@@ -160,10 +163,8 @@ def stop_browser(chrome: subprocess.Popen, timeout_s: float = 10.0) -> None:
 
 def alive(pid: int) -> bool:
     """Whether process ``pid`` exists and is not a zombie (/proc)."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return False
+    fields = stat_fields(pid)
+    return fields is not None and fields[0] != "Z"
 
 
 class WarmBrowser:
