@@ -99,9 +99,10 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from lpac_physics.policy.dataset import GenerationSpec, generate
 
     scenario = _scenario_with_overrides(args)
+    optional = {"episode": args.episode, "converged_samples": args.converged_samples}
     spec = GenerationSpec(
         worlds=args.worlds, seed=args.seed_base, every=args.every, driver=args.driver,
-        expert_mix=args.expert_mix,
+        expert_mix=args.expert_mix, **{k: v for k, v in optional.items() if v is not None},
     )  # fmt: skip
     report = generate(args.out, scenario, spec, make_parallel_map(args.workers), _progress(args))
     if not args.quiet:
@@ -110,6 +111,27 @@ def cmd_generate(args: argparse.Namespace) -> int:
             f"{report['samples']} samples in {report['seconds']:.1f} s "
             f"({report['samples_per_s']:.1f} samples/s)"
         )
+    return 0
+
+
+def cmd_data(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from lpac_physics.policy.dataset import dataset_stats, load_dataset, until_converged_dataset
+
+    if args.until_converged != bool(args.out):
+        raise ValueError("--until-converged writes a filtered copy: give both it and --out DST")
+    if args.until_converged:
+        stats = until_converged_dataset(args.data, args.out)
+    else:
+        stats = dataset_stats(load_dataset(args.data))
+    if args.json:
+        print(json.dumps(asdict(stats)))
+    else:
+        print(f"{args.out or args.data}: {stats.samples} samples of {stats.worlds} worlds; "
+              f"converged {100 * stats.converged_share:.1f} % of samples, zero labels "
+              f"{100 * stats.zero_label_share:.1f} % of robots, label RMS "
+              f"{stats.label_rms_mps:.2f} m/s, {stats.duplicate_samples} duplicated states")
     return 0
 
 
@@ -422,6 +444,13 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--worlds", type=int, required=True, help="number of random worlds")
     gen.add_argument("--seed", dest="seed_base", type=int, default=0, help="base seed of worlds")
     gen.add_argument("--every", type=int, default=5, help="store a sample every N steps")
+    gen.add_argument(
+        "--episode", choices=("until-converged", "fixed"),
+        help="until-converged (default, the reference's): an episode ends once the expert has "
+        "converged; fixed: run.steps steps, then copies of the converged state",
+    )  # fmt: skip
+    gen.add_argument("--converged-samples", type=int,
+                     help="copies of the converged state at an episode's end (default 1)")
     gen.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
     gen.add_argument(
         "--driver", default="clairvoyant", metavar="CONTROLLER",
@@ -433,6 +462,15 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--quiet", action="store_true", help="no progress bar or report")
     gen.set_defaults(func=cmd_generate, controller=None, seed=None, steps=None, idf=None,
                      positions=None)  # fmt: skip
+
+    data = sub.add_parser("data", help="what an expert dataset holds; cut it to until-converged")
+    data.add_argument("data", metavar="DATA", help="dataset folder written by `generate`")
+    data.add_argument("--until-converged", action="store_true",
+                      help="write a copy whose episodes end at the expert's convergence, with no "
+                      "state twice (needs --out)")  # fmt: skip
+    data.add_argument("--out", metavar="DST", help="new folder for the copy")
+    data.add_argument("--json", action="store_true", help="print one JSON object")
+    data.set_defaults(func=cmd_data)
 
     train = sub.add_parser("train", help="train an LPAC policy on expert data (resumable)")
     train.add_argument("data", nargs="+", help="dataset folder(s) written by `generate`")

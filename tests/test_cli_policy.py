@@ -89,6 +89,28 @@ def test_generate_again_resumes_and_reports(pipeline, capsys: pytest.CaptureFixt
     assert capsys.readouterr().out.startswith("0 worlds generated (3 in ")
 
 
+def test_generate_episode_options_and_the_data_command(
+    pipeline, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+):
+    fixed = tmp_path / "fixed"
+    assert main(["generate", str(pipeline["toml"]), "--out", str(fixed), "--worlds", "2",
+                 "--episode", "fixed", "--converged-samples", "3", "--workers", "1",
+                 "--quiet"]) == 0  # fmt: skip
+    spec = json.loads((fixed / "manifest.json").read_text())["spec"]
+    assert spec["episode"] == "fixed" and spec["converged_samples"] == 3
+    assert main(["data", str(fixed), "--json"]) == 0
+    before = json.loads(capsys.readouterr().out)
+    assert before["samples"] == len(load_dataset(fixed)) and before["duplicate_samples"] >= 4
+    cut = tmp_path / "cut"
+    assert main(["data", str(fixed), "--until-converged", "--out", str(cut)]) == 0
+    line = capsys.readouterr().out
+    assert line.startswith(f"{cut}: ") and line.endswith("0 duplicated states\n")
+    assert main(["data", str(fixed), "--out", str(tmp_path / "x")]) == 2
+    one_error_line(capsys, "--until-converged")
+    assert main(["data", str(tmp_path / "none")]) == 2
+    one_error_line(capsys, "manifest.json is missing")
+
+
 def test_train_writes_a_loadable_policy_and_curves(pipeline):
     train = pipeline["train"]
     policy = load_policy(pipeline["best"])

@@ -76,7 +76,8 @@ def test_labels_are_clairvoyant_at_the_states_the_learner_visits(learner: Path):
 def test_full_expert_mix_follows_the_expert_without_its_freeze(learner: Path):
     no_freeze = SCENARIO.replace(**{"control.freeze_oscillating": False})
     mixed = expert_episode(no_freeze, spec(driver=f"lpac:{learner}", expert_mix=1.0))
-    plain = expert_episode(no_freeze, spec(converged_samples=0, max_extra_steps=0))
+    plain = expert_episode(no_freeze, spec(episode="fixed", converged_samples=0,
+                                          max_extra_steps=0))
     n = len(mixed["steps"])
     np.testing.assert_array_equal(mixed["positions"], plain["positions"][:n])
     np.testing.assert_array_equal(mixed["actions"], plain["actions"][:n])

@@ -21,9 +21,13 @@ from lpac_physics.policy.dataset import (
     DatasetError,
     GenerationSpec,
     chunk_path,
+    dataset_stats,
+    expert_episode,
     generate,
     load_chunk,
     load_dataset,
+    until_converged_chunk,
+    until_converged_dataset,
 )
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.sensing.sensed import SensedMaps
@@ -34,8 +38,8 @@ from lpac_physics.world.build import build_field, initial_positions, scenario_rn
 SCENARIO = Scenario().replace(**{"world.size_m": 128.0, "robots.count": 4,
                                  "world.num_features": 3, "run.steps": 12,
                                  "comm.range_m": 64.0})  # fmt: skip
-SPEC = GenerationSpec(worlds=2, seed=3, every=5, converged_samples=2, max_extra_steps=40,
-                      window_cells=64, map_px=32)  # fmt: skip
+SPEC = GenerationSpec(worlds=2, seed=3, every=5, episode="fixed", converged_samples=2,
+                      max_extra_steps=40, window_cells=64, map_px=32)  # fmt: skip
 CHUNK_ARRAYS = {
     # name: (dtype, shape as a function of S samples, N robots, P pixels, E edges)
     "importance": (np.float16, lambda s, n, p, e: (s, n, p, p)),
@@ -321,7 +325,8 @@ def test_other_settings_in_the_same_folder_raise(copy: Path, scenario, spec):
 @pytest.mark.parametrize(
     "kwargs",
     [{"worlds": 0}, {"worlds": 1, "every": 0}, {"worlds": 1, "seed": -1},
-     {"worlds": 1, "converged_samples": -1}, {"worlds": 1, "max_extra_steps": -2}],
+     {"worlds": 1, "converged_samples": -1}, {"worlds": 1, "max_extra_steps": -2},
+     {"worlds": 1, "episode": "forever"}],
 )  # fmt: skip
 def test_generation_spec_rejects_bad_values(kwargs: dict):
     with pytest.raises(ValueError):
@@ -329,8 +334,8 @@ def test_generation_spec_rejects_bad_values(kwargs: dict):
 
 
 def test_no_converged_samples_when_not_asked(tmp_path: Path):
-    spec = GenerationSpec(worlds=1, seed=3, every=4, converged_samples=0, max_extra_steps=5,
-                          window_cells=64)  # fmt: skip
+    spec = GenerationSpec(worlds=1, seed=3, every=4, episode="fixed", converged_samples=0,
+                          max_extra_steps=5, window_cells=64)  # fmt: skip
     generate(tmp_path / "d", SCENARIO, spec, progress=False)
     a = load_chunk(chunk_path(tmp_path / "d", 0))
     assert a["steps"].tolist() == [0, 4, 8, 12]
@@ -416,3 +421,87 @@ def test_rebuilt_context_channels_on_a_non_square_world(rectangular_idf: Scenari
         expected = np.zeros((4, 4, 32, 32), dtype=np.float32)
         builder.add_context(expected, data.positions[s].astype(np.float64), data.sample_edges(s))
         np.testing.assert_allclose(data.maps(np.array([s]))[0][:, 1:], expected[:, 1:], atol=1e-5)
+
+
+# --------------------------------------------------------------------------- until-converged
+UNTIL = GenerationSpec(worlds=2, seed=3, every=5, max_extra_steps=300, window_cells=64)
+LONG = SCENARIO.replace(**{"run.steps": 60})
+
+
+def test_until_converged_samples_every_few_steps_and_ends_at_the_converged_state():
+    for w in (0, 1):
+        episode = replay(w, UNTIL, LONG)
+        stop = next(t for t, e in enumerate(episode) if e["converged"])
+        a = expert_episode(LONG.replace(seed=world_seed(UNTIL.seed, w)), UNTIL)
+        assert a["steps"].tolist() == [*range(0, stop, 5), stop]
+        for k, t in enumerate(a["steps"]):
+            assert np.array_equal(a["positions"][k], episode[t]["positions"].astype(np.float32))
+            np.testing.assert_allclose(a["actions"][k], episode[t]["actions"], atol=1e-5)
+        assert not a["actions"][-1].any() and a["actions"][:-1].any(axis=(1, 2)).all()
+        stats_keys = {p.tobytes() for p in a["positions"]}
+        assert len(stats_keys) == len(a["steps"])  # no state twice
+
+
+def test_an_expert_that_never_converges_ends_at_the_extra_steps_cap():
+    spec = GenerationSpec(worlds=1, seed=3, every=5, max_extra_steps=3, window_cells=64)
+    no_freeze = SCENARIO.replace(**{"control.freeze_oscillating": False})
+    a = expert_episode(no_freeze.replace(seed=world_seed(3, 0)), spec)
+    assert a["steps"].tolist() == list(range(0, SCENARIO.run.steps + 4, 5))
+
+
+def test_cutting_fixed_chunks_gives_the_until_converged_shape(dataset: Path, tmp_path: Path):
+    for w in (0, 1):
+        fixed = load_chunk(chunk_path(dataset, w))
+        cut = until_converged_chunk(fixed)
+        zero = np.flatnonzero(~fixed["actions"].any(axis=(1, 2)))
+        end = zero[0] + 1 if len(zero) else len(fixed["steps"])
+        firsts = {fixed["positions"][s].tobytes(): s for s in reversed(range(end))}
+        keep = sorted(firsts.values())
+        assert cut["steps"].tolist() == fixed["steps"][keep].tolist()
+        for k, s in enumerate(keep):
+            np.testing.assert_array_equal(cut["importance"][k], fixed["importance"][s])
+            ptr = fixed["edge_ptr"]
+            np.testing.assert_array_equal(cut["edges"][cut["edge_ptr"][k] : cut["edge_ptr"][k + 1]],
+                                          fixed["edges"][ptr[s] : ptr[s + 1]])  # fmt: skip
+    stats = until_converged_dataset(dataset, tmp_path / "cut")
+    assert stats.duplicate_samples == 0
+    assert dataset_stats(load_dataset(dataset)).duplicate_samples > 0  # the copies
+    with pytest.raises(DatasetError, match="filtered from"):
+        generate(tmp_path / "cut", SCENARIO, UNTIL, progress=False)
+    with pytest.raises(DatasetError, match="not empty"):
+        until_converged_dataset(dataset, tmp_path / "cut")
+
+
+def test_a_repeated_state_is_cut_even_before_convergence():
+    a = {"importance": np.zeros((3, 2, 4, 4), np.float16),
+         "positions": np.array([[[0, 0], [1, 1]], [[0, 0], [1, 1]], [[2, 0], [1, 1]]], np.float32),
+         "actions": np.ones((3, 2, 2), np.float32), "steps": np.array([0, 5, 10], np.int32),
+         "edges": np.array([[0, 1], [1, 0], [0, 1], [1, 0]], np.int32),
+         "edge_ptr": np.array([0, 2, 2, 4])}  # fmt: skip
+    cut = until_converged_chunk(a)
+    assert cut["steps"].tolist() == [0, 10]
+    assert cut["edge_ptr"].tolist() == [0, 2, 4]
+
+
+def test_dataset_stats_count_what_they_say(dataset: Path):
+    data = load_dataset(dataset)
+    stats = dataset_stats(data)
+    assert stats.samples == len(data) and stats.worlds == 2
+    zero = ~np.any(data.actions != 0, axis=2)
+    assert stats.zero_label_share == pytest.approx(zero.mean())
+    assert stats.converged_share == pytest.approx(zero.all(axis=1).mean())
+    speed2 = (data.actions.astype(np.float64) ** 2).sum(axis=2)
+    assert stats.label_rms_mps == pytest.approx(np.sqrt(speed2.mean()))
+    # fixed episodes: SPEC.converged_samples copies of the final state per world
+    assert stats.duplicate_samples >= 2 * (SPEC.converged_samples - 1)
+
+
+def test_an_old_manifest_without_episode_resumes_as_fixed(copy: Path):
+    m = json.loads((copy / MANIFEST).read_text())
+    del m["spec"]["episode"]
+    (copy / MANIFEST).write_text(json.dumps(m))
+    chunk_path(copy, 1).unlink()
+    assert generate(copy, SCENARIO, SPEC, progress=False)["generated"] == 1
+    with pytest.raises(DatasetError, match="other settings"):
+        generate(copy, SCENARIO, GenerationSpec(**{**SPEC.__dict__, "episode": "until-converged"}),
+                 progress=False)  # fmt: skip

@@ -1,6 +1,16 @@
 """Expert data: the Clairvoyant CVT drives random worlds; every few steps the robots' local
 importance maps, positions, communication graph and the expert's velocities are stored.
 
+Two episode shapes (``GenerationSpec.episode``):
+  "until-converged" (default, the reference implementation's): a sample every ``every`` steps
+      until the expert has converged; the converged state (all labels 0) is the episode's last
+      sample, stored once. No state is stored twice, and converged samples are about 1-2 % of
+      the data (one per world of 50-100 samples).
+  "fixed": a sample every ``every`` steps up to ``run.steps``, then ``converged_samples`` copies
+      of the state at which the expert has converged after ``run.steps``. Robots frozen at
+      their goals repeat one state, so this shape stores many identical converged samples.
+``until_converged_dataset`` turns a "fixed" dataset into the first shape.
+
 On disk (``DIR``): ``manifest.json`` (the settings; a resumed run must match them) and one
 ``world-NNNNNN.npz`` chunk per world, written to a temporary name and renamed, so a chunk is
 either complete or absent. An interrupted generation resumes by generating the missing worlds.
@@ -26,6 +36,7 @@ import zipfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -53,6 +64,11 @@ from lpac_physics.world.field import ImportanceField
 MANIFEST = "manifest.json"
 WORLD_ID_STRIDE = 1_000_000
 FORMAT = "lpac-physics/expert-data"
+UNTIL_CONVERGED = "until-converged"
+FIXED = "fixed"
+EPISODES = (UNTIL_CONVERGED, FIXED)
+FILTERED_FROM = "filtered_from"  # manifest key of a dataset made by ``until_converged_dataset``
+Episode = Literal["until-converged", "fixed"]
 
 
 class DatasetError(ValueError):
@@ -67,9 +83,12 @@ class GenerationSpec:
       worlds: number of random worlds (one chunk each).
       seed: base seed; world w uses ``world_seed(seed, w)`` as its scenario seed.
       every: store a sample every this many control steps (paper: 5).
-      converged_samples: extra copies of the final state once the expert has converged (or the
-        extra steps ran out), so the policy learns to stop (reference: about 2 % of samples).
-      max_extra_steps: how long past ``run.steps`` to wait for convergence.
+      episode: "until-converged" or "fixed" (module docstring). With a driver other than the
+        expert, every episode runs ``run.steps`` steps (the learner's states are the point).
+      converged_samples: copies of the converged state stored at the episode's end, so the
+        policy learns to stop (1: no state twice; the old "fixed" data used 4).
+      max_extra_steps: how long past ``run.steps`` to wait for convergence; an expert that has
+        not converged by then ends its episode there.
       window_cells, map_px: CNN map geometry (paper: 256 -> 32).
       driver: the controller that moves the robots ("clairvoyant": plain imitation data, the
         paper's; "lpac:PATH": the learner, for DAgger-style data whose states the learner visits).
@@ -82,7 +101,8 @@ class GenerationSpec:
     worlds: int
     seed: int = 0
     every: int = 5
-    converged_samples: int = 4
+    episode: Episode = UNTIL_CONVERGED
+    converged_samples: int = 1
     max_extra_steps: int = 600
     window_cells: int = MapSpec.window_cells
     map_px: int = MapSpec.size_px
@@ -96,6 +116,8 @@ class GenerationSpec:
             raise ValueError(f"worlds must be >= 1, got {self.worlds}")
         if self.every < 1:
             raise ValueError(f"every must be >= 1, got {self.every}")
+        if self.episode not in EPISODES:
+            raise ValueError(f"episode must be one of {', '.join(EPISODES)}, got {self.episode!r}")
         if self.seed < 0 or self.converged_samples < 0 or self.max_extra_steps < 0:
             raise ValueError("seed, converged_samples and max_extra_steps must be >= 0")
         if self.driver not in CONTROLLER_NAMES and not self.driver.startswith(POLICY_PREFIX):
@@ -155,11 +177,16 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
     if driver is not None:
         driver.reset(obs)
     last = scenario.run.steps + (spec.max_extra_steps if expert_drives else 0)
+    until_converged = expert_drives and spec.episode == UNTIL_CONVERGED
+    sample_until = last if until_converged else scenario.run.steps
     for t in range(last + 1):
         u = expert.actions(obs)
-        if t <= scenario.run.steps and t % spec.every == 0:
+        if until_converged and expert.converged:
+            record(t, obs, u, spec.converged_samples)
+            break
+        if t <= sample_until and t % spec.every == 0:
             record(t, obs, u)
-        if t >= scenario.run.steps and (expert.converged or t == last):
+        if not until_converged and t >= scenario.run.steps and (expert.converged or t == last):
             if spec.converged_samples and expert_drives:
                 record(t, obs, u, spec.converged_samples)
             break
@@ -211,7 +238,9 @@ def _manifest(scenario: Scenario, spec: GenerationSpec) -> dict:
 
 def _same_settings(existing: dict, scenario: Scenario, spec: GenerationSpec) -> bool:
     """Compared as resolved settings, so keys added to the schema later do not break resuming."""
-    if existing.get("spec") != json.loads(json.dumps(asdict(spec))):
+    # manifests written before ``episode`` existed describe "fixed" episodes
+    saved = {"episode": FIXED, **existing.get("spec", {})}
+    if saved != json.loads(json.dumps(asdict(spec))):
         return False
     try:
         return from_toml(existing["scenario"]) == scenario
@@ -237,6 +266,11 @@ def generate(
     mpath = root / MANIFEST
     if mpath.exists():
         existing = _read_manifest(root)
+        if FILTERED_FROM in existing:
+            raise DatasetError(
+                f"{root} was filtered from {existing[FILTERED_FROM]}, not generated; generate "
+                "into a new folder"
+            )
         if not _same_settings(existing, scenario, spec):
             raise DatasetError(
                 f"{root} holds a dataset generated with other settings; use a new folder, or the "
@@ -419,4 +453,82 @@ def concat_datasets(parts: Sequence[ExpertData]) -> ExpertData:
         world_size=np.concatenate([p.world_size for p in parts]),
         world=np.concatenate([p.world + k * WORLD_ID_STRIDE for k, p in enumerate(parts)]),
         builder=first.builder,
+    )
+
+
+# --------------------------------------------------------------------------- shape of a dataset
+def until_converged_chunk(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A "fixed" chunk cut to the "until-converged" shape: its samples up to the first whose
+    labels are all 0 (the expert has converged), and of those no state twice (positions equal
+    to an earlier kept sample's).
+    """
+    actions = arrays["actions"]
+    still = np.flatnonzero(~np.any(actions.reshape(len(actions), -1), axis=1))
+    end = int(still[0]) + 1 if len(still) else len(actions)
+    keep: list[int] = []
+    seen: set[bytes] = set()
+    for s in range(end):
+        key = arrays["positions"][s].tobytes()
+        if key not in seen:
+            seen.add(key)
+            keep.append(s)
+    ptr = arrays["edge_ptr"]
+    edges = [arrays["edges"][ptr[s] : ptr[s + 1]] for s in keep]
+    out = dict(arrays)
+    for name in ("importance", "positions", "actions", "steps"):
+        out[name] = arrays[name][keep]
+    out["edges"] = np.concatenate(edges).reshape(-1, 2).astype(arrays["edges"].dtype)
+    out["edge_ptr"] = np.concatenate([[0], np.cumsum([len(e) for e in edges])]).astype(np.int64)
+    return out
+
+
+def until_converged_dataset(src: str | Path, dst: str | Path) -> DatasetStats:
+    """Writes the chunks of dataset ``src`` cut by ``until_converged_chunk`` to a new folder
+    ``dst`` (its manifest names ``src``); returns the new dataset's statistics."""
+    src, dst = Path(src), Path(dst)
+    manifest = _read_manifest(src)
+    if dst.exists() and any(dst.iterdir()):
+        raise DatasetError(f"{dst} is not empty; give a new folder for the filtered dataset")
+    dst.mkdir(parents=True, exist_ok=True)
+    for w in range(int(manifest["spec"]["worlds"])):
+        path = chunk_path(src, w)
+        if path.exists():
+            _write_atomic_npz(chunk_path(dst, w), until_converged_chunk(load_chunk(path)))
+    spec = {**manifest["spec"], "episode": UNTIL_CONVERGED, "converged_samples": 1}
+    (dst / MANIFEST).write_text(
+        json.dumps({**manifest, "spec": spec, FILTERED_FROM: str(src)}, indent=2)
+    )
+    return dataset_stats(load_dataset(dst))
+
+
+@dataclass(frozen=True)
+class DatasetStats:
+    """What a dataset holds, to compare its distribution with the reference's.
+
+    Attributes:
+      samples, worlds: counts.
+      converged_share: share of samples whose labels are all 0 (the expert at rest).
+      zero_label_share: share of robot labels (one robot in one sample) that are 0.
+      label_rms_mps: root mean square of the labels' speed.
+      duplicate_samples: samples whose positions equal another sample's of the same world.
+    """
+
+    samples: int
+    worlds: int
+    converged_share: float
+    zero_label_share: float
+    label_rms_mps: float
+    duplicate_samples: int
+
+
+def dataset_stats(data: ExpertData) -> DatasetStats:
+    moving = np.any(data.actions != 0, axis=2)  # (S, N)
+    keys = {(int(w), p.tobytes()) for w, p in zip(data.world, data.positions, strict=True)}
+    return DatasetStats(
+        samples=len(data),
+        worlds=len(np.unique(data.world)),
+        converged_share=float(np.mean(~moving.any(axis=1))),
+        zero_label_share=float(np.mean(~moving)),
+        label_rms_mps=float(np.sqrt(np.mean(np.sum(data.actions.astype(np.float64) ** 2, 2)))),
+        duplicate_samples=len(data) - len(keys),
     )
