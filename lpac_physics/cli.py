@@ -175,7 +175,7 @@ def cmd_policy(args: argparse.Namespace) -> int:
         "parameters": params,
         "window_cells": policy.window_cells,
         "action_mean_mps": list(policy.action_mean),
-        "action_std_mps": policy.action_std,
+        "action_std_mps": list(policy.action_std),
         "stop_speed_mps": policy.stop_speed_mps,
         "info": policy.info,
     }
@@ -188,6 +188,39 @@ def cmd_policy(args: argparse.Namespace) -> int:
         print(f"{'architecture':>16}: {summary['architecture']}")
         print(f"{'info keys':>16}: {', '.join(sorted(policy.info)) or '-'}")
     return 0
+
+
+def cmd_policy_import(args: argparse.Namespace) -> int:
+    from lpac_physics.policy import coveragecontrol
+    from lpac_physics.policy.maps import MapSpec
+    from lpac_physics.policy.policy_file import save_policy
+
+    state = coveragecontrol.load_state_dict(args.state_dict)
+    window = MapSpec.window_cells if args.window_cells is None else args.window_cells
+    policy = coveragecontrol.from_coveragecontrol(state, window, args.state_dict)
+    if args.why:
+        policy.info["why"] = args.why
+    save_policy(policy, args.out)
+    if not args.quiet:
+        c = policy.model.config
+        print(f"wrote {args.out}: {policy.model.num_parameters():,} parameters, K = {c.hops}, "
+              f"{c.gnn_layers} graph filters of {c.gnn_width}")
+    return 0
+
+
+def cmd_policy_export(args: argparse.Namespace) -> int:
+    from lpac_physics.policy import coveragecontrol
+    from lpac_physics.policy.policy_file import load_policy, save_atomic
+
+    state = coveragecontrol.to_coveragecontrol(load_policy(args.policy))
+    save_atomic({k: v.contiguous() for k, v in state.items()}, Path(args.out))
+    if not args.quiet:
+        print(f"wrote {args.out}: a CoverageControl LPAC state_dict of {len(state)} tensors")
+    return 0
+
+
+# ``lpac-physics policy import ...`` and ``policy export ...`` are parsers of their own
+POLICY_ACTIONS = {"import": "policy import", "export": "policy export"}
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -499,8 +532,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=cmd_train)
 
     pol = sub.add_parser(
-        "policy", help="show a policy file; write a copy with a stop speed or its bias removed"
-    )
+        "policy", help="show a policy file; write a copy with a stop speed or its bias removed "
+        "(and `policy import` / `policy export`: CoverageControl weights)"
+    )  # fmt: skip
     pol.add_argument("policy", metavar="POLICY", help="policy file (.pt)")
     pol.add_argument(
         "--stop-speed", type=float, metavar="M/S",
@@ -517,6 +551,27 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument("--why", default="", help="a note kept with the change in the file's info")
     pol.add_argument("--json", action="store_true", help="print one JSON object")
     pol.set_defaults(func=cmd_policy)
+
+    imp = sub.add_parser(POLICY_ACTIONS["import"],
+                         help="a policy file from the weights of another implementation")
+    imp.add_argument("state_dict", metavar="STATE_DICT", help="its state_dict (.pt)")
+    imp.add_argument("--from", dest="source", required=True, choices=("coveragecontrol",),
+                     help="the implementation: CoverageControl (the paper's reference)")
+    imp.add_argument("--out", required=True, metavar="FILE.pt", help="policy file to write")
+    imp.add_argument("--window-cells", type=int,
+                     help="side of the local map crop in cells the network was trained with "
+                     "(CoverageControl's pLocalMapSize; default the paper's 256)")
+    imp.add_argument("--why", default="", help="a note kept in the file's info")
+    imp.add_argument("--quiet", action="store_true", help="print nothing")
+    imp.set_defaults(func=cmd_policy_import)
+    exp = sub.add_parser(POLICY_ACTIONS["export"],
+                         help="a policy's weights as another implementation's state_dict")
+    exp.add_argument("policy", metavar="POLICY", help="policy file (.pt)")
+    exp.add_argument("--to", required=True, choices=("coveragecontrol",),
+                     help="the implementation: CoverageControl (the paper's reference)")
+    exp.add_argument("--out", required=True, metavar="STATE_DICT.pt", help="file to write")
+    exp.add_argument("--quiet", action="store_true", help="print nothing")
+    exp.set_defaults(func=cmd_policy_export)
 
     ev = sub.add_parser("eval", help="controllers on the same random worlds: statistics, plots")
     ev.add_argument("scenario", nargs="?", help="scenario TOML; omitted = the paper's setting")
@@ -560,6 +615,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     # before PyTorch's first product: an LPAC run is then the same on any thread count
     request_thread_invariant_products()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if len(argv) >= 2 and argv[0] == "policy" and argv[1] in POLICY_ACTIONS:
+        argv = [POLICY_ACTIONS[argv[1]], *argv[2:]]
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -294,7 +294,7 @@ def test_policy_shows_a_file_and_writes_a_copy_with_a_stop_speed(
     best = pipeline["best"]
     assert main(["policy", str(best), "--json"]) == 0
     shown = json.loads(capsys.readouterr().out)
-    assert shown["stop_speed_mps"] == 0.0 and shown["parameters"] == 1806146
+    assert shown["stop_speed_mps"] == 0.0 and shown["parameters"] == 1806210
     out = tmp_path / "stop.pt"
     assert main(["policy", str(best), "--stop-speed", "1.5", "--out", str(out),
                  "--why", "selection worlds"]) == 0  # fmt: skip

@@ -227,7 +227,7 @@ def test_make_controller_lpac_path(policy_path: Path, scenario: Scenario):
     assert isinstance(c, LPACController)
     assert c.name == f"lpac:{policy_path}"
     assert c.comm_range_m == 192.0 and c.max_speed_mps == scenario.control.max_speed_mps
-    assert c.policy.window_cells == 64 and c.policy.action_std == 2.0
+    assert c.policy.window_cells == 64 and c.policy.action_std == (2.0, 2.0)
 
 
 def test_make_controller_lpac_errors(tmp_path: Path, scenario: Scenario):
@@ -263,7 +263,7 @@ def test_lpac_controller_saturates_to_the_speed_limit(policy_path: Path):
 
     def controller(max_speed: float) -> LPACController:
         policy = load_policy(policy_path)
-        policy.action_std = 1e4
+        policy.action_std = (1e4, 1e4)
         c = LPACController(policy, 192.0, max_speed)
         c.reset(obs)
         return c

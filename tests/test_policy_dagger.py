@@ -136,7 +136,7 @@ def test_training_on_two_datasets_from_a_policy(two_datasets: list[Path], learne
     assert trainer.architecture == SMALL
     for k, v in init.model.state_dict().items():  # starts from the policy's weights
         torch.testing.assert_close(trainer.model.state_dict()[k], v)
-    assert trainer.action_std == init.action_std
+    assert tuple(trainer.action_std) == init.action_std
     worlds = set(trainer.train_worlds) | set(trainer.val_worlds)
     assert any(w >= WORLD_ID_STRIDE for w in worlds) and any(w < WORLD_ID_STRIDE for w in worlds)
     trainer.run(progress=False)

@@ -87,7 +87,7 @@ def test_a_constant_pushed_into_a_network_is_measured_and_removed(data_dir: Path
     before = symmetry_bias(symmetric_outputs(p, data, samples))
     push = np.array([0.4, -0.25])
     with torch.no_grad():
-        p.model.mlp[-1].bias += torch.as_tensor(push / p.action_std, dtype=torch.float32)
+        p.model.mlp[-1].bias += torch.as_tensor(push / np.asarray(p.action_std), dtype=torch.float32)
     pushed = symmetry_bias(symmetric_outputs(p, data, samples))
     np.testing.assert_allclose(pushed - before, push, atol=1e-5)
     remove_bias(p, pushed)
@@ -167,7 +167,7 @@ def test_lpac_averaged_over_the_symmetries_flies_mirrored_paths(small_world, tmp
     m_field, m_starts = mirrored(field, starts)
     path = tmp_path / "p.pt"
     p = policy(5)
-    p.action_std = 100.0  # the untrained network's equivariant part is tiny: make it move
+    p.action_std = (100.0, 100.0)  # the untrained network's equivariant part is tiny: make it move
     save_policy(p, path)
 
     def fly(averaged: bool, world: ImportanceField, at: np.ndarray) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,7 @@ def make_policy(config: LPACConfig = CONFIG, seed: int = 0) -> Policy:
     torch.manual_seed(seed)
     model = LPAC(config)
     for m in model.modules():  # non-default buffers must survive the roundtrip too
-        if isinstance(m, torch.nn.BatchNorm2d):
+        if isinstance(m, torch.nn.BatchNorm2d | torch.nn.BatchNorm1d):
             m.running_mean.uniform_(-0.5, 0.5)
             m.running_var.uniform_(0.5, 1.5)
             m.num_batches_tracked.fill_(7)
@@ -37,7 +38,7 @@ def make_policy(config: LPACConfig = CONFIG, seed: int = 0) -> Policy:
         model=model.eval(),
         window_cells=128,
         action_mean=(0.25, -0.5),
-        action_std=1.75,
+        action_std=(1.75, 2.0),
         info={"epochs": 3, "history": [{"epoch": 1, "val_loss": 0.5}], "note": "test"},
     )
 
@@ -67,7 +68,7 @@ def test_roundtrip_gives_identical_outputs_and_metadata(saved):
     assert not loaded.model.training
     assert loaded.window_cells == 128
     assert loaded.action_mean == (0.25, -0.5)
-    assert loaded.action_std == 1.75
+    assert loaded.action_std == (1.75, 2.0)
     assert loaded.info == policy.info
     for (k, a), (k2, b) in zip(
         policy.model.state_dict().items(), loaded.model.state_dict().items(), strict=True
@@ -81,15 +82,16 @@ def test_roundtrip_gives_identical_outputs_and_metadata(saved):
 def test_to_velocity_undoes_the_normalisation():
     p = make_policy()
     out = p.to_velocity(torch.tensor([[0.0, 0.0], [1.0, -2.0]]))
-    np.testing.assert_allclose(out.numpy(), [[0.25, -0.5], [0.25 + 1.75, -0.5 - 3.5]])
+    np.testing.assert_allclose(out.numpy(), [[0.25, -0.5], [0.25 + 1.75, -0.5 - 2 * 2.0]])
 
 
 def test_file_loads_with_plain_weights_only_torch_load(saved):
     _, path = saved
     payload = torch.load(path, weights_only=True)
     assert payload["format"] == FORMAT
-    assert payload["version"] == 1
+    assert payload["version"] == 2
     assert payload["architecture"] == CONFIG.to_dict()
+    assert payload["action_std"] == [1.75, 2.0]
     assert payload["maps"] == {"window_cells": 128}
     assert set(payload) == {"format", "version", "architecture", "maps", "action_mean",
                             "action_std", "stop_speed_mps", "state_dict", "info"}  # fmt: skip
@@ -109,7 +111,7 @@ def test_default_policy_roundtrip(tmp_path: Path):
     save_policy(policy, tmp_path / "p.pt")
     loaded = load_policy(tmp_path / "p.pt")
     assert loaded.model.config == LPACConfig()
-    assert loaded.window_cells == 256 and loaded.action_std == 1.0 and loaded.info == {}
+    assert loaded.window_cells == 256 and loaded.action_std == (1.0, 1.0) and loaded.info == {}
 
 
 # --------------------------------------------------------------------------- bad files
@@ -184,8 +186,8 @@ def test_wrongly_shaped_tensor_is_reported_with_both_shapes(saved):
 
 def test_missing_tensor_is_reported(saved):
     _, path = saved
-    edit_payload(path, lambda p: p["state_dict"].pop("mlp.0.bias"))
-    with pytest.raises(PolicyFileError, match=r"missing \['mlp.0.bias'\]"):
+    edit_payload(path, lambda p: p["state_dict"].pop("mlp.output.bias"))
+    with pytest.raises(PolicyFileError, match=r"missing \['mlp.output.bias'\]"):
         load_policy(path)
 
 
@@ -206,9 +208,40 @@ def test_missing_entry_is_named(saved):
 
 def test_other_version_is_refused(saved):
     _, path = saved
-    edit_payload(path, lambda p: p.update(version=2))
-    with pytest.raises(PolicyFileError, match="version 2"):
+    edit_payload(path, lambda p: p.update(version=3))
+    with pytest.raises(PolicyFileError, match="version 3, this code reads 1 to 2"):
         load_policy(path)
+
+
+def test_a_version_1_file_loads_as_the_relu_head_with_plain_positions(tmp_path: Path):
+    """Version 1: one shared std, and architectures without ``head`` and ``position_offset``."""
+    old = make_policy(dataclasses.replace(CONFIG, head="relu", position_offset=0.0))
+    path = tmp_path / "v1.pt"
+    save_policy(old, path)
+
+    def as_version_1(payload: dict) -> None:
+        for key in ("head", "position_offset"):
+            payload["architecture"].pop(key)
+        payload.update(version=1, action_std=1.75)
+
+    edit_payload(path, as_version_1)
+    loaded = load_policy(path)
+    assert loaded.model.config.head == "relu" and loaded.model.config.position_offset == 0.0
+    assert loaded.action_std == (1.75, 1.75)
+    old.action_std = (1.75, 1.75)
+    torch.testing.assert_close(forward(loaded), forward(old), rtol=0, atol=0)
+
+
+def test_the_shipped_policy_still_loads():
+    shipped = Path(__file__).parents[1] / "controllers" / "lpac-k3" / "policy.pt"
+    policy = load_policy(shipped)
+    assert policy.model.config.head == "relu" and policy.model.num_parameters() == 1_806_146
+
+
+@pytest.mark.parametrize("bad", [(1.0, 0.0), (1.0, float("nan")), (1.0, 2.0, 3.0), "x"])
+def test_a_bad_action_std_is_refused(bad):
+    with pytest.raises(PolicyFileError, match="action_std"):
+        Policy(LPAC(CONFIG), action_std=bad)
 
 
 @pytest.mark.parametrize(

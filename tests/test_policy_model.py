@@ -9,12 +9,13 @@ import itertools
 import numpy as np
 import pytest
 import torch
+from torch_geometric.nn import TAGConv
 
 from lpac_physics.comm.graph import Graph, disk_graph
 from lpac_physics.policy.batching import edge_index_of
 from lpac_physics.policy.controller import graph_tensors
 from lpac_physics.policy.distributed import distributed_forward, message_floats
-from lpac_physics.policy.graph_filter import GraphFilter, propagate, shift_operator
+from lpac_physics.policy.graph_filter import shift_operator
 from lpac_physics.policy.model import LPAC, LPACConfig
 
 # A small architecture (fast) that still has every kind of layer.
@@ -49,7 +50,7 @@ def randomise_batchnorm(model: torch.nn.Module, seed: int) -> None:
     """Non-trivial running statistics, so eval-mode BatchNorm is not the identity."""
     g = torch.Generator().manual_seed(seed)
     for m in model.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
+        if isinstance(m, torch.nn.BatchNorm2d | torch.nn.BatchNorm1d):
             m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.1)
             m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
             m.weight.data.copy_(torch.rand(m.num_features, generator=g) + 0.5)
@@ -100,6 +101,8 @@ def expected_parameters(c: LPACConfig) -> int:
     for h in (*c.mlp_hidden, 2):
         mlp += w * h + h
         w = h
+    if c.head == "reference":  # BatchNorm (affine) after each hidden layer but the last
+        mlp += sum(2 * h for h in c.mlp_hidden[:-1])
     return cnn + gnn + mlp
 
 
@@ -111,10 +114,11 @@ def test_default_parameter_count():
     model = LPAC()
     n = model.num_parameters()
     print(f"LPAC default parameters: {n:,}")
-    # The reference implementation reports 1,806,210 (64 more); this architecture, counted layer
-    # by layer from the paper's description, has 1,806,146.
-    assert n == 1_806_146
+    # the reference implementation's count; its head's BatchNorm holds 64 of them
+    assert n == 1_806_210
     assert n == expected_parameters(LPACConfig())
+    relu = LPACConfig(head="relu")
+    assert LPAC(relu).num_parameters() == expected_parameters(relu) == 1_806_146
 
 
 @pytest.mark.parametrize(
@@ -125,8 +129,10 @@ def test_default_parameter_count():
         LPACConfig(neighbour_maps=False),
         LPACConfig(positions=False),
         SMALL,
+        dataclasses.replace(SMALL, head="relu", mlp_hidden=(8, 4)),
+        dataclasses.replace(SMALL, mlp_hidden=(8, 6, 4)),
     ],
-    ids=["K1", "K2", "no-neighbour-maps", "no-positions", "small"],
+    ids=["K1", "K2", "no-neighbour-maps", "no-positions", "small", "relu-head", "3-hidden"],
 )
 def test_ablation_configs_build_forward_and_count(config: LPACConfig):
     model = make_model(config)
@@ -139,8 +145,8 @@ def test_ablation_configs_build_forward_and_count(config: LPACConfig):
     assert torch.isfinite(out).all()
     first = model.cnn.features[0]
     assert first.in_channels == (4 if config.neighbour_maps else 2)
-    assert model.gnn[0].in_features == config.cnn_features + (2 if config.positions else 0)
-    assert all(layer.hops == config.hops for layer in model.gnn)
+    assert model.gnn[0].in_channels == config.cnn_features + (2 if config.positions else 0)
+    assert all(layer.K == config.hops and not layer.normalize for layer in model.gnn)
 
 
 def test_ablations_ignore_what_they_leave_out():
@@ -175,6 +181,8 @@ def test_ablations_ignore_what_they_leave_out():
         {"gnn_width": 0},
         {"cnn_features": 0},
         {"hops": -1},
+        {"head": "gelu"},
+        {"mlp_hidden": ()},
     ],
 )
 def test_invalid_configs_raise(kwargs: dict):
@@ -206,9 +214,6 @@ def test_shift_operator_equals_dense_normalised_adjacency_with_isolated_nodes():
     s[edge_index[1].numpy(), edge_index[0].numpy()] = w.numpy()
     np.testing.assert_allclose(s, dense_shift(graph), rtol=1e-6)
     assert not s[13].any() and not s[:, 14].any()
-    # propagate is S x
-    x = torch.from_numpy(rng.normal(size=(graph.num_nodes, 3))).float()
-    np.testing.assert_allclose(propagate(x, edge_index, w).numpy(), s @ x.numpy(), atol=1e-5)
 
 
 def test_edge_index_of_is_source_then_destination():
@@ -233,7 +238,7 @@ def test_graph_filter_equals_dense_polynomial(hops: int):
     graph = disk_graph(p, 25.0)
     edge_index, edge_weight = graph_edges(graph)
     torch.manual_seed(hops)
-    layer = GraphFilter(5, 7, hops).double()
+    layer = TAGConv(5, 7, K=hops, normalize=False).double()
     torch.nn.init.normal_(layer.bias)
     x = torch.from_numpy(rng.normal(size=(9, 5)))
     with torch.no_grad():
@@ -250,17 +255,19 @@ def test_graph_filter_equals_dense_polynomial(hops: int):
     assert len(layer.lins) == hops + 1
 
 
-def test_graph_filter_without_bias_and_bad_hops():
-    layer = GraphFilter(3, 4, 2, bias=False)
-    assert layer.bias is None
-    assert sum(p.numel() for p in layer.parameters()) == 3 * 3 * 4
-    with pytest.raises(ValueError, match="hops must be >= 0"):
-        GraphFilter(3, 4, -1)
-
-
-def test_graph_filter_repr_is_readable():
-    assert repr(GraphFilter(34, 256, 3)) == "GraphFilter(34, 256, hops=3, bias=True)"
-    assert repr(GraphFilter(8, 2, 0, bias=False)) == "GraphFilter(8, 2, hops=0, bias=False)"
+def test_tagconvs_own_normalisation_is_the_same_shift_operator():
+    """The reference runs TAGConv with its default gcn normalisation and no edge weights."""
+    p = np.random.default_rng(5).uniform(0, 50, (10, 2))
+    p[9] = [400.0, 400.0]  # isolated
+    edge_index, edge_weight = graph_edges(disk_graph(p, 22.0))
+    torch.manual_seed(5)
+    ours = TAGConv(6, 4, K=3, normalize=False)
+    theirs = TAGConv(6, 4, K=3)
+    theirs.load_state_dict(ours.state_dict())
+    x = torch.randn(10, 6)
+    with torch.no_grad():
+        torch.testing.assert_close(ours(x, edge_index, edge_weight), theirs(x, edge_index),
+                                   atol=1e-6, rtol=1e-5)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- batching graphs
@@ -363,7 +370,7 @@ def test_message_size_of_default_config():
 )
 def test_floats_sent_is_sum_over_layers_of_hops_times_input_width(config: LPACConfig):
     model = make_model(config, seed=12)
-    widths = [layer.in_features for layer in model.gnn]
+    widths = [layer.in_channels for layer in model.gnn]
     expected = sum(config.hops * w for w in widths)
     assert message_floats(config) == expected
     graph = isolated_graph()

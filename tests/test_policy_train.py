@@ -80,11 +80,12 @@ def test_action_normalisation():
     mean, std = action_normalisation(a, symmetric=False)
     flat = a.reshape(-1, 2)
     np.testing.assert_allclose(mean, flat.mean(axis=0))
-    assert std == pytest.approx(np.sqrt(((flat - flat.mean(axis=0)) ** 2).mean()))
+    assert std.shape == (2,) and std[0] == std[1]
+    assert std[0] == pytest.approx(np.sqrt(((flat - flat.mean(axis=0)) ** 2).mean()))
     # one shared std: normalised actions have unit mean square over both components
     assert (((flat - mean) / std) ** 2).mean() == pytest.approx(1.0)
     # all-zero actions: std falls back to 1
-    assert action_normalisation(np.zeros((3, 2, 2)), True)[1] == 1.0
+    assert action_normalisation(np.zeros((3, 2, 2)), True)[1].tolist() == [1.0, 1.0]
 
 
 def test_symmetric_normalisation_is_the_mean_over_all_eight_symmetries():
@@ -216,7 +217,7 @@ def test_trainer_default_architecture_gives_a_loadable_policy(data_dir: Path, tm
     assert len(history) == 1
     policy = load_policy(tmp_path / "run" / BEST)
     assert policy.model.config == LPACConfig()
-    assert policy.model.num_parameters() == 1_806_146
+    assert policy.model.num_parameters() == 1_806_210
     assert state_equal(policy.model, trainer.model)
 
 

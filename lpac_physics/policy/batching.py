@@ -31,7 +31,7 @@ def collate(
     data: ExpertData,
     samples: np.ndarray,
     action_mean: np.ndarray,
-    action_std: float,
+    action_std: np.ndarray | tuple[float, float],
     symmetries: np.ndarray | None = None,
 ) -> Batch:
     """Stacks ``samples`` as one disconnected graph; applies ``symmetries[b]`` (0..7) if given."""
@@ -44,9 +44,8 @@ def collate(
             maps[b], pos[b], act[b] = apply_symmetry(int(g), maps[b], pos[b], act[b])
     edge_index = edge_index_of(data.batch_edges(samples))
     b = len(samples)
-    targets = (act.reshape(b * n, 2) - torch.as_tensor(action_mean, dtype=torch.float32)) / float(
-        action_std
-    )
+    mean = torch.as_tensor(action_mean, dtype=torch.float32)
+    targets = (act.reshape(b * n, 2) - mean) / torch.as_tensor(action_std, dtype=torch.float32)
     return Batch(
         maps=maps.reshape(b * n, *maps.shape[2:]),
         positions=pos.reshape(b * n, 2).float(),

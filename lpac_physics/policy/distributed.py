@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from torch_geometric.nn import TAGConv
 
 from lpac_physics.comm.graph import Graph
 from lpac_physics.policy.model import LPAC, LPACConfig
@@ -56,6 +57,13 @@ class RobotNode:
         return self.scale * total
 
 
+def combine(layer: TAGConv, shifted: list[torch.Tensor]) -> torch.Tensor:
+    """One robot's output of a graph filter, sum_k shifted[k] H_k + b, from shifted[k] = S^k X
+    (its own (y_i)_k), with the layer's weights."""
+    out = sum(lin(y) for lin, y in zip(layer.lins, shifted, strict=True))
+    return out if layer.bias is None else out + layer.bias
+
+
 def distributed_forward(
     model: LPAC, maps: torch.Tensor, positions: torch.Tensor, graph: Graph
 ) -> tuple[torch.Tensor, list[RobotNode]]:
@@ -71,11 +79,11 @@ def distributed_forward(
         x = [model.node_features(maps[i : i + 1], positions[i : i + 1])[0] for i in range(n)]
         for layer in model.gnn:
             shifted = [[x[i]] for i in range(n)]
-            for _ in range(layer.hops):
+            for _ in range(layer.K):
                 for i in range(n):  # round 1: everyone broadcasts
                     nodes[i].broadcast(shifted[i][-1])
                 for i in range(n):  # round 2: everyone aggregates what it received
                     shifted[i].append(nodes[i].aggregate(nodes, shifted[i][-1]))
-            x = [torch.relu(layer.combine(shifted[i])) for i in range(n)]
-        actions = torch.stack([model.mlp(x[i]) for i in range(n)])
+            x = [torch.relu(combine(layer, shifted[i])) for i in range(n)]
+        actions = torch.stack([model.mlp(x[i][None])[0] for i in range(n)])
     return actions, nodes

@@ -88,7 +88,8 @@ def remove_bias(policy: Policy, bias_mps: np.ndarray) -> None:
     if not isinstance(last, torch.nn.Linear) or last.bias is None or last.out_features != 2:
         raise ValueError("the network's last layer is not a Linear with a bias and 2 outputs")
     with torch.no_grad():
-        last.bias -= torch.as_tensor(bias_mps / policy.action_std, dtype=last.bias.dtype)
+        std = np.asarray(policy.action_std)
+        last.bias -= torch.as_tensor(bias_mps / std, dtype=last.bias.dtype)
 
 
 def remove_bias_measured_on(

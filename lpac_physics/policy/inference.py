@@ -86,7 +86,7 @@ class InferenceModel:
                 m.select_channels(maps).to(self.dtype).contiguous(memory_format=torch.channels_last)
             ).float()
             if m.config.positions:
-                x = torch.cat([x, positions.float()], dim=1)
+                x = torch.cat([x, m.gnn_positions(positions, torch.float32)], dim=1)
             n = x.shape[0]
             if n > DENSE_SHIFT_MAX_NODES:
                 return m.act(x, edge_index, edge_weight)

@@ -1,24 +1,35 @@
 """The LPAC network: CNN (perception) -> graph filters (communication) -> MLP (action).
 
 For robot i with maps M_i (C x S x S) and position p_i in a world of side W:
-  x_i^0 = [CNN(M_i), p_i / W]                      (34 = 32 + 2 by default)
-  X^l   = ReLU(sum_{k=0..K} S^k X^{l-1} H_lk + b_l),  l = 1..L   (GraphFilter, width 256)
-  u_i   = MLP(x_i^L)                                (normalised velocity, 2)
-S = D^-1/2 A D^-1/2 of the communication graph (``shift_operator``). Shapes are flat over robots
-of any number of graphs: a batch of B graphs is one graph of sum N_b nodes with offset edges.
+  x_i^0 = [CNN(M_i), p_i / W + o]                  (34 = 32 + 2 by default; o = position_offset)
+  X^l   = ReLU(sum_{k=0..K} S^k X^{l-1} H_lk + b_l),  l = 1..L   (TAGConv, width 256)
+  u_i   = Linear(MLP(x_i^L))                        (normalised velocity, 2)
+S = D^-1/2 A D^-1/2 of the communication graph (``shift_operator``), given to each
+``torch_geometric.nn.TAGConv`` as edge weights with its own normalisation off, so the shift
+operator is chosen here and is the one the distributed form exchanges. The action head is the
+reference implementation's: ``torch_geometric.nn.MLP([256, 32, 32])`` (Linear, BatchNorm, ReLU,
+then a plain Linear) and ``Linear(32, 2)``; files of the first format have ``head = "relu"``
+(Linear and ReLU per hidden layer, no BatchNorm). Shapes are flat over robots of any number of
+graphs: a batch of B graphs is one graph of sum N_b nodes with offset edges.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
+from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 from torch import nn
+from torch_geometric.nn import MLP, TAGConv
 
-from lpac_physics.policy.graph_filter import GraphFilter
 from lpac_physics.policy.maps import MapSpec
+
+HEADS = ("reference", "relu")
+# The reference implementation's position input, (p + W/2) / W: p / W plus this.
+REFERENCE_POSITION_OFFSET = 0.5
 
 
 @dataclass(frozen=True)
@@ -32,7 +43,12 @@ class LPACConfig:
       cnn_channels, cnn_layers, cnn_kernel: [Conv k x k (no padding), BatchNorm, LeakyReLU] x n.
       cnn_features: output of the CNN's final Linear.
       gnn_layers (L), hops (K), gnn_width: the graph filters.
-      mlp_hidden: hidden widths of the action MLP (ReLU), then Linear -> 2.
+      mlp_hidden: hidden widths of the action MLP, then Linear -> 2.
+      head: "reference": ``torch_geometric.nn.MLP([gnn_width, *mlp_hidden])`` (BatchNorm and
+        ReLU between its layers, none after the last), then Linear -> 2; "relu": Linear and
+        ReLU per hidden width, then Linear -> 2 (the first policy files).
+      position_offset: added to the normalised position p / W (in [0, 1]) before the GNN;
+        0.5 is the reference's (p + W/2) / W, 0 the first policy files'.
     """
 
     map_size_px: int = MapSpec.size_px
@@ -46,6 +62,8 @@ class LPACConfig:
     hops: int = 3
     gnn_width: int = 256
     mlp_hidden: tuple[int, ...] = (32, 32)
+    head: Literal["reference", "relu"] = "reference"
+    position_offset: float = REFERENCE_POSITION_OFFSET
 
     def __post_init__(self) -> None:
         reduced = self.map_size_px - self.cnn_layers * (self.cnn_kernel - 1)
@@ -59,7 +77,12 @@ class LPACConfig:
                 raise ValueError(f"LPACConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.hops < 0:
             raise ValueError(f"LPACConfig.hops must be >= 0, got {self.hops}")
+        if self.head not in HEADS:
+            raise ValueError(f"LPACConfig.head must be one of {HEADS}, got {self.head!r}")
         object.__setattr__(self, "mlp_hidden", tuple(int(h) for h in self.mlp_hidden))
+        if self.head == "reference" and not self.mlp_hidden:
+            raise ValueError("the reference head needs at least one hidden width (mlp_hidden)")
+        object.__setattr__(self, "position_offset", float(self.position_offset))
 
     @property
     def in_channels(self) -> int:
@@ -107,8 +130,27 @@ class PerceptionCNN(nn.Module):
         return self.head(self.features(maps))
 
 
+def action_head(config: LPACConfig) -> nn.Sequential:
+    """The MLP from the last graph filter's output to the 2 normalised velocity components."""
+    if config.head == "reference":
+        return nn.Sequential(OrderedDict(
+            hidden=MLP([config.gnn_width, *config.mlp_hidden]),
+            output=nn.Linear(config.mlp_hidden[-1], 2),
+        ))  # fmt: skip
+    layers: list[nn.Module] = []
+    width = config.gnn_width
+    for hidden in config.mlp_hidden:
+        layers += [nn.Linear(width, hidden), nn.ReLU()]
+        width = hidden
+    return nn.Sequential(*layers, nn.Linear(width, 2))
+
+
 class LPAC(nn.Module):
-    """The whole policy network; ``forward`` returns normalised actions (N, 2)."""
+    """The whole policy network; ``forward`` returns normalised actions (N, 2).
+
+    ``gnn`` holds ``TAGConv`` layers without normalisation: the caller gives S's weights
+    (``shift_operator``), as ``forward``'s ``edge_weight``.
+    """
 
     def __init__(self, config: LPACConfig | None = None) -> None:
         super().__init__()
@@ -117,25 +159,23 @@ class LPAC(nn.Module):
         self.cnn = PerceptionCNN(c)
         widths = [c.gnn_input] + [c.gnn_width] * c.gnn_layers
         self.gnn = nn.ModuleList(
-            GraphFilter(a, b, c.hops) for a, b in itertools.pairwise(widths)
+            TAGConv(a, b, K=c.hops, normalize=False) for a, b in itertools.pairwise(widths)
         )
-        mlp: list[nn.Module] = []
-        width = c.gnn_width
-        for hidden in c.mlp_hidden:
-            mlp += [nn.Linear(width, hidden), nn.ReLU()]
-            width = hidden
-        mlp.append(nn.Linear(width, 2))
-        self.mlp = nn.Sequential(*mlp)
+        self.mlp = action_head(c)
 
     def select_channels(self, maps: torch.Tensor) -> torch.Tensor:
         """The channels this architecture reads from full 4-channel maps."""
         return maps if self.config.neighbour_maps else maps[:, :2]
 
+    def gnn_positions(self, positions: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+        """(N, 2) positions p / W as the GNN reads them (``position_offset`` added)."""
+        return positions.to(dtype) + self.config.position_offset
+
     def node_features(self, maps: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
-        """x^0: CNN features of (N, 4, S, S) maps, with (N, 2) normalised positions appended."""
+        """x^0: CNN features of (N, 4, S, S) maps, with (N, 2) positions p / W appended."""
         features = self.cnn(self.select_channels(maps))
         if self.config.positions:
-            features = torch.cat([features, positions.to(features.dtype)], dim=1)
+            features = torch.cat([features, self.gnn_positions(positions, features.dtype)], 1)
         return features
 
     def forward(
@@ -152,7 +192,7 @@ class LPAC(nn.Module):
     ) -> torch.Tensor:
         """Graph filters and MLP on given node features x^0 (N, F_0)."""
         for layer in self.gnn:
-            x = torch.relu(layer(x, edge_index, edge_weight))
+            x = torch.relu(layer(x, edge_index, edge_weight.to(x.dtype)))
         return self.mlp(x)
 
     def num_parameters(self) -> int:

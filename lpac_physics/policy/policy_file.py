@@ -4,6 +4,10 @@ One ``torch.save`` file of plain types and tensors, loadable with ``torch.load(p
 weights_only=True)`` (no pickled code): {"format", "version", "architecture", "maps",
 "action_mean", "action_std", "stop_speed_mps", "state_dict", "info"}. Files written before
 ``stop_speed_mps`` existed load with 0 (no stop rule).
+
+Version 2 stores ``action_std`` per axis (2 values) and the architecture's ``head`` and
+``position_offset``. Version 1 files (one shared std, the "relu" head, positions p / W) load
+as what they are.
 """
 
 from __future__ import annotations
@@ -23,7 +27,9 @@ from lpac_physics.policy.maps import MapSpec
 from lpac_physics.policy.model import LPAC, LPACConfig
 
 FORMAT = "lpac-physics/policy"
-VERSION = 1
+VERSION = 2
+# what a version-1 file's architecture means in the keys added since
+VERSION_1_ARCHITECTURE = {"head": "relu", "position_offset": 0.0}
 
 
 class PolicyFileError(ValueError):
@@ -39,7 +45,8 @@ class Policy:
       window_cells: side of the local map crop in cells the network was trained with.
       action_mean: (2,) mean of the expert velocities (m/s); the network outputs
         (u - mean) / std.
-      action_std: one shared std of both components (m/s).
+      action_std: (2,) std of each component (m/s); training on the square's symmetries uses
+        one value for both.
       stop_speed_mps: a robot whose command is slower than this is commanded 0 (m/s; 0 = off).
         The CVT baselines' law stops a robot at its goal exactly and freezes it once it stops
         moving (``GoalSeekingLaw``); a regression network has no such fixed point and leaves a
@@ -51,12 +58,16 @@ class Policy:
     model: LPAC
     window_cells: int = MapSpec.window_cells
     action_mean: tuple[float, float] = (0.0, 0.0)
-    action_std: float = 1.0
+    action_std: tuple[float, float] = (1.0, 1.0)
     stop_speed_mps: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         check_stop_speed(self.stop_speed_mps, "stop_speed_mps")
+        self.action_mean = pair(self.action_mean, "action_mean")
+        self.action_std = pair(self.action_std, "action_std")
+        if min(self.action_std) <= 0:
+            raise PolicyFileError(f"action_std must be > 0, got {self.action_std}")
 
     def stop_slow(self, velocities_mps: np.ndarray) -> np.ndarray:
         """``velocities_mps`` (N, 2) with the rows slower than ``stop_speed_mps`` set to 0."""
@@ -67,7 +78,20 @@ class Policy:
 
     def to_velocity(self, normalised: torch.Tensor) -> torch.Tensor:
         mean = torch.tensor(self.action_mean, dtype=normalised.dtype)
-        return normalised * self.action_std + mean
+        return normalised * torch.tensor(self.action_std, dtype=normalised.dtype) + mean
+
+
+def pair(value: Any, name: str) -> tuple[float, float]:
+    """(x, y) floats from a pair or one number (used for both); raises PolicyFileError."""
+    try:
+        values = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        values = np.full(3, np.nan)
+    if values.ndim == 0:
+        values = np.repeat(values, 2)
+    if values.shape != (2,) or not np.isfinite(values).all():
+        raise PolicyFileError(f"{name} must be 2 finite numbers (x, y), got {value!r}")
+    return float(values[0]), float(values[1])
 
 
 def check_stop_speed(value: float, source: str) -> None:
@@ -107,7 +131,7 @@ def save_policy(policy: Policy, path: str | Path) -> None:
             "architecture": policy.model.config.to_dict(),
             "maps": {"window_cells": int(policy.window_cells)},
             "action_mean": [float(v) for v in policy.action_mean],
-            "action_std": float(policy.action_std),
+            "action_std": [float(v) for v in policy.action_std],
             "stop_speed_mps": float(policy.stop_speed_mps),
             "state_dict": {
                 k: v.detach().cpu().clone() for k, v in policy.model.state_dict().items()
@@ -137,12 +161,16 @@ def load_policy(path: str | Path) -> Policy:
         ) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise PolicyFileError(f"{path} is not an lpac-physics policy (no {FORMAT!r} marker)")
-    if payload.get("version") != VERSION:
+    version = payload.get("version")
+    if version not in (1, VERSION):
         raise PolicyFileError(
-            f"{path} has policy format version {payload.get('version')}, this code reads {VERSION}"
+            f"{path} has policy format version {version}, this code reads 1 to {VERSION}"
         )
     try:
-        config = LPACConfig.from_dict(dict(payload["architecture"]))
+        architecture = dict(payload["architecture"])
+        if version == 1:
+            architecture = {**VERSION_1_ARCHITECTURE, **architecture}
+        config = LPACConfig.from_dict(architecture)
         model = LPAC(config)
         state = payload["state_dict"]
         check_state_dict(model, state, str(path))
@@ -152,8 +180,8 @@ def load_policy(path: str | Path) -> Policy:
         return Policy(
             model=model.eval(),
             window_cells=int(payload["maps"]["window_cells"]),
-            action_mean=tuple(float(v) for v in payload["action_mean"]),
-            action_std=float(payload["action_std"]),
+            action_mean=pair(payload["action_mean"], f"{path}: action_mean"),
+            action_std=pair(payload["action_std"], f"{path}: action_std"),
             stop_speed_mps=float(stop_speed),
             info=dict(payload.get("info", {})),
         )

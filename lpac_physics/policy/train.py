@@ -1,7 +1,8 @@
 """Imitation training of the LPAC network on expert data, with checkpoints and resume.
 
 Adam (lr 1e-4, weight decay 1e-3, the paper's), MSE between the network's output and the
-expert's normalised velocities ((u - mean) / std, one std for both components). Worlds are split
+expert's normalised velocities ((u - mean) / std, one std for both components, as the square's
+symmetries need). Worlds are split
 into training and validation sets; the model with the lowest validation loss is kept as a policy
 file. A checkpoint (model, optimiser, position in the epoch, history) is written atomically every
 epoch and every ``checkpoint_minutes``, so an interrupted run resumes where it stopped.
@@ -97,12 +98,13 @@ def split_worlds(worlds: np.ndarray, val_fraction: float, seed: int) -> tuple[li
     return sorted(order[n_val:].tolist()), sorted(order[:n_val].tolist())
 
 
-def action_normalisation(actions: np.ndarray, symmetric: bool) -> tuple[np.ndarray, float]:
-    """Mean (zero when training on all symmetries, whose mean it is) and one shared std."""
+def action_normalisation(actions: np.ndarray, symmetric: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(2,) mean (zero when training on all symmetries, whose mean it is) and (2,) std, one
+    shared value for both components."""
     a = actions.reshape(-1, 2).astype(np.float64)
     mean = np.zeros(2) if symmetric else a.mean(axis=0)
     std = float(np.sqrt(((a - mean) ** 2).mean()))
-    return mean, std if std > 0 else 1.0
+    return mean, np.full(2, std if std > 0 else 1.0)
 
 
 def _autocast(enabled: bool) -> contextlib.AbstractContextManager:
@@ -120,7 +122,7 @@ def training_forward(model: LPAC, batch: Batch, bf16: bool) -> torch.Tensor:
 
 
 def evaluate_loss(
-    model: LPAC, data: ExpertData, samples: np.ndarray, mean: np.ndarray, std: float,
+    model: LPAC, data: ExpertData, samples: np.ndarray, mean: np.ndarray, std: np.ndarray,
     batch_samples: int, bf16: bool,
 ) -> float:  # fmt: skip
     """Mean squared error over ``samples`` (no augmentation)."""
@@ -186,7 +188,12 @@ class Trainer:
         if init is not None:
             self.model.load_state_dict(init.model.state_dict())
             self.action_mean = np.asarray(init.action_mean, dtype=np.float64)
-            self.action_std = float(init.action_std)
+            self.action_std = np.asarray(init.action_std, dtype=np.float64)
+            if spec.symmetries and self.action_std[0] != self.action_std[1]:
+                raise ValueError(
+                    f"{init_policy} normalises x and y by different stds {init.action_std}, "
+                    "which the square's symmetries do not preserve; train with --no-symmetries"
+                )
         self.init_policy = None if init_policy is None else str(init_policy)
         self.out_dir.mkdir(parents=True, exist_ok=True)  # only once the inputs are known good
         self.optimizer = torch.optim.Adam(
@@ -216,7 +223,7 @@ class Trainer:
             "best_val": self.best_val,
             "history": self.history,
             "action_mean": self.action_mean.tolist(),
-            "action_std": self.action_std,
+            "action_std": self.action_std.tolist(),
         }
 
     def _resume(self) -> None:
@@ -273,7 +280,7 @@ class Trainer:
             model=self.model,
             window_cells=self.window_cells,
             action_mean=(float(self.action_mean[0]), float(self.action_mean[1])),
-            action_std=self.action_std,
+            action_std=(float(self.action_std[0]), float(self.action_std[1])),
             info=self.info(),
         )
 
