@@ -271,7 +271,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / f"eval-{scenario.name}"
     report = evaluate(
         out, scenario, args.worlds, args.seed_base, make_parallel_map(args.workers),
-        _progress(args),
+        _progress(args), args.paired_against,
     )  # fmt: skip
     if not args.quiet:
         print(eval_table(report))
@@ -583,6 +583,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", help="output folder (default runs/eval-<scenario name>)")
     ev.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
     ev.add_argument("--backend", choices=BACKENDS, help=backend_help)
+    ev.add_argument("--paired-against", metavar="NAME",
+                    help="also give every other controller's final cost minus NAME's, world by "
+                    "world: mean, standard error, one-sided 95 %% upper bound, wins")
     ev.add_argument("--quiet", action="store_true", help="no progress bar or table")
     ev.set_defaults(func=cmd_eval, seed=None, idf=None, positions=None)
 

@@ -15,7 +15,7 @@ from lpac_physics.config import Scenario
 from lpac_physics.policy.controller import LPACController
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import Policy, PolicyFileError, save_policy
-from lpac_physics.sim.evaluation import eval_table, evaluate
+from lpac_physics.sim.evaluation import eval_table, evaluate, paired_difference
 from lpac_physics.sim.experiment import run_scenario
 from lpac_physics.sim.registry import SHIPPED_POLICY, make_controller
 from lpac_physics.world.build import world_seed
@@ -154,6 +154,52 @@ def test_eval_table_lists_every_controller(evaluated):
     row = next(line for line in lines if line.startswith("decentralized-cvt"))
     assert f"{d['ratio_to_clairvoyant']:.3f}" in row
     assert row.split()[-1] == str(d["best_count_curve"][-1])
+
+
+# --------------------------------------------------------------------------- paired
+def test_paired_statistics_against_a_plain_computation():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(0.6, 0.1, 40), rng.normal(0.65, 0.1, 40)
+    p = paired_difference(a, b, "b")
+    d = a - b
+    assert p.against == "b" and p.worlds == 40 and p.per_world == pytest.approx(d.tolist())
+    assert p.mean == pytest.approx(d.mean())
+    se = np.sqrt(((d - d.mean()) ** 2).sum() / 39 / 40)
+    assert p.standard_error == pytest.approx(se)
+    assert p.upper_95 == pytest.approx(d.mean() + 1.6848751 * se, rel=1e-6)  # t(0.95, 39)
+    assert p.wins == int((a < b).sum())
+    one = paired_difference(a[:1], b[:1], "b")
+    assert one.standard_error is None and one.upper_95 is None and one.worlds == 1
+
+
+def test_the_95_bound_covers_the_true_mean_about_95_percent_of_the_time():
+    rng = np.random.default_rng(1)
+    below = [paired_difference(rng.normal(0.3, 1.0, 12), np.zeros(12), "z").upper_95 >= 0.3
+             for _ in range(2000)]  # fmt: skip
+    assert 0.935 <= np.mean(below) <= 0.965
+
+
+def test_eval_paired_against_adds_the_differences(scenario: Scenario, evaluated, tmp_path: Path):
+    root, plain = evaluated
+    shutil.copytree(root, tmp_path / "again")
+    report = evaluate(tmp_path / "again", scenario, WORLDS, SEED, progress=False,
+                      paired_against="decentralized-cvt")  # fmt: skip
+    assert "paired" not in report["controllers"]["decentralized-cvt"]
+    stored = json.loads((tmp_path / "again" / "eval.json").read_text())
+    for name in ("clairvoyant", scenario.run.controllers[2]):
+        p = report["controllers"][name]["paired"]
+        assert stored["controllers"][name]["paired"] == p
+        own = np.array(plain["controllers"][name]["final_per_world"])
+        ref = np.array(plain["controllers"]["decentralized-cvt"]["final_per_world"])
+        assert p["per_world"] == pytest.approx((own - ref).tolist())
+        assert p["against"] == "decentralized-cvt" and p["wins"] == int((own < ref).sum())
+    table = eval_table(report).splitlines()
+    i = table.index("final cost minus decentralized-cvt's, world by world:")
+    row = next(line for line in table[i:] if line.startswith("clairvoyant"))
+    c = report["controllers"]["clairvoyant"]["paired"]
+    assert f"{c['mean']:+.4f}" in row and row.endswith(f"{c['wins']}/{WORLDS}")
+    with pytest.raises(ValueError, match="--paired-against c-cvt is not one of the controllers"):
+        evaluate(tmp_path / "x", scenario, WORLDS, SEED, progress=False, paired_against="c-cvt")
 
 
 # --------------------------------------------------------------------------- resume / settings

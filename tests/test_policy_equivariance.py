@@ -87,7 +87,8 @@ def test_a_constant_pushed_into_a_network_is_measured_and_removed(data_dir: Path
     before = symmetry_bias(symmetric_outputs(p, data, samples))
     push = np.array([0.4, -0.25])
     with torch.no_grad():
-        p.model.mlp[-1].bias += torch.as_tensor(push / np.asarray(p.action_std), dtype=torch.float32)
+        push_normalised = push / np.asarray(p.action_std)
+        p.model.mlp[-1].bias += torch.as_tensor(push_normalised, dtype=torch.float32)
     pushed = symmetry_bias(symmetric_outputs(p, data, samples))
     np.testing.assert_allclose(pushed - before, push, atol=1e-5)
     remove_bias(p, pushed)

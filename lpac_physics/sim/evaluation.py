@@ -9,16 +9,20 @@ done, so an interrupted evaluation resumes with the worlds that are missing. ``D
 ``ratio_to_clairvoyant`` is final_mean / Clairvoyant's final_mean (null without Clairvoyant).
 ``best_count_curve[t]`` counts the worlds where the controller has the lowest cost at step t
 among the non-clairvoyant controllers (ties count for each); null for Clairvoyant itself.
+With ``paired_against`` = NAME, every other controller also has ``paired`` (``Paired``): its
+final cost minus NAME's, world by world, and their statistics.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 from lpac_physics.config import ConfigError, Scenario, from_toml, to_toml
 from lpac_physics.parallel import ParallelMap, SerialMap
@@ -58,6 +62,40 @@ def evaluate_world(task: EvalTask) -> dict:
     return out
 
 
+@dataclass(frozen=True)
+class Paired:
+    """A controller's final cost minus another's on the same worlds.
+
+    Attributes:
+      against: the other controller.
+      mean: mean difference over the worlds (negative: this controller ends lower).
+      standard_error: std of the differences (ddof 1) / sqrt(worlds); None for one world.
+      upper_95: one-sided 95 % upper confidence bound on the mean difference (Student's t,
+        worlds - 1 degrees of freedom); below 0 means lower with 95 % confidence. None for one
+        world.
+      wins: worlds where this controller ends strictly lower.
+      worlds: number of worlds.
+      per_world: the differences, world by world.
+    """
+
+    against: str
+    mean: float
+    standard_error: float | None
+    upper_95: float | None
+    wins: int
+    worlds: int
+    per_world: list[float]
+
+
+def paired_difference(final: np.ndarray, reference: np.ndarray, against: str) -> Paired:
+    """``Paired`` of per-world final costs ``final`` against ``reference`` (same worlds)."""
+    d = np.asarray(final, dtype=np.float64) - np.asarray(reference, dtype=np.float64)
+    m = len(d)
+    se = float(d.std(ddof=1) / math.sqrt(m)) if m > 1 else None
+    upper = float(d.mean() + stats.t.ppf(0.95, m - 1) * se) if se is not None else None
+    return Paired(against, float(d.mean()), se, upper, int((d < 0).sum()), m, d.tolist())
+
+
 def _same_settings(stored: dict, scenario: Scenario, worlds: int, seed: int) -> bool:
     """Compared as resolved settings, so keys added to the schema later do not break resuming."""
     if stored.get("worlds") != worlds or stored.get("seed") != seed:
@@ -79,10 +117,16 @@ def evaluate(
     seed: int,
     parallel_map: ParallelMap | None = None,
     progress: bool | None = None,
+    paired_against: str | None = None,
 ) -> dict:
     """Runs (or resumes) the evaluation into ``root``; returns the eval.json content."""
     if worlds < 1:
         raise ValueError(f"--worlds must be >= 1, got {worlds}")
+    if paired_against is not None and paired_against not in scenario.run.controllers:
+        raise ValueError(
+            f"--paired-against {paired_against} is not one of the controllers evaluated "
+            f"({', '.join(scenario.run.controllers)}); add it with --controller"
+        )
     for name in scenario.run.controllers:  # a bad name or policy file fails here, not per world
         make_controller(name, scenario, ImportanceField(np.zeros((1, 1))))
     root = Path(root)
@@ -113,13 +157,15 @@ def evaluate(
         for i, result in run(evaluate_world, tasks):
             results[tasks[i].index] = result
             bar.advance()
-    report = summarise([results[w] for w in range(worlds)], scenario, seed)
+    report = summarise([results[w] for w in range(worlds)], scenario, seed, paired_against)
     report["wall_time_s"] = time.perf_counter() - start
     write_outputs(root, report)
     return report
 
 
-def summarise(per_world: list[dict], scenario: Scenario, seed: int) -> dict:
+def summarise(
+    per_world: list[dict], scenario: Scenario, seed: int, paired_against: str | None = None
+) -> dict:
     names = list(scenario.run.controllers)
     costs = {n: np.array([w["controllers"][n]["normalized_cost"] for w in per_world])
              for n in names}  # fmt: skip
@@ -149,6 +195,9 @@ def summarise(per_world: list[dict], scenario: Scenario, seed: int) -> dict:
             "observed_std_curve": observed[n].std(axis=0).tolist(),
             "final_per_world": final.tolist(),
         }
+        if paired_against is not None and n != paired_against:
+            paired = paired_difference(final, costs[paired_against][:, -1], paired_against)
+            controllers[n]["paired"] = asdict(paired)
     return {
         "scenario": scenario.name,
         "worlds": len(per_world),
@@ -185,4 +234,15 @@ def eval_table(report: dict) -> str:
         ratio = "-" if c["ratio_to_clairvoyant"] is None else f"{c['ratio_to_clairvoyant']:.3f}"
         best = "-" if c["best_count_curve"] is None else str(c["best_count_curve"][-1])
         rows.append(f"{n:<{w}}{c['final_mean']:>12.4f}{c['final_std']:>9.4f}{ratio:>15}{best:>13}")
+    paired = {n: c["paired"] for n, c in report["controllers"].items() if "paired" in c}
+    if paired:
+        against = next(iter(paired.values()))["against"]
+        rows += ["", f"final cost minus {against}'s, world by world:"]
+        head = f"{'controller':<{w}}{'mean':>12}{'std error':>11}{'95 % upper':>12}{'wins':>10}"
+        rows += [head, "-" * len(head)]
+        for n, p in paired.items():
+            se = "-" if p["standard_error"] is None else f"{p['standard_error']:.4f}"
+            upper = "-" if p["upper_95"] is None else f"{p['upper_95']:+.4f}"
+            wins = f"{p['wins']}/{p['worlds']}"
+            rows.append(f"{n:<{w}}{p['mean']:>+12.4f}{se:>11}{upper:>12}{wins:>10}")
     return "\n".join(rows)
