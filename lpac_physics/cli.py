@@ -235,12 +235,19 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     if args.init and architecture == LPACConfig():
         architecture = None  # take the initial policy's
+    given = {
+        "epochs": args.epochs, "batch_samples": args.batch, "lr": args.lr,
+        "weight_decay": args.weight_decay, "warmup_steps": args.warmup_steps,
+        "final_lr_fraction": args.final_lr_fraction, "ema_decay": args.ema_decay,
+        "mode": args.mode, "cached_copies": args.cached_copies,
+    }  # fmt: skip
     spec = TrainSpec(
-        epochs=args.epochs, batch_samples=args.batch, lr=args.lr, weight_decay=args.weight_decay,
         symmetries=not args.no_symmetries, bf16=_training_bf16(args.precision), seed=args.seed,
-        max_samples=args.max_samples, save_epochs=args.save_epochs,
+        max_samples=args.max_samples, save_epochs=args.save_epochs, cosine=not args.no_cosine,
+        **{k: v for k, v in given.items() if v is not None},
     )  # fmt: skip
-    trainer = Trainer(args.data, args.out, spec, architecture, init_policy=args.init)
+    trainer = Trainer(args.data, args.out, spec, architecture, init_policy=args.init,
+                      init_cnn=args.init_cnn)  # fmt: skip
     if not args.quiet:
         print(
             f"training {trainer.model.num_parameters():,} parameters on "
@@ -508,10 +515,28 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train an LPAC policy on expert data (resumable)")
     train.add_argument("data", nargs="+", help="dataset folder(s) written by `generate`")
     train.add_argument("--out", required=True, help="training folder (resumed if it exists)")
-    train.add_argument("--epochs", type=int, default=10)
-    train.add_argument("--batch", type=int, default=16, help="samples (graphs) per step")
-    train.add_argument("--lr", type=float, default=1e-4)
-    train.add_argument("--weight-decay", type=float, default=1e-3)
+    train.add_argument("--epochs", type=int, help="passes over the data (default 10)")
+    train.add_argument("--batch", type=int, help="samples (graphs) per step (default 64)")
+    train.add_argument("--lr", type=float, help="peak learning rate (default the paper's 1e-4)")
+    train.add_argument("--weight-decay", type=float, help="Adam's (default the paper's 1e-3)")
+    train.add_argument("--warmup-steps", type=int,
+                       help="optimiser steps of linear learning-rate warm-up (default 200)")
+    train.add_argument("--no-cosine", action="store_true",
+                       help="constant learning rate after the warm-up (default: cosine decay)")
+    train.add_argument("--final-lr-fraction", type=float,
+                       help="where the cosine decay ends, as a fraction of --lr (default 0)")
+    train.add_argument("--ema-decay", type=float,
+                       help="decay of the saved moving average of the weights (default 0.999; "
+                       "0 = save the raw weights)")
+    train.add_argument(
+        "--mode", choices=("full", "frozen-cnn", "cached-features"),
+        help="full (default); frozen-cnn: keep the CNN of --init or --init-cnn fixed; "
+        "cached-features: compute its features once and train the GNN and head on them",
+    )  # fmt: skip
+    train.add_argument("--cached-copies", type=int,
+                       help="with cached-features: symmetries cached per sample, 1-8 (default 1)")
+    train.add_argument("--init-cnn", metavar="POLICY",
+                       help="start the CNN (only) from this policy file's weights")
     train.add_argument("--hops", type=int, default=3, help="K of the graph filters")
     train.add_argument("--no-neighbour-maps", action="store_true", help="ablation: 2 channels")
     train.add_argument("--no-positions", action="store_true", help="ablation: no positions")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +35,9 @@ WINDOW = 64
 # Small network on the 32 px maps: every layer kind, fast on a CPU.
 SMALL = LPACConfig(cnn_channels=8, cnn_features=8, gnn_layers=2, gnn_width=16, hops=2,
                    mlp_hidden=(8,))  # fmt: skip
-SPEC = TrainSpec(epochs=2, batch_samples=4, bf16=False, seed=1)
+# the first recipe's plain steps (constant rate, raw weights); the schedule is tested apart
+SPEC = TrainSpec(epochs=2, batch_samples=4, bf16=False, seed=1, warmup_steps=0, cosine=False,
+                 ema_decay=0.0)
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
@@ -251,7 +254,7 @@ def test_save_epochs_keeps_each_epochs_policy_and_may_be_turned_on_when_resuming
 
 
 def test_training_reduces_the_loss_with_a_larger_learning_rate(data_dir: Path, tmp_path: Path):
-    spec = TrainSpec(epochs=6, batch_samples=4, lr=3e-3, weight_decay=0.0, bf16=False, seed=2)
+    spec = dataclasses.replace(SPEC, epochs=6, lr=3e-3, weight_decay=0.0, seed=2)
     history = Trainer(data_dir, tmp_path / "run", spec, SMALL).run(progress=False)
     assert history[-1]["train_loss"] < 0.8 * history[0]["train_loss"]
 
@@ -400,3 +403,181 @@ def test_architecture_of_another_map_size_is_refused(tmp_path: Path):
         Trainer(root, tmp_path / "t", dataclasses.replace(SPEC, epochs=1), SMALL).run(
             progress=False
         )
+
+
+# --------------------------------------------------------------------------- the recipe
+def test_learning_rate_warms_up_linearly_then_follows_a_half_cosine():
+    from lpac_physics.policy.schedule import learning_rate
+
+    lr = [learning_rate(1.0, s, 100, 10, True, 0.1) for s in range(101)]
+    np.testing.assert_allclose(lr[:3], [(0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * s / 100)))
+                                        * (s + 1) / 10 for s in range(3)])  # fmt: skip
+    assert lr[9] == pytest.approx(0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * 0.09)))
+    assert lr[50] == pytest.approx(0.1 + 0.9 * 0.5) and lr[100] == pytest.approx(0.1)
+    assert all(a >= b for a, b in itertools.pairwise(lr[9:]))  # decays after warm-up
+    assert learning_rate(2.0, 500, 100, 0, True, 0.0) == 0.0  # past the horizon: the end
+    assert learning_rate(2.0, 3, 100, 0, False, 0.0) == 2.0  # constant
+
+
+def test_weight_average_against_a_plain_recursion():
+    from lpac_physics.policy.schedule import WeightAverage
+
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.BatchNorm1d(2))
+    average = WeightAverage(model, 0.9)
+    plain = [p.detach().clone() for p in model.parameters()]
+    for t in range(1, 30):
+        with torch.no_grad():
+            for p in model.parameters():
+                p.add_(torch.randn_like(p))
+        model.train()(torch.randn(5, 3))  # moves the BatchNorm statistics
+        average.update(model)
+        d = min(0.9, (1 + t) / (10 + t))
+        plain = [d * a + (1 - d) * p.detach() for a, p in zip(plain, model.parameters(),
+                                                             strict=True)]  # fmt: skip
+    for a, p in zip(average.model.parameters(), plain, strict=True):
+        torch.testing.assert_close(a, p)
+    assert torch.equal(average.model[1].running_mean, model[1].running_mean)
+    again = WeightAverage(model, 0.5)
+    again.load_state_dict(average.state_dict())
+    assert again.updates == 29 and again.decay == 0.9
+    assert state_equal(again.model, average.model)
+    with pytest.raises(ValueError, match="decay"):
+        WeightAverage(model, 1.0)
+
+
+RECIPE = dataclasses.replace(SPEC, warmup_steps=3, cosine=True, final_lr_fraction=0.1,
+                             ema_decay=0.9, lr=3e-3)  # fmt: skip
+
+
+def test_the_recipe_saves_the_average_and_logs_the_rate(data_dir: Path, tmp_path: Path):
+    from lpac_physics.policy.schedule import learning_rate
+
+    spec = dataclasses.replace(RECIPE, save_epochs=True)
+    trainer = Trainer(data_dir, tmp_path / "run", spec, SMALL)
+    history = trainer.run(progress=False)
+    steps = trainer.batches_per_epoch()
+    assert trainer.step == spec.epochs * steps
+    last = load_policy(tmp_path / "run" / epoch_policy_name(spec.epochs)).model
+    assert state_equal(last, trainer.average.model)
+    assert not state_equal(trainer.average.model, trainer.model)
+    for h in history:  # the rate of each epoch's last step
+        want = learning_rate(spec.lr, h["epoch"] * steps - 1, spec.epochs * steps,
+                             spec.warmup_steps, True, spec.final_lr_fraction)  # fmt: skip
+        assert h["lr"] == pytest.approx(want)
+    with open(tmp_path / "run" / "losses.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["lr"]) for r in rows] == pytest.approx([h["lr"] for h in history])
+
+
+def test_the_recipe_resumes_mid_epoch_to_the_straight_runs_weights_and_average(
+    data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    spec = dataclasses.replace(RECIPE, checkpoint_minutes=0.0)
+    straight = Trainer(data_dir, tmp_path / "straight", spec, SMALL)
+    straight.run(progress=False)
+    trainer = Trainer(data_dir, tmp_path / "cut", spec, SMALL)
+    calls = {"n": 0}
+    real = trainer.optimizer.step
+
+    def interrupt_at_fifth_step(*args, **kwargs):
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        calls["n"] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(trainer.optimizer, "step", interrupt_at_fifth_step)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.run(progress=False)
+    resumed = Trainer(data_dir, tmp_path / "cut", spec, SMALL)
+    assert resumed.step == 4
+    resumed.run(progress=False)
+    assert state_equal(resumed.model, straight.model)
+    assert state_equal(resumed.average.model, straight.average.model)
+
+
+@pytest.fixture(scope="module")
+def trained_cnn(data_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("cnn") / "run"
+    Trainer(data_dir, out, dataclasses.replace(SPEC, epochs=1), SMALL).run(progress=False)
+    return out / BEST
+
+
+def test_a_frozen_cnn_stays_as_it_started(data_dir: Path, tmp_path: Path, trained_cnn: Path):
+    spec = dataclasses.replace(RECIPE, mode="frozen-cnn")
+    trainer = Trainer(data_dir, tmp_path / "run", spec, init_policy=trained_cnn)
+    start = load_policy(trained_cnn).model
+    trainer.run(progress=False)
+    for model in (trainer.model, trainer.average.model):
+        assert state_equal(model.cnn, start.cnn)  # weights and BatchNorm statistics
+        assert not state_equal(model.gnn, start.gnn)
+    trainable = {id(p) for group in trainer.optimizer.param_groups for p in group["params"]}
+    assert not any(id(p) in trainable for p in trainer.model.cnn.parameters())
+
+
+def test_cached_features_train_as_the_frozen_cnn_does(
+    data_dir: Path, tmp_path: Path, trained_cnn: Path
+):
+    """Without symmetries the two modes take the same steps on the same inputs."""
+    base = dataclasses.replace(RECIPE, symmetries=False)
+    frozen = Trainer(data_dir, tmp_path / "frozen", dataclasses.replace(base, mode="frozen-cnn"),
+                     init_policy=trained_cnn)  # fmt: skip
+    frozen.run(progress=False)
+    cached = Trainer(data_dir, tmp_path / "cached",
+                     dataclasses.replace(base, mode="cached-features"), init_policy=trained_cnn)
+    cached.run(progress=False)
+    for a, b in zip(frozen.history, cached.history, strict=True):
+        assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-4)
+        assert a["val_loss"] == pytest.approx(b["val_loss"], rel=1e-4)
+    for name, tensor in frozen.model.state_dict().items():
+        torch.testing.assert_close(cached.model.state_dict()[name], tensor, atol=1e-5, rtol=1e-4)
+    assert (tmp_path / "cached" / "features.pt").is_file()
+
+
+def test_cached_symmetries_and_their_file_on_resume(
+    data_dir: Path, tmp_path: Path, trained_cnn: Path, monkeypatch: pytest.MonkeyPatch
+):
+    from lpac_physics.policy import feature_cache
+    from lpac_physics.policy.batching import symmetry_maps
+
+    spec = dataclasses.replace(RECIPE, mode="cached-features", cached_copies=3, epochs=1)
+    trainer = Trainer(data_dir, tmp_path / "run", spec, init_policy=trained_cnn)
+    trainer.run(progress=False)
+    cache = trainer.features
+    assert cache.copies == 3 and cache.symmetry.shape == (len(trainer.train_samples), 3)
+    assert all(len(set(row)) == 3 for row in cache.symmetry.tolist())
+    s = int(trainer.train_samples[1])
+    maps = torch.from_numpy(trainer.data.maps(np.array([s]))[0])
+    model = trainer.model.eval()
+    for c in range(3):
+        with torch.no_grad():
+            want = model.cnn(symmetry_maps(int(cache.symmetry[1, c]), maps))
+        torch.testing.assert_close(cache.features[1, c], want, atol=1e-5, rtol=1e-4)
+    # resumed with more epochs, the cached features are read back, not recomputed
+    monkeypatch.setattr(feature_cache.CachedFeatures, "__init__", None)
+    again = Trainer(data_dir, tmp_path / "run", dataclasses.replace(spec, epochs=2),
+                    init_policy=trained_cnn)  # fmt: skip
+    again.run(progress=False)
+    assert torch.equal(again.features.features, cache.features)
+
+
+def test_init_cnn_takes_only_the_cnn(data_dir: Path, tmp_path: Path, trained_cnn: Path):
+    other = dataclasses.replace(SMALL, gnn_width=12, hops=1)
+    trainer = Trainer(data_dir, tmp_path / "run", dataclasses.replace(SPEC, epochs=1), other,
+                      init_cnn=trained_cnn)  # fmt: skip
+    assert state_equal(trainer.model.cnn, load_policy(trained_cnn).model.cnn)
+    assert trainer.model.config == other
+    with pytest.raises(ValueError, match="cnn_features 8 vs 16"):
+        Trainer(data_dir, tmp_path / "x", SPEC, dataclasses.replace(SMALL, cnn_features=16),
+                init_cnn=trained_cnn)  # fmt: skip
+    with pytest.raises(ValueError, match="give a trained one with --init"):
+        Trainer(data_dir, tmp_path / "y", dataclasses.replace(SPEC, mode="frozen-cnn"), SMALL)
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"warmup_steps": -1}, {"final_lr_fraction": 1.5}, {"ema_decay": 1.0}, {"mode": "half"},
+    {"cached_copies": 9}, {"cached_copies": 2, "symmetries": False},
+])  # fmt: skip
+def test_recipe_settings_reject_bad_values(kwargs: dict):
+    with pytest.raises(ValueError):
+        TrainSpec(**kwargs)

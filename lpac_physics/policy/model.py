@@ -173,10 +173,13 @@ class LPAC(nn.Module):
 
     def node_features(self, maps: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
         """x^0: CNN features of (N, 4, S, S) maps, with (N, 2) positions p / W appended."""
-        features = self.cnn(self.select_channels(maps))
-        if self.config.positions:
-            features = torch.cat([features, self.gnn_positions(positions, features.dtype)], 1)
-        return features
+        return self.with_positions(self.cnn(self.select_channels(maps)), positions)
+
+    def with_positions(self, features: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        """x^0 from (N, F) CNN features (computed now or cached) and (N, 2) positions p / W."""
+        if not self.config.positions:
+            return features
+        return torch.cat([features, self.gnn_positions(positions, features.dtype)], 1)
 
     def forward(
         self,

@@ -2,21 +2,31 @@
 
 Adam (lr 1e-4, weight decay 1e-3, the paper's), MSE between the network's output and the
 expert's normalised velocities ((u - mean) / std, one std for both components, as the square's
-symmetries need). Worlds are split
-into training and validation sets; the model with the lowest validation loss is kept as a policy
-file. A checkpoint (model, optimiser, position in the epoch, history) is written atomically every
-epoch and every ``checkpoint_minutes``, so an interrupted run resumes where it stopped.
+symmetries need), batches of 64 samples, a linear learning-rate warm-up and a cosine decay, and
+an exponential moving average of the weights (``policy.schedule``), which is what is saved and
+validated. Worlds are split into training and validation sets; the model with the lowest
+validation loss is kept as a policy file, and with ``save_epochs`` every epoch's, to choose in
+closed loop. A checkpoint (model, average, optimiser, step, position in the epoch, history) is
+written atomically every epoch and every ``checkpoint_minutes``, so an interrupted run resumes
+where it stopped and ends as a straight run would.
+
+Three modes (``TrainSpec.mode``): "full" trains everything; "frozen-cnn" keeps a trained CNN
+(``init_policy`` or ``init_cnn``) fixed, BatchNorm statistics included, and skips its backward
+pass; "cached-features" computes that CNN's features once (``policy.feature_cache``) and trains
+the graph filters and the head on them alone.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -24,6 +34,7 @@ import torch
 from lpac_physics.interrupts import deferred_interrupt, is_interrupt
 from lpac_physics.policy.batching import Batch, collate
 from lpac_physics.policy.dataset import ExpertData, concat_datasets, load_dataset
+from lpac_physics.policy.feature_cache import CachedFeatures
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import (
     Policy,
@@ -33,10 +44,13 @@ from lpac_physics.policy.policy_file import (
     save_atomic,
     save_policy,
 )
+from lpac_physics.policy.schedule import WeightAverage, learning_rate
 from lpac_physics.progress import Progress
 
 CHECKPOINT = "checkpoint.pt"
 BEST = "best.pt"
+FEATURES = "features.pt"  # the cached CNN features of a "cached-features" run
+MODES = ("full", "frozen-cnn", "cached-features")
 # Settings a run may resume with changed: they decide how long it runs and what it writes, not
 # what it learns.
 RESUMABLE_CHANGES = frozenset({"epochs", "checkpoint_minutes", "save_epochs"})
@@ -47,9 +61,18 @@ class TrainSpec:
     """Training settings.
 
     Attributes:
-      epochs: passes over the training worlds' samples.
-      batch_samples: samples (whole graphs of N robots) per optimiser step.
-      lr, weight_decay: Adam's (paper: 1e-4, 1e-3).
+      epochs: passes over the training worlds' samples; also the cosine decay's horizon.
+      batch_samples: samples (whole graphs of N robots) per optimiser step (paper: 750).
+      lr, weight_decay: Adam's (paper: 1e-4, 1e-3); lr is the peak of the schedule.
+      warmup_steps: optimiser steps of linear warm-up to ``lr`` (0: none).
+      cosine: decay the learning rate along a half cosine to ``final_lr_fraction`` x lr at
+        the last step of ``epochs`` (else constant after the warm-up).
+      final_lr_fraction: where the cosine ends, in [0, 1].
+      ema_decay: decay of the weights' moving average, saved as the policy (0: off, the raw
+        weights are saved).
+      mode: "full", "frozen-cnn" or "cached-features" (module docstring).
+      cached_copies: with "cached-features" and ``symmetries``, symmetries cached per sample
+        (1 to 8; each costs one CNN pass over the training data).
       val_fraction: share of the worlds held out for validation.
       symmetries: augment each sample with a random one of the square's 8 symmetries.
       bf16: run forward and backward under bfloat16 autocast (weights and optimiser stay float32).
@@ -63,9 +86,15 @@ class TrainSpec:
     """
 
     epochs: int = 10
-    batch_samples: int = 16
+    batch_samples: int = 64
     lr: float = 1e-4
     weight_decay: float = 1e-3
+    warmup_steps: int = 200
+    cosine: bool = True
+    final_lr_fraction: float = 0.0
+    ema_decay: float = 0.999
+    mode: Literal["full", "frozen-cnn", "cached-features"] = "full"
+    cached_copies: int = 1
     val_fraction: float = 0.1
     symmetries: bool = True
     bf16: bool = False
@@ -81,6 +110,27 @@ class TrainSpec:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
         if not (self.lr > 0 and self.weight_decay >= 0):
             raise ValueError("lr must be > 0 and weight_decay >= 0")
+        if self.warmup_steps < 0 or not 0.0 <= self.final_lr_fraction <= 1.0:
+            raise ValueError("warmup_steps must be >= 0 and final_lr_fraction in [0, 1]")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"ema_decay must be in [0, 1) (0 = off), got {self.ema_decay}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if not 1 <= self.cached_copies <= (8 if self.symmetries else 1):
+            raise ValueError(
+                "cached_copies must be 1 to 8 with symmetries, 1 without; got "
+                f"{self.cached_copies}"
+            )
+
+
+def check_same_cnn(source: LPACConfig, target: LPACConfig, name: str) -> None:
+    """Raises ValueError unless a CNN of ``source`` fits the architecture ``target``."""
+    fields = ("map_size_px", "neighbour_maps", "cnn_channels", "cnn_layers", "cnn_kernel",
+              "cnn_features")  # fmt: skip
+    differ = [f"{f} {getattr(source, f)} vs {getattr(target, f)}" for f in fields
+              if getattr(source, f) != getattr(target, f)]  # fmt: skip
+    if differ:
+        raise ValueError(f"the CNN of {name} does not fit the architecture: {', '.join(differ)}")
 
 
 def epoch_policy_name(epoch: int) -> str:
@@ -114,23 +164,34 @@ def _autocast(enabled: bool) -> contextlib.AbstractContextManager:
 
 
 def training_forward(model: LPAC, batch: Batch, bf16: bool) -> torch.Tensor:
-    """The network on a batch as training runs it (channels-last maps, optional bf16)."""
+    """The network on a batch as training runs it (channels-last maps, optional bf16; the
+    graph filters and head alone on a batch of cached CNN features)."""
     with _autocast(bf16):
-        maps = batch.maps.contiguous(memory_format=torch.channels_last)
-        out = model(maps, batch.positions, batch.edge_index, batch.edge_weight)
+        if batch.features is not None:
+            x = model.with_positions(batch.features, batch.positions)
+            out = model.act(x, batch.edge_index, batch.edge_weight)
+        else:
+            assert batch.maps is not None
+            maps = batch.maps.contiguous(memory_format=torch.channels_last)
+            out = model(maps, batch.positions, batch.edge_index, batch.edge_weight)
     return out.float()
 
 
 def evaluate_loss(
     model: LPAC, data: ExpertData, samples: np.ndarray, mean: np.ndarray, std: np.ndarray,
-    batch_samples: int, bf16: bool,
+    batch_samples: int, bf16: bool, features: CachedFeatures | None = None,
 ) -> float:  # fmt: skip
-    """Mean squared error over ``samples`` (no augmentation)."""
+    """Mean squared error over ``samples`` (no augmentation; from ``features``' first copy,
+    the identity, where given)."""
     model.eval()
     total, count = 0.0, 0
     with torch.inference_mode():
         for start in range(0, len(samples), batch_samples):
-            batch = collate(data, samples[start : start + batch_samples], mean, std)
+            chunk = samples[start : start + batch_samples]
+            cached = None
+            if features is not None:
+                cached, _ = features.take(chunk, np.zeros(len(chunk), dtype=np.int64))
+            batch = collate(data, chunk, mean, std, features=cached)
             err = (training_forward(model, batch, bf16) - batch.targets) ** 2
             total += float(err.sum())
             count += err.numel()
@@ -141,7 +202,9 @@ class Trainer:
     """Trains ``LPAC(architecture)`` on the datasets in ``data_dir`` (one folder or several, e.g.
     expert data plus DAgger rounds), writing to ``out_dir``: ``checkpoint.pt`` (resume state),
     ``best.pt`` (policy file), ``losses.csv``, ``losses.png``. With ``init_policy`` the weights
-    and the action normalisation start from that policy file (its architecture is used).
+    and the action normalisation start from that policy file (its architecture is used); with
+    ``init_cnn`` only the CNN's weights come from that file, into the given architecture (their
+    CNNs must agree).
     """
 
     def __init__(
@@ -151,6 +214,7 @@ class Trainer:
         spec: TrainSpec,
         architecture: LPACConfig | None = None,
         init_policy: str | Path | None = None,
+        init_cnn: str | Path | None = None,
     ) -> None:
         dirs = [data_dir] if isinstance(data_dir, str | Path) else list(data_dir)
         self.data_dirs = [Path(d) for d in dirs]
@@ -166,6 +230,16 @@ class Trainer:
                 )
             architecture = init.model.config
         self.architecture = architecture or LPACConfig()
+        if init is not None and init_cnn is not None:
+            raise ValueError("--init and --init-cnn both set the CNN; give one of them")
+        if spec.mode != "full" and init is None and init_cnn is None:
+            raise ValueError(
+                f"mode {spec.mode} keeps the CNN as it starts: give a trained one with --init "
+                "POLICY or --init-cnn POLICY"
+            )
+        cnn_source = load_policy(init_cnn) if init_cnn is not None else None
+        if cnn_source is not None:
+            check_same_cnn(cnn_source.model.config, self.architecture, str(init_cnn))
         self.data = concat_datasets([load_dataset(d) for d in self.data_dirs])
         self.window_cells = self.data.builder.spec.window_cells
         map_px = self.data.builder.spec.size_px
@@ -185,6 +259,8 @@ class Trainer:
         )
         torch.manual_seed(spec.seed)
         self.model = LPAC(self.architecture)
+        if cnn_source is not None:
+            self.model.cnn.load_state_dict(cnn_source.model.cnn.state_dict())
         if init is not None:
             self.model.load_state_dict(init.model.state_dict())
             self.action_mean = np.asarray(init.action_mean, dtype=np.float64)
@@ -195,10 +271,19 @@ class Trainer:
                     "which the square's symmetries do not preserve; train with --no-symmetries"
                 )
         self.init_policy = None if init_policy is None else str(init_policy)
+        self.init_cnn = None if init_cnn is None else str(init_cnn)
         self.out_dir.mkdir(parents=True, exist_ok=True)  # only once the inputs are known good
+        if spec.mode != "full":
+            for p in self.model.cnn.parameters():
+                p.requires_grad_(False)
         self.optimizer = torch.optim.Adam(
-            self.model.parameters(), lr=spec.lr, weight_decay=spec.weight_decay
-        )
+            [p for p in self.model.parameters() if p.requires_grad], lr=spec.lr,
+            weight_decay=spec.weight_decay,
+        )  # fmt: skip
+        self.average = WeightAverage(self.model, spec.ema_decay) if spec.ema_decay else None
+        self.features: CachedFeatures | None = None
+        self.val_features: CachedFeatures | None = None
+        self.step = 0
         self.epoch = 0
         self.batch_in_epoch = 0
         self.running = (0.0, 0)
@@ -214,9 +299,12 @@ class Trainer:
             "architecture": self.architecture.to_dict(),
             "data_dirs": [str(d) for d in self.data_dirs],
             "init_policy": self.init_policy,
+            "init_cnn": self.init_cnn,
             "train_worlds": self.train_worlds,
             "model": self.model.state_dict(),
+            "average": None if self.average is None else self.average.state_dict(),
             "optimizer": self.optimizer.state_dict(),
+            "step": self.step,
             "epoch": self.epoch,
             "batch_in_epoch": self.batch_in_epoch,
             "running": list(self.running),
@@ -256,7 +344,10 @@ class Trainer:
             )
         check_state_dict(self.model, state["model"], str(path))
         self.model.load_state_dict(state["model"])
+        if self.average is not None:
+            self.average.load_state_dict(state["average"])
         self.optimizer.load_state_dict(state["optimizer"])
+        self.step = int(state.get("step", 0))
         self.epoch = int(state["epoch"])
         self.batch_in_epoch = int(state["batch_in_epoch"])
         self.running = (float(state["running"][0]), int(state["running"][1]))
@@ -267,17 +358,68 @@ class Trainer:
         save_atomic(self._state(), self.out_dir / CHECKPOINT)
 
     # ----------------------------------------------------------------- training
-    def _epoch_order(self, epoch: int) -> tuple[np.ndarray, np.ndarray]:
+    def _epoch_order(self, epoch: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """The epoch's samples in order and each one's symmetry (with cached features: which
+        of its cached copies)."""
         rng = np.random.default_rng([self.spec.seed, epoch])
         order = rng.permutation(self.train_samples)
         if self.spec.max_samples:
             order = order[: self.spec.max_samples]
+        if self.spec.mode == "cached-features":
+            return order, rng.integers(0, self.spec.cached_copies, len(order))
         symmetries = rng.integers(0, 8, len(order)) if self.spec.symmetries else None
         return order, symmetries
 
+    def batches_per_epoch(self) -> int:
+        n = len(self.train_samples)
+        if self.spec.max_samples:
+            n = min(n, self.spec.max_samples)
+        return math.ceil(n / self.spec.batch_samples)
+
+    def learning_rate(self) -> float:
+        """The learning rate of the next optimiser step."""
+        s = self.spec
+        total = s.epochs * self.batches_per_epoch()
+        return learning_rate(s.lr, self.step, total, s.warmup_steps, s.cosine,
+                             s.final_lr_fraction)  # fmt: skip
+
+    @property
+    def saved_model(self) -> LPAC:
+        """What is validated and saved: the weights' average, or the weights."""
+        if self.average is None:
+            return self.model
+        assert isinstance(self.average.model, LPAC)
+        return self.average.model
+
+    def _cache_features(self, progress: bool | None) -> None:
+        """Computes (or reads back from ``FEATURES``) the frozen CNN's features."""
+        spec = self.spec
+        key = hashlib.sha256()
+        for name, tensor in self.model.cnn.state_dict().items():
+            key.update(name.encode())
+            key.update(tensor.detach().contiguous().numpy().tobytes())
+        for part in (spec.cached_copies, spec.symmetries, spec.seed, self.train_samples,
+                     self.val_samples):  # fmt: skip
+            key.update(np.asarray(part).tobytes())
+        digest = key.hexdigest()
+        path = self.out_dir / FEATURES
+        if path.exists():
+            stored = torch.load(path, map_location="cpu", weights_only=True)
+            if stored.get("digest") == digest:
+                self.features = CachedFeatures.from_state(stored["train"])
+                self.val_features = CachedFeatures.from_state(stored["val"])
+                return
+        self.features = CachedFeatures(self.model, self.data, self.train_samples,
+                                       spec.cached_copies, spec.symmetries, spec.seed,
+                                       progress=progress)  # fmt: skip
+        self.val_features = CachedFeatures(self.model, self.data, self.val_samples, 1, False,
+                                           spec.seed, progress=progress)  # fmt: skip
+        save_atomic({"digest": digest, "train": self.features.state(),
+                     "val": self.val_features.state()}, path)  # fmt: skip
+
     def policy(self) -> Policy:
         return Policy(
-            model=self.model,
+            model=self.saved_model,
             window_cells=self.window_cells,
             action_mean=(float(self.action_mean[0]), float(self.action_mean[1])),
             action_std=(float(self.action_std[0]), float(self.action_std[1])),
@@ -288,6 +430,7 @@ class Trainer:
         return {
             "datasets": [str(d) for d in self.data_dirs],
             "init_policy": self.init_policy,
+            "init_cnn": self.init_cnn,
             "train_worlds": len(self.train_worlds),
             "val_worlds": len(self.val_worlds),
             "train_samples": len(self.train_samples),
@@ -312,6 +455,8 @@ class Trainer:
     def _run(self, progress: bool | None) -> list[dict]:
         spec = self.spec
         bs = spec.batch_samples
+        if spec.mode == "cached-features" and self.epoch < spec.epochs:
+            self._cache_features(progress)
         while self.epoch < spec.epochs:
             order, symmetries = self._epoch_order(self.epoch)
             batches = math.ceil(len(order) / bs)
@@ -319,13 +464,20 @@ class Trainer:
             last_ckpt = time.monotonic()
             seen = 0
             self.model.train()
+            if spec.mode != "full":
+                self.model.cnn.eval()  # frozen: its BatchNorm statistics too
             label = f"epoch {self.epoch + 1}/{spec.epochs}"
             with Progress(batches, label, unit="batch", enabled=progress) as bar:
                 bar.advance(self.batch_in_epoch)
                 for b in range(self.batch_in_epoch, batches):
                     idx = slice(b * bs, (b + 1) * bs)
                     sym = None if symmetries is None else symmetries[idx]
-                    batch = collate(self.data, order[idx], self.action_mean, self.action_std, sym)
+                    cached = None
+                    if self.features is not None:
+                        assert sym is not None
+                        cached, sym = self.features.take(order[idx], sym)
+                    batch = collate(self.data, order[idx], self.action_mean, self.action_std,
+                                    sym, cached)  # fmt: skip
                     # Forward (BatchNorm statistics), step and counters change together: Ctrl-C
                     # waits, and anything raised in between leaves no checkpoint of half a batch.
                     with deferred_interrupt():
@@ -340,7 +492,12 @@ class Trainer:
                             )
                         self.optimizer.zero_grad(set_to_none=True)
                         loss.backward()
+                        for group in self.optimizer.param_groups:
+                            group["lr"] = self.learning_rate()
                         self.optimizer.step()
+                        self.step += 1
+                        if self.average is not None:
+                            self.average.update(self.model)
                         total, count = self.running
                         size = len(order[idx])
                         self.running = (total + float(loss.detach()) * size, count + size)
@@ -353,8 +510,8 @@ class Trainer:
                         last_ckpt = time.monotonic()
             seconds = time.perf_counter() - start
             val = evaluate_loss(
-                self.model, self.data, self.val_samples, self.action_mean, self.action_std,
-                bs, spec.bf16,
+                self.saved_model, self.data, self.val_samples, self.action_mean,
+                self.action_std, bs, spec.bf16, self.val_features,
             )  # fmt: skip
             total, count = self.running
             self.history.append({
@@ -363,6 +520,7 @@ class Trainer:
                 "val_loss": val,
                 "seconds": seconds,
                 "samples_per_s": seen / seconds if seconds > 0 else 0.0,
+                "lr": self.optimizer.param_groups[0]["lr"],
             })  # fmt: skip
             self.epoch += 1
             self.batch_in_epoch = 0
@@ -378,12 +536,12 @@ class Trainer:
 
     def write_curves(self) -> None:
         path = self.out_dir / "losses.csv"
-        keys = ["epoch", "train_loss", "val_loss", "seconds", "samples_per_s"]
+        keys = ["epoch", "train_loss", "val_loss", "seconds", "samples_per_s", "lr"]
         with open(path, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(keys)
             for row in self.history:
-                w.writerow([row[k] for k in keys])
+                w.writerow([row.get(k, "") for k in keys])
         from lpac_physics.viz.figures import plot_losses
 
         plot_losses(self.history, self.out_dir / "losses.png")
