@@ -23,7 +23,7 @@ import json, sys, torch
 from lpac_physics.policy.bench import train_figures
 torch.set_num_threads(int(sys.argv[3]))
 figures = train_figures(int(sys.argv[2]), retain_memory=sys.argv[1] == "retained",
-                        precisions=("fp32",))
+                        precisions=("fp32",), batch_samples=16, modes=("full",))
 print(json.dumps(figures))
 """
 

@@ -22,6 +22,7 @@ from lpac_physics.policy.dataset import (
     generate,
     load_chunk,
     load_dataset,
+    load_datasets,
 )
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import Policy, load_policy, save_policy
@@ -122,10 +123,22 @@ def test_concat_keeps_worlds_apart_and_edges_right(two_datasets: list[Path]):
     np.testing.assert_array_equal(both.maps(np.array([len(a)])), b.maps(np.array([0])))
 
 
+def test_loading_several_datasets_equals_concatenating_them(two_datasets: list[Path]):
+    joined = concat_datasets([load_dataset(d) for d in two_datasets])
+    loaded = load_datasets(two_datasets)
+    for name in ("importance", "positions", "actions", "edge_ptr", "edges", "world_size",
+                 "world"):  # fmt: skip
+        a, b = getattr(loaded, name), getattr(joined, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b), name
+    assert loaded.builder.spec == joined.builder.spec
+
+
 def test_concat_refuses_other_geometry(two_datasets: list[Path], tmp_path: Path):
     generate(tmp_path / "wide", SCENARIO, spec(window_cells=128), progress=False)
     with pytest.raises(DatasetError, match="cannot be combined"):
         concat_datasets([load_dataset(two_datasets[0]), load_dataset(tmp_path / "wide")])
+    with pytest.raises(DatasetError, match="cannot be combined"):
+        load_datasets([two_datasets[0], tmp_path / "wide"])
 
 
 def test_training_on_two_datasets_from_a_policy(two_datasets: list[Path], learner: Path,

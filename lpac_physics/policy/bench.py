@@ -82,12 +82,15 @@ def datagen_figures() -> dict[str, float]:
 
 
 def train_figures(
-    batches: int = 8, batch_samples: int = 16, retain_memory: bool = True,
+    batches: int = 8, batch_samples: int = 64, retain_memory: bool = True,
     precisions: tuple[str, ...] = ("bf16", "fp32"),
+    modes: tuple[str, ...] = ("full", "frozen-cnn", "cached-features"),
 ) -> dict[str, float]:  # fmt: skip
-    """Training samples (graphs of 32 robots) per second for each of ``precisions`` (bfloat16
-    autocast, float32), with the allocator setting ``train`` uses (``policy.allocator``) unless
-    ``retain_memory`` is False (it is process-wide: compare in separate processes)."""
+    """Training samples (graphs of 32 robots) per second for each of ``modes`` (``TrainSpec``)
+    and ``precisions`` (bfloat16 autocast, float32), with the allocator setting ``train`` uses
+    (``policy.allocator``) unless ``retain_memory`` is False (it is process-wide: compare in
+    separate processes). "cached-features" times the graph filters and head on given CNN
+    features, as that mode trains after its one pass of the CNN."""
     from lpac_physics.policy.allocator import retain_freed_memory
     from lpac_physics.policy.batching import Batch
     from lpac_physics.policy.graph_filter import shift_operator
@@ -99,23 +102,34 @@ def train_figures(
     gen = torch.Generator().manual_seed(0)
     src = torch.randint(0, n, (4 * n,), generator=gen)
     edge_index = torch.stack([src, (src + 1) % n])
-    batch = Batch(
-        maps=torch.rand(n, 4, 32, 32, generator=gen), positions=torch.rand(n, 2, generator=gen),
-        edge_index=edge_index, edge_weight=shift_operator(edge_index, n),
-        targets=torch.randn(n, 2, generator=gen),
-    )  # fmt: skip
+    common = {"positions": torch.rand(n, 2, generator=gen), "edge_index": edge_index,
+              "edge_weight": shift_operator(edge_index, n),
+              "targets": torch.randn(n, 2, generator=gen)}  # fmt: skip
+    maps = torch.rand(n, 4, 32, 32, generator=gen)
     figures = {}
-    for precision in precisions:
-        bf16 = {"bf16": True, "fp32": False}[precision]
-        model = LPAC().train()
-        opt = torch.optim.Adam(model.parameters(), lr=1e-4, weight_decay=1e-3)
+    for mode in modes:
+        for precision in precisions:
+            bf16 = {"bf16": True, "fp32": False}[precision]
+            model = LPAC().train()
+            if mode == "cached-features":
+                features = model.cnn.eval()(maps).detach()
+                batch = Batch(maps=None, features=features, **common)
+            else:
+                batch = Batch(maps=maps, **common)
+            if mode != "full":
+                model.cnn.eval().requires_grad_(False)
+            params = [p for p in model.parameters() if p.requires_grad]
+            opt = torch.optim.Adam(params, lr=1e-4, weight_decay=1e-3)
 
-        def step(model: LPAC = model, opt: torch.optim.Optimizer = opt, bf16: bool = bf16) -> None:
-            loss = torch.nn.functional.mse_loss(training_forward(model, batch, bf16), batch.targets)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+            def step(model: LPAC = model, opt: torch.optim.Optimizer = opt, bf16: bool = bf16,
+                     batch: Batch = batch) -> None:  # fmt: skip
+                out = training_forward(model, batch, bf16)
+                loss = torch.nn.functional.mse_loss(out, batch.targets)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
 
-        ms = median_ms(step, batches)
-        figures[f"train_samples_per_s_{precision}"] = batch_samples / (ms / 1e3)
+            ms = median_ms(step, batches)
+            name = "" if mode == "full" else f"{mode.replace('-', '_')}_"
+            figures[f"train_{name}samples_per_s_{precision}"] = batch_samples / (ms / 1e3)
     return figures

@@ -381,46 +381,97 @@ def load_chunk(path: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
+def _chunk_header(path: Path) -> tuple[tuple, tuple[int, int]]:
+    """((grid cells, resolution, comm range), (samples, edges)) of a chunk, reading only its
+    small arrays."""
+    try:
+        with np.load(path) as z:
+            grid = (tuple(z["grid_cells"].tolist()), float(z["resolution_m"]),
+                    float(z["comm_range_m"]))  # fmt: skip
+            return grid, (len(z["steps"]), int(z["edge_ptr"][-1]))
+    except KeyError as exc:
+        raise DatasetError(f"{path} lacks {exc}; regenerate it") from None
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        raise DatasetError(
+            f"{path} is corrupted ({exc}); delete it and rerun `lpac-physics generate` with the "
+            "same settings to regenerate it"
+        ) from None
+
+
 def load_dataset(root: str | Path, worlds: Sequence[int] | None = None) -> ExpertData:
     """Loads the complete chunks of ``root`` (all, or the listed world indices)."""
-    root = Path(root)
-    manifest = _read_manifest(root)
-    total = int(manifest["spec"]["worlds"])
-    indices = list(range(total)) if worlds is None else list(worlds)
-    parts = []
-    for w in indices:
-        path = chunk_path(root, w)
-        if path.exists():
-            parts.append((w, load_chunk(path)))
-    if not parts:
-        raise DatasetError(f"{root} has no generated worlds yet; run `lpac-physics generate`")
-    offset = 0
-    edge_ptr = [np.zeros(1, dtype=np.int64)]
-    for _, a in parts:
-        edge_ptr.append(a["edge_ptr"][1:] + offset)
-        offset += int(a["edge_ptr"][-1])
-    first = parts[0][1]
-    grids = {(tuple(a["grid_cells"].tolist()), float(a["resolution_m"]), float(a["comm_range_m"]))
-             for _, a in parts}  # fmt: skip
-    if len(grids) > 1:
-        raise DatasetError(f"{root} mixes worlds of different sizes or ranges: {sorted(grids)}")
-    spec = manifest["spec"]
-    builder = MapBuilder(
-        MapSpec(int(spec["window_cells"]), int(spec["map_px"]), float(first["comm_range_m"])),
-        tuple(int(c) for c in first["grid_cells"]), float(first["resolution_m"]),
-    )  # fmt: skip
-    return ExpertData(
-        importance=np.concatenate([a["importance"] for _, a in parts]),
-        positions=np.concatenate([a["positions"] for _, a in parts]),
-        actions=np.concatenate([a["actions"] for _, a in parts]),
-        edge_ptr=np.concatenate(edge_ptr),
-        edges=np.concatenate([a["edges"] for _, a in parts]),
-        world_size=np.concatenate(
-            [np.full(len(a["steps"]), float(a["world_size"])) for _, a in parts]
-        ),
-        world=np.concatenate([np.full(len(a["steps"]), w, dtype=np.int64) for w, a in parts]),
-        builder=builder,
+    return _load([(Path(root), worlds)])
+
+
+def load_datasets(roots: Sequence[str | Path]) -> ExpertData:
+    """Several datasets as one (as ``concat_datasets`` of each loaded alone, without holding
+    each in memory twice): world ids of dataset k are offset by k * WORLD_ID_STRIDE."""
+    if not roots:
+        raise DatasetError("no datasets given")
+    return _load([(Path(r), None) for r in roots])
+
+
+def _load(sources: Sequence[tuple[Path, Sequence[int] | None]]) -> ExpertData:
+    """The chunks of each (root, worlds) into arrays allocated once: a first pass reads each
+    chunk's sizes, a second copies its arrays in place and lets them go."""
+    chunks: list[tuple[int, Path]] = []  # (world id, path)
+    builders: list[MapBuilder] = []
+    sizes: list[tuple[int, int]] = []  # (samples, edges)
+    for k, (root, worlds) in enumerate(sources):
+        manifest = _read_manifest(root)
+        total = int(manifest["spec"]["worlds"])
+        indices = list(range(total)) if worlds is None else list(worlds)
+        found = [(w, chunk_path(root, w)) for w in indices if chunk_path(root, w).exists()]
+        if not found:
+            raise DatasetError(f"{root} has no generated worlds yet; run `lpac-physics generate`")
+        grids = set()
+        for w, path in found:
+            grid, size = _chunk_header(path)
+            grids.add(grid)
+            sizes.append(size)
+            chunks.append((w + k * WORLD_ID_STRIDE, path))
+        if len(grids) > 1:
+            raise DatasetError(f"{root} mixes worlds of different sizes or ranges: {sorted(grids)}")
+        (cells, resolution, comm_range), spec = grids.pop(), manifest["spec"]
+        builders.append(MapBuilder(
+            MapSpec(int(spec["window_cells"]), int(spec["map_px"]), comm_range), cells, resolution,
+        ))  # fmt: skip
+    first = load_chunk(chunks[0][1])
+    robots, px = first["importance"].shape[1], first["importance"].shape[-1]
+    for (root, _), builder in zip(sources, builders, strict=True):
+        if (builder.spec, builder.world_cells) != (builders[0].spec, builders[0].world_cells):
+            raise DatasetError(
+                "datasets differ in map geometry, grid or robot count and cannot be combined: "
+                f"{builders[0]} vs {builder} ({root})"
+            )
+    s_total, e_total = (sum(c) for c in zip(*sizes, strict=True))
+    data = ExpertData(
+        importance=np.empty((s_total, robots, px, px), np.float16),
+        positions=np.empty((s_total, robots, 2), np.float32),
+        actions=np.empty((s_total, robots, 2), np.float32),
+        edge_ptr=np.zeros(s_total + 1, np.int64),
+        edges=np.empty((e_total, 2), np.int32),
+        world_size=np.empty(s_total),
+        world=np.empty(s_total, np.int64),
+        builder=builders[0],
     )
+    s0 = e0 = 0
+    for (world, path), (count, edges) in zip(chunks, sizes, strict=True):
+        a = load_chunk(path)
+        if a["importance"].shape[1:] != (robots, px, px):
+            raise DatasetError(
+                f"{path} has {a['importance'].shape[1]} robots or maps of another size than "
+                f"{chunks[0][1]}; datasets with different robot counts cannot be combined"
+            )
+        rows = slice(s0, s0 + count)
+        for name in ("importance", "positions", "actions"):
+            getattr(data, name)[rows] = a[name]
+        data.edges[e0 : e0 + edges] = a["edges"]
+        data.edge_ptr[s0 + 1 : s0 + count + 1] = a["edge_ptr"][1:] + e0
+        data.world_size[rows] = float(a["world_size"])
+        data.world[rows] = world
+        s0, e0 = s0 + count, e0 + edges
+    return data
 
 
 def concat_datasets(parts: Sequence[ExpertData]) -> ExpertData:

@@ -33,7 +33,7 @@ import torch
 
 from lpac_physics.interrupts import deferred_interrupt, is_interrupt
 from lpac_physics.policy.batching import Batch, collate
-from lpac_physics.policy.dataset import ExpertData, concat_datasets, load_dataset
+from lpac_physics.policy.dataset import ExpertData, load_datasets
 from lpac_physics.policy.feature_cache import CachedFeatures
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import (
@@ -240,7 +240,7 @@ class Trainer:
         cnn_source = load_policy(init_cnn) if init_cnn is not None else None
         if cnn_source is not None:
             check_same_cnn(cnn_source.model.config, self.architecture, str(init_cnn))
-        self.data = concat_datasets([load_dataset(d) for d in self.data_dirs])
+        self.data = load_datasets(self.data_dirs)
         self.window_cells = self.data.builder.spec.window_cells
         map_px = self.data.builder.spec.size_px
         if map_px != self.architecture.map_size_px:
