@@ -135,10 +135,12 @@ def cmd_data(args: argparse.Namespace) -> int:
     return 0
 
 
-def _training_bf16(precision: str) -> bool:
+def _training_bf16(precision: str, device: str | None) -> bool:
     from lpac_physics.policy.inference import cpu_has_fast_bf16
 
-    return cpu_has_fast_bf16() if precision == "auto" else precision == "bf16"
+    if precision != "auto":
+        return precision == "bf16"
+    return (device or "cpu").startswith("cuda") or cpu_has_fast_bf16()
 
 
 def cmd_policy(args: argparse.Namespace) -> int:
@@ -239,10 +241,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         "epochs": args.epochs, "batch_samples": args.batch, "lr": args.lr,
         "weight_decay": args.weight_decay, "warmup_steps": args.warmup_steps,
         "final_lr_fraction": args.final_lr_fraction, "ema_decay": args.ema_decay,
-        "mode": args.mode, "cached_copies": args.cached_copies,
+        "mode": args.mode, "cached_copies": args.cached_copies, "device": args.device,
     }  # fmt: skip
     spec = TrainSpec(
-        symmetries=not args.no_symmetries, bf16=_training_bf16(args.precision), seed=args.seed,
+        symmetries=not args.no_symmetries, bf16=_training_bf16(args.precision, args.device),
+        seed=args.seed,
         max_samples=args.max_samples, save_epochs=args.save_epochs, cosine=not args.no_cosine,
         **{k: v for k, v in given.items() if v is not None},
     )  # fmt: skip
@@ -543,9 +546,11 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--no-symmetries", action="store_true", help="no 8-fold augmentation")
     train.add_argument(
         "--precision", choices=("auto", "bf16", "fp32"), default="auto",
-        help="bf16 = bfloat16 autocast; auto = bf16 only where the CPU runs it natively (AMX or "
-        "AVX512-BF16), where it is 2.5x faster; elsewhere it is emulated and ~7x slower",
+        help="bf16 = bfloat16 autocast; auto = bf16 on a GPU, and on a CPU only where it runs it "
+        "natively (AMX or AVX512-BF16), where it is 2.5x faster; elsewhere it is emulated and "
+        "~7x slower",
     )  # fmt: skip
+    train.add_argument("--device", help="where to train: cpu (default), cuda, cuda:N")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--init", metavar="POLICY", help="start from this policy file's weights")
     train.add_argument("--max-samples", type=int, default=0, help="cap samples per epoch")

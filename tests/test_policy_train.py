@@ -576,7 +576,8 @@ def test_init_cnn_takes_only_the_cnn(data_dir: Path, tmp_path: Path, trained_cnn
 
 @pytest.mark.parametrize("kwargs", [
     {"warmup_steps": -1}, {"final_lr_fraction": 1.5}, {"ema_decay": 1.0}, {"mode": "half"},
-    {"cached_copies": 9}, {"cached_copies": 2, "symmetries": False},
+    {"cached_copies": 9}, {"cached_copies": 2, "symmetries": False}, {"device": "gpu0"},
+    *([{"device": "cuda"}] if not torch.cuda.is_available() else []),
 ])  # fmt: skip
 def test_recipe_settings_reject_bad_values(kwargs: dict):
     with pytest.raises(ValueError):

@@ -37,6 +37,15 @@ class Batch:
     targets: torch.Tensor
     features: torch.Tensor | None = None
 
+    def to(self, device: torch.device | str) -> Batch:
+        """The batch on ``device`` (itself where it is already there)."""
+        def move(t: torch.Tensor | None) -> torch.Tensor | None:
+            return None if t is None else t.to(device, non_blocking=True)
+
+        return Batch(move(self.maps), self.positions.to(device), self.edge_index.to(device),
+                     self.edge_weight.to(device), self.targets.to(device),
+                     move(self.features))  # fmt: skip
+
 
 def collate(
     data: ExpertData,

@@ -49,6 +49,7 @@ class CachedFeatures:
         n, f = data.num_robots, model.config.cnn_features
         self.features = torch.zeros(len(samples), copies, n, f)
         cnn = model.cnn.eval()
+        device = next(cnn.parameters()).device  # features are kept in host memory
         with torch.inference_mode(), Progress(
             len(samples) * copies, "CNN features", unit="sample", enabled=progress
         ) as bar:
@@ -62,10 +63,10 @@ class CachedFeatures:
                                         strict=True)
                     ])  # fmt: skip
                     flat = transformed.reshape(-1, *transformed.shape[2:])
-                    flat = model.select_channels(flat).contiguous(
+                    flat = model.select_channels(flat).to(device).contiguous(
                         memory_format=torch.channels_last)
                     self.features[start : start + len(chunk), c] = cnn(flat).reshape(
-                        len(chunk), n, f).float()  # fmt: skip
+                        len(chunk), n, f).float().cpu()  # fmt: skip
                     bar.advance(len(chunk))
 
     @classmethod

@@ -53,7 +53,7 @@ FEATURES = "features.pt"  # the cached CNN features of a "cached-features" run
 MODES = ("full", "frozen-cnn", "cached-features")
 # Settings a run may resume with changed: they decide how long it runs and what it writes, not
 # what it learns.
-RESUMABLE_CHANGES = frozenset({"epochs", "checkpoint_minutes", "save_epochs"})
+RESUMABLE_CHANGES = frozenset({"epochs", "checkpoint_minutes", "save_epochs", "device"})
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,8 @@ class TrainSpec:
         (1 to 8; each costs one CNN pass over the training data).
       val_fraction: share of the worlds held out for validation.
       symmetries: augment each sample with a random one of the square's 8 symmetries.
+      device: where the network trains ("cpu", "cuda", "cuda:1", ...); data are prepared on the
+        CPU and each batch is moved there.
       bf16: run forward and backward under bfloat16 autocast (weights and optimiser stay float32).
         Only worth it where the CPU has AMX or AVX512-BF16 (``cpu_has_fast_bf16``): there it was
         2.5x faster than float32; on an AVX2-only CPU it was 7.5x slower (BENCHMARKS.md).
@@ -97,6 +99,7 @@ class TrainSpec:
     cached_copies: int = 1
     val_fraction: float = 0.1
     symmetries: bool = True
+    device: str = "cpu"
     bf16: bool = False
     seed: int = 0
     checkpoint_minutes: float = 10.0
@@ -114,6 +117,14 @@ class TrainSpec:
             raise ValueError("warmup_steps must be >= 0 and final_lr_fraction in [0, 1]")
         if not 0.0 <= self.ema_decay < 1.0:
             raise ValueError(f"ema_decay must be in [0, 1) (0 = off), got {self.ema_decay}")
+        try:
+            device = torch.device(self.device)
+        except RuntimeError:
+            device = None
+        if device is None:
+            raise ValueError(f"device {self.device!r} is not a torch device (cpu, cuda, ...)")
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"device {self.device!r}: this machine has no CUDA GPU; use cpu")
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if not 1 <= self.cached_copies <= (8 if self.symmetries else 1):
@@ -157,16 +168,16 @@ def action_normalisation(actions: np.ndarray, symmetric: bool) -> tuple[np.ndarr
     return mean, np.full(2, std if std > 0 else 1.0)
 
 
-def _autocast(enabled: bool) -> contextlib.AbstractContextManager:
+def _autocast(enabled: bool, device_type: str) -> contextlib.AbstractContextManager:
     if enabled:
-        return torch.autocast("cpu", dtype=torch.bfloat16)
+        return torch.autocast(device_type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
 
 
 def training_forward(model: LPAC, batch: Batch, bf16: bool) -> torch.Tensor:
     """The network on a batch as training runs it (channels-last maps, optional bf16; the
     graph filters and head alone on a batch of cached CNN features)."""
-    with _autocast(bf16):
+    with _autocast(bf16, batch.positions.device.type):
         if batch.features is not None:
             x = model.with_positions(batch.features, batch.positions)
             out = model.act(x, batch.edge_index, batch.edge_weight)
@@ -191,7 +202,8 @@ def evaluate_loss(
             cached = None
             if features is not None:
                 cached, _ = features.take(chunk, np.zeros(len(chunk), dtype=np.int64))
-            batch = collate(data, chunk, mean, std, features=cached)
+            device = next(model.parameters()).device
+            batch = collate(data, chunk, mean, std, features=cached).to(device)
             err = (training_forward(model, batch, bf16) - batch.targets) ** 2
             total += float(err.sum())
             count += err.numel()
@@ -276,6 +288,7 @@ class Trainer:
         if spec.mode != "full":
             for p in self.model.cnn.parameters():
                 p.requires_grad_(False)
+        self.model.to(spec.device)
         self.optimizer = torch.optim.Adam(
             [p for p in self.model.parameters() if p.requires_grad], lr=spec.lr,
             weight_decay=spec.weight_decay,
@@ -334,8 +347,8 @@ class Trainer:
             )  # fmt: skip
             raise ValueError(
                 f"{path} was written with other settings ({', '.join(what)}); use the same "
-                "settings to resume (only --epochs and --save-epochs may change) or a new output "
-                "folder"
+                "settings to resume (only --epochs, --save-epochs and --device may change) or a "
+                "new output folder"
             )
         if state["train_worlds"] != self.train_worlds:
             raise ValueError(
@@ -477,7 +490,7 @@ class Trainer:
                         assert sym is not None
                         cached, sym = self.features.take(order[idx], sym)
                     batch = collate(self.data, order[idx], self.action_mean, self.action_std,
-                                    sym, cached)  # fmt: skip
+                                    sym, cached).to(spec.device)  # fmt: skip
                     # Forward (BatchNorm statistics), step and counters change together: Ctrl-C
                     # waits, and anything raised in between leaves no checkpoint of half a batch.
                     with deferred_interrupt():
