@@ -117,7 +117,12 @@ def cmd_generate(args: argparse.Namespace) -> int:
 def cmd_data(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
-    from lpac_physics.policy.dataset import dataset_stats, load_dataset, until_converged_dataset
+    from lpac_physics.policy.dataset import (
+        agreement_by_step,
+        dataset_stats,
+        load_dataset,
+        until_converged_dataset,
+    )
 
     if args.until_converged != bool(args.out):
         raise ValueError("--until-converged writes a filtered copy: give both it and --out DST")
@@ -125,13 +130,19 @@ def cmd_data(args: argparse.Namespace) -> int:
         stats = until_converged_dataset(args.data, args.out)
     else:
         stats = dataset_stats(load_dataset(args.data))
+    agreement = agreement_by_step(args.out or args.data)
     if args.json:
-        print(json.dumps(asdict(stats)))
-    else:
-        print(f"{args.out or args.data}: {stats.samples} samples of {stats.worlds} worlds; "
-              f"converged {100 * stats.converged_share:.1f} % of samples, zero labels "
-              f"{100 * stats.zero_label_share:.1f} % of robots, label RMS "
-              f"{stats.label_rms_mps:.2f} m/s, {stats.duplicate_samples} duplicated states")
+        print(json.dumps({**asdict(stats), "agreement": [asdict(a) for a in agreement]}))
+        return 0
+    print(f"{args.out or args.data}: {stats.samples} samples of {stats.worlds} worlds; "
+          f"converged {100 * stats.converged_share:.1f} % of samples, zero labels "
+          f"{100 * stats.zero_label_share:.1f} % of robots, label RMS "
+          f"{stats.label_rms_mps:.2f} m/s, {stats.duplicate_samples} duplicated states")
+    if agreement:
+        print("the driver against the expert's labels, by control step:")
+        for a in agreement:
+            print(f"  steps {a.first:>3}-{a.last - 1:<3}  cosine {a.cosine:+.3f}  moving where "
+                  f"the expert rests {100 * a.moving_at_rest:5.1f} %  ({a.robots} robot-samples)")
     return 0
 
 

@@ -16,6 +16,7 @@ from lpac_physics.policy.dataset import (
     WORLD_ID_STRIDE,
     DatasetError,
     GenerationSpec,
+    agreement_by_step,
     chunk_path,
     concat_datasets,
     expert_episode,
@@ -72,6 +73,35 @@ def test_labels_are_clairvoyant_at_the_states_the_learner_visits(learner: Path):
     assert not np.allclose(arrays["positions"][1:], expert_driven["positions"][1:n])
     # no converged copies and no extra steps when the learner drives
     assert arrays["steps"].tolist() == list(range(0, SCENARIO.run.steps + 1, 3))
+
+
+def test_the_drivers_commands_are_stored_and_are_what_moved_the_robots(learner: Path):
+    arrays = expert_episode(SCENARIO, spec(driver=f"lpac:{learner}", every=1))
+    assert arrays["driver_actions"].shape == arrays["actions"].shape
+    c = SCENARIO.control
+    for s in range(len(arrays["steps"]) - 1):  # no expert mix: p' = clip(p + u dt)
+        p = arrays["positions"][s].astype(np.float64)
+        moved = np.clip(p + arrays["driver_actions"][s] * c.dt_s, 0.0, SCENARIO.world.size_m)
+        np.testing.assert_allclose(arrays["positions"][s + 1], moved, atol=1e-3)
+    assert "driver_actions" not in expert_episode(SCENARIO, spec())
+
+
+def test_agreement_by_step_against_a_plain_computation(tmp_path: Path, learner: Path):
+    root = tmp_path / "round"
+    generate(root, SCENARIO, spec(worlds=2, driver=f"lpac:{learner}"), progress=False)
+    bands = agreement_by_step(root)
+    chunks = [load_chunk(chunk_path(root, w)) for w in (0, 1)]
+    steps = np.concatenate([np.repeat(a["steps"], SCENARIO.robots.count) for a in chunks])
+    e = np.concatenate([a["actions"].reshape(-1, 2) for a in chunks]).astype(np.float64)
+    d = np.concatenate([a["driver_actions"].reshape(-1, 2) for a in chunks]).astype(np.float64)
+    assert [(b.first, b.last) for b in bands] == [(0, 50)]  # a 12-step scenario
+    ok = (np.linalg.norm(e, axis=1) > 0) & (np.linalg.norm(d, axis=1) > 0) & (steps < 50)
+    cos = [np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b) for a, b in zip(e[ok], d[ok],
+                                                                              strict=True)]
+    assert bands[0].cosine == pytest.approx(np.mean(cos)) and bands[0].robots == len(steps)
+    expert_only = tmp_path / "expert"
+    generate(expert_only, SCENARIO, spec(worlds=1), progress=False)
+    assert agreement_by_step(expert_only) == []
 
 
 def test_full_expert_mix_follows_the_expert_without_its_freeze(learner: Path):

@@ -22,6 +22,8 @@ Arrays of a chunk (S samples, N robots):
   edge_ptr   (S + 1,) int64            sample s owns edges[edge_ptr[s]:edge_ptr[s + 1]]
   edges      (E, 2) int32              directed (i, j) pairs, both directions
   steps      (S,) int32                control step of each sample (converged samples repeat)
+  driver_actions (S, N, 2) float32     with a driver other than the expert (DAgger): what it
+                                      commanded at the sample's state, m/s
   grid_cells (2,) int64                 (W, H) of the grid
   world_size, resolution_m, comm_range_m (scalars, float64; world_size = the longer side)
 """
@@ -156,7 +158,8 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
         field.resolution_m,
     )  # fmt: skip
     records: dict[str, list] = {"importance": [], "positions": [], "actions": [], "edges": [],
-                                "steps": []}  # fmt: skip
+                                "steps": [], "driver_actions": []}  # fmt: skip
+    u_driver = np.zeros((swarm.num_robots, 2))
 
     def record(step: int, obs: Observation, actions: np.ndarray, copies: int = 1) -> None:
         importance = builder.importance(sensed, obs.positions_m).astype(np.float16)
@@ -166,6 +169,7 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
             records["actions"].append(actions.astype(np.float32))
             records["edges"].append(obs.graph.edges().astype(np.int32))
             records["steps"].append(step)
+            records["driver_actions"].append(u_driver.astype(np.float32))
 
     def observe(step: int) -> Observation:
         p = swarm.measured_positions_m
@@ -181,6 +185,8 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
     sample_until = last if until_converged else scenario.run.steps
     for t in range(last + 1):
         u = expert.actions(obs)
+        if driver is not None:
+            u_driver = driver.actions(obs)
         if until_converged and expert.converged:
             record(t, obs, u, spec.converged_samples)
             break
@@ -190,15 +196,15 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
             if spec.converged_samples and expert_drives:
                 record(t, obs, u, spec.converged_samples)
             break
-        if driver is not None:
-            u_driver = driver.actions(obs)
-            if mix_rng.random() >= spec.expert_mix:
-                u = u_driver
+        if driver is not None and mix_rng.random() >= spec.expert_mix:
+            u = u_driver
         swarm.step(u)
         sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
         obs = observe(t + 1)
     edges = records["edges"]
+    driven = {} if driver is None else {"driver_actions": np.stack(records["driver_actions"])}
     return {
+        **driven,
         "importance": np.stack(records["importance"]),
         "positions": np.stack(records["positions"]),
         "actions": np.stack(records["actions"]),
@@ -526,8 +532,9 @@ def until_converged_chunk(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray
     ptr = arrays["edge_ptr"]
     edges = [arrays["edges"][ptr[s] : ptr[s + 1]] for s in keep]
     out = dict(arrays)
-    for name in ("importance", "positions", "actions", "steps"):
-        out[name] = arrays[name][keep]
+    for name in ("importance", "positions", "actions", "steps", "driver_actions"):
+        if name in arrays:
+            out[name] = arrays[name][keep]
     out["edges"] = np.concatenate(edges).reshape(-1, 2).astype(arrays["edges"].dtype)
     out["edge_ptr"] = np.concatenate([[0], np.cumsum([len(e) for e in edges])]).astype(np.int64)
     return out
@@ -583,3 +590,60 @@ def dataset_stats(data: ExpertData) -> DatasetStats:
         label_rms_mps=float(np.sqrt(np.mean(np.sum(data.actions.astype(np.float64) ** 2, 2)))),
         duplicate_samples=len(data) - len(keys),
     )
+
+
+# The step bands over which a learner's agreement with the expert is reported.
+STEP_BANDS = ((0, 50), (50, 150), (150, 300), (300, 600), (600, 901))
+
+
+@dataclass(frozen=True)
+class Agreement:
+    """How a driver's commands agree with the expert's labels at the states it visited, over
+    control steps [first, last).
+
+    Attributes:
+      cosine: mean cosine between the driver's and the expert's velocity, over the robots of
+        the band's samples where both are non-zero.
+      moving_at_rest: share of robots the expert would hold still (label 0) that the driver
+        moves faster than 0.5 m/s.
+      robots: robot-samples in the band.
+    """
+
+    first: int
+    last: int
+    cosine: float
+    moving_at_rest: float
+    robots: int
+
+
+def agreement_by_step(root: str | Path) -> list[Agreement]:
+    """``Agreement`` per ``STEP_BANDS`` band of a dataset generated with another driver (DAgger
+    data stores the driver's commands); [] for expert-driven data."""
+    root = Path(root)
+    manifest = _read_manifest(root)
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    for w in range(int(manifest["spec"]["worlds"])):
+        path = chunk_path(root, w)
+        if path.exists():
+            with np.load(path) as z:
+                if "driver_actions" not in z.files:
+                    return []
+                parts.append((z["steps"], z["actions"], z["driver_actions"]))
+    if not parts:
+        return []
+    steps = np.concatenate([np.repeat(p[0], p[1].shape[1]) for p in parts])
+    expert = np.concatenate([p[1].reshape(-1, 2) for p in parts]).astype(np.float64)
+    driver = np.concatenate([p[2].reshape(-1, 2) for p in parts]).astype(np.float64)
+    e, d = np.linalg.norm(expert, axis=1), np.linalg.norm(driver, axis=1)
+    both = (e > 0) & (d > 0)
+    cos = np.zeros(len(e))
+    cos[both] = np.sum(expert[both] * driver[both], axis=1) / (e[both] * d[both])
+    out = []
+    for first, last in STEP_BANDS:
+        band = (steps >= first) & (steps < last)
+        if band.any():
+            rest, scored = band & (e == 0), band & both
+            cosine = float(cos[scored].mean()) if scored.any() else float("nan")
+            moving = float((d[rest] > 0.5).mean()) if rest.any() else 0.0
+            out.append(Agreement(first, last, cosine, moving, int(band.sum())))
+    return out
