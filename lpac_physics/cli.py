@@ -243,9 +243,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     retain_freed_memory()
     start_numba_keeping_torch_threads(args.threads or None)  # holds through the maps' kernels
+    layout = {"head": args.head, "position_offset": args.position_offset}
     architecture = LPACConfig(
-        hops=args.hops, neighbour_maps=not args.no_neighbour_maps, positions=not args.no_positions
-    )
+        hops=args.hops, neighbour_maps=not args.no_neighbour_maps, positions=not args.no_positions,
+        **{k: v for k, v in layout.items() if v is not None},
+    )  # fmt: skip
     if args.init and architecture == LPACConfig():
         architecture = None  # take the initial policy's
     given = {
@@ -552,6 +554,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--init-cnn", metavar="POLICY",
                        help="start the CNN (only) from this policy file's weights")
     train.add_argument("--hops", type=int, default=3, help="K of the graph filters")
+    train.add_argument("--head", choices=("reference", "relu"),
+                       help="action head: reference (default; MLP with BatchNorm, as "
+                       "CoverageControl) or relu (the first policy files')")
+    train.add_argument("--position-offset", type=float,
+                       help="added to p / W before the GNN (default 0.5, the reference's; 0 in "
+                       "the first policy files)")
     train.add_argument("--no-neighbour-maps", action="store_true", help="ablation: 2 channels")
     train.add_argument("--no-positions", action="store_true", help="ablation: no positions")
     train.add_argument("--no-symmetries", action="store_true", help="no 8-fold augmentation")

@@ -7,22 +7,11 @@ import json
 from pathlib import Path
 
 import pytest
+from test_cli_policy import TINY_TOML
 
 from lpac_physics.policy.policy_file import load_policy
 
 SCRIPT = Path(__file__).parents[1] / "scripts" / "gpu_recipe.py"
-TINY = """\
-name = "tiny"
-[world]
-size_m = 128.0
-num_features = 3
-[robots]
-count = 4
-[comm]
-range_m = 192.0
-[run]
-steps = 12
-"""
 
 pytestmark = pytest.mark.usefixtures("single_threaded")
 
@@ -37,7 +26,7 @@ def load_script():
 
 def test_the_recipe_generates_trains_and_resumes(tmp_path: Path, capsys):
     toml = tmp_path / "tiny.toml"
-    toml.write_text(TINY)
+    toml.write_text(TINY_TOML)
     out = tmp_path / "out"
     argv = ["--out", str(out), "--scenario", str(toml), "--worlds", "3", "--workers", "1",
             "--epochs", "2", "--batch", "4", "--device", "cpu", "--precision", "fp32"]  # fmt: skip
