@@ -129,8 +129,12 @@ def from_coveragecontrol(
     ours = model.state_dict()
     names = {reference_key(k): k for k in ours}
     expected = [*names, *BUFFERS]
-    for key in expected:
-        _need(state, key, source)
+    missing = [key for key in expected if key not in state]
+    if missing:
+        raise PolicyFileError(
+            f"{source} has no {missing[0]!r}, which the architecture read from its first layers "
+            f"({config.gnn_layers} graph filters, K = {config.hops}) has"
+        )
     unexpected = sorted(set(state) - set(expected))
     if unexpected:
         raise PolicyFileError(
