@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from lpac_physics.cli import main
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario
 from lpac_physics.coverage.control_law import GoalSeekingLaw
@@ -86,7 +87,7 @@ def test_the_drivers_commands_are_stored_and_are_what_moved_the_robots(learner: 
     assert "driver_actions" not in expert_episode(SCENARIO, spec())
 
 
-def test_agreement_by_step_against_a_plain_computation(tmp_path: Path, learner: Path):
+def test_agreement_by_step_against_a_plain_computation(tmp_path: Path, learner: Path, capsys):
     root = tmp_path / "round"
     generate(root, SCENARIO, spec(worlds=2, driver=f"lpac:{learner}"), progress=False)
     bands = agreement_by_step(root)
@@ -102,6 +103,12 @@ def test_agreement_by_step_against_a_plain_computation(tmp_path: Path, learner: 
     expert_only = tmp_path / "expert"
     generate(expert_only, SCENARIO, spec(worlds=1), progress=False)
     assert agreement_by_step(expert_only) == []
+    assert main(["data", str(root)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1] == "the driver against the expert's labels, by control step:"
+    assert lines[2].split()[:4] == ["steps", "0-49", "cosine", f"{bands[0].cosine:+.3f}"]
+    assert main(["data", str(expert_only)]) == 0
+    assert len(capsys.readouterr().out.splitlines()) == 1
 
 
 def test_full_expert_mix_follows_the_expert_without_its_freeze(learner: Path):
