@@ -59,6 +59,7 @@ from lpac_physics.progress import Progress
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
 from lpac_physics.sim.observation import Observation
+from lpac_physics.sim.outputs import write_text_atomic
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed
 from lpac_physics.world.field import ImportanceField
@@ -442,8 +443,9 @@ def _load(sources: Sequence[tuple[Path, Sequence[int] | None]]) -> ExpertData:
         builders.append(MapBuilder(
             MapSpec(int(spec["window_cells"]), int(spec["map_px"]), comm_range), cells, resolution,
         ))  # fmt: skip
-    first = load_chunk(chunks[0][1])
-    robots, px = first["importance"].shape[1], first["importance"].shape[-1]
+    with np.load(chunks[0][1]) as z:  # the small array: the maps are read once, in pass 2
+        robots = z["positions"].shape[1]
+    px = builders[0].spec.size_px
     for (root, _), builder in zip(sources, builders, strict=True):
         if (builder.spec, builder.world_cells) != (builders[0].spec, builders[0].world_cells):
             raise DatasetError(
@@ -553,7 +555,7 @@ def until_converged_dataset(src: str | Path, dst: str | Path) -> DatasetStats:
         if path.exists():
             _write_atomic_npz(chunk_path(dst, w), until_converged_chunk(load_chunk(path)))
     spec = {**manifest["spec"], "episode": UNTIL_CONVERGED, "converged_samples": 1}
-    (dst / MANIFEST).write_text(
+    write_text_atomic(dst / MANIFEST,
         json.dumps({**manifest, "spec": spec, FILTERED_FROM: str(src)}, indent=2)
     )
     return dataset_stats(load_dataset(dst))
