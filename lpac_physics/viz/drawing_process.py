@@ -99,6 +99,9 @@ class Pacing:
 
 DEFAULT_PACING = Pacing()
 
+# s to wait for a child whose pipe has closed to be reaped, so that its exit code is known
+EXIT_REAP_S = 2.0
+
 
 class Outbox:
     """Messages to a child process, written to a pipe by a thread of their own, so that ``put``
@@ -347,7 +350,11 @@ class DrawingProcess:
 
     def _fail_exited(self) -> None:
         if self.error is None:
-            code = self._process.exitcode if self._process is not None else None
+            code = None
+            if self._process is not None:
+                # the pipe's end of file can come before the child is reaped
+                self._process.join(timeout=EXIT_REAP_S)
+                code = self._process.exitcode
             self.error = f"the drawing process exited (exit code {code})"
 
 
