@@ -372,15 +372,23 @@ class ExpertData:
         return maps.reshape(b, n, 4, size, size)
 
 
+# what numpy raises reading a truncated or damaged .npz
+CORRUPT_CHUNK = (zipfile.BadZipFile, ValueError, OSError, EOFError)
+
+
+def _corrupted(path: Path, exc: Exception) -> DatasetError:
+    return DatasetError(
+        f"{path} is corrupted ({exc}); delete it and rerun `lpac-physics generate` with the "
+        "same settings to regenerate it"
+    )
+
+
 def load_chunk(path: Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path) as z:
             arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
-        raise DatasetError(
-            f"{path} is corrupted ({exc}); delete it and rerun `lpac-physics generate` with the "
-            "same settings to regenerate it"
-        ) from None
+    except CORRUPT_CHUNK as exc:
+        raise _corrupted(path, exc) from None
     need = {"importance", "positions", "actions", "edge_ptr", "edges", "steps", "world_size",
             "resolution_m", "comm_range_m", "grid_cells"}  # fmt: skip
     if need - set(arrays):
@@ -398,11 +406,8 @@ def _chunk_header(path: Path) -> tuple[tuple, tuple[int, int]]:
             return grid, (len(z["steps"]), int(z["edge_ptr"][-1]))
     except KeyError as exc:
         raise DatasetError(f"{path} lacks {exc}; regenerate it") from None
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
-        raise DatasetError(
-            f"{path} is corrupted ({exc}); delete it and rerun `lpac-physics generate` with the "
-            "same settings to regenerate it"
-        ) from None
+    except CORRUPT_CHUNK as exc:
+        raise _corrupted(path, exc) from None
 
 
 def load_dataset(root: str | Path, worlds: Sequence[int] | None = None) -> ExpertData:
