@@ -263,7 +263,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         **{k: v for k, v in given.items() if v is not None},
     )  # fmt: skip
     trainer = Trainer(args.data, args.out, spec, architecture, init_policy=args.init,
-                      init_cnn=args.init_cnn)  # fmt: skip
+                      init_cnn=args.init_cnn, features_dir=args.features_cache)  # fmt: skip
     if not args.quiet:
         print(
             f"training {trainer.model.num_parameters():,} parameters on "
@@ -551,6 +551,9 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     train.add_argument("--cached-copies", type=int,
                        help="with cached-features: symmetries cached per sample, 1-8 (default 1)")
+    train.add_argument("--features-cache", metavar="DIR",
+                       help="with cached-features: folder of per-world CNN features, shared by "
+                            "trainings with the same CNN (default OUT/features)")
     train.add_argument("--init-cnn", metavar="POLICY",
                        help="start the CNN (only) from this policy file's weights")
     train.add_argument("--hops", type=int, default=3, help="K of the graph filters")

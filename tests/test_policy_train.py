@@ -531,7 +531,7 @@ def test_cached_features_train_as_the_frozen_cnn_does(
         assert a["val_loss"] == pytest.approx(b["val_loss"], rel=1e-4)
     for name, tensor in frozen.model.state_dict().items():
         torch.testing.assert_close(cached.model.state_dict()[name], tensor, atol=1e-5, rtol=1e-4)
-    assert (tmp_path / "cached" / "features.pt").is_file()
+    assert list((tmp_path / "cached" / "features").glob("*/*-identity.pt"))  # one per world
 
 
 def test_cached_symmetries_and_their_file_on_resume(
@@ -554,11 +554,69 @@ def test_cached_symmetries_and_their_file_on_resume(
             want = model.cnn(symmetry_maps(int(cache.symmetry[1, c]), maps))
         torch.testing.assert_close(cache.features[1, c], want, atol=1e-5, rtol=1e-4)
     # resumed with more epochs, the cached features are read back, not recomputed
-    monkeypatch.setattr(feature_cache.CachedFeatures, "__init__", None)
+    monkeypatch.setattr(feature_cache, "_compute", None)
     again = Trainer(data_dir, tmp_path / "run", dataclasses.replace(spec, epochs=2),
                     init_policy=trained_cnn)  # fmt: skip
     again.run(progress=False)
     assert torch.equal(again.features.features, cache.features)
+    assert np.array_equal(again.features.symmetry, cache.symmetry)
+
+
+def test_a_shared_feature_folder_computes_each_world_once(
+    data_dir: Path, tmp_path: Path, trained_cnn: Path, monkeypatch: pytest.MonkeyPatch
+):
+    """Features for more data (new worlds, then the first dataset's worlds at other sample
+    indices) are computed only for the new worlds; the others keep their features and
+    symmetry draws. A training writes to the folder it is given."""
+    from lpac_physics.policy import feature_cache
+    from lpac_physics.policy.dataset import load_datasets
+    from lpac_physics.policy.feature_cache import CachedFeatures, FeatureStore
+
+    more = tmp_path / "more"
+    generate(more, SCENARIO, GenerationSpec(worlds=2, seed=6, every=4, converged_samples=1,
+                                            max_extra_steps=20, window_cells=WINDOW),
+             progress=False)  # fmt: skip
+    model = load_policy(trained_cnn).model
+    store = FeatureStore(tmp_path / "shared", model)
+    first_data, both = load_dataset(data_dir), load_datasets([more, data_dir])
+    new = len(both) - len(first_data)
+    first = CachedFeatures(model, first_data, np.arange(len(first_data)), 2, True, 3, store)
+    computed: list[int] = []
+    compute = feature_cache._compute
+
+    def counting(model, cnn, data, rows, *rest):
+        computed.append(len(rows))
+        return compute(model, cnn, data, rows, *rest)
+
+    monkeypatch.setattr(feature_cache, "_compute", counting)
+    second = CachedFeatures(model, both, np.arange(len(both)), 2, True, 3, store)
+    assert sum(computed) == new
+    torch.testing.assert_close(second.features[new:], first.features)
+    assert np.array_equal(second.symmetry[new:], first.symmetry)
+    spec = dataclasses.replace(RECIPE, mode="cached-features", epochs=1)
+    Trainer(data_dir, tmp_path / "run", spec, init_policy=trained_cnn,
+            features_dir=tmp_path / "given").run(progress=False)  # fmt: skip
+    assert list((tmp_path / "given").glob("*/*.pt"))
+    assert not (tmp_path / "run" / "features").exists()
+
+
+def test_a_damaged_feature_file_is_computed_again(
+    data_dir: Path, tmp_path: Path, trained_cnn: Path
+):
+    from lpac_physics.policy.feature_cache import CachedFeatures, FeatureStore
+
+    model = load_policy(trained_cnn).model
+    data = load_dataset(data_dir)
+    samples = np.arange(len(data))
+    store = FeatureStore(tmp_path / "f", model)
+    want = CachedFeatures(model, data, samples, 1, False, 0, store)
+    files = sorted(store.folder.glob("*.pt"))
+    assert len(files) == len(np.unique(data.world))
+    files[0].write_bytes(files[0].read_bytes()[:100])
+    again = CachedFeatures(model, data, samples, 1, False, 0, store)
+    torch.testing.assert_close(again.features, want.features)
+    assert CachedFeatures(model, data, samples, 1, False, 0, None).features.shape == (
+        want.features.shape)  # fmt: skip
 
 
 def test_init_cnn_takes_only_the_cnn(data_dir: Path, tmp_path: Path, trained_cnn: Path):

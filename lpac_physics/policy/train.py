@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import hashlib
 import math
 import time
 from collections.abc import Sequence
@@ -34,7 +33,7 @@ import torch
 from lpac_physics.interrupts import deferred_interrupt, is_interrupt
 from lpac_physics.policy.batching import Batch, collate
 from lpac_physics.policy.dataset import ExpertData, load_datasets
-from lpac_physics.policy.feature_cache import CachedFeatures
+from lpac_physics.policy.feature_cache import CachedFeatures, FeatureStore
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import (
     Policy,
@@ -49,7 +48,7 @@ from lpac_physics.progress import Progress
 
 CHECKPOINT = "checkpoint.pt"
 BEST = "best.pt"
-FEATURES = "features.pt"  # the cached CNN features of a "cached-features" run
+FEATURES = "features"  # default folder of a "cached-features" run's per-world CNN features
 MODES = ("full", "frozen-cnn", "cached-features")
 # Settings a run may resume with changed: they decide how long it runs and what it writes, not
 # what it learns.
@@ -216,7 +215,9 @@ class Trainer:
     ``best.pt`` (policy file), ``losses.csv``, ``losses.png``. With ``init_policy`` the weights
     and the action normalisation start from that policy file (its architecture is used); with
     ``init_cnn`` only the CNN's weights come from that file, into the given architecture (their
-    CNNs must agree).
+    CNNs must agree). ``features_dir`` holds the per-world CNN features of a "cached-features"
+    run (``feature_cache.FeatureStore``; default ``out_dir / FEATURES``): give trainings that
+    share a CNN one folder and each world's features are computed once.
     """
 
     def __init__(
@@ -227,11 +228,13 @@ class Trainer:
         architecture: LPACConfig | None = None,
         init_policy: str | Path | None = None,
         init_cnn: str | Path | None = None,
+        features_dir: str | Path | None = None,
     ) -> None:
         dirs = [data_dir] if isinstance(data_dir, str | Path) else list(data_dir)
         self.data_dirs = [Path(d) for d in dirs]
         self.data_dir = self.data_dirs[0]
         self.out_dir = Path(out_dir)
+        self.features_dir = self.out_dir / FEATURES if features_dir is None else Path(features_dir)
         self.spec = spec
         init = load_policy(init_policy) if init_policy is not None else None
         if init is not None:
@@ -405,30 +408,13 @@ class Trainer:
         return self.average.model
 
     def _cache_features(self, progress: bool | None) -> None:
-        """Computes (or reads back from ``FEATURES``) the frozen CNN's features."""
-        spec = self.spec
-        key = hashlib.sha256()
-        for name, tensor in self.model.cnn.state_dict().items():
-            key.update(name.encode())
-            key.update(tensor.detach().contiguous().numpy().tobytes())
-        for part in (spec.cached_copies, spec.symmetries, spec.seed, self.train_samples,
-                     self.val_samples):  # fmt: skip
-            key.update(np.asarray(part).tobytes())
-        digest = key.hexdigest()
-        path = self.out_dir / FEATURES
-        if path.exists():
-            stored = torch.load(path, map_location="cpu", weights_only=True)
-            if stored.get("digest") == digest:
-                self.features = CachedFeatures.from_state(stored["train"])
-                self.val_features = CachedFeatures.from_state(stored["val"])
-                return
+        """The frozen CNN's features, read from ``features_dir`` where computed before."""
+        spec, store = self.spec, FeatureStore(self.features_dir, self.model)
         self.features = CachedFeatures(self.model, self.data, self.train_samples,
-                                       spec.cached_copies, spec.symmetries, spec.seed,
+                                       spec.cached_copies, spec.symmetries, spec.seed, store,
                                        progress=progress)  # fmt: skip
         self.val_features = CachedFeatures(self.model, self.data, self.val_samples, 1, False,
-                                           spec.seed, progress=progress)  # fmt: skip
-        save_atomic({"digest": digest, "train": self.features.state(),
-                     "val": self.val_features.state()}, path)  # fmt: skip
+                                           spec.seed, store, progress=progress)  # fmt: skip
 
     def policy(self) -> Policy:
         return Policy(
