@@ -4,17 +4,16 @@ paper's golden world map."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from golden import REFERENCE_SEED0
 from reference_impl import rasterize_reference
 
 from lpac_physics.world.field import ColumnMoments, ImportanceField
 from lpac_physics.world.gaussian import GaussianFeatures, random_features, rasterize
 
-SHARED = Path(__file__).resolve().parents[2] / "shared"
-INSTANCE = SHARED / "reference" / "instance_seed0"
+INSTANCE = REFERENCE_SEED0
 
 # ----------------------------------------------------------------------------------------------
 # ImportanceField validation
@@ -222,8 +221,6 @@ def test_rasterize_matches_golden_world_map():
     computed in float32 by the reference) within 2e-3 per cell (the README measures <= ~1.5e-3),
     except cells whose midpoint sits within 1e-3 relative of some feature's 2 sigma circle, where
     the float32 hard cut may flip."""
-    if not (INSTANCE / "world_map.npz").exists():
-        pytest.skip(f"golden data not found under {INSTANCE}")
     inst = json.loads((INSTANCE / "instance.json").read_text())
     golden = np.load(INSTANCE / "world_map.npz")["world_map"]
     assert golden.dtype == np.float32

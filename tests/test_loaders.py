@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from golden import REFERENCE_SEED0
 
 from lpac_physics.world.gaussian import GaussianFeatures, features_at
 from lpac_physics.world.loaders import (
@@ -23,10 +24,7 @@ from lpac_physics.world.loaders import (
     load_positions,
 )
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "instance_seed0"
-needs_reference = pytest.mark.skipif(
-    not REFERENCE.is_dir(), reason=f"reference instance not found at {REFERENCE}"
-)
+REFERENCE = REFERENCE_SEED0
 
 M_PER_DEG = EARTH_RADIUS_M * math.pi / 180.0  # ~111195.08 m
 
@@ -119,7 +117,6 @@ def test_npz_with_no_arrays(tmp_path: Path) -> None:
         load_grid(path)
 
 
-@needs_reference
 def test_reference_world_map() -> None:
     grid = load_grid(REFERENCE / "world_map.npz")
     assert grid.shape == (1024, 1024) and grid.dtype == np.float64
@@ -232,7 +229,6 @@ def test_features_empty_list(tmp_path: Path, document: Any) -> None:
     assert len(got) == 0 and got.means_m.shape == (0, 2)
 
 
-@needs_reference
 def test_reference_instance_features() -> None:
     path = REFERENCE / "instance.json"
     raw = json.loads(path.read_text())["features"]
@@ -366,7 +362,6 @@ def test_bad_world_size_argument(tmp_path: Path) -> None:
         load_points(path, world_size_m=(0, 10))
 
 
-@needs_reference
 def test_reference_positions() -> None:
     path = REFERENCE / "instance.pos"
     got = load_positions(path, world_size_m=(1024, 1024))

@@ -1,12 +1,12 @@
-"""Against the paper's reference implementation: ../shared/reference/instance_seed0 (its README)."""
+"""Against the paper's reference implementation: tests/data/instance_seed0 (tests/data/README.md)."""
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from golden import REFERENCE_SEED0
 
 from lpac_physics.config import Scenario
 from lpac_physics.coverage.voronoi import coverage_cost
@@ -14,7 +14,7 @@ from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
 from lpac_physics.world.field import ImportanceField
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "reference" / "instance_seed0"
+REF = REFERENCE_SEED0
 NAMES = {
     "clairvoyant": "ClairvoyantCVT",
     "centralized-cvt": "CentralizedCVT",

@@ -12,10 +12,10 @@ integer cell counts times res^2 (res a power of two), so they must match exactly
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from golden import REFERENCE_SEED0
 from reference_impl import (
     Moments,
     dense_intervals,
@@ -30,8 +30,7 @@ from lpac_physics.sensing.masks import RunMasks
 from lpac_physics.world.field import ImportanceField
 
 REL = 1e-10
-SHARED = Path(__file__).resolve().parents[2] / "shared"
-INSTANCE = SHARED / "reference" / "instance_seed0"
+INSTANCE = REFERENCE_SEED0
 
 SHAPES = [(64, 48), (100, 100)]
 RESOLUTIONS = [1.0, 0.5]
@@ -540,8 +539,6 @@ def test_local_argument_checks():
 
 
 def _golden():
-    if not (INSTANCE / "world_map.npz").exists():
-        pytest.skip(f"golden data not found under {INSTANCE}")
     inst = json.loads((INSTANCE / "instance.json").read_text())
     world = np.load(INSTANCE / "world_map.npz")["world_map"].astype(np.float64)
     return inst, world

@@ -1,0 +1,9 @@
+"""Where the tests' golden data lie (``tests/data``, described in its README)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+DATA = Path(__file__).parent / "data"
+# a world, its starts and the reference's three CVT runs on it (900 steps)
+REFERENCE_SEED0 = DATA / "instance_seed0"
