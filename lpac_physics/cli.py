@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from lpac_physics import __version__
 from lpac_physics.config import (
     BACKENDS,
     CONTROLLER_NAMES,
@@ -468,6 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lpac-physics", description="LPAC multi-robot coverage control."
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     backend_help = "override run.backend: kinematic points or MuJoCo quadrotors"

@@ -1,18 +1,16 @@
-"""Every MJCF scene under assets/ loads and steps without a MuJoCo warning; the quadrotor asset
-agrees with VehicleParams (the numbers the controller and the rotor model use)."""
+"""Every MJCF scene under lpac_physics/assets/ loads and steps without a MuJoCo warning; the
+quadrotor asset agrees with VehicleParams (the numbers the controller and the rotor model use)."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
-from lpac_physics.physics.scene import build_swarm_spec, compile_swarm
+from lpac_physics.physics.scene import ASSETS_DIR, build_swarm_spec, compile_swarm
 from lpac_physics.physics.vehicle import VehicleParams
 
-ASSETS = Path(__file__).resolve().parents[1] / "assets"
+ASSETS = ASSETS_DIR
 SCENES = sorted(ASSETS.glob("**/scene*.xml"))
 
 

@@ -1,4 +1,4 @@
-"""Against the paper's reference implementation: tests/data/instance_seed0 (tests/data/README.md)."""
+"""Against the paper's reference implementation: its seed-0 instance in tests/data (README)."""
 
 from __future__ import annotations
 

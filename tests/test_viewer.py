@@ -23,7 +23,7 @@ from lpac_physics.viz import overlays
 from lpac_physics.viz.scene_geometry import drone_shapes
 from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
 
-umsgpack = pytest.importorskip("umsgpack")  # the viewer extra (meshcat) brings it
+umsgpack = pytest.importorskip("umsgpack")  # meshcat brings it
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "px4-demo.toml"
 

@@ -19,20 +19,8 @@ import numpy as np
 
 from lpac_physics.physics._mujoco import mujoco
 
-
-def _assets_dir() -> Path:
-    """The top-level ``assets/`` folder: through the package's ``assets`` link (a checkout, an
-    editable install, or a wheel, which holds a copy), else next to the package (a checkout
-    whose link did not survive, e.g. without symlink support)."""
-    here = Path(__file__).resolve().parent
-    candidates = (here / "assets", here.parents[1] / "assets")
-    for folder in candidates:
-        if (folder / "quadrotor" / "quadrotor.xml").is_file():
-            return folder
-    return candidates[0]
-
-
-ASSETS_DIR = _assets_dir()
+# package data (lpac_physics/assets): in a checkout, an editable install and a wheel alike
+ASSETS_DIR = Path(__file__).resolve().parents[1] / "assets"
 QUADROTOR_XML = ASSETS_DIR / "quadrotor" / "quadrotor.xml"
 DRONE_BODY = "x500"
 HULL_GEOM = "hull"
@@ -73,9 +61,8 @@ def build_swarm_spec(
     sx, sy = float(world_size_m[0]), float(world_size_m[1])
     if not Path(quadrotor_xml).is_file():
         raise FileNotFoundError(
-            f"quadrotor model not found: {quadrotor_xml}; the MuJoCo backend needs the "
-            "repository's assets/ folder: install from a checkout (pip install -e .) or from a "
-            "wheel built from one"
+            f"quadrotor model not found: {quadrotor_xml}; the package's lpac_physics/assets "
+            "folder is incomplete: reinstall lpac-physics"
         )
     spec = mujoco.MjSpec()
     spec.modelname = f"x500_swarm_{len(p)}"

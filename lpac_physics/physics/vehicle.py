@@ -1,6 +1,6 @@
 """Physical parameters of the X500-class quadrotor (one source of truth, mirrored by the MJCF).
 
-Sources (details and derivations in ``assets/quadrotor/README.md``):
+Sources (details and derivations in ``lpac_physics/assets/quadrotor/README.md``):
   [gz-base]  PX4/PX4-gazebo-models, models/x500_base/model.sdf (links, masses, inertias, poses).
   [gz-motor] PX4/PX4-gazebo-models, models/x500/model.sdf (MulticopterMotorModel plugin values).
   [x500]     Holybro X500 V2 kit: 500 mm wheelbase (motor-to-motor diagonal).

@@ -50,7 +50,7 @@ class Policy:
       stop_speed_mps: a robot whose command is slower than this is commanded 0 (m/s; 0 = off).
         The CVT baselines' law stops a robot at its goal exactly and freezes it once it stops
         moving (``GoalSeekingLaw``); a regression network has no such fixed point and leaves a
-        small residual velocity at rest (controllers/lpac-k3/README.md), which this rule
+        small residual velocity at rest (lpac_physics/assets/lpac-k3/README.md), which this rule
         removes. Chosen in closed loop on selection worlds, not learned.
       info: free-form training record (dataset, epochs, losses) kept with the weights.
     """

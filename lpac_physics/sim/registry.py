@@ -11,8 +11,8 @@ from lpac_physics.coverage.cvt import CentralizedCVT, ClairvoyantCVT, Decentrali
 from lpac_physics.sim.controller import Controller
 from lpac_physics.world.field import ImportanceField
 
-# The shipped policy (see controllers/lpac-k3/README.md).
-SHIPPED_POLICY = Path(__file__).resolve().parents[2] / "controllers" / "lpac-k3" / "policy.pt"
+# The shipped policy (see lpac_physics/assets/lpac-k3/README.md).
+SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "assets" / "lpac-k3" / "policy.pt"
 
 
 def _law(s: Scenario, noisy_freeze: bool = False) -> GoalSeekingLaw:

@@ -47,7 +47,7 @@ _PAPER_STYLES = {
     "clairvoyant": CurveStyle("Clairvoyant", "#6e7f80"),
     "centralized-cvt": CurveStyle("Centralized CVT", "#2e8540"),
     "decentralized-cvt": CurveStyle("Decentralized CVT", "#a31f1f"),
-    "lpac": CurveStyle("LPAC-K3 (shipped)", "#1f3d8a"),  # controllers/lpac-k3
+    "lpac": CurveStyle("LPAC-K3 (shipped)", "#1f3d8a"),  # lpac_physics/assets/lpac-k3
 }
 _MORE_COLORS = ("#1f3d8a", "#d9822b", "#7b3fa0", "#169c9c", "#b8860b", "#c2185b", "#4d4d4d")
 

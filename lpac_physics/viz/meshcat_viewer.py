@@ -83,8 +83,8 @@ class MeshcatServer:
             self.close()
             raise ViewerError(
                 f"the Meshcat server did not start within {SERVER_START_TIMEOUT_S:.0f} s "
-                f"(it printed {lines!r}); check that the viewer extra is installed: "
-                "pip install -c constraints.txt -e '.[viewer]'"
+                f"(it printed {lines!r}); check that meshcat is installed: "
+                "pip install -c constraints.txt meshcat"
             )
         self.zmq_url, self.web_url = urls["zmq_url"], urls["web_url"]
         return self

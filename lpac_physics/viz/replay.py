@@ -35,8 +35,8 @@ def viewer_script() -> str:
 
     script = Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js"
     if not script.is_file():
-        raise FileNotFoundError(f"Meshcat's viewer script is missing: {script}; reinstall the "
-                                "viewer extra: pip install -c constraints.txt -e '.[viewer]'")
+        raise FileNotFoundError(f"Meshcat's viewer script is missing: {script}; reinstall "
+                                "meshcat: pip install -c constraints.txt meshcat")
     return script.read_text(encoding="utf-8")
 
 

@@ -55,8 +55,8 @@ def drone_shapes(xml_path: Path | None = None, body: str | None = None) -> tuple
     path = Path(xml_path) if xml_path is not None else QUADROTOR_XML
     if not path.is_file():
         raise FileNotFoundError(
-            f"drone model not found: {path}; the viewer draws the drone from the repository's "
-            "assets/quadrotor/quadrotor.xml: install from a checkout (pip install -e .)"
+            f"drone model not found: {path}; pass the path of an MJCF drone model, or reinstall "
+            "lpac-physics if the shipped one (lpac_physics/assets/quadrotor) is missing"
         )
     model = mujoco.MjModel.from_xml_path(str(path))
     body_name = body or DRONE_BODY

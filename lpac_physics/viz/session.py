@@ -65,7 +65,7 @@ def open_viz(viewer: str | None, record: str | Path | None) -> Iterator[VizSessi
     except ImportError as error:
         raise RuntimeError(
             f"the viewer needs the {error.name} package: "
-            "pip install -c constraints.txt -e '.[viewer]'"
+            f"pip install -c constraints.txt {error.name}"
         ) from error
     from lpac_physics.viz.meshcat_viewer import LiveViewer, MeshcatServer
     from lpac_physics.viz.replay import ReplayRecorder
