@@ -30,10 +30,10 @@ import numpy as np
 
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario
+from lpac_physics.control.observation import Observation
 from lpac_physics.coverage.voronoi import coverage_cost
 from lpac_physics.physics.swarm import MujocoSwarm
 from lpac_physics.sensing.sensed import SensedMaps
-from lpac_physics.sim.observation import Observation
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.world.build import build_field, scenario_rngs
 

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from lpac_physics.config import Scenario
+from lpac_physics.control.observation import Observation
 from lpac_physics.parallel import ProcessMap
 from lpac_physics.sensing.sensed import SensedMaps
-from lpac_physics.sim.observation import Observation
 from lpac_physics.sim.registry import SHIPPED_POLICY, lpac_controller
 from lpac_physics.sim.runner import run_controller
 from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed

@@ -23,11 +23,12 @@ from lpac_physics.config import (
     load_scenario,
     physics_config,
 )
+from lpac_physics.control.backend import Backend
 from lpac_physics.coverage.voronoi import voronoi_cells
 from lpac_physics.physics.params import PhysicsConfig
 from lpac_physics.physics.scene import build_swarm_spec
 from lpac_physics.physics.swarm import MujocoSwarm
-from lpac_physics.sim.backend import Backend, make_backend
+from lpac_physics.sim.backend import make_backend
 from lpac_physics.sim.kinematic import KinematicSwarm
 from lpac_physics.sim.outputs import summary_table
 from lpac_physics.sim.registry import make_controller

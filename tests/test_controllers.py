@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lpac_physics.config import Scenario
-from lpac_physics.coverage.control_law import GoalSeekingLaw
+from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.sim.experiment import run_scenario
 from lpac_physics.sim.kinematic import EDGE_MARGIN_M, KinematicSwarm
 from lpac_physics.sim.registry import make_controller

@@ -296,9 +296,9 @@ def test_make_controller_lpac_errors(tmp_path: Path, scenario: Scenario):
 def test_lpac_controller_saturates_to_the_speed_limit(policy_path: Path):
     """A policy whose raw output is huge is capped at the speed limit, its direction kept."""
     from lpac_physics.comm.graph import disk_graph
+    from lpac_physics.control.observation import Observation
     from lpac_physics.policy.policy_file import load_policy
     from lpac_physics.sensing.sensed import SensedMaps
-    from lpac_physics.sim.observation import Observation
     from lpac_physics.world.field import ImportanceField
 
     field = ImportanceField(np.random.default_rng(0).random((128, 128)))
@@ -327,9 +327,9 @@ def test_lpac_controller_stops_the_robots_slower_than_the_stop_speed(policy_path
     """The policy's stop rule zeroes exactly the commands slower than its stop speed, leaves the
     others as they were, and a team with every command zeroed is converged."""
     from lpac_physics.comm.graph import disk_graph
+    from lpac_physics.control.observation import Observation
     from lpac_physics.policy.policy_file import load_policy, with_stop_speed
     from lpac_physics.sensing.sensed import SensedMaps
-    from lpac_physics.sim.observation import Observation
     from lpac_physics.world.field import ImportanceField
 
     rng = np.random.default_rng(3)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lpac_physics.coverage.control_law import GoalSeekingLaw
+from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.physics.gps import GpsParams
 from lpac_physics.physics.params import PhysicsConfig
 from lpac_physics.physics.swarm import Mode, MujocoSwarm

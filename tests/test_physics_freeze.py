@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from lpac_physics.config import Scenario, load_scenario, position_noise_m
-from lpac_physics.coverage.control_law import GoalSeekingLaw
+from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
 from lpac_physics.world.build import build_field, initial_positions, scenario_rngs

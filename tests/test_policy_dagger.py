@@ -11,8 +11,9 @@ import torch
 from lpac_physics.cli import main
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario
-from lpac_physics.coverage.control_law import GoalSeekingLaw
-from lpac_physics.coverage.cvt import ClairvoyantCVT
+from lpac_physics.control.control_law import GoalSeekingLaw
+from lpac_physics.control.cvt import ClairvoyantCVT
+from lpac_physics.control.observation import Observation
 from lpac_physics.policy.dataset import (
     WORLD_ID_STRIDE,
     DatasetError,
@@ -30,7 +31,6 @@ from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import Policy, load_policy, save_policy
 from lpac_physics.policy.train import Trainer, TrainSpec
 from lpac_physics.sensing.sensed import SensedMaps
-from lpac_physics.sim.observation import Observation
 from lpac_physics.world.build import build_field, scenario_rngs
 
 SCENARIO = Scenario().replace(**{"world.size_m": 128.0, "robots.count": 4,

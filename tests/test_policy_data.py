@@ -13,8 +13,9 @@ import pytest
 
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario, from_toml
-from lpac_physics.coverage.control_law import GoalSeekingLaw
-from lpac_physics.coverage.cvt import ClairvoyantCVT
+from lpac_physics.control.control_law import GoalSeekingLaw
+from lpac_physics.control.cvt import ClairvoyantCVT
+from lpac_physics.control.observation import Observation
 from lpac_physics.parallel import ProcessMap, SerialMap, make_parallel_map
 from lpac_physics.policy.dataset import (
     MANIFEST,
@@ -32,7 +33,6 @@ from lpac_physics.policy.dataset import (
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
-from lpac_physics.sim.observation import Observation
 from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed
 
 SCENARIO = Scenario().replace(**{"world.size_m": 128.0, "robots.count": 4,

@@ -370,9 +370,9 @@ def test_apply_symmetry_actions_match_the_expert_in_the_transformed_world(symmet
     """The expert is equivariant: its velocities in the transformed world are the transformed
     velocities (what makes the augmentation valid)."""
     from lpac_physics.comm.graph import disk_graph as graph_of
-    from lpac_physics.coverage.control_law import GoalSeekingLaw
-    from lpac_physics.coverage.cvt import ClairvoyantCVT
-    from lpac_physics.sim.observation import Observation
+    from lpac_physics.control.control_law import GoalSeekingLaw
+    from lpac_physics.control.cvt import ClairvoyantCVT
+    from lpac_physics.control.observation import Observation
 
     values, senses = symmetric_setting
     p = senses[-1]

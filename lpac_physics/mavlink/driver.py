@@ -31,6 +31,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario
+from lpac_physics.control.controller import Controller
+from lpac_physics.control.observation import Observation
 from lpac_physics.coverage.voronoi import coverage_cost
 from lpac_physics.interrupts import is_interrupt
 from lpac_physics.mavlink import px4
@@ -40,8 +42,6 @@ from lpac_physics.mavlink.frames import enu_to_ned
 from lpac_physics.progress import Progress
 from lpac_physics.sensing.footprint import square_footprints
 from lpac_physics.sensing.sensed import SensedMaps
-from lpac_physics.sim.controller import Controller
-from lpac_physics.sim.observation import Observation
 from lpac_physics.sim.runner import ControllerResult
 from lpac_physics.world.field import ImportanceField
 

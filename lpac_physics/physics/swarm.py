@@ -49,6 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from lpac_physics.control.commands import checked_commands
 from lpac_physics.enums import CodeEnum
 from lpac_physics.physics._mujoco import mujoco
 from lpac_physics.physics.camera import (
@@ -61,7 +62,6 @@ from lpac_physics.physics.lowlevel import AIRBORNE_M, LowLevel
 from lpac_physics.physics.params import PhysicsConfig, check_rates
 from lpac_physics.physics.scene import build_swarm_spec, compile_swarm
 from lpac_physics.sensing.sensed import SensedMaps
-from lpac_physics.sim.commands import checked_commands
 
 GROUND_CHECK_M = 2.0  # m; ground collisions are computed while some com is below this
 PARK_SPEED = 0.05  # m/s and rad/s (norm of qvel); an excluded drone this still is parked
@@ -265,7 +265,7 @@ class MujocoSwarm:
         return idx[robots], cols, lo, hi
 
     def sense(self, sensed: SensedMaps, fov_m: float) -> None:
-        """Add the flying drones' camera footprints to ``sensed`` (the ``sim.backend.Backend``
+        """Add the flying drones' camera footprints to ``sensed`` (the ``control.backend.Backend``
         interface). ``fov_m`` is not used: the camera (``config.camera``, built to see that
         square when level at cruise altitude) projected from each drone's pose decides."""
         sensed.add_footprints(*self.footprints(sensed.field.resolution_m))

@@ -6,6 +6,8 @@ import numpy as np
 import torch
 
 from lpac_physics.comm.graph import Graph
+from lpac_physics.control.commands import saturate
+from lpac_physics.control.observation import Observation
 from lpac_physics.policy.batching import edge_index_of
 from lpac_physics.policy.equivariance import group_averaged_velocities
 from lpac_physics.policy.graph_filter import shift_operator
@@ -13,8 +15,6 @@ from lpac_physics.policy.inference import InferenceModel
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.policy.policy_file import Policy
 from lpac_physics.policy.threads import start_numba_keeping_torch_threads
-from lpac_physics.sim.commands import saturate
-from lpac_physics.sim.observation import Observation
 
 
 def graph_tensors(graph: Graph) -> tuple[torch.Tensor, torch.Tensor]:

@@ -51,14 +51,14 @@ from lpac_physics.config import (
     from_toml,
     to_toml,
 )
-from lpac_physics.coverage.control_law import GoalSeekingLaw
-from lpac_physics.coverage.cvt import ClairvoyantCVT
+from lpac_physics.control.control_law import GoalSeekingLaw
+from lpac_physics.control.cvt import ClairvoyantCVT
+from lpac_physics.control.observation import Observation
 from lpac_physics.parallel import ParallelMap, SerialMap
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.progress import Progress
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
-from lpac_physics.sim.observation import Observation
 from lpac_physics.sim.outputs import write_text_atomic
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed

@@ -1,1 +1,1 @@
-"""Controllers' protocol, the kinematic backend and the run loop."""
+"""The run loop, the kinematic backend, and running scenarios and evaluations."""

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from lpac_physics.control.commands import checked_commands
 from lpac_physics.sensing.sensed import SensedMaps
-from lpac_physics.sim.commands import checked_commands
 
 # The reference keeps robots this far inside the world's edges.
 EDGE_MARGIN_M = 1e-4
@@ -16,7 +16,7 @@ class KinematicSwarm:
 
     Positions are measured exactly. ``step`` rejects non-finite or wrongly shaped commands
     (nothing moves in that case). Points never collide, crash or leave the world: ``collisions``
-    stays 0 and ``events`` empty (the ``sim.backend.Backend`` interface).
+    stays 0 and ``events`` empty (the ``control.backend.Backend`` interface).
     """
 
     collisions = 0

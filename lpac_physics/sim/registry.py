@@ -6,9 +6,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from lpac_physics.config import CONTROLLER_NAMES, POLICY_PREFIX, Scenario, position_noise_m
-from lpac_physics.coverage.control_law import GoalSeekingLaw
-from lpac_physics.coverage.cvt import CentralizedCVT, ClairvoyantCVT, DecentralizedCVT
-from lpac_physics.sim.controller import Controller
+from lpac_physics.control.control_law import GoalSeekingLaw
+from lpac_physics.control.controller import Controller
+from lpac_physics.control.cvt import CentralizedCVT, ClairvoyantCVT, DecentralizedCVT
 from lpac_physics.world.field import ImportanceField
 
 # The shipped policy (see lpac_physics/assets/lpac-k3/README.md).

@@ -10,12 +10,13 @@ import numpy as np
 
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario
+from lpac_physics.control.backend import Backend
+from lpac_physics.control.controller import Controller
+from lpac_physics.control.observation import Observation
 from lpac_physics.coverage.voronoi import coverage_cost
 from lpac_physics.progress import Progress
 from lpac_physics.sensing.sensed import SensedMaps
-from lpac_physics.sim.backend import Backend, make_backend
-from lpac_physics.sim.controller import Controller
-from lpac_physics.sim.observation import Observation
+from lpac_physics.sim.backend import make_backend
 from lpac_physics.world.field import ImportanceField
 
 

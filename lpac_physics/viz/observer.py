@@ -25,8 +25,8 @@ import numpy as np
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
 
 if TYPE_CHECKING:
+    from lpac_physics.control.backend import Backend
     from lpac_physics.sensing.masks import RunMasks
-    from lpac_physics.sim.backend import Backend
     from lpac_physics.sim.runner import ControllerResult, RunStart, StepState
 
 

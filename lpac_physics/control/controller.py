@@ -6,7 +6,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from lpac_physics.sim.observation import Observation
+from lpac_physics.control.observation import Observation
 
 
 @runtime_checkable

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from lpac_physics.coverage.control_law import GoalSeekingLaw
+from lpac_physics.control.control_law import GoalSeekingLaw
+from lpac_physics.control.observation import Observation
 from lpac_physics.coverage.voronoi import VoronoiCells, local_voronoi_cells, voronoi_cells
-from lpac_physics.sim.observation import Observation
 from lpac_physics.world.field import ImportanceField
 
 
