@@ -96,8 +96,8 @@ def _progress(args: argparse.Namespace) -> bool | None:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
+    from lpac_physics.learning.dataset import GenerationSpec, generate
     from lpac_physics.parallel import make_parallel_map
-    from lpac_physics.policy.dataset import GenerationSpec, generate
 
     scenario = _scenario_with_overrides(args)
     optional = {"episode": args.episode, "converged_samples": args.converged_samples}
@@ -118,7 +118,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
 def cmd_data(args: argparse.Namespace) -> int:
     from dataclasses import asdict
 
-    from lpac_physics.policy.dataset import (
+    from lpac_physics.learning.dataset import (
         agreement_by_step,
         dataset_stats,
         load_dataset,
@@ -166,8 +166,8 @@ def cmd_policy(args: argparse.Namespace) -> int:
     if args.out and not changing:
         raise ValueError("--out needs a change to write: --stop-speed M/S or --remove-bias DATA")
     if args.remove_bias is not None:
-        from lpac_physics.policy.dataset import load_dataset
-        from lpac_physics.policy.equivariance import remove_bias_measured_on
+        from lpac_physics.learning.dataset import load_dataset
+        from lpac_physics.learning.equivariance import remove_bias_measured_on
 
         bias, count = remove_bias_measured_on(policy, load_dataset(args.remove_bias),
                                               args.bias_samples)  # fmt: skip
@@ -238,9 +238,9 @@ POLICY_ACTIONS = {"import": "policy import", "export": "policy export"}
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from lpac_physics.policy.allocator import retain_freed_memory
+    from lpac_physics.learning.allocator import retain_freed_memory
+    from lpac_physics.learning.train import Trainer, TrainSpec
     from lpac_physics.policy.model import LPACConfig
-    from lpac_physics.policy.train import Trainer, TrainSpec
 
     retain_freed_memory()
     start_numba_keeping_torch_threads(args.threads or None)  # holds through the maps' kernels
@@ -321,7 +321,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(bench.scaling_markdown(bench.scaling(repeats=args.repeats)))
         return 0
     if args.policy is not None:
-        from lpac_physics.policy import bench as policy_bench
+        from lpac_physics.learning import bench as policy_bench
 
         figures = policy_bench.lpac_figures(args.repeats, args.policy or None)
         figures.update(policy_bench.datagen_figures())
@@ -597,7 +597,7 @@ def build_parser() -> argparse.ArgumentParser:
     pol.add_argument(
         "--remove-bias", metavar="DATA",
         help="measure the network's constant, symmetry-breaking output on an expert dataset "
-        "(use its training data) and subtract it (policy.equivariance); needs --out",
+        "(use its training data) and subtract it (learning.equivariance); needs --out",
     )  # fmt: skip
     pol.add_argument("--bias-samples", type=int, default=96,
                      help="samples of DATA for --remove-bias (each runs in 8 symmetries)")

@@ -15,10 +15,10 @@ import argparse
 import numpy as np
 import torch
 
-from lpac_physics.policy.batching import collate
-from lpac_physics.policy.dataset import load_dataset
+from lpac_physics.learning.batching import collate
+from lpac_physics.learning.dataset import load_dataset
+from lpac_physics.learning.train import training_forward
 from lpac_physics.policy.policy_file import Policy, load_policy, save_policy
-from lpac_physics.policy.train import training_forward
 
 BATCH = 16
 

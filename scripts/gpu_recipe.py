@@ -20,11 +20,11 @@ import time
 from pathlib import Path
 
 from lpac_physics.config import load_scenario
+from lpac_physics.learning.allocator import retain_freed_memory
+from lpac_physics.learning.dataset import GenerationSpec, generate
+from lpac_physics.learning.train import Trainer, TrainSpec
 from lpac_physics.parallel import make_parallel_map
-from lpac_physics.policy.allocator import retain_freed_memory
-from lpac_physics.policy.dataset import GenerationSpec, generate
 from lpac_physics.policy.model import LPACConfig
-from lpac_physics.policy.train import Trainer, TrainSpec
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:

@@ -17,10 +17,10 @@ import argparse
 import numpy as np
 import torch
 
-from lpac_physics.policy.batching import collate
-from lpac_physics.policy.dataset import load_dataset
+from lpac_physics.learning.batching import collate
+from lpac_physics.learning.dataset import load_dataset
+from lpac_physics.learning.train import training_forward
 from lpac_physics.policy.policy_file import load_policy
-from lpac_physics.policy.train import training_forward
 
 EARLY_SAMPLE = 10  # the 11th sample of a world: step 50 with samples every 5 steps
 

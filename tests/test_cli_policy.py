@@ -12,7 +12,7 @@ import torch
 
 from lpac_physics.cli import main
 from lpac_physics.config import from_toml
-from lpac_physics.policy.dataset import load_chunk, load_dataset
+from lpac_physics.learning.dataset import load_chunk, load_dataset
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import load_policy
 
@@ -334,7 +334,7 @@ def test_policy_bad_arguments_write_nothing(
 def test_policy_remove_bias_writes_a_network_with_no_constant_part(
     pipeline, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ):
-    from lpac_physics.policy.equivariance import symmetric_outputs, symmetry_bias
+    from lpac_physics.learning.equivariance import symmetric_outputs, symmetry_bias
 
     best, out = pipeline["best"], tmp_path / "unbiased.pt"
     args = ["policy", str(best), "--remove-bias", str(pipeline["data"]), "--out", str(out)]

@@ -1,4 +1,4 @@
-"""``policy.allocator``: glibc keeps freed memory for reuse once told to."""
+"""``learning.allocator``: glibc keeps freed memory for reuse once told to."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ GLIBC = sys.platform.startswith("linux") and bool(ctypes.util.find_library("c"))
 # Frees a written 64 MiB block, allocates and writes another; prints that one's page faults.
 PROBE = """
 import ctypes, resource, sys
-from lpac_physics.policy.allocator import retain_freed_memory
+from lpac_physics.learning.allocator import retain_freed_memory
 if sys.argv[1] == "on":
     assert retain_freed_memory()
 libc = ctypes.CDLL("libc.so.6")

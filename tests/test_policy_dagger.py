@@ -14,7 +14,7 @@ from lpac_physics.config import Scenario
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.cvt import ClairvoyantCVT
 from lpac_physics.control.observation import Observation
-from lpac_physics.policy.dataset import (
+from lpac_physics.learning.dataset import (
     WORLD_ID_STRIDE,
     DatasetError,
     GenerationSpec,
@@ -27,9 +27,9 @@ from lpac_physics.policy.dataset import (
     load_dataset,
     load_datasets,
 )
+from lpac_physics.learning.train import Trainer, TrainSpec
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import Policy, load_policy, save_policy
-from lpac_physics.policy.train import Trainer, TrainSpec
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.world.build import build_field, scenario_rngs
 

@@ -1,4 +1,4 @@
-"""Expert data (``policy.dataset``): contents against a replay of the expert, chunk format,
+"""Expert data (``learning.dataset``): contents against a replay of the expert, chunk format,
 determinism, resume, bad folders; the pluggable parallel map; ``world_seed``."""
 
 from __future__ import annotations
@@ -16,8 +16,7 @@ from lpac_physics.config import Scenario, from_toml
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.cvt import ClairvoyantCVT
 from lpac_physics.control.observation import Observation
-from lpac_physics.parallel import ProcessMap, SerialMap, make_parallel_map
-from lpac_physics.policy.dataset import (
+from lpac_physics.learning.dataset import (
     MANIFEST,
     DatasetError,
     GenerationSpec,
@@ -30,6 +29,7 @@ from lpac_physics.policy.dataset import (
     until_converged_chunk,
     until_converged_dataset,
 )
+from lpac_physics.parallel import ProcessMap, SerialMap, make_parallel_map
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
@@ -405,7 +405,7 @@ def test_generate_from_a_grid_file(rectangular_idf: Scenario, tmp_path: Path):
 
 
 def test_rebuilt_context_channels_on_a_non_square_world(rectangular_idf: Scenario, tmp_path):
-    from lpac_physics.policy.dataset import _manifest, expert_episode
+    from lpac_physics.learning.dataset import _manifest, expert_episode
 
     root = tmp_path / "d"
     root.mkdir()

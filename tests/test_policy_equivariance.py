@@ -1,4 +1,4 @@
-"""The symmetry bias of a network (``policy.equivariance``): exact on synthetic outputs, additive
+"""The symmetry bias of a network (``learning.equivariance``): exact on synthetic outputs, additive
 in a constant pushed into a real network, and removed by ``remove_bias``; the group average is
 exactly equivariant; and in closed loop a world and its mirror image fly mirrored paths."""
 
@@ -11,20 +11,19 @@ import pytest
 import torch
 
 from lpac_physics.config import Scenario
-from lpac_physics.policy.batching import apply_symmetry, collate
+from lpac_physics.learning.batching import collate
+from lpac_physics.learning.dataset import GenerationSpec, generate, load_dataset
+from lpac_physics.learning.equivariance import remove_bias, symmetric_outputs, symmetry_bias
 from lpac_physics.policy.controller import LPACController
-from lpac_physics.policy.dataset import GenerationSpec, generate, load_dataset
-from lpac_physics.policy.equivariance import (
+from lpac_physics.policy.model import LPAC, LPACConfig
+from lpac_physics.policy.policy_file import Policy, save_policy
+from lpac_physics.policy.symmetry import (
     SYMMETRIES,
+    apply_symmetry,
     group_averaged_velocities,
-    remove_bias,
-    symmetric_outputs,
-    symmetry_bias,
     to_original_frame,
     to_symmetry_frame,
 )
-from lpac_physics.policy.model import LPAC, LPACConfig
-from lpac_physics.policy.policy_file import Policy, save_policy
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
 from lpac_physics.world.build import build_field, initial_positions, scenario_rngs

@@ -1,5 +1,5 @@
 """Perception maps (``policy.maps``) against dense references, and the square's symmetries
-(``policy.batching.apply_symmetry``) against maps built in the transformed world."""
+(``learning.batching.apply_symmetry``) against maps built in the transformed world."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ import pytest
 import torch
 
 from lpac_physics.comm.graph import Graph, disk_graph
-from lpac_physics.policy.batching import apply_symmetry
 from lpac_physics.policy.maps import (
     BOUNDARY,
     IMPORTANCE,
@@ -19,6 +18,7 @@ from lpac_physics.policy.maps import (
     MapSpec,
     antialias_weights,
 )
+from lpac_physics.policy.symmetry import apply_symmetry
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.world.field import ImportanceField
 

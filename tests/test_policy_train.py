@@ -1,4 +1,4 @@
-"""Imitation training (``policy.train``) and batching of samples (``policy.batching.collate``)."""
+"""Imitation training (``learning.train``) and batching of samples (``learning.batching``)."""
 
 from __future__ import annotations
 
@@ -12,12 +12,9 @@ import pytest
 import torch
 
 from lpac_physics.config import Scenario
-from lpac_physics.policy.batching import collate
-from lpac_physics.policy.dataset import GenerationSpec, generate, load_dataset
-from lpac_physics.policy.graph_filter import shift_operator
-from lpac_physics.policy.model import LPACConfig
-from lpac_physics.policy.policy_file import PolicyFileError, load_policy
-from lpac_physics.policy.train import (
+from lpac_physics.learning.batching import collate
+from lpac_physics.learning.dataset import GenerationSpec, generate, load_dataset
+from lpac_physics.learning.train import (
     BEST,
     CHECKPOINT,
     Trainer,
@@ -27,6 +24,9 @@ from lpac_physics.policy.train import (
     evaluate_loss,
     split_worlds,
 )
+from lpac_physics.policy.graph_filter import shift_operator
+from lpac_physics.policy.model import LPACConfig
+from lpac_physics.policy.policy_file import PolicyFileError, load_policy
 
 SCENARIO = Scenario().replace(**{"world.size_m": 128.0, "robots.count": 4,
                                  "world.num_features": 3, "run.steps": 12,
@@ -93,7 +93,7 @@ def test_action_normalisation():
 
 def test_symmetric_normalisation_is_the_mean_over_all_eight_symmetries():
     """Zero mean is exact for the 8-fold augmented data the network is trained on."""
-    from lpac_physics.policy.batching import apply_symmetry
+    from lpac_physics.policy.symmetry import apply_symmetry
 
     a = torch.from_numpy(np.random.default_rng(1).normal(1.0, 1.0, size=(6, 2)))
     z = torch.zeros(6, 4, 2, 2)
@@ -137,7 +137,7 @@ def test_collate_stacks_samples_as_one_graph(data_dir: Path):
 
 
 def test_collate_applies_each_samples_symmetry(data_dir: Path):
-    from lpac_physics.policy.batching import apply_symmetry
+    from lpac_physics.policy.symmetry import apply_symmetry
 
     data = load_dataset(data_dir)
     samples = np.array([1, 2])
@@ -315,7 +315,7 @@ def test_ctrl_c_writes_a_checkpoint_at_the_last_finished_batch(
     """No periodic checkpoint is due (checkpoint_minutes is large): Ctrl-C while the fourth
     batch is collated still leaves a checkpoint after batch 3, and resuming from it ends with
     the straight run's weights."""
-    import lpac_physics.policy.train as train_module
+    import lpac_physics.learning.train as train_module
 
     straight, _, _ = trained
     out = tmp_path / "ctrl-c"
@@ -407,7 +407,7 @@ def test_architecture_of_another_map_size_is_refused(tmp_path: Path):
 
 # --------------------------------------------------------------------------- the recipe
 def test_learning_rate_warms_up_linearly_then_follows_a_half_cosine():
-    from lpac_physics.policy.schedule import learning_rate
+    from lpac_physics.learning.schedule import learning_rate
 
     lr = [learning_rate(1.0, s, 100, 10, True, 0.1) for s in range(101)]
     np.testing.assert_allclose(lr[:3], [(0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * s / 100)))
@@ -420,7 +420,7 @@ def test_learning_rate_warms_up_linearly_then_follows_a_half_cosine():
 
 
 def test_weight_average_against_a_plain_recursion():
-    from lpac_physics.policy.schedule import WeightAverage
+    from lpac_physics.learning.schedule import WeightAverage
 
     torch.manual_seed(0)
     model = torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.BatchNorm1d(2))
@@ -451,7 +451,7 @@ RECIPE = dataclasses.replace(SPEC, warmup_steps=3, cosine=True, final_lr_fractio
 
 
 def test_the_recipe_saves_the_average_and_logs_the_rate(data_dir: Path, tmp_path: Path):
-    from lpac_physics.policy.schedule import learning_rate
+    from lpac_physics.learning.schedule import learning_rate
 
     spec = dataclasses.replace(RECIPE, save_epochs=True)
     trainer = Trainer(data_dir, tmp_path / "run", spec, SMALL)
@@ -537,8 +537,8 @@ def test_cached_features_train_as_the_frozen_cnn_does(
 def test_cached_symmetries_and_their_file_on_resume(
     data_dir: Path, tmp_path: Path, trained_cnn: Path, monkeypatch: pytest.MonkeyPatch
 ):
-    from lpac_physics.policy import feature_cache
-    from lpac_physics.policy.batching import symmetry_maps
+    from lpac_physics.learning import feature_cache
+    from lpac_physics.policy.symmetry import symmetry_maps
 
     spec = dataclasses.replace(RECIPE, mode="cached-features", cached_copies=3, epochs=1)
     trainer = Trainer(data_dir, tmp_path / "run", spec, init_policy=trained_cnn)
@@ -568,9 +568,9 @@ def test_a_shared_feature_folder_computes_each_world_once(
     """Features for more data (new worlds, then the first dataset's worlds at other sample
     indices) are computed only for the new worlds; the others keep their features and
     symmetry draws. A training writes to the folder it is given."""
-    from lpac_physics.policy import feature_cache
-    from lpac_physics.policy.dataset import load_datasets
-    from lpac_physics.policy.feature_cache import CachedFeatures, FeatureStore
+    from lpac_physics.learning import feature_cache
+    from lpac_physics.learning.dataset import load_datasets
+    from lpac_physics.learning.feature_cache import CachedFeatures, FeatureStore
 
     more = tmp_path / "more"
     generate(more, SCENARIO, GenerationSpec(worlds=2, seed=6, every=4, converged_samples=1,
@@ -603,7 +603,7 @@ def test_a_shared_feature_folder_computes_each_world_once(
 def test_a_damaged_feature_file_is_computed_again(
     data_dir: Path, tmp_path: Path, trained_cnn: Path
 ):
-    from lpac_physics.policy.feature_cache import CachedFeatures, FeatureStore
+    from lpac_physics.learning.feature_cache import CachedFeatures, FeatureStore
 
     model = load_policy(trained_cnn).model
     data = load_dataset(data_dir)

@@ -8,12 +8,11 @@ import torch
 from lpac_physics.comm.graph import Graph
 from lpac_physics.control.commands import saturate
 from lpac_physics.control.observation import Observation
-from lpac_physics.policy.batching import edge_index_of
-from lpac_physics.policy.equivariance import group_averaged_velocities
-from lpac_physics.policy.graph_filter import shift_operator
+from lpac_physics.policy.graph_filter import edge_index_of, shift_operator
 from lpac_physics.policy.inference import InferenceModel
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.policy.policy_file import Policy
+from lpac_physics.policy.symmetry import group_averaged_velocities
 from lpac_physics.policy.threads import start_numba_keeping_torch_threads
 
 

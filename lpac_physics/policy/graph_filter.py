@@ -9,6 +9,7 @@ loops on unit weights), which the reference implementation uses, gives the same 
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 
@@ -25,3 +26,9 @@ def shift_operator(edge_index: torch.Tensor, num_nodes: int) -> torch.Tensor:
     deg.index_add_(0, edge_index[1], torch.ones(edge_index.shape[1], device=edge_index.device))
     inv_sqrt = deg.clamp(min=1.0).rsqrt()
     return inv_sqrt[edge_index[0]] * inv_sqrt[edge_index[1]]
+
+
+def edge_index_of(pairs: np.ndarray) -> torch.Tensor:
+    """(2, E) (source j, destination i) from directed (i, j) pairs."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    return torch.from_numpy(np.stack([pairs[:, 1], pairs[:, 0]]))

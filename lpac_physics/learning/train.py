@@ -3,7 +3,7 @@
 Adam (lr 1e-4, weight decay 1e-3, the paper's), MSE between the network's output and the
 expert's normalised velocities ((u - mean) / std, one std for both components, as the square's
 symmetries need), batches of 64 samples, a linear learning-rate warm-up and a cosine decay, and
-an exponential moving average of the weights (``policy.schedule``), which is what is saved and
+an exponential moving average of the weights (``learning.schedule``), which is what is saved and
 validated. Worlds are split into training and validation sets; the model with the lowest
 validation loss is kept as a policy file, and with ``save_epochs`` every epoch's, to choose in
 closed loop. A checkpoint (model, average, optimiser, step, position in the epoch, history) is
@@ -12,7 +12,7 @@ where it stopped and ends as a straight run would.
 
 Three modes (``TrainSpec.mode``): "full" trains everything; "frozen-cnn" keeps a trained CNN
 (``init_policy`` or ``init_cnn``) fixed, BatchNorm statistics included, and skips its backward
-pass; "cached-features" computes that CNN's features once (``policy.feature_cache``) and trains
+pass; "cached-features" computes that CNN's features once (``learning.feature_cache``) and trains
 the graph filters and the head on them alone.
 """
 
@@ -31,9 +31,10 @@ import numpy as np
 import torch
 
 from lpac_physics.interrupts import deferred_interrupt, is_interrupt
-from lpac_physics.policy.batching import Batch, collate
-from lpac_physics.policy.dataset import ExpertData, load_datasets
-from lpac_physics.policy.feature_cache import CachedFeatures, FeatureStore
+from lpac_physics.learning.batching import Batch, collate
+from lpac_physics.learning.dataset import ExpertData, load_datasets
+from lpac_physics.learning.feature_cache import CachedFeatures, FeatureStore
+from lpac_physics.learning.schedule import WeightAverage, learning_rate
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import (
     Policy,
@@ -43,7 +44,6 @@ from lpac_physics.policy.policy_file import (
     save_atomic,
     save_policy,
 )
-from lpac_physics.policy.schedule import WeightAverage, learning_rate
 from lpac_physics.progress import Progress
 
 CHECKPOINT = "checkpoint.pt"

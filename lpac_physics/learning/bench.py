@@ -15,9 +15,9 @@ import torch
 from lpac_physics.bench import median_ms, step_ms
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario
+from lpac_physics.learning.dataset import GenerationSpec, expert_episode, generate
 from lpac_physics.parallel import ProcessMap
 from lpac_physics.policy.controller import graph_tensors
-from lpac_physics.policy.dataset import GenerationSpec, expert_episode, generate
 from lpac_physics.policy.inference import InferenceModel
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.policy.model import LPAC
@@ -88,13 +88,13 @@ def train_figures(
 ) -> dict[str, float]:  # fmt: skip
     """Training samples (graphs of 32 robots) per second for each of ``modes`` (``TrainSpec``)
     and ``precisions`` (bfloat16 autocast, float32), with the allocator setting ``train`` uses
-    (``policy.allocator``) unless ``retain_memory`` is False (it is process-wide: compare in
+    (``learning.allocator``) unless ``retain_memory`` is False (it is process-wide: compare in
     separate processes). "cached-features" times the graph filters and head on given CNN
     features, as that mode trains after its one pass of the CNN."""
-    from lpac_physics.policy.allocator import retain_freed_memory
-    from lpac_physics.policy.batching import Batch
+    from lpac_physics.learning.allocator import retain_freed_memory
+    from lpac_physics.learning.batching import Batch
+    from lpac_physics.learning.train import training_forward
     from lpac_physics.policy.graph_filter import shift_operator
-    from lpac_physics.policy.train import training_forward
 
     if retain_memory:
         retain_freed_memory()

@@ -1,6 +1,6 @@
 """How far a trained network is from the square's symmetry, and removing its constant part.
 
-Coverage is invariant under the 8 symmetries g of the square world (``batching.apply_symmetry``),
+Coverage is invariant under the 8 symmetries g of the square world (``policy.symmetry``),
 so the ideal policy is equivariant: f(g x) = T_g f(x), with T_g the 2 x 2 orthogonal matrix
 acting on velocities. Training sees a random g per sample, but a finite run leaves the network
 f = h + b + r: an equivariant part h, a constant b in the network's own frame, and a remainder
@@ -17,26 +17,13 @@ network costs nothing more to run (averaging the 8 outputs at run time would cos
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 import torch
 
-from lpac_physics.policy.batching import apply_symmetry, collate, symmetry_matrix
-from lpac_physics.policy.dataset import ExpertData
+from lpac_physics.learning.batching import collate
+from lpac_physics.learning.dataset import ExpertData
 from lpac_physics.policy.policy_file import Policy
-
-SYMMETRIES = tuple(range(8))
-
-
-def to_original_frame(g: int, velocities: np.ndarray) -> np.ndarray:
-    """T_g^-1 applied to (M, 2) velocities given in the frame of symmetry ``g``."""
-    return np.asarray(velocities, dtype=np.float64) @ symmetry_matrix(g)
-
-
-def to_symmetry_frame(g: int, velocities: np.ndarray) -> np.ndarray:
-    """T_g applied to (M, 2) velocities (the inverse of ``to_original_frame``)."""
-    return np.asarray(velocities, dtype=np.float64) @ symmetry_matrix(g).T
+from lpac_physics.policy.symmetry import SYMMETRIES, group_average, to_symmetry_frame
 
 
 def symmetric_outputs(
@@ -45,7 +32,7 @@ def symmetric_outputs(
     """(8, len(samples) x N, 2) velocities (m/s): f(g x) for every symmetry g, each in g's frame.
 
     The network runs in eval mode in float32, as the controller runs it."""
-    from lpac_physics.policy.train import training_forward
+    from lpac_physics.learning.train import training_forward
 
     model = policy.model.eval()
     samples = np.asarray(samples)
@@ -60,12 +47,6 @@ def symmetric_outputs(
                 parts.append(policy.to_velocity(training_forward(model, b, False)).double())
             outputs.append(torch.cat(parts).numpy())
     return np.stack(outputs)
-
-
-def group_average(outputs: np.ndarray) -> np.ndarray:
-    """(M, 2) e = (1/8) sum_g T_g^-1 outputs[g], from (8, M, 2) velocities each in the frame of
-    its symmetry g (as ``symmetric_outputs`` gives them)."""
-    return np.mean([to_original_frame(g, outputs[g]) for g in SYMMETRIES], axis=0)
 
 
 def symmetry_bias(outputs: np.ndarray) -> np.ndarray:
@@ -107,31 +88,3 @@ def remove_bias_measured_on(
     record = {"bias_mps": [float(v) for v in bias], "samples": int(count), "seed": seed}
     policy.info = {**policy.info, "symmetry_bias_removed": record}
     return bias, count
-
-
-def group_averaged_velocities(
-    policy: Policy,
-    network: Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor],
-    maps: torch.Tensor,
-    positions: torch.Tensor,
-    edge_index: torch.Tensor,
-    edge_weight: torch.Tensor,
-) -> np.ndarray:
-    """(N, 2) e(x) = (1/8) sum_g T_g^-1 f(g x) in m/s: the policy's velocities averaged over the
-    8 symmetries, an exactly equivariant policy (its constant part b averages to 0).
-
-    ``network`` is ``policy.model`` or its ``InferenceModel`` (same arguments); inputs as the
-    controller builds them (maps (N, 4, S, S), positions normalised to [0, 1]). One batched pass
-    of 8 copies of the team, so 8 x the cost of f; the graph is the same in every copy, as the
-    symmetries keep distances."""
-    n = maps.shape[0]
-    zero = torch.zeros(n, 2, dtype=positions.dtype)
-    copies = [apply_symmetry(g, maps, positions, zero)[:2] for g in SYMMETRIES]
-    with torch.inference_mode():
-        out = network(
-            torch.cat([m for m, _ in copies]),
-            torch.cat([q for _, q in copies]).float(),
-            torch.cat([edge_index + k * n for k in range(len(SYMMETRIES))], dim=1),
-            edge_weight.repeat(len(SYMMETRIES)),
-        )
-    return group_average(policy.to_velocity(out).double().numpy().reshape(len(SYMMETRIES), n, 2))

@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lpac_physics.policy.batching import symmetry_maps
-from lpac_physics.policy.dataset import ExpertData
+from lpac_physics.learning.dataset import ExpertData
 from lpac_physics.policy.model import LPAC
 from lpac_physics.policy.policy_file import save_atomic
+from lpac_physics.policy.symmetry import symmetry_maps
 from lpac_physics.progress import Progress
 
 
