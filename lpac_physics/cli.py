@@ -54,6 +54,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from lpac_physics.sim.experiment import iter_scenario
     from lpac_physics.sim.outputs import summary_table, write_run
     from lpac_physics.sim.runner import ControllerResult
+    from lpac_physics.viz.figures import plot_run
     from lpac_physics.viz.session import live_view_line, open_viz
 
     scenario = _scenario_with_overrides(args)
@@ -66,7 +67,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         # written after each controller, so Ctrl-C keeps the finished ones (complete = false)
         for result in iter_scenario(scenario, progress=_progress(args), observer=observer):
             results.append(result)
-            write_run(out, scenario, results,
+            write_run(out, scenario, results, plot_run,
                       complete=len(results) == len(scenario.run.controllers))  # fmt: skip
         if viz is not None and viz.web_url and sys.stdin.isatty() and sys.stdout.isatty():
             _hold_viewer(viz.web_url)
@@ -276,7 +277,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                 else ""
             )
         )
-    history = trainer.run(_progress(args))
+    history = trainer.run(_progress(args), after_epoch=_plot_losses)
     if not args.quiet:
         for h in history:
             print(
@@ -287,9 +288,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot_losses(trainer: Any) -> None:
+    """After each epoch: ``losses.png`` from the trainer's history (``losses.csv``)."""
+    from lpac_physics.viz.figures import plot_losses
+
+    plot_losses(trainer.history, trainer.out_dir / "losses.png")
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from lpac_physics.parallel import make_parallel_map
     from lpac_physics.sim.evaluation import eval_table, evaluate
+    from lpac_physics.viz.eval_curves import EvalCurves
+    from lpac_physics.viz.figures import write_eval_figures
 
     scenario = _scenario_with_overrides(args)
     out = Path(args.out) if args.out else Path("runs") / f"eval-{scenario.name}"
@@ -297,6 +307,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         out, scenario, args.worlds, args.seed_base, make_parallel_map(args.workers),
         _progress(args), args.paired_against,
     )  # fmt: skip
+    write_eval_figures(EvalCurves.from_report(report), out)
     if not args.quiet:
         print(eval_table(report))
         print(f"wrote {out}/eval.json, eval.csv, cost.png, best_count.png, observed.png")
@@ -407,6 +418,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from lpac_physics.mavlink.config import FlyConfig
     from lpac_physics.mavlink.driver import fly_scenario
     from lpac_physics.sim.outputs import summary_table, write_run
+    from lpac_physics.viz.figures import plot_run
 
     scenario = load_scenario(args.scenario)
     if args.seed is not None:
@@ -419,7 +431,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     done = len(result.normalized_cost) - 1
     scenario = scenario.replace(**{"run.steps": done, "run.controllers": (args.controller,)})
     out = Path(args.out) if args.out else Path("runs") / f"fly-{scenario.name}"
-    write_run(out, scenario, [result], flown_by="mavlink", vehicles=args.vehicles,
+    write_run(out, scenario, [result], plot_run, flown_by="mavlink", vehicles=args.vehicles,
               late_commands=driver.late_commands, skipped_periods=driver.skipped_periods,
               interrupted=driver.interrupted)  # fmt: skip
     if not args.quiet:

@@ -133,7 +133,13 @@ def test_each_world_equals_a_run_of_the_scenario_with_its_seed(evaluated, scenar
 
 
 def test_outputs_are_written(evaluated, scenario):
+    """``evaluate`` writes the data; the figures are the caller's (the CLI's)."""
+    from lpac_physics.viz.eval_curves import load_eval
+    from lpac_physics.viz.figures import write_eval_figures
+
     root, _ = evaluated
+    assert not list(root.glob("*.png"))
+    write_eval_figures(load_eval(root), root)
     for name in ("cost.png", "best_count.png", "observed.png"):
         assert (root / name).read_bytes()[:8] == PNG, name
     lines = (root / "eval.csv").read_text().splitlines()
@@ -257,9 +263,13 @@ def test_without_clairvoyant_ratios_are_null(tmp_path: Path):
 
 
 def test_only_clairvoyant_has_no_best_count_plot(tmp_path: Path):
+    from lpac_physics.viz.eval_curves import EvalCurves
+    from lpac_physics.viz.figures import write_eval_figures
+
     report = evaluate(tmp_path / "e", tiny(**{"run.controllers": ("clairvoyant",), "run.steps": 3}),
                       1, 0, progress=False)  # fmt: skip
     assert report["controllers"]["clairvoyant"]["best_count_curve"] is None
+    write_eval_figures(EvalCurves.from_report(report), tmp_path / "e")
     assert (tmp_path / "e" / "cost.png").is_file()
     assert not (tmp_path / "e" / "best_count.png").exists()
 

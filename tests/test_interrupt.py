@@ -206,7 +206,7 @@ def test_ctrl_c_while_run_outputs_are_written_waits_for_all_of_them(
 
     monkeypatch.setattr(figures, "plot_curves", plot_then_interrupt)
     with pytest.raises(KeyboardInterrupt):
-        outputs.write_run(tmp_path, scenario, results)
+        outputs.write_run(tmp_path, scenario, results, figures.plot_run)
     for name in ("scenario.toml", "summary.json", "cost.csv", "cost.png"):
         assert (tmp_path / name).is_file(), name
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -38,7 +38,6 @@ SMALL = LPACConfig(cnn_channels=8, cnn_features=8, gnn_layers=2, gnn_width=16, h
 # the first recipe's plain steps (constant rate, raw weights); the schedule is tested apart
 SPEC = TrainSpec(epochs=2, batch_samples=4, bf16=False, seed=1, warmup_steps=0, cosine=False,
                  ema_decay=0.0)
-PNG = b"\x89PNG\r\n\x1a\n"
 
 
 pytestmark = pytest.mark.usefixtures("single_threaded")
@@ -183,7 +182,7 @@ def test_trainer_writes_history_best_policy_and_curves(trained):
     for r, h in zip(rows, history, strict=True):
         assert float(r["train_loss"]) == pytest.approx(h["train_loss"])
         assert float(r["val_loss"]) == pytest.approx(h["val_loss"])
-    assert (out / "losses.png").read_bytes()[:8] == PNG
+    assert not (out / "losses.png").exists()  # drawn by the CLI (tests/test_cli_policy.py)
     assert (out / CHECKPOINT).is_file()
     assert not list(out.glob("*.tmp"))
 

@@ -22,7 +22,7 @@ import contextlib
 import csv
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
@@ -212,12 +212,13 @@ def evaluate_loss(
 class Trainer:
     """Trains ``LPAC(architecture)`` on the datasets in ``data_dir`` (one folder or several, e.g.
     expert data plus DAgger rounds), writing to ``out_dir``: ``checkpoint.pt`` (resume state),
-    ``best.pt`` (policy file), ``losses.csv``, ``losses.png``. With ``init_policy`` the weights
-    and the action normalisation start from that policy file (its architecture is used); with
-    ``init_cnn`` only the CNN's weights come from that file, into the given architecture (their
-    CNNs must agree). ``features_dir`` holds the per-world CNN features of a "cached-features"
-    run (``feature_cache.FeatureStore``; default ``out_dir / FEATURES``): give trainings that
-    share a CNN one folder and each world's features are computed once.
+    ``best.pt`` (policy file), ``losses.csv`` (the CLI draws it as ``losses.png``). With
+    ``init_policy`` the weights and the action normalisation start from that policy file (its
+    architecture is used); with ``init_cnn`` only the CNN's weights come from that file, into
+    the given architecture (their CNNs must agree). ``features_dir`` holds the per-world CNN
+    features of a "cached-features" run (``feature_cache.FeatureStore``; default ``out_dir /
+    FEATURES``): give trainings that share a CNN one folder and each world's features are
+    computed once.
     """
 
     def __init__(
@@ -440,18 +441,23 @@ class Trainer:
             "history": self.history,
         }
 
-    def run(self, progress: bool | None = None) -> list[dict]:
-        """Trains to ``spec.epochs``; on Ctrl-C writes a checkpoint at the last finished batch
+    def run(
+        self, progress: bool | None = None, after_epoch: Callable[[Trainer], None] | None = None
+    ) -> list[dict]:
+        """Trains to ``spec.epochs``, calling ``after_epoch`` (e.g. to draw ``losses.csv``) once
+        each epoch's files are written; on Ctrl-C writes a checkpoint at the last finished batch
         and re-raises, so the next run resumes exactly there."""
         self._consistent = True
         try:
-            return self._run(progress)
+            return self._run(progress, after_epoch)
         except (KeyboardInterrupt, SystemError) as err:
             if is_interrupt(err) and self._consistent:
                 self._checkpoint()
             raise
 
-    def _run(self, progress: bool | None) -> list[dict]:
+    def _run(
+        self, progress: bool | None, after_epoch: Callable[[Trainer], None] | None
+    ) -> list[dict]:
         spec = self.spec
         bs = spec.batch_samples
         if spec.mode == "cached-features" and self.epoch < spec.epochs:
@@ -531,6 +537,8 @@ class Trainer:
                 save_policy(self.policy(), self.out_dir / epoch_policy_name(self.epoch))
             self._checkpoint()
             self.write_curves()
+            if after_epoch is not None:
+                after_epoch(self)
         return self.history
 
     def write_curves(self) -> None:
@@ -541,6 +549,3 @@ class Trainer:
             w.writerow(keys)
             for row in self.history:
                 w.writerow([row.get(k, "") for k in keys])
-        from lpac_physics.viz.figures import plot_losses
-
-        plot_losses(self.history, self.out_dir / "losses.png")

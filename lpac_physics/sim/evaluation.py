@@ -210,9 +210,7 @@ def summarise(
 
 
 def write_outputs(root: Path, report: dict) -> None:
-    from lpac_physics.viz.eval_curves import EvalCurves
-    from lpac_physics.viz.figures import write_eval_figures
-
+    """``eval.json`` and ``eval.csv``; the figures are ``viz.figures.write_eval_figures``'."""
     write_text_atomic(root / "eval.json", json.dumps(report, indent=1) + "\n")
     c = report["controllers"]
     names = list(c)
@@ -221,7 +219,6 @@ def write_outputs(root: Path, report: dict) -> None:
         cells = (f"{c[n]['mean_curve'][t]:.8g},{c[n]['std_curve'][t]:.8g}" for n in names)
         lines.append(f"{t}," + ",".join(cells))
     write_text_atomic(root / "eval.csv", "\n".join(lines) + "\n")
-    write_eval_figures(EvalCurves.from_report(report), root)
 
 
 def eval_table(report: dict) -> str:

@@ -1,11 +1,13 @@
-"""Run outputs: summary.json, cost.csv, cost.png and the resolved scenario, written atomically."""
+"""Run outputs: summary.json, cost.csv and the resolved scenario, written atomically; figures
+(``cost.png``) are drawn by a ``RunFigure`` the caller passes (the CLI: ``viz.figures.plot_run``).
+"""
 
 from __future__ import annotations
 
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -21,20 +23,26 @@ def write_text_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+# draws a run's figures into its folder: (out_dir, scenario, results)
+RunFigure = Callable[[Path, Scenario, Sequence[ControllerResult]], None]
+
+
 def write_run(
-    out_dir: Path, scenario: Scenario, results: Sequence[ControllerResult], **extra: object
-) -> None:
-    """Write every output of a ``run`` into ``out_dir`` (created if needed). Ctrl-C waits until
-    all are written, so they always describe the same controllers."""
+    out_dir: Path, scenario: Scenario, results: Sequence[ControllerResult],
+    figure: RunFigure | None = None, **extra: object,
+) -> None:  # fmt: skip
+    """Write every output of a ``run`` into ``out_dir`` (created if needed), ``figure``'s
+    included; ``extra`` goes into summary.json. Ctrl-C waits until all are written, so they
+    always describe the same controllers."""
     with deferred_interrupt():
         _write_run(out_dir, scenario, results, **extra)
+        if figure is not None:
+            figure(out_dir, scenario, results)
 
 
 def _write_run(
     out_dir: Path, scenario: Scenario, results: Sequence[ControllerResult], **extra: object
 ) -> None:
-    from lpac_physics.viz.figures import plot_curves
-
     out_dir.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out_dir / "scenario.toml", to_toml(scenario))
     summary = {
@@ -54,12 +62,6 @@ def _write_run(
     lines = ["step," + ",".join(names)]
     lines += [f"{int(row[0])}," + ",".join(f"{v:.10g}" for v in row[1:]) for row in table]
     write_text_atomic(out_dir / "cost.csv", "\n".join(lines) + "\n")
-    plot_curves(
-        {r.name: r.normalized_cost for r in results},
-        out_dir / "cost.png",
-        dt_s=scenario.control.dt_s,
-        title=f"{scenario.name} (seed {scenario.seed})",
-    )
 
 
 def summary_table(results: Sequence[ControllerResult]) -> str:

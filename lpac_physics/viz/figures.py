@@ -11,12 +11,15 @@ from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from lpac_physics.config import POLICY_PREFIX
+from lpac_physics.config import POLICY_PREFIX, Scenario
 from lpac_physics.viz.eval_curves import EvalCurves
+
+if TYPE_CHECKING:
+    from lpac_physics.sim.runner import ControllerResult
 
 FIGURE_FORMATS = ("png", "pdf")
 EVAL_FIGURES = ("cost", "best_count", "observed")  # file stems, in this order
@@ -133,6 +136,13 @@ def plot_curves(
         for name, curve in curves.items():
             _line(ax, np.asarray(curve), styles[name])
         _finish(ax, max(len(c) for c in curves.values()) - 1, "best")
+
+
+def plot_run(out_dir: Path, scenario: Scenario, results: Sequence[ControllerResult]) -> None:
+    """A run's ``cost.png``: each controller's normalised cost (a ``sim.outputs.RunFigure``)."""
+    curves = {r.name: r.normalized_cost for r in results}
+    title = f"{scenario.name} (seed {scenario.seed})"
+    plot_curves(curves, Path(out_dir) / "cost.png", dt_s=scenario.control.dt_s, title=title)
 
 
 def plot_eval_cost(ev: EvalCurves, path: Path) -> None:
