@@ -11,7 +11,7 @@ from lpac_physics.config import Scenario
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 
 
 def main() -> None:

@@ -35,7 +35,7 @@ from lpac_physics.coverage.voronoi import coverage_cost
 from lpac_physics.physics.swarm import MujocoSwarm
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.registry import make_controller
-from lpac_physics.world.build import build_field, scenario_rngs
+from lpac_physics.sim.worlds import build_field, scenario_rngs
 
 
 def spread_starts(rng: np.random.Generator, n: int, size_m: float, gap_m: float) -> np.ndarray:

@@ -72,7 +72,7 @@ from viewer_pool import mean_bound, median_bound
 from lpac_physics.config import Scenario, load_scenario
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 
 ROOT = Path(__file__).resolve().parents[1]
 

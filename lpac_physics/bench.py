@@ -18,7 +18,7 @@ from lpac_physics.coverage.voronoi import coverage_cost
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
 from lpac_physics.sim.registry import make_controller
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 from lpac_physics.world.field import ImportanceField
 
 STEP_KEYS = {

@@ -33,7 +33,7 @@ from lpac_physics.policy.controller import LPACController
 from lpac_physics.policy.symmetry import apply_symmetry
 from lpac_physics.sim.registry import SHIPPED_POLICY, lpac_controller
 from lpac_physics.sim.runner import run_controller
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs, world_seed
 from lpac_physics.world.field import ImportanceField
 
 STEPS = 900

@@ -24,7 +24,7 @@ from lpac_physics.parallel import ProcessMap
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.registry import SHIPPED_POLICY, lpac_controller
 from lpac_physics.sim.runner import run_controller
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs, world_seed
 
 STEPS = 900
 

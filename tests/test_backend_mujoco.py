@@ -33,7 +33,7 @@ from lpac_physics.sim.kinematic import KinematicSwarm
 from lpac_physics.sim.outputs import summary_table
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
-from lpac_physics.world.build import (
+from lpac_physics.sim.worlds import (
     build_field,
     initial_positions,
     physics_rng,

@@ -187,7 +187,7 @@ def test_run_with_the_trained_policy(pipeline, tmp_path: Path):
     assert (out / "cost.png").read_bytes()[:8] == PNG
     # the robots moved (the network's commands were applied)
     from lpac_physics.config import load_scenario
-    from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+    from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 
     s = load_scenario(pipeline["toml"])
     world_rng, robots_rng = scenario_rngs(s.seed)

@@ -18,7 +18,7 @@ from lpac_physics.policy.policy_file import Policy, PolicyFileError, save_policy
 from lpac_physics.sim.evaluation import eval_table, evaluate, paired_difference
 from lpac_physics.sim.experiment import run_scenario
 from lpac_physics.sim.registry import SHIPPED_POLICY, make_controller
-from lpac_physics.world.build import world_seed
+from lpac_physics.sim.worlds import world_seed
 
 STEPS = 10
 WORLDS = 2

@@ -26,7 +26,7 @@ from lpac_physics.mavlink.driver import GCS_COMPONENT, GCS_SYSTEM, OffboardDrive
 from lpac_physics.physics.swarm import Mode
 from lpac_physics.sim.experiment import run_scenario
 from lpac_physics.sim.registry import make_controller
-from lpac_physics.world.build import build_field, scenario_rngs
+from lpac_physics.sim.worlds import build_field, scenario_rngs
 
 STEPS = 150  # 30 simulated s: most of the cost decrease of px4-demo (0.48 after 150 of 600)
 # |fly - run| of the final normalised cost. Not equal: the driver scores and steers on the

@@ -13,7 +13,7 @@ from lpac_physics.config import Scenario, load_scenario, position_noise_m
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 
 ROOT = Path(__file__).resolve().parents[1]
 SIGMA = 0.5  # m, the default GPS white noise

@@ -15,7 +15,7 @@ from test_physics_camera import cells
 from lpac_physics.config import load_scenario
 from lpac_physics.physics.camera import CameraParams, camera_footprints, gimbal_rotations
 from lpac_physics.physics.render import GroundRenderer, pixel_ground, sample_grid
-from lpac_physics.world.build import build_field, scenario_rngs
+from lpac_physics.sim.worlds import build_field, scenario_rngs
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = 128  # px: 2 px per metre at 20 m, so each cell of the 64 m footprint is ~4 pixels

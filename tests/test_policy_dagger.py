@@ -31,7 +31,7 @@ from lpac_physics.learning.train import Trainer, TrainSpec
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import Policy, load_policy, save_policy
 from lpac_physics.sensing.sensed import SensedMaps
-from lpac_physics.world.build import build_field, scenario_rngs
+from lpac_physics.sim.worlds import build_field, scenario_rngs
 
 SCENARIO = Scenario().replace(**{"world.size_m": 128.0, "robots.count": 4,
                                  "world.num_features": 3, "run.steps": 12,

@@ -33,7 +33,7 @@ from lpac_physics.parallel import ProcessMap, SerialMap, make_parallel_map
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs, world_seed
 
 SCENARIO = Scenario().replace(**{"world.size_m": 128.0, "robots.count": 4,
                                  "world.num_features": 3, "run.steps": 12,

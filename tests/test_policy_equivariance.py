@@ -26,7 +26,7 @@ from lpac_physics.policy.symmetry import (
 )
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 from lpac_physics.world.field import ImportanceField
 
 SMALL = LPACConfig(cnn_channels=8, cnn_features=8, gnn_layers=2, gnn_width=16, hops=2,

@@ -19,9 +19,9 @@ from lpac_physics.config import Scenario, load_scenario
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import ControllerResult, RunStart, StepState, run_controller
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 from lpac_physics.viz import overlays
 from lpac_physics.viz.scene_geometry import drone_shapes
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
 
 umsgpack = pytest.importorskip("umsgpack")  # meshcat brings it
 

@@ -23,7 +23,7 @@ from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.policy.model import LPAC
 from lpac_physics.policy.policy_file import Policy, load_policy, save_policy
 from lpac_physics.sensing.sensed import SensedMaps
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 
 
 def _policy_path(path: str | None, tmp: Path) -> Path:

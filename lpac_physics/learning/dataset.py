@@ -61,7 +61,7 @@ from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
 from lpac_physics.sim.outputs import write_text_atomic
 from lpac_physics.sim.registry import make_controller
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs, world_seed
 from lpac_physics.world.field import ImportanceField
 
 MANIFEST = "manifest.json"

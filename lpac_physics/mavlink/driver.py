@@ -498,7 +498,7 @@ def fly_scenario(scenario: Scenario, controller_name: str, config: FlyConfig, st
     ``run`` builds it) with the vehicles of ``config``; lands them at the end, on an error and
     on Ctrl-C (then ``driver.interrupted`` is set and the result holds the steps done)."""
     from lpac_physics.sim.registry import make_controller
-    from lpac_physics.world.build import build_field, scenario_rngs
+    from lpac_physics.sim.worlds import build_field, scenario_rngs
 
     world_rng, _ = scenario_rngs(scenario.seed)
     field_ = build_field(scenario, world_rng)

@@ -359,7 +359,7 @@ def build_server(scenario: Scenario, config: ServeConfig) -> MavlinkServer:
     ``MavlinkServer``; the scenario's run.backend is not used (the bridge always flies MuJoCo)."""
     from lpac_physics.physics.swarm import MujocoSwarm
     from lpac_physics.sim.backend import make_backend
-    from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+    from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 
     scenario = scenario.replace(**{"run.backend": "mujoco"})
     world_rng, robots_rng = scenario_rngs(scenario.seed)

@@ -25,10 +25,9 @@ _NAMES = (
  HOLD_SPEED, DT, E_UP, G1_UP, G2_UP, E_DOWN, G1_DOWN, G2_DOWN) = range(len(_NAMES))  # fmt: skip
 
 
-def pack_params(config, tracker) -> np.ndarray:
-    """The parameter vector of the kernel from a PhysicsConfig and its VelocityTracker."""
-    from lpac_physics.physics.lowlevel import AIRBORNE_M, HOLD_SPEED_MPS
-
+def pack_params(config, tracker, airborne_m: float, hold_speed_mps: float) -> np.ndarray:
+    """The parameter vector of the kernel from a PhysicsConfig, its VelocityTracker and the
+    low-level controller's constants (``lowlevel.AIRBORNE_M``, ``lowlevel.HOLD_SPEED_MPS``)."""
     v, g = config.vehicle, config.gains
     h = config.lowlevel_period_s
     lag = {}  # motor lag over one tick: e = exp(-h/tau), g1, g2 as in rotors.RotorBank.advance
@@ -50,7 +49,7 @@ def pack_params(config, tracker) -> np.ndarray:
         share=tracker.mixer.share, rest_height=v.rest_height_m,
         z_floor=config.altitude_range_m[0], z_ceiling=config.altitude_range_m[1],
         landing_speed=config.landing_speed_mps, slow_alt=config.landing_slow_altitude_m,
-        airborne=AIRBORNE_M, hold_speed=HOLD_SPEED_MPS, dt=h, **lag,
+        airborne=airborne_m, hold_speed=hold_speed_mps, dt=h, **lag,
     )  # fmt: skip
     return np.array([float(values[k]) for k in _NAMES])
 

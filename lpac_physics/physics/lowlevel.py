@@ -116,7 +116,7 @@ class LowLevel:
         self.dt_s = config.lowlevel_period_s
         self.tracker = VelocityTracker(config.vehicle, config.gains, num_drones)
         self.rotors = RotorBank(config.vehicle, num_drones)
-        self._params = _kernel.pack_params(config, self.tracker)
+        self._params = _kernel.pack_params(config, self.tracker, AIRBORNE_M, HOLD_SPEED_MPS)
         # COVER reference: position (N, 2) m at the current tick and its velocity (N, 2) m/s
         # (the feedforward), set by command(), advanced by every tick
         self.ref_xy = np.zeros((num_drones, 2))

@@ -9,7 +9,7 @@ import numpy as np
 from lpac_physics.config import Scenario, physics_config
 from lpac_physics.control.backend import Backend
 from lpac_physics.sim.kinematic import KinematicSwarm
-from lpac_physics.world.build import physics_rng
+from lpac_physics.sim.worlds import physics_rng
 from lpac_physics.world.field import ImportanceField
 
 

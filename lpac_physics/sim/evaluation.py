@@ -30,7 +30,7 @@ from lpac_physics.progress import Progress
 from lpac_physics.sim.outputs import write_text_atomic
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs, world_seed
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs, world_seed
 from lpac_physics.world.field import ImportanceField
 
 EXPERT = "clairvoyant"

@@ -7,7 +7,7 @@ from collections.abc import Iterator
 from lpac_physics.config import Scenario
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import ControllerResult, StepObserver, run_controller
-from lpac_physics.world.build import build_field, initial_positions, scenario_rngs
+from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 
 
 def iter_scenario(
