@@ -29,8 +29,11 @@ import numpy as np
 
 from lpac_physics.mavlink.px4 import free_port_offset
 
+# SIGINT is blocked while the child writes to the parent, so that a signal the parent sends as
+# soon as it reads a byte (before the write call has returned in the child) is raised inside the
+# loop's ``try`` when unblocked, not at the write, outside it
 CHILD = """\
-import os, sys
+import os, signal, sys
 from lpac_physics import enums
 from lpac_physics.config import load_scenario
 from lpac_physics.mavlink.config import ServeConfig
@@ -39,12 +42,15 @@ from lpac_physics.mavlink.server import build_server
 if sys.argv[2] == "python":
     del enums.CodeEnumType.__getattr__  # EnumType's, in Python, as before
 scenario = load_scenario("scenarios/px4-demo.toml")
+signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
 with build_server(scenario, ServeConfig(speed=2.0, gcs=False, port_offset=int(sys.argv[1]))) as s:
     os.write(1, b"r")
     while True:
         try:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
             s.run()
         except KeyboardInterrupt:
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
             os.write(1, b"k")
 """
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from lpac_physics.atomic import write_text_atomic
+
 SCHEMA_BLOCK = "schema"
 
 
@@ -43,7 +45,5 @@ def update_block(path: Path, content: str, name: str = SCHEMA_BLOCK) -> bool:
         )
     new = _block(name).sub(lambda m: m.group(1) + content + m.group(3), text, count=1)
     if new != text:
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(new, encoding="utf-8")
-        tmp.replace(path)
+        write_text_atomic(path, new)
     return new != text

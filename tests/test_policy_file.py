@@ -233,8 +233,9 @@ def test_a_version_1_file_loads_as_the_relu_head_with_plain_positions(tmp_path: 
 
 
 def test_the_shipped_policy_still_loads():
-    shipped = Path(__file__).parents[1] / "controllers" / "lpac-k3" / "policy.pt"
-    policy = load_policy(shipped)
+    from lpac_physics.sim.registry import SHIPPED_POLICY
+
+    policy = load_policy(SHIPPED_POLICY)
     assert policy.model.config.head == "relu" and policy.model.num_parameters() == 1_806_146
 
 

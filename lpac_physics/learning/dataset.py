@@ -31,8 +31,6 @@ Arrays of a chunk (S samples, N robots):
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 import zipfile
 from collections.abc import Sequence
@@ -42,6 +40,7 @@ from typing import Literal
 
 import numpy as np
 
+from lpac_physics.atomic import atomic_file, write_text_atomic
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import (
     CONTROLLER_NAMES,
@@ -59,7 +58,6 @@ from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.progress import Progress
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
-from lpac_physics.sim.outputs import write_text_atomic
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs, world_seed
 from lpac_physics.world.field import ImportanceField
@@ -220,16 +218,8 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
 
 
 def _write_atomic_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_file(path, durable=True) as f:
+        np.savez_compressed(f, **arrays)
 
 
 def generate_world(task: WorldTask) -> int:
@@ -284,10 +274,7 @@ def generate(
                 f"same settings to resume (see {mpath})"
             )
     else:
-        fd, tmp = tempfile.mkstemp(dir=root, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump(manifest, f, indent=2)
-        os.replace(tmp, mpath)
+        write_text_atomic(mpath, json.dumps(manifest, indent=2))
     if spec.driver != "clairvoyant":  # fail here, not in every worker
         make_controller(spec.driver, scenario, ImportanceField(np.zeros((1, 1))))
     for stale in root.glob("*.tmp"):

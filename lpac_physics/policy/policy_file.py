@@ -13,9 +13,7 @@ as what they are.
 from __future__ import annotations
 
 import math
-import os
 import pickle
-import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -23,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from lpac_physics.atomic import atomic_file
 from lpac_physics.policy.maps import MapSpec
 from lpac_physics.policy.model import LPAC, LPACConfig
 
@@ -109,17 +108,10 @@ def with_stop_speed(policy: Policy, stop_speed_mps: float) -> Policy:
 
 
 def save_atomic(obj: dict, path: Path) -> None:
-    """``torch.save`` to a temporary file and rename, so an interrupted save never leaves half a
+    """``torch.save`` through ``atomic.atomic_file``: an interrupted save never leaves half a
     file in place of the old one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_file(path) as f:
+        torch.save(obj, f)
 
 
 def save_policy(policy: Policy, path: str | Path) -> None:

@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from lpac_physics.atomic import write_text_atomic
 from lpac_physics.config import ConfigError, Scenario, from_toml, to_toml
 from lpac_physics.parallel import ParallelMap, SerialMap
 from lpac_physics.progress import Progress
-from lpac_physics.sim.outputs import write_text_atomic
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
 from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs, world_seed

@@ -6,22 +6,15 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from lpac_physics.atomic import write_text_atomic
 from lpac_physics.config import Scenario, to_toml
 from lpac_physics.interrupts import deferred_interrupt
 from lpac_physics.sim.runner import ControllerResult
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
 
 # draws a run's figures into its folder: (out_dir, scenario, results)
 RunFigure = Callable[[Path, Scenario, Sequence[ControllerResult]], None]

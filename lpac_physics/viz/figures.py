@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from lpac_physics.atomic import atomic_file
 from lpac_physics.config import POLICY_PREFIX, Scenario
 from lpac_physics.viz.eval_curves import EvalCurves
 
@@ -96,9 +97,8 @@ def _figure(xlabel: str, ylabel: str, title: str, path: Path) -> Iterator[Any]:
                 ax.set_title(title, fontsize=10)
             yield ax
             fig.tight_layout()
-            tmp = path.with_name(path.name + ".tmp")
-            fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
-            tmp.replace(path)
+            with atomic_file(path) as f:
+                fig.savefig(f, format=path.suffix.lstrip(".") or "png")
         finally:
             plt.close(fig)
 

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from lpac_physics.atomic import write_text_atomic
 from lpac_physics.viz.frames import FrameBuilder, FrameUpdate, Snapshot, ViewRun, ViewStyle
 
 if TYPE_CHECKING:
@@ -138,10 +139,8 @@ class ReplayRecorder:
         self._commands.append(self._animation(fps))
         out = replay_path(self.path, run.controller, run.scenario.run.controllers)
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(replay_html(self._commands, f"{run.scenario.name}: {run.controller}"),
-                       encoding="utf-8")  # fmt: skip
-        tmp.replace(out)
+        title = f"{run.scenario.name}: {run.controller}"
+        write_text_atomic(out, replay_html(self._commands, title))
         self.written.append(out)
         self._reset()
 
