@@ -51,7 +51,7 @@ def fresh_lpac(scenario: Scenario):
     """An LPAC controller with an untrained network (torch is imported only for this load)."""
     import torch
 
-    from lpac_physics.policy.controller import LPACController
+    from lpac_physics.policy.lpac_controller import LPACController
     from lpac_physics.policy.model import LPAC
     from lpac_physics.policy.policy_file import Policy
 

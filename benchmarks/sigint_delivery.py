@@ -36,7 +36,7 @@ CHILD = """\
 import os, signal, sys
 from lpac_physics import enums
 from lpac_physics.config import load_scenario
-from lpac_physics.mavlink.config import ServeConfig
+from lpac_physics.mavlink.settings import ServeConfig
 from lpac_physics.mavlink.server import build_server
 
 if sys.argv[2] == "python":

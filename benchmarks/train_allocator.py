@@ -2,9 +2,9 @@
 
 Each trial is a fresh process (the allocator setting is process-wide and cannot be taken back
 cleanly) that times float32 training steps of the default LPAC network on a synthetic batch of
-16 graphs of 32 robots (``learning.bench.train_figures``, with and without its allocator call).
-Trials alternate default / retained, so the machine's load drifts over both alike; it prints each
-trial and the median ratio.
+16 graphs of 32 robots (``learning.policy_bench.train_figures``, with and without its allocator
+call). Trials alternate default / retained, so the machine's load drifts over both alike; it
+prints each trial and the median ratio.
 
 python benchmarks/train_allocator.py [--trials 3] [--batches 8] [--threads 2]
 """
@@ -20,7 +20,7 @@ import time
 
 TRIAL = """
 import json, sys, torch
-from lpac_physics.learning.bench import train_figures
+from lpac_physics.learning.policy_bench import train_figures
 torch.set_num_threads(int(sys.argv[3]))
 figures = train_figures(int(sys.argv[2]), retain_memory=sys.argv[1] == "retained",
                         precisions=("fp32",), batch_samples=16, modes=("full",))

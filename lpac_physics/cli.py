@@ -332,7 +332,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(bench.scaling_markdown(bench.scaling(repeats=args.repeats)))
         return 0
     if args.policy is not None:
-        from lpac_physics.learning import bench as policy_bench
+        from lpac_physics.learning import policy_bench
 
         figures = policy_bench.lpac_figures(args.repeats, args.policy or None)
         figures.update(policy_bench.datagen_figures())
@@ -364,7 +364,7 @@ def _mavlink_common(args: argparse.Namespace, scenario: Scenario) -> dict[str, A
     origin if it has one, else PX4 SITL's), bind, port offset, signing key."""
     from lpac_physics.mavlink import px4
     from lpac_physics.mavlink.codec import load_signing_key
-    from lpac_physics.mavlink.frames import GeoOrigin
+    from lpac_physics.mavlink.coordinates import GeoOrigin
 
     if args.home:
         home = GeoOrigin.parse(args.home)
@@ -377,8 +377,8 @@ def _mavlink_common(args: argparse.Namespace, scenario: Scenario) -> dict[str, A
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from lpac_physics.mavlink.config import ServeConfig
     from lpac_physics.mavlink.server import ServerStats, build_server
+    from lpac_physics.mavlink.settings import ServeConfig
 
     scenario = load_scenario(args.scenario)
     config = ServeConfig(speed=args.speed, gcs=not args.no_gcs, first_instance=args.instance,
@@ -415,8 +415,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from lpac_physics.mavlink.config import FlyConfig
     from lpac_physics.mavlink.driver import fly_scenario
+    from lpac_physics.mavlink.settings import FlyConfig
     from lpac_physics.sim.outputs import summary_table, write_run
     from lpac_physics.viz.figures import plot_run
 

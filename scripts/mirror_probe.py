@@ -29,7 +29,7 @@ import torch
 from lpac_physics.config import Scenario
 from lpac_physics.control.observation import Observation
 from lpac_physics.parallel import ProcessMap
-from lpac_physics.policy.controller import LPACController
+from lpac_physics.policy.lpac_controller import LPACController
 from lpac_physics.policy.symmetry import apply_symmetry
 from lpac_physics.sim.registry import SHIPPED_POLICY, lpac_controller
 from lpac_physics.sim.runner import run_controller

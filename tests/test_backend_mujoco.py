@@ -28,11 +28,11 @@ from lpac_physics.coverage.voronoi import voronoi_cells
 from lpac_physics.physics.params import PhysicsConfig
 from lpac_physics.physics.scene import build_swarm_spec
 from lpac_physics.physics.swarm import MujocoSwarm
-from lpac_physics.sim.backend import make_backend
 from lpac_physics.sim.kinematic import KinematicSwarm
 from lpac_physics.sim.outputs import summary_table
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
+from lpac_physics.sim.swarms import make_backend
 from lpac_physics.sim.worlds import (
     build_field,
     initial_positions,

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from lpac_physics.config import Scenario
-from lpac_physics.policy.controller import LPACController
+from lpac_physics.policy.lpac_controller import LPACController
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import Policy, PolicyFileError, save_policy
 from lpac_physics.sim.evaluation import eval_table, evaluate, paired_difference

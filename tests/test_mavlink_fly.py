@@ -21,8 +21,8 @@ from lpac_physics.cli import main
 from lpac_physics.config import load_scenario, to_toml
 from lpac_physics.mavlink import px4
 from lpac_physics.mavlink.codec import Codec
-from lpac_physics.mavlink.config import FlyConfig
 from lpac_physics.mavlink.driver import GCS_COMPONENT, GCS_SYSTEM, OffboardDriver
+from lpac_physics.mavlink.settings import FlyConfig
 from lpac_physics.physics.swarm import Mode
 from lpac_physics.sim.experiment import run_scenario
 from lpac_physics.sim.registry import make_controller

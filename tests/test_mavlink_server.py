@@ -25,9 +25,9 @@ from pymavlink.generator.mavcrc import x25crc
 
 from lpac_physics.config import load_scenario
 from lpac_physics.mavlink import px4
-from lpac_physics.mavlink.config import ServeConfig
-from lpac_physics.mavlink.params import float_as_int, int_as_float
+from lpac_physics.mavlink.px4_params import float_as_int, int_as_float
 from lpac_physics.mavlink.server import MavlinkServer, build_server
+from lpac_physics.mavlink.settings import ServeConfig
 from lpac_physics.physics.swarm import Mode
 
 SCENARIO = "scenarios/px4-demo.toml"

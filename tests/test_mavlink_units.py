@@ -13,8 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from lpac_physics.mavlink import px4
 from lpac_physics.mavlink.codec import Codec, load_signing_key
-from lpac_physics.mavlink.config import FlyConfig, ServeConfig
-from lpac_physics.mavlink.frames import (
+from lpac_physics.mavlink.coordinates import (
     Q_FLU_FRD,
     Q_NED_ENU,
     GeoOrigin,
@@ -25,9 +24,10 @@ from lpac_physics.mavlink.frames import (
     rotation_matrices,
     yaw_enu_to_ned,
 )
-from lpac_physics.mavlink.params import ParamStore, float_as_int, int_as_float
+from lpac_physics.mavlink.fleet import Vehicles
+from lpac_physics.mavlink.px4_params import ParamStore, float_as_int, int_as_float
+from lpac_physics.mavlink.settings import FlyConfig, ServeConfig
 from lpac_physics.mavlink.telemetry import StreamSchedule
-from lpac_physics.mavlink.vehicle import Vehicles
 from lpac_physics.physics.swarm import Mode, MujocoSwarm
 
 STARTS = np.array([[40.0, 40.0], [60.0, 40.0]])

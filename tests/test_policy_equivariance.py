@@ -14,7 +14,7 @@ from lpac_physics.config import Scenario
 from lpac_physics.learning.batching import collate
 from lpac_physics.learning.dataset import GenerationSpec, generate, load_dataset
 from lpac_physics.learning.equivariance import remove_bias, symmetric_outputs, symmetry_bias
-from lpac_physics.policy.controller import LPACController
+from lpac_physics.policy.lpac_controller import LPACController
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import Policy, save_policy
 from lpac_physics.policy.symmetry import (

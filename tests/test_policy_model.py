@@ -12,9 +12,9 @@ import torch
 from torch_geometric.nn import TAGConv
 
 from lpac_physics.comm.graph import Graph, disk_graph
-from lpac_physics.policy.controller import graph_tensors
 from lpac_physics.policy.distributed import distributed_forward, message_floats
 from lpac_physics.policy.graph_filter import edge_index_of, shift_operator
+from lpac_physics.policy.lpac_controller import graph_tensors
 from lpac_physics.policy.model import LPAC, LPACConfig
 
 # A small architecture (fast) that still has every kind of layer.

@@ -144,13 +144,13 @@ def test_omp_num_threads_holds_for_pytorch_once_numba_has_started() -> None:
 COUNTS_SEEN = """
 import json, sys
 import torch
-from lpac_physics.policy import controller
+from lpac_physics.policy import lpac_controller
 seen = set()
-actions = controller.LPACController.actions
+actions = lpac_controller.LPACController.actions
 def counting(self, observation):
     seen.add(torch.get_num_threads())
     return actions(self, observation)
-controller.LPACController.actions = counting
+lpac_controller.LPACController.actions = counting
 from lpac_physics.cli import main
 assert main(["eval", "scenarios/quickstart.toml", "--backend", "kinematic", "--steps", "5",
              "--worlds", "1", "--workers", "1", "--controller", "centralized-cvt", "--controller",

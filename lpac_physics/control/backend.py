@@ -1,7 +1,7 @@
 """The robots a run loop drives: one interface for the kinematic points and the MuJoCo swarm.
 
 The run loop (``sim.runner``) only uses what ``Backend`` declares, so every controller runs on
-either; ``sim.backend.make_backend`` picks one from the scenario.
+either; ``sim.swarms.make_backend`` picks one from the scenario.
 """
 
 from __future__ import annotations

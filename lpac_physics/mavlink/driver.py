@@ -37,8 +37,8 @@ from lpac_physics.coverage.voronoi import coverage_cost
 from lpac_physics.interrupts import is_interrupt
 from lpac_physics.mavlink import px4
 from lpac_physics.mavlink.codec import Codec
-from lpac_physics.mavlink.config import FlyConfig
-from lpac_physics.mavlink.frames import enu_to_ned
+from lpac_physics.mavlink.coordinates import enu_to_ned
+from lpac_physics.mavlink.settings import FlyConfig
 from lpac_physics.progress import Progress
 from lpac_physics.sensing.footprint import square_footprints
 from lpac_physics.sensing.sensed import SensedMaps

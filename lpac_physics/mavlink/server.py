@@ -23,10 +23,10 @@ from lpac_physics.config import Scenario
 from lpac_physics.interrupts import is_interrupt
 from lpac_physics.mavlink import px4, services
 from lpac_physics.mavlink.codec import Codec, RxCounters
-from lpac_physics.mavlink.config import ServeConfig
-from lpac_physics.mavlink.params import ParamStore
+from lpac_physics.mavlink.fleet import FlyableSwarm, Response, Vehicles
+from lpac_physics.mavlink.px4_params import ParamStore
+from lpac_physics.mavlink.settings import ServeConfig
 from lpac_physics.mavlink.telemetry import Snapshot, StreamSchedule, Telemetry
-from lpac_physics.mavlink.vehicle import FlyableSwarm, Response, Vehicles
 
 MAX_DATAGRAM = 1400  # bytes; telemetry of one slice is packed into datagrams up to this size
 SLICE_S = 0.01  # s; longest simulated time between two telemetry sends
@@ -358,7 +358,7 @@ def build_server(scenario: Scenario, config: ServeConfig) -> MavlinkServer:
     """The scenario's world and starts (as ``run`` builds them) flown by MuJoCo drones behind a
     ``MavlinkServer``; the scenario's run.backend is not used (the bridge always flies MuJoCo)."""
     from lpac_physics.physics.swarm import MujocoSwarm
-    from lpac_physics.sim.backend import make_backend
+    from lpac_physics.sim.swarms import make_backend
     from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 
     scenario = scenario.replace(**{"run.backend": "mujoco"})

@@ -7,9 +7,9 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from lpac_physics.mavlink.params import ParamStore
+from lpac_physics.mavlink.fleet import Response
+from lpac_physics.mavlink.px4_params import ParamStore
 from lpac_physics.mavlink.telemetry import StreamSchedule, Telemetry
-from lpac_physics.mavlink.vehicle import Response
 
 _MISSION_TYPES = (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_FENCE,
                   mavlink.MAV_MISSION_TYPE_RALLY, mavlink.MAV_MISSION_TYPE_ALL)  # fmt: skip

@@ -16,7 +16,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from lpac_physics.mavlink import px4
-from lpac_physics.mavlink.frames import (
+from lpac_physics.mavlink.coordinates import (
     GeoOrigin,
     attitude_ned_frd,
     enu_to_ned,
@@ -24,7 +24,7 @@ from lpac_physics.mavlink.frames import (
     rates_flu_to_frd,
     rotation_matrices,
 )
-from lpac_physics.mavlink.vehicle import FlyableSwarm, Vehicles
+from lpac_physics.mavlink.fleet import FlyableSwarm, Vehicles
 
 GRAVITY_MPS2 = 9.80665
 ESTIMATE_TAU_S = 1.0  # s; time constant of the estimate's GPS error filter

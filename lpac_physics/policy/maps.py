@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lpac_physics.comm.graph import Graph
-from lpac_physics.policy import _kernels
+from lpac_physics.policy import _map_kernels
 from lpac_physics.sensing.footprint import nearest_cell
 from lpac_physics.sensing.sensed import SensedMaps
 
@@ -137,7 +137,7 @@ class MapBuilder:
         size = self.spec.size_px
         local = np.empty((len(p), size, size))
         masks = sensed.robots
-        _kernels.local_importance_maps(
+        _map_kernels.local_importance_maps(
             sensed.field.values, masks.runs, masks.counts, self.crop_origins(p),
             self.spec.window_cells, self._tap_out, self._tap_w, local,
         )  # fmt: skip

@@ -25,7 +25,7 @@ def _law(s: Scenario, noisy_freeze: bool = False) -> GoalSeekingLaw:
 
 def lpac_controller(path: str | Path, scenario: Scenario, name: str = "lpac") -> Controller:
     """An LPAC controller from a policy file (torch is imported only here)."""
-    from lpac_physics.policy.controller import LPACController
+    from lpac_physics.policy.lpac_controller import LPACController
     from lpac_physics.policy.policy_file import load_policy
 
     path = Path(path)

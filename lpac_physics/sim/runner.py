@@ -16,7 +16,7 @@ from lpac_physics.control.observation import Observation
 from lpac_physics.coverage.voronoi import coverage_cost
 from lpac_physics.progress import Progress
 from lpac_physics.sensing.sensed import SensedMaps
-from lpac_physics.sim.backend import make_backend
+from lpac_physics.sim.swarms import make_backend
 from lpac_physics.world.field import ImportanceField
 
 

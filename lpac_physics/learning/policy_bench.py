@@ -17,8 +17,8 @@ from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario
 from lpac_physics.learning.dataset import GenerationSpec, expert_episode, generate
 from lpac_physics.parallel import ProcessMap
-from lpac_physics.policy.controller import graph_tensors
 from lpac_physics.policy.inference import InferenceModel
+from lpac_physics.policy.lpac_controller import graph_tensors
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.policy.model import LPAC
 from lpac_physics.policy.policy_file import Policy, load_policy, save_policy

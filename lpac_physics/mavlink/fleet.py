@@ -27,9 +27,9 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from lpac_physics.enums import CodeEnum
-from lpac_physics.mavlink.frames import ned_to_enu, wrap_pi, yaw_ned_to_enu
-from lpac_physics.mavlink.params import ParamStore
+from lpac_physics.mavlink.coordinates import ned_to_enu, wrap_pi, yaw_ned_to_enu
 from lpac_physics.mavlink.px4 import AutoMode, MainMode, OffboardLossAction
+from lpac_physics.mavlink.px4_params import ParamStore
 from lpac_physics.physics.params import Rates
 from lpac_physics.physics.swarm import Mode
 

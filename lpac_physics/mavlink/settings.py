@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass, field
 
 from lpac_physics.mavlink import px4
-from lpac_physics.mavlink.frames import GeoOrigin
+from lpac_physics.mavlink.coordinates import GeoOrigin
 
 
 def _check_bind(bind: str) -> None:
