@@ -229,7 +229,7 @@ def test_physics_stream_leaves_the_world_and_robot_streams_alone() -> None:
 
 
 def test_missing_assets_are_a_clear_error(tmp_path: Path) -> None:
-    with pytest.raises(FileNotFoundError, match="pip install -e"):
+    with pytest.raises(FileNotFoundError, match=r"nope\.xml; pass the path .* reinstall"):
         build_swarm_spec(np.zeros((1, 2)), (10.0, 10.0), 0.002, 0.229,
                          quadrotor_xml=tmp_path / "nope.xml")  # fmt: skip
 

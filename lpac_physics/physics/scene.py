@@ -61,8 +61,8 @@ def build_swarm_spec(
     sx, sy = float(world_size_m[0]), float(world_size_m[1])
     if not Path(quadrotor_xml).is_file():
         raise FileNotFoundError(
-            f"quadrotor model not found: {quadrotor_xml}; the package's lpac_physics/assets "
-            "folder is incomplete: reinstall lpac-physics"
+            f"quadrotor model not found: {quadrotor_xml}; pass the path of an MJCF quadrotor "
+            f"model, or reinstall lpac-physics if the shipped one ({QUADROTOR_XML}) is missing"
         )
     spec = mujoco.MjSpec()
     spec.modelname = f"x500_swarm_{len(p)}"
