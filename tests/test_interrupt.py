@@ -354,7 +354,7 @@ def test_ctrl_c_stops_a_process_map_without_worker_tracebacks(tmp_path: Path) ->
 def code_enums() -> list[type]:
     """Every CodeEnum the package defines."""
     from lpac_physics.enums import CodeEnum
-    from lpac_physics.mavlink import px4, vehicle  # noqa: F401  (imported: they define some)
+    from lpac_physics.mavlink import fleet, px4  # noqa: F401  (imported: they define some)
     from lpac_physics.physics import swarm  # noqa: F401
 
     found, todo = [], list(CodeEnum.__subclasses__())
