@@ -134,20 +134,6 @@ class CachedFeatures:
         self.features[dst] = features[src]
         self.symmetry[dst] = symmetry[src]
 
-    @classmethod
-    def from_state(cls, state: dict) -> CachedFeatures:
-        """Back from ``state()`` (plain tensors: loads with ``weights_only=True``)."""
-        self = cls.__new__(cls)
-        self.samples = state["samples"].numpy()
-        self.row = {int(s): i for i, s in enumerate(self.samples)}
-        self.symmetry = state["symmetry"].numpy()
-        self.features = state["features"]
-        return self
-
-    def state(self) -> dict[str, torch.Tensor]:
-        return {"samples": torch.from_numpy(self.samples), "features": self.features,
-                "symmetry": torch.from_numpy(self.symmetry)}  # fmt: skip
-
     @property
     def copies(self) -> int:
         return self.symmetry.shape[1]
