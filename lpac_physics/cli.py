@@ -559,9 +559,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="decay of the saved moving average of the weights (default 0.999; "
                        "0 = save the raw weights)")
     train.add_argument(
-        "--mode", choices=("full", "frozen-cnn", "cached-features"),
-        help="full (default); frozen-cnn: keep the CNN of --init or --init-cnn fixed; "
-        "cached-features: compute its features once and train the GNN and head on them",
+        "--mode", choices=("full", "frozen-conv", "frozen-cnn", "cached-features"),
+        help="full (default); frozen-conv: keep the convolutions of --init or --init-cnn "
+        "fixed and train the rest, their linear read-out included; frozen-cnn: keep that whole "
+        "CNN fixed; cached-features: compute its features once and train the GNN and head on "
+        "them",
     )  # fmt: skip
     train.add_argument("--cached-copies", type=int,
                        help="with cached-features: symmetries cached per sample, 1-8 (default 1)")

@@ -514,6 +514,31 @@ def test_a_frozen_cnn_stays_as_it_started(data_dir: Path, tmp_path: Path, traine
     assert not any(id(p) in trainable for p in trainer.model.cnn.parameters())
 
 
+def test_frozen_convolutions_stay_and_the_read_out_trains(
+    data_dir: Path, tmp_path: Path, trained_cnn: Path
+):
+    spec = dataclasses.replace(RECIPE, mode="frozen-conv")
+    trainer = Trainer(data_dir, tmp_path / "run", spec, init_policy=trained_cnn)
+    start = load_policy(trained_cnn).model
+    trainer.run(progress=False)
+    for model in (trainer.model, trainer.average.model):
+        assert state_equal(model.cnn.features, start.cnn.features)  # BatchNorm statistics too
+        assert not state_equal(model.cnn.head, start.cnn.head)
+        assert not state_equal(model.gnn, start.gnn)
+    trainable = {id(p) for group in trainer.optimizer.param_groups for p in group["params"]}
+    assert not any(id(p) in trainable for p in trainer.model.cnn.features.parameters())
+    assert all(id(p) in trainable for p in trainer.model.cnn.head.parameters())
+
+
+def test_the_cli_offers_every_training_mode():
+    from lpac_physics.cli import build_parser
+    from lpac_physics.learning.train import MODES
+
+    train = build_parser()._subparsers._group_actions[0].choices["train"]
+    (mode,) = [a for a in train._actions if a.dest == "mode"]
+    assert tuple(mode.choices) == MODES
+
+
 def test_cached_features_train_as_the_frozen_cnn_does(
     data_dir: Path, tmp_path: Path, trained_cnn: Path
 ):

@@ -84,7 +84,7 @@ def datagen_figures() -> dict[str, float]:
 def train_figures(
     batches: int = 8, batch_samples: int = 64, retain_memory: bool = True,
     precisions: tuple[str, ...] = ("bf16", "fp32"),
-    modes: tuple[str, ...] = ("full", "frozen-cnn", "cached-features"),
+    modes: tuple[str, ...] = ("full", "frozen-conv", "frozen-cnn", "cached-features"),
 ) -> dict[str, float]:  # fmt: skip
     """Training samples (graphs of 32 robots) per second for each of ``modes`` (``TrainSpec``)
     and ``precisions`` (bfloat16 autocast, float32), with the allocator setting ``train`` uses
@@ -93,7 +93,7 @@ def train_figures(
     features, as that mode trains after its one pass of the CNN."""
     from lpac_physics.learning.allocator import retain_freed_memory
     from lpac_physics.learning.batching import Batch
-    from lpac_physics.learning.train import training_forward
+    from lpac_physics.learning.train import frozen_part, training_forward
     from lpac_physics.policy.graph_filter import shift_operator
 
     if retain_memory:
@@ -116,8 +116,9 @@ def train_figures(
                 batch = Batch(maps=None, features=features, **common)
             else:
                 batch = Batch(maps=maps, **common)
-            if mode != "full":
-                model.cnn.eval().requires_grad_(False)
+            frozen = frozen_part(model, mode)
+            if frozen is not None:
+                frozen.eval().requires_grad_(False)
             params = [p for p in model.parameters() if p.requires_grad]
             opt = torch.optim.Adam(params, lr=1e-4, weight_decay=1e-3)
 

@@ -10,10 +10,12 @@ closed loop. A checkpoint (model, average, optimiser, step, position in the epoc
 written atomically every epoch and every ``checkpoint_minutes``, so an interrupted run resumes
 where it stopped and ends as a straight run would.
 
-Three modes (``TrainSpec.mode``): "full" trains everything; "frozen-cnn" keeps a trained CNN
-(``init_policy`` or ``init_cnn``) fixed, BatchNorm statistics included, and skips its backward
-pass; "cached-features" computes that CNN's features once (``learning.feature_cache``) and trains
-the graph filters and the head on them alone.
+Four modes (``TrainSpec.mode``): "full" trains everything; "frozen-conv" keeps a trained CNN's
+convolutions (``init_policy`` or ``init_cnn``) fixed, BatchNorm statistics included, and trains
+its linear read-out (most of its weights) with the rest, so no gradient flows through a
+convolution; "frozen-cnn" keeps the whole CNN fixed and skips its backward pass;
+"cached-features" computes that CNN's features once (``learning.feature_cache``) and trains the
+graph filters and the head on them alone.
 """
 
 from __future__ import annotations
@@ -49,7 +51,8 @@ from lpac_physics.progress import Progress
 CHECKPOINT = "checkpoint.pt"
 BEST = "best.pt"
 FEATURES = "features"  # default folder of a "cached-features" run's per-world CNN features
-MODES = ("full", "frozen-cnn", "cached-features")
+Mode = Literal["full", "frozen-conv", "frozen-cnn", "cached-features"]
+MODES: tuple[Mode, ...] = ("full", "frozen-conv", "frozen-cnn", "cached-features")
 # Settings a run may resume with changed: they decide how long it runs and what it writes, not
 # what it learns.
 RESUMABLE_CHANGES = frozenset({"epochs", "checkpoint_minutes", "save_epochs", "device"})
@@ -69,7 +72,7 @@ class TrainSpec:
       final_lr_fraction: where the cosine ends, in [0, 1].
       ema_decay: decay of the weights' moving average, saved as the policy (0: off, the raw
         weights are saved).
-      mode: "full", "frozen-cnn" or "cached-features" (module docstring).
+      mode: "full", "frozen-conv", "frozen-cnn" or "cached-features" (module docstring).
       cached_copies: with "cached-features" and ``symmetries``, symmetries cached per sample
         (1 to 8; each costs one CNN pass over the training data).
       val_fraction: share of the worlds held out for validation.
@@ -94,7 +97,7 @@ class TrainSpec:
     cosine: bool = True
     final_lr_fraction: float = 0.0
     ema_decay: float = 0.999
-    mode: Literal["full", "frozen-cnn", "cached-features"] = "full"
+    mode: Mode = "full"
     cached_copies: int = 1
     val_fraction: float = 0.1
     symmetries: bool = True
@@ -141,6 +144,11 @@ def check_same_cnn(source: LPACConfig, target: LPACConfig, name: str) -> None:
               if getattr(source, f) != getattr(target, f)]  # fmt: skip
     if differ:
         raise ValueError(f"the CNN of {name} does not fit the architecture: {', '.join(differ)}")
+
+
+def frozen_part(model: LPAC, mode: Mode) -> torch.nn.Module | None:
+    """The part of ``model`` that ``mode`` keeps fixed (None: nothing)."""
+    return {"full": None, "frozen-conv": model.cnn.features}.get(mode, model.cnn)
 
 
 def epoch_policy_name(epoch: int) -> str:
@@ -289,9 +297,9 @@ class Trainer:
         self.init_policy = None if init_policy is None else str(init_policy)
         self.init_cnn = None if init_cnn is None else str(init_cnn)
         self.out_dir.mkdir(parents=True, exist_ok=True)  # only once the inputs are known good
-        if spec.mode != "full":
-            for p in self.model.cnn.parameters():
-                p.requires_grad_(False)
+        frozen = frozen_part(self.model, spec.mode)
+        if frozen is not None:
+            frozen.requires_grad_(False)
         self.model.to(spec.device)
         self.optimizer = torch.optim.Adam(
             [p for p in self.model.parameters() if p.requires_grad], lr=spec.lr,
@@ -469,8 +477,9 @@ class Trainer:
             last_ckpt = time.monotonic()
             seen = 0
             self.model.train()
-            if spec.mode != "full":
-                self.model.cnn.eval()  # frozen: its BatchNorm statistics too
+            frozen = frozen_part(self.model, spec.mode)
+            if frozen is not None:
+                frozen.eval()  # its BatchNorm statistics stay fixed too
             label = f"epoch {self.epoch + 1}/{spec.epochs}"
             with Progress(batches, label, unit="batch", enabled=progress) as bar:
                 bar.advance(self.batch_in_epoch)
