@@ -8,7 +8,8 @@ GPS on and camera footprints sensed into SensedMaps every control period, three 
           positions in, its velocity commands out, coverage cost on the true positions);
   lpac    the same with an LPAC policy (a freshly initialised network: the same cost per step
           as a trained one), torch on --torch-threads threads.
-Takeoff and one warm-up period (Numba kernels) are run first and not timed. Also prints the
+All through the run loop (``sim.runner``); takeoff and the first period (Numba kernels) are
+not timed. Also prints the
 MuJoCo model/data sizes and the max RSS.
 
 python benchmarks/physics_rtf.py [--periods 50] [--drones 8 32 128] [--numba-threads 1]
@@ -23,18 +24,16 @@ from __future__ import annotations
 
 import argparse
 import resource
-import time
 
 import numba
 import numpy as np
 
-from lpac_physics.comm.graph import disk_graph
+from lpac_physics.bench import StepClock
 from lpac_physics.config import Scenario
 from lpac_physics.control.observation import Observation
-from lpac_physics.coverage.voronoi import coverage_cost
 from lpac_physics.physics.swarm import MujocoSwarm
-from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.registry import make_controller
+from lpac_physics.sim.runner import run_controller
 from lpac_physics.sim.worlds import build_field, scenario_rngs
 
 
@@ -45,6 +44,36 @@ def spread_starts(rng: np.random.Generator, n: int, size_m: float, gap_m: float)
         d = np.abs(p[:, None] - p[None]).max(axis=2) + np.eye(n) * 1e9
         if d.min() >= gap_m:
             return p
+
+
+class Hover:
+    """Zero commands: the drones hold where they took off."""
+
+    name = "hover"
+    converged = True
+
+    def reset(self, observation: Observation) -> None:
+        pass
+
+    def actions(self, observation: Observation) -> np.ndarray:
+        return np.zeros((len(observation.positions_m), 2))
+
+
+class RandomHeadings:
+    """5 m/s in a new random direction for every drone every period."""
+
+    name = "moving"
+    converged = False
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+
+    def reset(self, observation: Observation) -> None:
+        pass
+
+    def actions(self, observation: Observation) -> np.ndarray:
+        angle = self.rng.uniform(0, 2 * np.pi, len(observation.positions_m))
+        return 5.0 * np.column_stack([np.cos(angle), np.sin(angle)])
 
 
 def fresh_lpac(scenario: Scenario):
@@ -61,45 +90,19 @@ def fresh_lpac(scenario: Scenario):
 
 
 def run(load: str, n: int, periods: int, scenario: Scenario, field) -> tuple[float, MujocoSwarm]:
+    """The run loop (``sim.runner``) on a MuJoCo swarm for ``periods`` timed periods after the
+    first; the cost is scored only with a controller in the loop."""
     rng = np.random.default_rng(n)
     size = field.size_m
-    swarm = MujocoSwarm(spread_starts(rng, n, size[0], 1.0), size, scenario.control.dt_s,
-                        scenario.control.max_speed_mps)  # fmt: skip
-    swarm.takeoff()
-    sensed = SensedMaps(field, n)
-    controller = None
-    if load == "cvt":
-        controller = make_controller("decentralized-cvt", scenario, field)
-    elif load == "lpac":
-        controller = fresh_lpac(scenario)
-
-    def observe(step: int) -> Observation:
-        p = np.clip(swarm.measured_positions_m, 0.0, size)  # as the run loop does
-        return Observation(step, p, sensed, disk_graph(p, scenario.comm.range_m))
-
-    sensed.add_footprints(*swarm.footprints(field.resolution_m))
-    obs = observe(0)
-    if controller is not None:
-        controller.reset(obs)
-        swarm.step(controller.actions(obs))
-        coverage_cost(field, swarm.true_positions_m)
-    start = time.perf_counter()
-    t0 = swarm.time_s
-    for step in range(periods):
-        if load == "hover":
-            cmd = np.zeros((n, 2))
-        elif load == "moving":
-            angle = rng.uniform(0, 2 * np.pi, n)
-            cmd = 5.0 * np.column_stack([np.cos(angle), np.sin(angle)])
-        else:
-            cmd = controller.actions(obs)
-        swarm.step(cmd)
-        sensed.add_footprints(*swarm.footprints(field.resolution_m))
-        if controller is not None:
-            coverage_cost(field, swarm.true_positions_m)
-            obs = observe(step + 1)
-    wall = time.perf_counter() - start
-    return (swarm.time_s - t0) / wall, swarm
+    starts = spread_starts(rng, n, size[0], 1.0)
+    swarm = MujocoSwarm(starts, size, scenario.control.dt_s, scenario.control.max_speed_mps)
+    controller = {"hover": lambda: Hover(), "moving": lambda: RandomHeadings(rng),
+                  "cvt": lambda: make_controller("decentralized-cvt", scenario, field),
+                  "lpac": lambda: fresh_lpac(scenario)}[load]()  # fmt: skip
+    clock = StepClock()
+    run_controller(controller, scenario, field, None, periods + 1, observers=(clock,),
+                   backend=swarm, scored=load in ("cvt", "lpac"))  # fmt: skip
+    return clock.real_time_factor(), swarm
 
 
 def main() -> None:

@@ -102,7 +102,7 @@ def main() -> None:
         keep = Keeping(args.every)
         controller = make_controller(case.controller, scenario, field)
         with VizObserver([keep]) as observer:
-            run_controller(controller, scenario, field, starts, steps, observer=observer)
+            run_controller(controller, scenario, field, starts, steps, observers=(observer,))
         costs: dict[bool, list[list[float]]] = {True: [], False: []}
         for trial in range(args.trials):
             for specks in (True, False) if trial % 2 == 0 else (False, True):

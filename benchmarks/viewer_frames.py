@@ -120,7 +120,7 @@ def main() -> None:
         scenario, field, starts = case_world(case, STEPS)
         keep = EverySteps(args.every)
         controller = make_controller(case.controller, scenario, field)
-        run_controller(controller, scenario, field, starts, STEPS, observer=keep)
+        run_controller(controller, scenario, field, starts, STEPS, observers=(keep,))
         with MeshcatServer() as server, chromium_watching(server) as (chrome, client):
             raw = zmq.Context.instance().socket(zmq.REQ)
             raw.connect(server.zmq_url)

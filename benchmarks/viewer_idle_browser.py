@@ -104,7 +104,7 @@ def one_run(name: str, period_s: float, steps_factor: int, frames: bool
             with Stamped([sink]) as observer:
                 toggler.start()
                 run_controller(make_controller(case.controller, scenario, field), scenario,
-                               field, starts, steps, observer=observer)  # fmt: skip
+                               field, starts, steps, observers=(observer,))  # fmt: skip
         finally:
             done.set()
             chrome.terminate()

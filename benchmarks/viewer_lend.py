@@ -95,7 +95,7 @@ def one_run(steps: int, loop_duty: float) -> tuple[list[float], list[float], int
         time.sleep(3.0)  # the page loaded and connected
         observer = Noting([live])
         controller = make_controller(case.controller, scenario, field)
-        run_controller(controller, scenario, field, starts, steps, observer=observer)
+        run_controller(controller, scenario, field, starts, steps, observers=(observer,))
         observer.close()
     finally:
         chrome.terminate()

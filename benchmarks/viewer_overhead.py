@@ -304,7 +304,7 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
     controller = make_controller(case.controller, scenario, field)
     if variant in ("none", "again"):
         clock = LoopClock()
-        r = run_controller(controller, scenario, field, starts, case.steps, observer=clock)
+        r = run_controller(controller, scenario, field, starts, case.steps, observers=(clock,))
         return {"loop_s": r.wall_time_s, "cpu_s": clock.cpu_s, "draw_s": 0.0,
                 "frames_s": 0.0, "drain_s": 0.0, "frames": 0, "browser_cpu_s": 0.0,
                 "child_cpu_s": 0.0, "viewers_s": 0.0, "metered_loss": 0.0,
@@ -343,7 +343,7 @@ def one_run(scenario: Scenario, field, starts, case: Case, variant: str, tmp: Pa
         chrome_pid = warm.chrome.pid
     observer = make_loop_times([sink], chrome_pid, getattr(sink, "pid", None))
     try:
-        r = run_controller(controller, scenario, field, starts, case.steps, observer=observer)
+        r = run_controller(controller, scenario, field, starts, case.steps, observers=(observer,))
         cpu, browser_cpu, child_cpu = observer.in_loop()
         t = time.perf_counter()
         observer.close()

@@ -156,7 +156,7 @@ def main() -> None:
         scenario, field, starts = case_world(case, 1)
         first = EverySteps(2)
         controller = make_controller(case.controller, scenario, field)
-        run_controller(controller, scenario, field, starts, 1, observer=first)
+        run_controller(controller, scenario, field, starts, 1, observers=(first,))
         print(f"\n{name}: {case.scenario}, {scenario.robots.count} drones "
               f"({len(FrameBuilder(first.run, ViewStyle()).setup.shapes)} geoms each)")
         pages = {"page as served": {}, "multisampling kept": {"multisample_on_cpu": True}}

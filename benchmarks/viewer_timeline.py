@@ -131,7 +131,7 @@ def one_run(name: str, steps_factor: int) -> None:
             controller = make_controller(case.controller, scenario, field)
             with Stamped([sink]) as observer:
                 result = run_controller(controller, scenario, field, starts, steps,
-                                        observer=observer)  # fmt: skip
+                                        observers=(observer,))  # fmt: skip
         finally:
             if sampler is not None:
                 sampler.terminate()

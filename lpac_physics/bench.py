@@ -1,8 +1,8 @@
 """Timings of the core at the paper's setting, and how a control step scales.
 
 ``lpac-physics bench [--json]`` and ``lpac-physics bench --scaling``; figures go to BENCHMARKS.md.
-A "step" is one control step of the run loop without the cost metric: the controller's actions
-for all robots, the kinematic move, the sensors' update and the communication graph.
+A "step" is one step of the run loop (``sim.runner``) without the cost metric: the kinematic move,
+the sensors' update, the communication graph and the controller's actions for all robots.
 """
 
 from __future__ import annotations
@@ -11,13 +11,12 @@ import time
 
 import numpy as np
 
-from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario
-from lpac_physics.control.observation import Observation
 from lpac_physics.coverage.voronoi import coverage_cost
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
 from lpac_physics.sim.registry import make_controller
+from lpac_physics.sim.runner import ControllerResult, RunStart, StepState, run_controller
 from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs
 from lpac_physics.world.field import ImportanceField
 
@@ -39,29 +38,46 @@ def median_ms(fn, repeats: int) -> float:
     return 1e3 * float(np.median(times))
 
 
+class StepClock:
+    """A ``StepObserver`` that notes when (wall ``times``, simulated ``sim_times``) the run
+    loop reaches each step, and keeps the run's live ``sensed`` maps."""
+
+    def __init__(self) -> None:
+        self.times: list[float] = []
+        self.sim_times: list[float] = []
+        self.sensed: SensedMaps | None = None
+
+    def on_start(self, run: RunStart) -> None:
+        pass
+
+    def on_step(self, state: StepState) -> None:
+        self.times.append(time.perf_counter())
+        self.sim_times.append(state.time_s)
+        self.sensed = state.sensed
+
+    def real_time_factor(self, skip: int = 1) -> float:
+        """Simulated per wall seconds from step ``skip`` on (step 0 follows the takeoff, and
+        the move from it the first, compiling, answer)."""
+        return (self.sim_times[-1] - self.sim_times[skip]) / (self.times[-1] - self.times[skip])
+
+    def on_end(self, result: ControllerResult) -> None:
+        pass
+
+
 def step_ms(
     name: str, scenario: Scenario, field: ImportanceField, starts: np.ndarray, steps: int
 ) -> tuple[float, SensedMaps]:
-    """Median wall time of one control step over the first ``steps`` steps from ``starts``
-    (the median, because this machine is shared and noisy)."""
+    """Median wall time of one step of the run loop (``sim.runner``, kinematic, unscored) over
+    the first ``steps`` steps from ``starts`` (the median, because this machine is shared and
+    noisy), and the sensed maps it ends with. The controller's first answer (compilation,
+    caches) is not timed."""
     c = scenario.control
-    controller = make_controller(name, scenario, field)
-    swarm = KinematicSwarm(starts, field.size_m, c.dt_s, c.max_speed_mps)
-    sensed = SensedMaps(field, swarm.num_robots)
-    sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
-    p = swarm.measured_positions_m
-    obs = Observation(0, p, sensed, disk_graph(p, scenario.comm.range_m))
-    controller.reset(obs)
-    controller.actions(obs)  # compile / warm caches
-    times = np.empty(steps)
-    for t in range(steps):
-        start = time.perf_counter()
-        swarm.step(controller.actions(obs))
-        sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
-        p = swarm.measured_positions_m
-        obs = Observation(t + 1, p, sensed, disk_graph(p, scenario.comm.range_m))
-        times[t] = time.perf_counter() - start
-    return 1e3 * float(np.median(times)), sensed
+    clock = StepClock()
+    points = KinematicSwarm(starts, field.size_m, c.dt_s, c.max_speed_mps)
+    run_controller(make_controller(name, scenario, field), scenario, field, None, steps,
+                   observers=(clock,), backend=points, scored=False)  # fmt: skip
+    assert clock.sensed is not None
+    return 1e3 * float(np.median(np.diff(clock.times))), clock.sensed
 
 
 def paper_setting(repeats: int = 200, scenario: Scenario | None = None) -> dict[str, float]:

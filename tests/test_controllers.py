@@ -121,3 +121,144 @@ def test_initial_positions_outside_the_world_are_rejected():
         run_controller(
             make_controller("clairvoyant", s, field), s, field, np.array([[1, 1], [200, 5]]), 5
         )
+
+
+class Recorder:
+    """A StepObserver that keeps every step's observed positions and commands."""
+
+    def __init__(self) -> None:
+        self.positions: list[np.ndarray] = []
+        self.commands: list[np.ndarray | None] = []
+
+    def on_start(self, run) -> None:
+        pass
+
+    def on_step(self, state) -> None:
+        self.positions.append(state.observation.positions_m.copy())
+        self.commands.append(None if state.commands is None else state.commands.copy())
+
+    def on_end(self, result) -> None:
+        pass
+
+
+def small_world(s: Scenario) -> tuple[ImportanceField, np.ndarray]:
+    field = ImportanceField(np.random.default_rng(2).random((128, 128)))
+    return field, np.random.default_rng(3).uniform(10, 118, (s.robots.count, 2))
+
+
+def test_observers_see_the_commands_that_move_the_robots_and_stop_when_asked():
+    s = small()
+    field, starts = small_world(s)
+    seen = Recorder()
+    r = run_controller(make_controller("centralized-cvt", s, field), s, field, starts, 30,
+                       observers=(seen,), stop_when=lambda state: state.step == 7)  # fmt: skip
+    assert len(seen.positions) == 8 and len(r.normalized_cost) == 8
+    for t in range(7):
+        moved = seen.positions[t] + seen.commands[t] * s.control.dt_s
+        np.testing.assert_allclose(seen.positions[t + 1], moved, atol=1e-9)
+    full = Recorder()
+    run_controller(make_controller("centralized-cvt", s, field), s, field, starts, 30,
+                   observers=(full,))  # fmt: skip
+    assert len(full.commands) == 31 and full.commands[-1] is None
+    np.testing.assert_array_equal(np.array(full.positions[:8]), np.array(seen.positions))
+
+
+def test_an_unscored_run_moves_the_same_and_reports_no_cost():
+    s = small()
+    field, starts = small_world(s)
+    runs = [run_controller(make_controller("clairvoyant", s, field), s, field, starts, 25,
+                           scored=scored) for scored in (True, False)]  # fmt: skip
+    np.testing.assert_array_equal(runs[0].final_positions_m, runs[1].final_positions_m)
+    assert np.isfinite(runs[0].normalized_cost).all() and np.isfinite(runs[0].initial_cost)
+    assert np.isnan(runs[1].normalized_cost).all() and np.isnan(runs[1].initial_cost)
+    np.testing.assert_array_equal(runs[0].observed_fraction, runs[1].observed_fraction)
+
+
+def test_an_injected_backend_is_driven_and_positions_come_from_one_place():
+    s = small()
+    field, starts = small_world(s)
+    points = KinematicSwarm(starts, field.size_m, s.control.dt_s, s.control.max_speed_mps)
+    injected = run_controller(make_controller("clairvoyant", s, field), s, field, None, 20,
+                              backend=points)  # fmt: skip
+    built = run_controller(make_controller("clairvoyant", s, field), s, field, starts, 20)
+    np.testing.assert_array_equal(injected.final_positions_m, built.final_positions_m)
+    np.testing.assert_array_equal(points.true_positions_m, built.final_positions_m)
+    assert injected.backend == "kinematic"
+    for positions, backend in ((starts, points), (None, None)):
+        with pytest.raises(ValueError, match="either positions_m or a backend"):
+            run_controller(make_controller("clairvoyant", s, field), s, field, positions, 5,
+                           backend=backend)  # fmt: skip
+
+
+class InterruptedAt:
+    """A controller whose ``actions`` raises KeyboardInterrupt at step ``at`` (a Ctrl-C)."""
+
+    def __init__(self, inner, at: int) -> None:
+        self.inner, self.at, self.name = inner, at, inner.name
+
+    def reset(self, observation) -> None:
+        self.inner.reset(observation)
+
+    def actions(self, observation) -> np.ndarray:
+        if observation.step == self.at:
+            raise KeyboardInterrupt
+        return self.inner.actions(observation)
+
+    @property
+    def converged(self) -> bool:
+        return self.inner.converged
+
+
+def test_ctrl_c_ends_an_interruptible_run_with_the_steps_done_and_raises_otherwise():
+    s = small()
+    field, starts = small_world(s)
+    r = run_controller(InterruptedAt(make_controller("clairvoyant", s, field), 6), s, field,
+                       starts, 20, interruptible=True)  # fmt: skip
+    assert r.interrupted and len(r.normalized_cost) == 7 and r.to_json()["interrupted"]
+    assert np.isfinite(r.normalized_cost).all()
+    with pytest.raises(KeyboardInterrupt):
+        run_controller(InterruptedAt(make_controller("clairvoyant", s, field), 6), s, field,
+                       starts, 20)  # fmt: skip
+    assert not run_controller(make_controller("clairvoyant", s, field), s, field, starts,
+                              3).interrupted  # fmt: skip
+
+
+def test_the_expert_mix_executes_one_answer_per_step_and_keeps_both():
+    from lpac_physics.control.mixing import ExpertMix
+
+    s = small()
+    field, starts = small_world(s)
+
+    def mixed(beta: float, seed: int = 0) -> tuple:
+        mix = ExpertMix(make_controller("clairvoyant", s, field),
+                        make_controller("decentralized-cvt", s, field), beta,
+                        np.random.default_rng(seed))  # fmt: skip
+        answers = []
+
+        class Keep(Recorder):
+            def on_step(self, state) -> None:
+                super().on_step(state)
+                if state.commands is not None:
+                    answers.append((mix.expert_actions.copy(), mix.learner_actions.copy()))
+
+        seen = Keep()
+        r = run_controller(mix, s, field, starts, 15, observers=(seen,))
+        return r, seen, answers
+
+    for beta, who in ((1.0, 0), (0.0, 1)):
+        r, seen, answers = mixed(beta)
+        for executed, pair in zip(seen.commands, answers, strict=True):
+            np.testing.assert_array_equal(executed, pair[who])
+        alone = run_controller(make_controller(("clairvoyant", "decentralized-cvt")[who], s,
+                                               field), s, field, starts, 15)  # fmt: skip
+        np.testing.assert_array_equal(r.final_positions_m, alone.final_positions_m)
+    r, seen, answers = mixed(0.5)
+    chose = [int(np.array_equal(c, a[1]) and not np.array_equal(a[0], a[1]))
+             for c, a in zip(seen.commands, answers, strict=True)]  # fmt: skip
+    assert 0 < sum(chose) < len(chose)  # both flew some steps
+    np.testing.assert_array_equal(mixed(0.5)[0].final_positions_m, r.final_positions_m)
+    with pytest.raises(ValueError, match="expert_probability"):
+        ExpertMix(make_controller("clairvoyant", s, field), None, 1.5)
+    with pytest.raises(ValueError, match="needs rng"):
+        ExpertMix(make_controller("clairvoyant", s, field),
+                  make_controller("decentralized-cvt", s, field), 0.5)  # fmt: skip

@@ -40,7 +40,7 @@ def small_run(steps: int = 12, backend: str = "kinematic") -> tuple:
 def run_with(observer: object | None, scenario: Scenario, field, starts) -> ControllerResult:
     controller = make_controller("centralized-cvt", scenario, field)
     return run_controller(controller, scenario, field, starts, scenario.run.steps,
-                          observer=observer)  # fmt: skip
+                          observers=() if observer is None else (observer,))  # fmt: skip
 
 
 class Recording:

@@ -32,6 +32,7 @@ class Backend(Protocol):
     run unchanged on both.
     """
 
+    name: str  # "kinematic", "mujoco", "mavlink": ``ControllerResult.backend``
     dt_s: float
     time_s: float
     collisions: int

@@ -41,7 +41,6 @@ from typing import Literal
 import numpy as np
 
 from lpac_physics.atomic import atomic_file, write_text_atomic
-from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import (
     CONTROLLER_NAMES,
     POLICY_PREFIX,
@@ -52,13 +51,13 @@ from lpac_physics.config import (
 )
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.cvt import ClairvoyantCVT
-from lpac_physics.control.observation import Observation
+from lpac_physics.control.mixing import ExpertMix
 from lpac_physics.parallel import ParallelMap, SerialMap
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.progress import Progress
-from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
 from lpac_physics.sim.registry import make_controller
+from lpac_physics.sim.runner import ControllerResult, RunStart, StepState, run_controller
 from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs, world_seed
 from lpac_physics.world.field import ImportanceField
 
@@ -139,77 +138,95 @@ def chunk_path(root: Path, index: int) -> Path:
     return root / f"world-{index:06d}.npz"
 
 
+class _EpisodeRecorder:
+    """Stores samples of an ``ExpertMix`` run (a ``StepObserver``) and says when the episode
+    (``GenerationSpec.episode``) is over (``finished``)."""
+
+    def __init__(self, mix: ExpertMix, builder: MapBuilder, scenario: Scenario,
+                 spec: GenerationSpec) -> None:  # fmt: skip
+        self.mix, self.builder, self.spec = mix, builder, spec
+        self.expert_drives = mix.learner is None
+        self.run_steps = scenario.run.steps
+        self.last = self.run_steps + (spec.max_extra_steps if self.expert_drives else 0)
+        self.until_converged = self.expert_drives and spec.episode == UNTIL_CONVERGED
+        self.sample_until = self.last if self.until_converged else self.run_steps
+        self.finished = False
+        self.importance: list[np.ndarray] = []
+        self.positions: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.edges: list[np.ndarray] = []
+        self.steps: list[int] = []
+        self.driver_actions: list[np.ndarray] = []
+
+    def on_start(self, run: RunStart) -> None:
+        pass
+
+    def on_end(self, result: ControllerResult) -> None:
+        pass
+
+    def on_step(self, state: StepState) -> None:
+        if state.commands is None:
+            return
+        t, spec = state.step, self.spec
+        expert = self.mix.expert
+        if self.until_converged and expert.converged:
+            self._record(state, spec.converged_samples)
+            self.finished = True
+            return
+        if t <= self.sample_until and t % spec.every == 0:
+            self._record(state)
+        if not self.until_converged and t >= self.run_steps and (expert.converged
+                                                                 or t == self.last):
+            if spec.converged_samples and self.expert_drives:
+                self._record(state, spec.converged_samples)
+            self.finished = True
+
+    def _record(self, state: StepState, copies: int = 1) -> None:
+        obs = state.observation
+        assert self.mix.expert_actions is not None
+        importance = self.builder.importance(state.sensed, obs.positions_m).astype(np.float16)
+        driver = self.mix.learner_actions
+        for _ in range(copies):
+            self.importance.append(importance)
+            self.positions.append(obs.positions_m.astype(np.float32))
+            self.actions.append(self.mix.expert_actions.astype(np.float32))
+            self.edges.append(obs.graph.edges().astype(np.int32))
+            self.steps.append(state.step)
+            if driver is not None:
+                self.driver_actions.append(driver.astype(np.float32))
+
+
 def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.ndarray]:
-    """Runs the Clairvoyant expert on the scenario's world; returns one chunk's arrays."""
+    """Runs the Clairvoyant expert (or ``spec.driver`` mixed with it) on the scenario's world
+    on the kinematic points; returns one chunk's arrays."""
     world_rng, robots_rng = scenario_rngs(scenario.seed)
     field = build_field(scenario, world_rng)
     starts = initial_positions(scenario, field, robots_rng)
     c = scenario.control
-    swarm = KinematicSwarm(starts, field.size_m, c.dt_s, c.max_speed_mps)
-    sensed = SensedMaps(field, swarm.num_robots)
     expert_drives = spec.driver == "clairvoyant"
     freeze = c.freeze_oscillating and expert_drives
     expert = ClairvoyantCVT(field, GoalSeekingLaw(c.max_speed_mps, c.dt_s, freeze))
-    driver = None if expert_drives else make_controller(spec.driver, scenario, field)
-    mix_rng = np.random.default_rng([scenario.seed, 7])
+    learner = None if expert_drives else make_controller(spec.driver, scenario, field)
+    mix = ExpertMix(expert, learner, spec.expert_mix, np.random.default_rng([scenario.seed, 7]))
     builder = MapBuilder(
         MapSpec(spec.window_cells, spec.map_px, scenario.comm.range_m), field.shape,
         field.resolution_m,
     )  # fmt: skip
-    records: dict[str, list] = {"importance": [], "positions": [], "actions": [], "edges": [],
-                                "steps": [], "driver_actions": []}  # fmt: skip
-    u_driver = np.zeros((swarm.num_robots, 2))
-
-    def record(step: int, obs: Observation, actions: np.ndarray, copies: int = 1) -> None:
-        importance = builder.importance(sensed, obs.positions_m).astype(np.float16)
-        for _ in range(copies):
-            records["importance"].append(importance)
-            records["positions"].append(obs.positions_m.astype(np.float32))
-            records["actions"].append(actions.astype(np.float32))
-            records["edges"].append(obs.graph.edges().astype(np.int32))
-            records["steps"].append(step)
-            records["driver_actions"].append(u_driver.astype(np.float32))
-
-    def observe(step: int) -> Observation:
-        p = swarm.measured_positions_m
-        return Observation(step, p, sensed, disk_graph(p, scenario.comm.range_m))
-
-    sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
-    obs = observe(0)
-    expert.reset(obs)
-    if driver is not None:
-        driver.reset(obs)
-    last = scenario.run.steps + (spec.max_extra_steps if expert_drives else 0)
-    until_converged = expert_drives and spec.episode == UNTIL_CONVERGED
-    sample_until = last if until_converged else scenario.run.steps
-    for t in range(last + 1):
-        u = expert.actions(obs)
-        if driver is not None:
-            u_driver = driver.actions(obs)
-        if until_converged and expert.converged:
-            record(t, obs, u, spec.converged_samples)
-            break
-        if t <= sample_until and t % spec.every == 0:
-            record(t, obs, u)
-        if not until_converged and t >= scenario.run.steps and (expert.converged or t == last):
-            if spec.converged_samples and expert_drives:
-                record(t, obs, u, spec.converged_samples)
-            break
-        if driver is not None and mix_rng.random() >= spec.expert_mix:
-            u = u_driver
-        swarm.step(u)
-        sensed.sense_square(swarm.true_positions_m, scenario.sensor.fov_m)
-        obs = observe(t + 1)
-    edges = records["edges"]
-    driven = {} if driver is None else {"driver_actions": np.stack(records["driver_actions"])}
+    recorder = _EpisodeRecorder(mix, builder, scenario, spec)
+    points = KinematicSwarm(starts, field.size_m, c.dt_s, c.max_speed_mps)
+    run_controller(mix, scenario, field, None, recorder.last + 1, observers=(recorder,),
+                   backend=points, stop_when=lambda _: recorder.finished,
+                   scored=False)  # fmt: skip
+    edges = recorder.edges
+    driven = {} if learner is None else {"driver_actions": np.stack(recorder.driver_actions)}
     return {
         **driven,
-        "importance": np.stack(records["importance"]),
-        "positions": np.stack(records["positions"]),
-        "actions": np.stack(records["actions"]),
+        "importance": np.stack(recorder.importance),
+        "positions": np.stack(recorder.positions),
+        "actions": np.stack(recorder.actions),
         "edge_ptr": np.concatenate([[0], np.cumsum([len(e) for e in edges])]).astype(np.int64),
         "edges": np.concatenate(edges).reshape(-1, 2).astype(np.int32),
-        "steps": np.asarray(records["steps"], dtype=np.int32),
+        "steps": np.asarray(recorder.steps, dtype=np.int32),
         "world_size": np.float64(max(field.size_m)),
         "resolution_m": np.float64(field.resolution_m),
         "grid_cells": np.asarray(field.shape, dtype=np.int64),

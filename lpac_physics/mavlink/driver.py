@@ -23,26 +23,22 @@ import selectors
 import socket
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario
+from lpac_physics.control.commands import checked_commands
 from lpac_physics.control.controller import Controller
-from lpac_physics.control.observation import Observation
-from lpac_physics.coverage.voronoi import coverage_cost
-from lpac_physics.interrupts import is_interrupt
 from lpac_physics.mavlink import px4
 from lpac_physics.mavlink.codec import Codec
 from lpac_physics.mavlink.coordinates import enu_to_ned
 from lpac_physics.mavlink.settings import FlyConfig
-from lpac_physics.progress import Progress
 from lpac_physics.sensing.footprint import square_footprints
 from lpac_physics.sensing.sensed import SensedMaps
-from lpac_physics.sim.runner import ControllerResult
+from lpac_physics.sim.runner import ControllerResult, run_controller
 from lpac_physics.world.field import ImportanceField
 
 GCS_SYSTEM, GCS_COMPONENT = 245, 190  # MAVSDK's ground-station ids
@@ -182,9 +178,25 @@ class VehicleLink:
             float(vn), float(ve), 0.0, nan, nan, nan, nan, nan))  # fmt: skip
 
 
+@dataclass(frozen=True)
+class LinkEvent:
+    """A vehicle out of the flight: ``kind`` link_lost, left_offboard, not_<stage>, <command>_
+    refused or no_<command>_ack, at the vehicles' ``time_s``, last seen at ``position_m`` (ENU,
+    or None)."""
+
+    robot: int
+    kind: str
+    time_s: float
+    position_m: list[float] | None
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
 class OffboardDriver:
     """Flies the vehicles of ``config`` with ``controller`` on ``field`` (the scenario's world,
     whose origin is ``config.home``). Use as a context manager (sockets open in ``__enter__``).
+    In ``cover`` it is the run loop's backend (``control.backend.Backend``, named "mavlink").
 
     A thread of its own sends the ground station's heartbeat (1 Hz) and, to vehicles in
     offboard, the latest velocity setpoints (``setpoint_rate_hz``), as MAVSDK's offboard plugin
@@ -194,6 +206,9 @@ class OffboardDriver:
     flight from then on, as a lost one is (event ``left_offboard``), but is landed at the end.
     """
 
+    name = "mavlink"
+    collisions = 0  # nothing reports them
+
     def __init__(self, scenario: Scenario, field_: ImportanceField, controller: Controller,
                  config: FlyConfig) -> None:  # fmt: skip
         self.scenario = scenario
@@ -201,7 +216,8 @@ class OffboardDriver:
         self.controller = controller
         self.config = config
         self.links = [VehicleLink(i, config) for i in range(config.vehicles)]
-        self.events: list[dict[str, Any]] = []
+        self.dt_s = scenario.control.dt_s
+        self.events: list[LinkEvent] = []
         self.late_commands = 0  # commands the vehicles' clock had passed the boundary of
         self.skipped_periods = 0  # boundaries passed before the driver woke for them
         self._selector: selectors.BaseSelector | None = None
@@ -214,6 +230,9 @@ class OffboardDriver:
         self._stream_stop = threading.Event()
         self._stream: threading.Thread | None = None
         self.interrupted = False
+        self._p = np.zeros((config.vehicles, 2))  # reported positions (lost: the last)
+        self._sim0 = -math.inf  # the vehicles' clock at ``takeoff``
+        self._boundary = -math.inf  # the control-period boundary the next command is for
 
     def __enter__(self) -> OffboardDriver:
         self._selector = selectors.DefaultSelector()
@@ -301,8 +320,8 @@ class OffboardDriver:
 
     def _event(self, link: VehicleLink, kind: str) -> None:
         p = link.view.position_enu
-        self.events.append({"robot": link.index, "kind": kind, "time_s": link.view.time_boot_s,
-                            "position_m": None if p is None else p.tolist()})  # fmt: skip
+        self.events.append(LinkEvent(link.index, kind, link.view.time_boot_s,
+                                     None if p is None else p.tolist()))  # fmt: skip
 
     def _wait(self, what: str, done: Any, timeout_s: float, links: list[VehicleLink]) -> None:
         """Pump until ``done(link)`` for every link in ``links``; lose the others at timeout
@@ -404,49 +423,76 @@ class OffboardDriver:
     def _clock(self) -> float:
         return max((k.view.time_boot_s for k in self.alive), default=-math.inf)
 
+    # --- the flight as a run-loop backend (``control.backend.Backend``) ---------------------------
+    @property
+    def num_robots(self) -> int:
+        return self.config.vehicles
+
+    @property
+    def time_s(self) -> float:
+        """The vehicles' time since ``takeoff`` (0 before it)."""
+        return self._clock() - self._sim0 if math.isfinite(self._sim0) else 0.0
+
+    @property
+    def true_positions_m(self) -> np.ndarray:
+        """(N, 2) reported positions inside the world: the truth the driver has."""
+        return np.clip(self._p, 0.0, np.asarray(self.field.size_m, dtype=np.float64))
+
+    @property
+    def measured_positions_m(self) -> np.ndarray:
+        return self.true_positions_m
+
+    @property
+    def active(self) -> np.ndarray:
+        """(N,) the vehicles the controller flies (heard and still in offboard)."""
+        return np.array([link.view.flown for link in self.links])
+
+    def takeoff(self) -> None:
+        """Start covering, the vehicles airborne in offboard (``start_offboard``): wait for the
+        first control-period boundary surely in reach and read the positions reported then."""
+        self._covering = True
+        self._sim0 = self._clock()
+        self._boundary = self._wait_for((math.floor(self._sim0 / self.dt_s) + 2) * self.dt_s)
+        self._p = self._positions(self._p)
+
+    def step(self, velocities_mps: np.ndarray) -> None:
+        """Send the commands for the boundary waited for, then wait for the next one and read
+        the positions reported by then."""
+        u = checked_commands(velocities_mps, self.num_robots, self.scenario.control.max_speed_mps)
+        with self._u_lock:
+            self._u[:] = u
+        for link in self.flown:
+            link.velocity(u[link.index])
+        self.pump()
+        if self._clock() > self._boundary:  # sent after the boundary: the bridge held the last
+            self.late_commands += 1
+        self._boundary = self._wait_for(self._boundary + self.dt_s)
+        self._p = self._positions(self._p)
+
+    def sense(self, sensed: SensedMaps, fov_m: float) -> None:
+        """The flown vehicles sense the fov square at their reported positions."""
+        robots, cols, lo, hi = square_footprints(self.true_positions_m, fov_m,
+                                                 sensed.field.resolution_m)  # fmt: skip
+        keep = self.active[robots]
+        sensed.add_footprints(robots[keep], cols[keep], lo[keep], hi[keep])
+
     def cover(self, steps: int, progress: bool | None = False) -> ControllerResult:
         """Run the controller for ``steps`` control periods in offboard (after
-        ``start_offboard``); Ctrl-C ends it early with the steps done (``interrupted``)."""
-        dt = self.scenario.control.dt_s
-        n = self.config.vehicles
-        self._sensed = SensedMaps(self.field, n)
-        self._p = self._positions(np.zeros((n, 2)))
-        costs, observed = np.ones(steps + 1), np.zeros(steps + 1)
-        wall0, sim0 = time.perf_counter(), self._clock()
-        boundary = (math.floor(sim0 / dt) + 2) * dt  # the first boundary surely in reach
-        self._j0, self._converged = 1.0, None
-        done = -1
-        self._covering = True
-        with Progress(steps, f"fly {self.controller.name}", enabled=progress) as bar:
-            try:
-                for t in range(steps + 1):
-                    boundary = self._wait_for(boundary)
-                    costs[t], observed[t] = self._step(t, boundary, last=t == steps)
-                    done = t
-                    boundary += dt
-                    bar.advance(int(t < steps))
-            except (KeyboardInterrupt, SystemError) as err:
-                if not is_interrupt(err):
-                    raise
-                self.interrupted = True
-            finally:
-                self._covering = False
-        wall = time.perf_counter() - wall0
-        sim = self._clock() - sim0
-        done = max(done, 0)
-        return ControllerResult(
-            name=self.controller.name, normalized_cost=costs[: done + 1],
-            observed_fraction=observed[: done + 1], final_positions_m=self._p,
-            initial_cost=self._j0, converged_step=self._converged, wall_time_s=wall,
-            real_time_factor=sim / wall if wall > 0 else float("nan"),
-            events=tuple(self.events), backend="mavlink",
-        )  # fmt: skip
+        ``start_offboard``) in the run loop (``sim.runner``); Ctrl-C ends it early with the
+        steps done (``interrupted``)."""
+        try:
+            result = run_controller(self.controller, self.scenario, self.field, None, steps,
+                                    progress, backend=self, interruptible=True)  # fmt: skip
+        finally:
+            self._covering = False
+        self.interrupted = result.interrupted
+        return result
 
     def _wait_for(self, boundary: float) -> float:
         """Waits until ``lead_s`` before ``boundary`` or, where the vehicles' clock has passed
         it, before the first boundary after it that it has not (those passed are skipped);
         returns the boundary waited for."""
-        dt, lead = self.scenario.control.dt_s, self.config.lead_s
+        dt, lead = self.dt_s, self.config.lead_s
         self.pump()  # what has arrived meanwhile: the clock as the vehicles report it now
         while True:
             clock = self._clock()
@@ -457,39 +503,6 @@ class OffboardDriver:
             if clock >= boundary - lead:
                 return boundary
             self.pump(0.001)
-
-    def _step(self, t: int, boundary: float, last: bool) -> tuple[float, float]:
-        """Sense and score the reported positions and (unless ``last``) send the controller's
-        commands for ``boundary``; (J_t / J_0, observed)."""
-        size = np.array(self.field.size_m, dtype=np.float64)
-        self._p = self._positions(self._p)
-        p = np.clip(self._p, 0.0, size)
-        active = np.array([k.view.flown for k in self.links])
-        _sense(self._sensed, p, active, self.scenario.sensor.fov_m)
-        cost = coverage_cost(self.field, p[active] if active.any() else p)
-        obs = Observation(t, p, self._sensed, disk_graph(p, self.scenario.comm.range_m))
-        if t == 0:
-            self._j0 = cost
-            self.controller.reset(obs)
-        if not last:
-            u = self.controller.actions(obs)
-            with self._u_lock:
-                self._u[:] = u
-            if self._converged is None and self.controller.converged:
-                self._converged = t
-            for link in self.flown:
-                link.velocity(u[link.index])
-            self.pump()
-            if self._clock() > boundary:  # sent after the boundary: the bridge held the last
-                self.late_commands += 1
-        return (cost / self._j0 if self._j0 > 0 else 1.0), self._sensed.observed_fraction()
-
-
-def _sense(sensed: SensedMaps, p: np.ndarray, active: np.ndarray, fov_m: float) -> None:
-    """The active vehicles sense the fov square at their reported positions."""
-    robots, cols, lo, hi = square_footprints(p, fov_m, sensed.field.resolution_m)
-    keep = active[robots]
-    sensed.add_footprints(robots[keep], cols[keep], lo[keep], hi[keep])
 
 
 def fly_scenario(scenario: Scenario, controller_name: str, config: FlyConfig, steps: int,

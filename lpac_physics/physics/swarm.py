@@ -104,6 +104,8 @@ class MujocoSwarm:
       rng: GPS noise stream; default ``np.random.default_rng(config.seed)``.
     """
 
+    name = "mujoco"
+
     def __init__(
         self,
         positions_m: np.ndarray,

@@ -22,7 +22,8 @@ def iter_scenario(
     controllers = [make_controller(name, scenario, field) for name in scenario.run.controllers]
     for controller in controllers:
         steps = scenario.run.steps
-        yield run_controller(controller, scenario, field, starts, steps, progress, observer)
+        observers = () if observer is None else (observer,)
+        yield run_controller(controller, scenario, field, starts, steps, progress, observers)
 
 
 def run_scenario(

@@ -19,6 +19,7 @@ class KinematicSwarm:
     stays 0 and ``events`` empty (the ``control.backend.Backend`` interface).
     """
 
+    name = "kinematic"
     collisions = 0
 
     def __init__(

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -14,6 +16,7 @@ from lpac_physics.control.backend import Backend
 from lpac_physics.control.controller import Controller
 from lpac_physics.control.observation import Observation
 from lpac_physics.coverage.voronoi import coverage_cost
+from lpac_physics.interrupts import is_interrupt
 from lpac_physics.progress import Progress
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.swarms import make_backend
@@ -34,8 +37,9 @@ class ControllerResult:
         building the backend).
       real_time_factor: simulated seconds (takeoff included) per second of ``wall_time_s``.
       collisions: robot-robot collisions (always 0 on the kinematic backend).
-      events: robots lost to the run (flip, crash, left_world), as JSON objects.
-      backend: "kinematic" or "mujoco".
+      events: robots lost to the run (flip, crash, left_world, link_lost), as JSON objects.
+      backend: "kinematic", "mujoco" or "mavlink" (``Backend.name``).
+      interrupted: the run was ended by Ctrl-C; the arrays hold the steps done.
     """
 
     name: str
@@ -49,6 +53,7 @@ class ControllerResult:
     collisions: int = 0
     events: tuple[dict[str, Any], ...] = ()
     backend: str = "kinematic"
+    interrupted: bool = False
 
     def to_json(self) -> dict:
         return {
@@ -62,6 +67,7 @@ class ControllerResult:
             "real_time_factor": self.real_time_factor,
             "collisions": self.collisions,
             "events": list(self.events),
+            "interrupted": self.interrupted,
         }
 
 
@@ -78,22 +84,24 @@ class RunStart:
 
 @dataclass(frozen=True)
 class StepState:
-    """The run after ``step`` control steps (0: after takeoff, before the first command).
+    """The run after ``step`` control steps (0: after takeoff, before the first move).
 
     ``backend`` and ``sensed`` are live objects the loop keeps mutating: an observer copies what
-    it needs before returning. ``observation`` is what the controller sees next (GPS positions,
-    the communication graph)."""
+    it needs before returning. ``observation`` is what the controller saw at this step (GPS
+    positions, the communication graph) and ``commands`` (N, 2) what it answered, the velocities
+    the next move executes (None at the last step, where the run ends)."""
 
     step: int
     time_s: float
     backend: Backend
     sensed: SensedMaps
     observation: Observation
+    commands: np.ndarray | None
 
 
 class StepObserver(Protocol):
-    """Watches a run without owning it (e.g. the Meshcat viewer): called on the loop's thread,
-    so it must return quickly and must not change the state it is shown."""
+    """Watches a run without owning it (the Meshcat viewer, the expert-data recorder): called on
+    the loop's thread, so it must return quickly and must not change the state it is shown."""
 
     def on_start(self, run: RunStart) -> None: ...
 
@@ -106,24 +114,37 @@ def run_controller(
     controller: Controller,
     scenario: Scenario,
     field: ImportanceField,
-    positions_m: np.ndarray,
+    positions_m: np.ndarray | None,
     steps: int,
     progress: bool | None = False,
-    observer: StepObserver | None = None,
+    observers: Sequence[StepObserver] = (),
+    backend: Backend | None = None,
+    stop_when: Callable[[StepState], bool] | None = None,
+    scored: bool = True,
+    interruptible: bool = False,
 ) -> ControllerResult:
-    """Run ``controller`` for ``steps`` control steps from ``positions_m`` on the scenario's
-    backend (``run.backend``).
+    """Run ``controller`` for ``steps`` control steps on the scenario's backend (``run.backend``)
+    built with the robots at ``positions_m``, or on a given ``backend`` (then ``positions_m`` is
+    None: the robots are where the backend has them).
 
     The robots take off first (MuJoCo; nothing for points). Sensing happens then and after every
     move (each robot's footprint where it truly is). Controllers get the measured positions
     (GPS on MuJoCo), clipped to the world they know. The cost is scored on the true positions of
     the robots still in the run: a robot lost to an event (``events``) stops counting, while its
     teammates' controllers keep seeing its last position (with no robot left, the last
-    positions of all are scored). ``observer`` (optional) is shown the start, every step from
-    step 0 and the result.
+    positions of all are scored). ``observers`` are shown the start, every step from step 0
+    (with the controller's answer to it) and the result. ``stop_when`` (optional) is asked after
+    every step's observers; true ends the run there, with shorter cost arrays. ``scored=False``
+    skips the coverage cost (``normalized_cost`` and ``initial_cost`` are then NaN), for loops
+    that only record. ``interruptible``: Ctrl-C ends the run with the steps done
+    (``interrupted``) instead of raising.
     """
-    positions_m = field.check_positions(positions_m, "initial positions")
-    backend = make_backend(scenario, field, positions_m)
+    if (positions_m is None) == (backend is None):
+        raise ValueError("give run_controller either positions_m or a backend, not both")
+    if backend is None:
+        assert positions_m is not None
+        positions_m = field.check_positions(positions_m, "initial positions")
+        backend = make_backend(scenario, field, positions_m)
     sensed = SensedMaps(field, backend.num_robots)
     fov = scenario.sensor.fov_m
     comm_range = scenario.comm.range_m
@@ -134,40 +155,51 @@ def run_controller(
         return Observation(step, p, sensed, disk_graph(p, comm_range))
 
     def cost() -> float:
-        return coverage_cost(field, scored_positions(backend, size))
+        return coverage_cost(field, scored_positions(backend, size)) if scored else math.nan
 
-    if observer is not None:
-        observer.on_start(RunStart(controller.name, scenario, field, steps, backend))
+    start_info = RunStart(controller.name, scenario, field, steps, backend)
+    for observer in observers:
+        observer.on_start(start_info)
     start = time.perf_counter()
     backend.takeoff()
     backend.sense(sensed, fov)
     j0 = cost()
-    costs = np.empty(steps + 1)
+    costs = np.full(steps + 1, math.nan)
     observed = np.empty(steps + 1)
-    costs[0] = 1.0
+    costs[0] = 1.0 if scored else math.nan
     observed[0] = sensed.observed_fraction()
     converged_step = None
     obs = observe(0)
     controller.reset(obs)
-    if observer is not None:
-        observer.on_step(StepState(0, backend.time_s, backend, sensed, obs))
+    done, interrupted = 0, False  # costs[: done + 1] are written
     with Progress(steps, controller.name, enabled=progress) as bar:
-        for t in range(steps):
-            backend.step(controller.actions(obs))
-            if converged_step is None and controller.converged:
-                converged_step = t
-            backend.sense(sensed, fov)
-            costs[t + 1] = cost() / j0 if j0 > 0 else 1.0
-            observed[t + 1] = sensed.observed_fraction()
-            obs = observe(t + 1)
-            if observer is not None:
-                observer.on_step(StepState(t + 1, backend.time_s, backend, sensed, obs))
-            bar.advance()
+        try:
+            for t in range(steps + 1):
+                commands = controller.actions(obs) if t < steps else None
+                if commands is not None and converged_step is None and controller.converged:
+                    converged_step = t
+                state = StepState(t, backend.time_s, backend, sensed, obs, commands)
+                for observer in observers:
+                    observer.on_step(state)
+                if commands is None or (stop_when is not None and stop_when(state)):
+                    break
+                backend.step(commands)
+                backend.sense(sensed, fov)
+                if scored:
+                    costs[t + 1] = cost() / j0 if j0 > 0 else 1.0
+                observed[t + 1] = sensed.observed_fraction()
+                obs = observe(t + 1)
+                done = t + 1
+                bar.advance()
+        except (KeyboardInterrupt, SystemError) as err:
+            if not (interruptible and is_interrupt(err)):
+                raise
+            interrupted = True
     wall = time.perf_counter() - start
     result = ControllerResult(
         name=controller.name,
-        normalized_cost=costs,
-        observed_fraction=observed,
+        normalized_cost=costs[: done + 1],
+        observed_fraction=observed[: done + 1],
         final_positions_m=backend.true_positions_m,
         initial_cost=j0,
         converged_step=converged_step,
@@ -175,9 +207,10 @@ def run_controller(
         real_time_factor=backend.time_s / wall if wall > 0 else float("nan"),
         collisions=int(backend.collisions),
         events=tuple(e.to_json() for e in backend.events),
-        backend=scenario.run.backend,
+        backend=backend.name,
+        interrupted=interrupted,
     )
-    if observer is not None:
+    for observer in observers:
         observer.on_end(result)
     return result
 
