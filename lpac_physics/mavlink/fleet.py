@@ -26,6 +26,7 @@ from typing import Protocol
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from lpac_physics.control.backend import Backend
 from lpac_physics.enums import CodeEnum
 from lpac_physics.mavlink.coordinates import ned_to_enu, wrap_pi, yaw_ned_to_enu
 from lpac_physics.mavlink.px4 import AutoMode, MainMode, OffboardLossAction
@@ -55,19 +56,13 @@ _FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
            mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED)  # fmt: skip
 
 
-class FlyableSwarm(Protocol):
-    """What the vehicles need of ``physics.MujocoSwarm`` besides the ``Backend`` interface."""
+class FlyableSwarm(Backend, Protocol):
+    """What the vehicles need of ``physics.MujocoSwarm``: the run loop's ``Backend`` and the
+    autopilot's handles on each drone (phases, altitude and yaw setpoints, sliced steps)."""
 
     modes: np.ndarray
     ticks: int
-    dt_s: float
     rates: Rates
-
-    @property
-    def num_robots(self) -> int: ...
-
-    @property
-    def measured_positions_m(self) -> np.ndarray: ...
 
     @property
     def positions_3d_m(self) -> np.ndarray: ...
