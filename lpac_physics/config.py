@@ -20,7 +20,7 @@ from typing import Any
 
 from lpac_physics.physics.camera import MOUNTS, CameraParams
 from lpac_physics.physics.gps import GpsParams
-from lpac_physics.physics.params import PhysicsConfig, check_rates
+from lpac_physics.physics.params import FOOTPRINT_SIDE_M, PhysicsConfig, check_rates
 
 BASELINE_NAMES = ("clairvoyant", "centralized-cvt", "decentralized-cvt")
 CONTROLLER_NAMES = (*BASELINE_NAMES, "lpac")
@@ -89,7 +89,8 @@ class RobotsConfig:
 
 @dataclass(frozen=True)
 class SensorConfig:
-    fov_m: float = _spec(64.0, "side of the square field of view", unit="m", lo=0.0, lo_open=True)
+    fov_m: float = _spec(FOOTPRINT_SIDE_M, "side of the square field of view", unit="m", lo=0.0,
+                         lo_open=True)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -114,7 +115,7 @@ class ControlConfig:
 # that each number is written once.
 _PHYSICS = PhysicsConfig()
 _GPS = GpsParams()
-_CAMERA = CameraParams()
+_CAMERA = _PHYSICS.camera
 
 
 @dataclass(frozen=True)

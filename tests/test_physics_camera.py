@@ -14,9 +14,10 @@ from lpac_physics.physics.camera import (
     gimbal_rotations,
     rotations_from_quaternions,
 )
+from lpac_physics.physics.params import PhysicsConfig
 from lpac_physics.sensing.footprint import square_footprints
 
-CAM = CameraParams(mount="body")  # the tests below project from the rotations given
+CAM = CameraParams(1.6, mount="body")  # the tests below project from the rotations given
 
 
 def cells(robots, cols, lo, hi, robot: int) -> set[tuple[int, int]]:
@@ -78,7 +79,7 @@ def test_altitude_scales_the_footprint_and_tilt_moves_it():
     # far (-x) edge
     # (depth limit out of the way: the default one cuts the far edge, see the next test)
     pitch = Rotation.from_euler("y", 20, degrees=True).as_matrix()[None]
-    deep = CameraParams(max_depth_m=100.0)
+    deep = CameraParams(1.6, max_depth_m=100.0)
     tilted = cells(*camera_footprints(p[:1] + np.array([0, 0, 10.0]), pitch, deep, 1.0), 0)
     xs = np.array([c for c, _ in tilted])
     assert xs.mean() < 500 - 5
@@ -91,7 +92,7 @@ def test_the_default_depth_limit_bounds_tilted_footprints_at_cruise_altitude():
     # without it a 27 deg tilt (a 5 m/s^2 acceleration) sees to near the horizon
     p = np.array([[500.0, 500.0, 20.0]])
     areas = {}
-    for camera in (CAM, CameraParams(max_depth_m=100.0)):
+    for camera in (CAM, CameraParams(1.6, max_depth_m=100.0)):
         areas[camera.max_depth_m] = [
             len(cells(*camera_footprints(p, Rotation.from_euler("y", deg, degrees=True)
                                          .as_matrix()[None], camera, 1.0), 0))
@@ -115,7 +116,7 @@ def test_upside_down_or_far_cameras_see_nothing():
 def test_looking_at_the_horizon_is_cut_by_the_depth_limit():
     side = Rotation.from_euler("y", 80, degrees=True).as_matrix()[None]
     p = np.array([[500.0, 500.0, 20.0]])
-    camera = CameraParams(max_depth_m=50.0)
+    camera = CameraParams(1.6, max_depth_m=50.0)
     got = cells(*camera_footprints(p, side, camera, 1.0), 0)
     assert got == brute_force(p[0], side[0], camera, 1.0, window=200)
     assert got and max(c for c, _ in got) < 500 + 200
@@ -149,7 +150,7 @@ def test_a_gimbal_camera_sees_the_level_footprint_whatever_the_tilt():
     # at cruise altitude, yaw 0 (the tracker's yaw hold): the paper's 64 m square, cell for cell
     n = len(tilts())
     p = np.column_stack([np.full(n, 500.3), np.full(n, 400.7), np.full(n, 20.0)])
-    gimbal = CameraParams(mount="gimbal")
+    gimbal = CameraParams(1.6, mount="gimbal")
     got = camera_footprints(p, gimbal_rotations(tilts()), gimbal, 1.0)
     want = square_footprints(p[:, :2], 64.0, 1.0)
     for k in range(n):
@@ -163,7 +164,7 @@ def test_a_gimbal_camera_sees_the_level_footprint_whatever_the_tilt():
 def test_a_body_fixed_camera_footprint_changes_with_tilt():
     n = len(tilts())
     p = np.column_stack([np.full(n, 500.3), np.full(n, 400.7), np.full(n, 20.0)])
-    body = CameraParams(mount="body")
+    body = CameraParams(1.6, mount="body")
     rot = camera_rotations(tilts(), body)
     np.testing.assert_array_equal(rot, tilts())
     got = camera_footprints(p, rot, body, 1.0)
@@ -181,6 +182,14 @@ def test_gimbal_rotations_keep_only_the_heading():
     body = Rotation.from_euler("ZYX", euler, degrees=True).as_matrix()
     want = Rotation.from_euler("z", yaw[:, None], degrees=True).as_matrix()
     np.testing.assert_allclose(gimbal_rotations(body), want, atol=1e-12)
-    assert camera_rotations(body, CameraParams()) is not body  # the default is the gimbal
+    assert camera_rotations(body, PhysicsConfig().camera) is not body  # the default is the gimbal
     with pytest.raises(ValueError, match="mount"):
-        CameraParams(mount="belly")
+        CameraParams(1.6, mount="belly")
+
+
+def test_the_default_camera_sees_the_scenarios_square_from_the_cruise_altitude():
+    from lpac_physics.config import Scenario
+
+    physics = PhysicsConfig()
+    side = 2.0 * physics.camera.half_fov_tan * physics.cruise_altitude_m
+    assert side == pytest.approx(Scenario().sensor.fov_m) and side == pytest.approx(64.0)

@@ -14,12 +14,13 @@ from test_physics_camera import cells
 
 from lpac_physics.config import load_scenario
 from lpac_physics.physics.camera import CameraParams, camera_footprints, gimbal_rotations
+from lpac_physics.physics.params import PhysicsConfig
 from lpac_physics.physics.render import GroundRenderer, pixel_ground, sample_grid
 from lpac_physics.sim.worlds import build_field, scenario_rngs
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = 128  # px: 2 px per metre at 20 m, so each cell of the 64 m footprint is ~4 pixels
-CAMERA = CameraParams()
+CAMERA = PhysicsConfig().camera
 # (position, body roll/pitch/yaw in degrees, mount)
 POSES = [((120.3, 90.7, 20.0), (0, 0, 0), "gimbal"),
          ((100.0, 130.0, 20.0), (10, 25, 30), "body"),
@@ -93,7 +94,7 @@ def test_a_flying_drone_renders_what_it_senses(field):
     from lpac_physics.physics.params import PhysicsConfig
     from lpac_physics.physics.swarm import MujocoSwarm
 
-    config = PhysicsConfig(camera=CameraParams(mount="body"))
+    config = PhysicsConfig(camera=CameraParams(1.6, mount="body"))
     swarm = MujocoSwarm(np.array([[60.0, 60.0]]), field.size_m, 0.2, 5.0, config)
     swarm.takeoff()
     for _ in range(3):

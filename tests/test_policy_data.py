@@ -89,8 +89,8 @@ def replay(world: int, spec: GenerationSpec = SPEC, scenario: Scenario = SCENARI
     sensed = SensedMaps(field, swarm.num_robots)
     law = GoalSeekingLaw(s.control.max_speed_mps, s.control.dt_s, s.control.freeze_oscillating)
     expert = ClairvoyantCVT(field, law)
-    builder = MapBuilder(MapSpec(spec.window_cells, spec.map_px, s.comm.range_m), field.shape,
-                         field.resolution_m)  # fmt: skip
+    builder = MapBuilder(MapSpec(spec.window_cells, spec.map_px, comm_range_m=s.comm.range_m),
+                         field.shape, field.resolution_m)  # fmt: skip
     out = []
     sensed.sense_square(swarm.true_positions_m, s.sensor.fov_m)
     for t in range(s.run.steps + spec.max_extra_steps + 1):
@@ -416,7 +416,8 @@ def test_rebuilt_context_channels_on_a_non_square_world(rectangular_idf: Scenari
     with open(chunk_path(root, 0), "wb") as f:
         np.savez(f, **arrays)
     data = load_dataset(root)
-    builder = MapBuilder(MapSpec(64, 32, 192.0), (96, 128), 1.0)  # what LPACController uses
+    # what LPACController uses
+    builder = MapBuilder(MapSpec(64, 32, comm_range_m=192.0), (96, 128), 1.0)
     for s in range(len(data)):
         expected = np.zeros((4, 4, 32, 32), dtype=np.float32)
         builder.add_context(expected, data.positions[s].astype(np.float64), data.sample_edges(s))

@@ -135,8 +135,8 @@ def test_antialias_weights_refuse_upsampling():
 @pytest.mark.parametrize(
     "kwargs",
     [
-        {"window_cells": 16, "size_px": 32},  # window smaller than the output
-        {"window_cells": 63, "size_px": 32},  # odd window
+        {"window_cells": 16, "size_px": 32, "comm_range_m": 128.0},  # window below the output
+        {"window_cells": 63, "size_px": 32, "comm_range_m": 128.0},  # odd window
         {"comm_range_m": 0.0},
         {"comm_range_m": -1.0},
     ],
@@ -185,7 +185,7 @@ def test_importance_and_boundary_channels_equal_dense_reference(window, shape, r
 def test_crop_centre_rounds_like_the_sensor_footprint():
     from lpac_physics.sensing.footprint import nearest_cell
 
-    builder = MapBuilder(MapSpec(64, 32, 10.0), (100, 100), 1.0)
+    builder = MapBuilder(MapSpec(64, 32, comm_range_m=10.0), (100, 100), 1.0)
     p = np.array([[10.5, 20.5], [11.5, 0.5], [33.25, 70.75]])
     np.testing.assert_array_equal(builder.crop_origins(p) + 32, nearest_cell(p, 1.0))
 
@@ -195,7 +195,7 @@ def test_parallel_kernel_equals_one_thread():
     field = random_field((100, 80), seed=21)
     p = EDGE_POSITIONS
     sensed = sensed_at(field, [p, np.clip(p + 5.3, 0.0, 79.0)])
-    builder = MapBuilder(MapSpec(64, 32, 30.0), field.shape, 1.0)
+    builder = MapBuilder(MapSpec(64, 32, comm_range_m=30.0), field.shape, 1.0)
     one = builder.build(sensed, p, disk_graph(p, 30.0))
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     try:
@@ -206,7 +206,7 @@ def test_parallel_kernel_equals_one_thread():
 
 
 def test_crop_origins_round_to_nearest_cell():
-    builder = MapBuilder(MapSpec(64, 32, 10.0), (100, 100), 2.0)
+    builder = MapBuilder(MapSpec(64, 32, comm_range_m=10.0), (100, 100), 2.0)
     origins = builder.crop_origins(np.array([[10.9, 11.1], [0.0, 199.0]]))
     # centres round(p / 2) = (5, 6), (0, 100); origin = centre - 32
     np.testing.assert_array_equal(origins, [[5 - 32, 6 - 32], [-32, 100 - 32]])
@@ -220,7 +220,8 @@ def test_importance_channel_is_zero_for_unsensed_robot_and_far_from_its_senses()
     sensed.add_footprints(
         np.zeros(16, np.int64), np.arange(12, 28), np.full(16, 12), np.full(16, 28)
     )
-    maps = MapBuilder(MapSpec(64, 32, 10.0), field.shape, 1.0).build(sensed, p, disk_graph(p, 10.0))
+    builder = MapBuilder(MapSpec(64, 32, comm_range_m=10.0), field.shape, 1.0)
+    maps = builder.build(sensed, p, disk_graph(p, 10.0))
     assert maps[0, IMPORTANCE].max() > 0.1
     assert maps[1, IMPORTANCE].max() == 0.0
     # its footprint (cells 12..27) is the crop's cells 24..39 (origin 20 - 32): output pixels
@@ -241,7 +242,8 @@ def test_neighbour_channels_equal_loop_over_neighbours(comm_range: float):
     p[3] = p[0] + [5.05, 5.03]
     graph = disk_graph(p, comm_range)
     sensed = sensed_at(field, [p])
-    maps = MapBuilder(MapSpec(64, 32, comm_range), field.shape, 1.0).build(sensed, p, graph)
+    builder = MapBuilder(MapSpec(64, 32, comm_range_m=comm_range), field.shape, 1.0)
+    maps = builder.build(sensed, p, graph)
     ref = reference_neighbour_maps(p, graph, comm_range, 32)
     assert graph.num_edges > 10
     np.testing.assert_allclose(maps[:, NEIGHBOUR_X], ref[:, 0], atol=1e-6)
@@ -259,7 +261,7 @@ def test_neighbour_at_exactly_the_range_is_clipped_into_the_last_pixel():
     p = np.array([[50.25, 50.25], [60.25, 50.25], [40.25, 50.25]])  # +-R in x, exactly in range
     graph = disk_graph(p, 10.0)
     assert graph.num_edges == 2
-    maps = MapBuilder(MapSpec(64, 32, 10.0), field.shape, 1.0).build(
+    maps = MapBuilder(MapSpec(64, 32, comm_range_m=10.0), field.shape, 1.0).build(
         sensed_at(field, [p]), p, graph
     )
     assert maps[0, NEIGHBOUR_X, 31, 16] == pytest.approx(1.0)
@@ -274,7 +276,7 @@ def test_neighbour_at_exactly_the_range_is_clipped_into_the_last_pixel():
 def test_isolated_robots_have_empty_neighbour_channels():
     field = random_field((100, 100), seed=4)
     p = np.array([[10.2, 10.3], [90.1, 90.4]])
-    maps = MapBuilder(MapSpec(64, 32, 5.0), field.shape, 1.0).build(
+    maps = MapBuilder(MapSpec(64, 32, comm_range_m=5.0), field.shape, 1.0).build(
         sensed_at(field, [p]), p, disk_graph(p, 5.0)
     )
     assert not maps[:, NEIGHBOUR_X:].any()
@@ -285,18 +287,18 @@ def test_build_rejects_mismatched_shapes():
     field = random_field((100, 80), seed=6)
     p = EDGE_POSITIONS[:4]
     sensed = sensed_at(field, [p])
-    builder = MapBuilder(MapSpec(64, 32, 10.0), field.shape, 1.0)
+    builder = MapBuilder(MapSpec(64, 32, comm_range_m=10.0), field.shape, 1.0)
     with pytest.raises(ValueError, match=r"positions must have shape \(4, 2\)"):
         builder.build(sensed, EDGE_POSITIONS[:3], disk_graph(EDGE_POSITIONS[:3], 10.0))
     with pytest.raises(ValueError, match="positions must have shape"):
         builder.build(sensed, p[:, :1], disk_graph(p, 10.0))
-    other = MapBuilder(MapSpec(64, 32, 10.0), (80, 100), 1.0)
+    other = MapBuilder(MapSpec(64, 32, comm_range_m=10.0), (80, 100), 1.0)
     with pytest.raises(ValueError, match="grid"):
         other.build(sensed, p, disk_graph(p, 10.0))
 
 
 def test_repr_names_the_geometry():
-    r = repr(MapBuilder(MapSpec(64, 16, 12.5), (100, 80), 1.0))
+    r = repr(MapBuilder(MapSpec(64, 16, comm_range_m=12.5), (100, 80), 1.0))
     assert "window_cells=64" in r and "size_px=16" in r and "(100, 80)" in r
 
 
@@ -331,7 +333,8 @@ def maps_of_world(values: np.ndarray, senses: list[np.ndarray], comm: float) -> 
     field = ImportanceField(values, 1.0)
     sensed = sensed_at(field, senses, fov=16.0)  # even footprint: symmetric about its centre
     p = senses[-1]
-    return MapBuilder(MapSpec(64, 32, comm), field.shape, 1.0).build(sensed, p, disk_graph(p, comm))
+    builder = MapBuilder(MapSpec(64, 32, comm_range_m=comm), field.shape, 1.0)
+    return builder.build(sensed, p, disk_graph(p, comm))
 
 
 @pytest.fixture(scope="module")

@@ -209,7 +209,7 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
     learner = None if expert_drives else make_controller(spec.driver, scenario, field)
     mix = ExpertMix(expert, learner, spec.expert_mix, np.random.default_rng([scenario.seed, 7]))
     builder = MapBuilder(
-        MapSpec(spec.window_cells, spec.map_px, scenario.comm.range_m), field.shape,
+        MapSpec(spec.window_cells, spec.map_px, comm_range_m=scenario.comm.range_m), field.shape,
         field.resolution_m,
     )  # fmt: skip
     recorder = _EpisodeRecorder(mix, builder, scenario, spec)
@@ -450,7 +450,8 @@ def _load(sources: Sequence[tuple[Path, Sequence[int] | None]]) -> ExpertData:
             raise DatasetError(f"{root} mixes worlds of different sizes or ranges: {sorted(grids)}")
         (cells, resolution, comm_range), spec = grids.pop(), manifest["spec"]
         builders.append(MapBuilder(
-            MapSpec(int(spec["window_cells"]), int(spec["map_px"]), comm_range), cells, resolution,
+            MapSpec(int(spec["window_cells"]), int(spec["map_px"]), comm_range_m=comm_range),
+            cells, resolution,
         ))  # fmt: skip
     with np.load(chunks[0][1]) as z:  # the small array: the maps are read once, in pass 2
         robots = z["positions"].shape[1]

@@ -44,9 +44,10 @@ _VERTEX_TOL_M = 1e-7  # m; slack when testing polygon vertices against the five 
 
 @dataclass(frozen=True)
 class CameraParams:
-    """Square-frustum camera looking along body -z."""
+    """Square-frustum camera looking along body -z (``for_footprint`` sizes it; the physics'
+    default, ``PhysicsConfig().camera``, sees the paper's 64 m square from 20 m)."""
 
-    half_fov_tan: float = 1.6  # tan(half FOV) = 32 m / 20 m: a 64 m square at 20 m (paper's FOV)
+    half_fov_tan: float  # tan(half FOV); 32 m / 20 m = 1.6 for the paper's 64 m square at 20 m
     max_depth_m: float = 30.0  # m along the optical axis; farther ground is not sensed. 1.5 x
     # the 20 m cruise altitude: tilted by the 27 deg of a 5 m/s^2 acceleration, the 116 deg
     # frustum's far edge is 85 deg off vertical, and a 100 m limit let one 0.2 s period at

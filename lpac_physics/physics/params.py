@@ -14,6 +14,10 @@ from lpac_physics.physics.vehicle import VehicleParams
 _RATIO_TOL = 1e-9
 
 
+FOOTPRINT_SIDE_M = 64.0  # m; the paper's sensor sees a 64 m x 64 m square (sensor.fov_m)
+CRUISE_ALTITUDE_M = 20.0  # m; covering altitude, where the default camera sees that square
+
+
 @dataclass(frozen=True)
 class PhysicsConfig:
     """Everything ``MujocoSwarm`` needs besides the starts, the world and the control period.
@@ -26,7 +30,7 @@ class PhysicsConfig:
     # enough at MuJoCo's default solref (0.02 s >= 2 dt)
     lowlevel_rate_hz: float = 250.0  # Hz; PX4's rate loop runs at the gyro rate, 250-1000 Hz
     # (IMU_GYRO_RATEMAX, default 400 Hz); 250 Hz calls Python half as often as 500 Hz
-    cruise_altitude_m: float = 20.0  # m; with CameraParams() a 64 m x 64 m footprint
+    cruise_altitude_m: float = CRUISE_ALTITUDE_M
     landing_speed_mps: float = 0.7  # m/s below landing_slow_altitude_m; PX4 MPC_LAND_SPEED 0.7
     landing_slow_altitude_m: float = 5.0  # m; PX4 MPC_LAND_ALT2 5
     takeoff_tolerance_m: float = 0.2  # m from the altitude setpoint (and m/s vertical) ends
@@ -47,7 +51,9 @@ class PhysicsConfig:
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     gains: TrackerGains = field(default_factory=TrackerGains)
     gps: GpsParams = field(default_factory=GpsParams)
-    camera: CameraParams = field(default_factory=CameraParams)
+    camera: CameraParams = field(
+        default_factory=lambda: CameraParams.for_footprint(FOOTPRINT_SIDE_M, CRUISE_ALTITUDE_M)
+    )
 
     def __post_init__(self) -> None:
         for name in ("physics_dt_s", "lowlevel_rate_hz", "cruise_altitude_m", "landing_speed_mps",

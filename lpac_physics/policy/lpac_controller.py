@@ -64,7 +64,7 @@ class LPACController:
     def reset(self, observation: Observation) -> None:
         field = observation.sensed.field
         spec = MapSpec(self.policy.window_cells, self.policy.model.config.map_size_px,
-                       self.comm_range_m)  # fmt: skip
+                       comm_range_m=self.comm_range_m)  # fmt: skip
         self._builder = MapBuilder(spec, field.shape, field.resolution_m)
         self._world_size = float(max(field.size_m))
         self._converged = False

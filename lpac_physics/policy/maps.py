@@ -16,7 +16,7 @@ Axis order follows the grid: ``maps[n, ch, i, j]`` with i along x and j along y.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -70,12 +70,13 @@ class MapSpec:
     Attributes:
       window_cells: side of the local crop in grid cells (paper: 256).
       size_px: side of the CNN input (paper: 32).
-      comm_range_m: communication range R; sets the neighbour maps' extent (2R) and scale.
+      comm_range_m: communication range R (the scenario's ``comm.range_m``); sets the
+        neighbour maps' extent (2R) and scale. Keyword-only, and no default: it is the run's.
     """
 
     window_cells: int = 256
     size_px: int = 32
-    comm_range_m: float = 128.0
+    comm_range_m: float = field(kw_only=True)
 
     def __post_init__(self) -> None:
         if self.window_cells < self.size_px or self.window_cells % 2:
