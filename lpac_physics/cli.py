@@ -437,7 +437,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(summary_table([result]))
         print(f"wrote {out}/summary.json, cost.csv, cost.png, scenario.toml")
-    return 130 if driver.interrupted else 0
+    if driver.interrupted:
+        print("lpac-physics: interrupted", file=sys.stderr)
+        return 130
+    return 0
 
 
 def _add_mavlink_parsers(sub: argparse._SubParsersAction) -> None:

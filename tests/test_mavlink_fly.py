@@ -290,9 +290,10 @@ def test_ctrl_c_on_fly_lands_every_vehicle_and_keeps_the_steps_flown(tmp_path):
             if fly.poll() is None:
                 fly.kill()  # never leave it running past the test
                 fly.communicate()
-        assert fly.returncode == 130, err
+        assert fly.returncode == 130 and err.strip().endswith("lpac-physics: interrupted"), err
         assert (server.swarm.modes == Mode.LANDED).all() and not state.armed.any()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] and summary["flown_by"] == "mavlink"
+    assert summary["controllers"]["decentralized-cvt"]["interrupted"]
     flown = summary["controllers"]["decentralized-cvt"]["normalized_cost"]
     assert 2 <= len(flown) < 3001 and summary["steps"] == len(flown) - 1
