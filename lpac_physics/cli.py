@@ -298,7 +298,6 @@ def _plot_losses(trainer: Any) -> None:
 def cmd_eval(args: argparse.Namespace) -> int:
     from lpac_physics.parallel import make_parallel_map
     from lpac_physics.sim.evaluation import eval_table, evaluate
-    from lpac_physics.viz.eval_curves import EvalCurves
     from lpac_physics.viz.figures import write_eval_figures
 
     scenario = _scenario_with_overrides(args)
@@ -307,7 +306,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         out, scenario, args.worlds, args.seed_base, make_parallel_map(args.workers),
         _progress(args), args.paired_against,
     )  # fmt: skip
-    write_eval_figures(EvalCurves.from_report(report), out)
+    write_eval_figures(report, out)
     if not args.quiet:
         print(eval_table(report))
         print(f"wrote {out}/eval.json, eval.csv, cost.png, best_count.png, observed.png")
@@ -315,7 +314,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_figures(args: argparse.Namespace) -> int:
-    from lpac_physics.viz.eval_curves import load_eval
+    from lpac_physics.sim.eval_report import load_eval
     from lpac_physics.viz.figures import write_eval_figures
 
     curves = load_eval(args.eval_dir)

@@ -3,6 +3,7 @@ outputs; the ``lpac`` / ``lpac:PATH`` controllers of the registry."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -15,6 +16,7 @@ from lpac_physics.config import Scenario
 from lpac_physics.policy.lpac_controller import LPACController
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import Policy, PolicyFileError, save_policy
+from lpac_physics.sim.eval_report import EvalReport, load_eval
 from lpac_physics.sim.evaluation import eval_table, evaluate, paired_difference
 from lpac_physics.sim.experiment import run_scenario
 from lpac_physics.sim.registry import SHIPPED_POLICY, make_controller
@@ -54,7 +56,9 @@ def scenario(policy_path: Path) -> Scenario:
 
 
 @pytest.fixture(scope="module")
-def evaluated(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+def evaluated(
+    scenario: Scenario, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, EvalReport]:
     root = tmp_path_factory.mktemp("eval") / "out"
     report = evaluate(root, scenario, WORLDS, SEED, progress=False)
     return root, report
@@ -70,7 +74,13 @@ def world_files(root: Path) -> list[dict]:
 def test_eval_json_is_the_returned_report_with_every_controller(evaluated, scenario):
     root, report = evaluated
     on_disk = json.loads((root / "eval.json").read_text())
-    assert on_disk == json.loads(json.dumps(report))
+    assert on_disk == json.loads(json.dumps(report.to_json()))
+    back = EvalReport.from_json(on_disk)
+    assert back.to_json() == on_disk and back.title == report.title
+    assert [c.name for c in report.controllers] == list(scenario.run.controllers)
+    assert report.controller("clairvoyant").best_count_curve is None
+    with pytest.raises(KeyError, match="no controller 'c-cvt'"):
+        report.controller("c-cvt")
     assert list(on_disk["controllers"]) == list(scenario.run.controllers)
     assert on_disk["worlds"] == WORLDS and on_disk["steps"] == STEPS and on_disk["seed"] == SEED
     assert on_disk["world_seeds"] == [world_seed(SEED, w) for w in range(WORLDS)]
@@ -85,7 +95,7 @@ def test_eval_json_is_the_returned_report_with_every_controller(evaluated, scena
 def test_statistics_follow_from_the_per_world_curves(evaluated, scenario):
     root, report = evaluated
     worlds = world_files(root)
-    c = report["controllers"]
+    c = report.to_json()["controllers"]
     names = list(scenario.run.controllers)
     costs = {n: np.array([w["controllers"][n]["normalized_cost"] for w in worlds]) for n in names}
     expert_final = costs["clairvoyant"][:, -1].mean()
@@ -134,7 +144,6 @@ def test_each_world_equals_a_run_of_the_scenario_with_its_seed(evaluated, scenar
 
 def test_outputs_are_written(evaluated, scenario):
     """``evaluate`` writes the data; the figures are the caller's (the CLI's)."""
-    from lpac_physics.viz.eval_curves import load_eval
     from lpac_physics.viz.figures import write_eval_figures
 
     root, _ = evaluated
@@ -153,13 +162,13 @@ def test_eval_table_lists_every_controller(evaluated):
     _, report = evaluated
     table = eval_table(report)
     lines = table.splitlines()
-    assert len(lines) == 2 + len(report["controllers"])
+    assert len(lines) == 2 + len(report.controllers)
     row = next(line for line in lines if line.startswith("clairvoyant"))
     assert "1.000" in row and row.rstrip().endswith("-")  # no best count for the expert
-    d = report["controllers"]["decentralized-cvt"]
+    d = report.controller("decentralized-cvt")
     row = next(line for line in lines if line.startswith("decentralized-cvt"))
-    assert f"{d['ratio_to_clairvoyant']:.3f}" in row
-    assert row.split()[-1] == str(d["best_count_curve"][-1])
+    assert f"{d.ratio_to_clairvoyant:.3f}" in row
+    assert row.split()[-1] == str(int(d.best_count_curve[-1]))
 
 
 # --------------------------------------------------------------------------- paired
@@ -190,20 +199,21 @@ def test_eval_paired_against_adds_the_differences(scenario: Scenario, evaluated,
     shutil.copytree(root, tmp_path / "again")
     report = evaluate(tmp_path / "again", scenario, WORLDS, SEED, progress=False,
                       paired_against="decentralized-cvt")  # fmt: skip
-    assert "paired" not in report["controllers"]["decentralized-cvt"]
+    assert report.controller("decentralized-cvt").paired is None
+    assert "paired" not in report.to_json()["controllers"]["decentralized-cvt"]
     stored = json.loads((tmp_path / "again" / "eval.json").read_text())
     for name in ("clairvoyant", scenario.run.controllers[2]):
-        p = report["controllers"][name]["paired"]
-        assert stored["controllers"][name]["paired"] == p
-        own = np.array(plain["controllers"][name]["final_per_world"])
-        ref = np.array(plain["controllers"]["decentralized-cvt"]["final_per_world"])
-        assert p["per_world"] == pytest.approx((own - ref).tolist())
-        assert p["against"] == "decentralized-cvt" and p["wins"] == int((own < ref).sum())
+        p = report.controller(name).paired
+        assert p is not None and stored["controllers"][name]["paired"] == dataclasses.asdict(p)
+        own = plain.controller(name).final_per_world
+        ref = plain.controller("decentralized-cvt").final_per_world
+        assert p.per_world == pytest.approx((own - ref).tolist())
+        assert p.against == "decentralized-cvt" and p.wins == int((own < ref).sum())
     table = eval_table(report).splitlines()
     i = table.index("final cost minus decentralized-cvt's, world by world:")
     row = next(line for line in table[i:] if line.startswith("clairvoyant"))
-    c = report["controllers"]["clairvoyant"]["paired"]
-    assert f"{c['mean']:+.4f}" in row and row.endswith(f"{c['wins']}/{WORLDS}")
+    c = report.controller("clairvoyant").paired
+    assert f"{c.mean:+.4f}" in row and row.endswith(f"{c.wins}/{WORLDS}")
     with pytest.raises(ValueError, match="--paired-against c-cvt is not one of the controllers"):
         evaluate(tmp_path / "x", scenario, WORLDS, SEED, progress=False, paired_against="c-cvt")
 
@@ -226,7 +236,7 @@ def test_resume_recomputes_only_a_deleted_world_identically(
     )
     again = evaluate(copy, scenario, WORLDS, SEED, progress=False)
     assert done == [1]
-    assert again["controllers"] == report["controllers"]
+    assert again.to_json()["controllers"] == report.to_json()["controllers"]
     assert json.loads((copy / "worlds" / "world-000000.json").read_text()) == kept
     new = json.loads((copy / "worlds" / "world-000001.json").read_text())
     old = json.loads((root / "worlds" / "world-000001.json").read_text())
@@ -256,20 +266,18 @@ def test_zero_worlds_is_refused(tmp_path: Path):
 def test_without_clairvoyant_ratios_are_null(tmp_path: Path):
     s = tiny(**{"run.controllers": ("centralized-cvt", "decentralized-cvt"), "run.steps": 4})
     report = evaluate(tmp_path / "e", s, 1, 0, progress=False)
-    for c in report["controllers"].values():
-        assert c["ratio_to_clairvoyant"] is None
-        assert c["best_count_curve"] is not None
-        assert sum(c["best_count_curve"]) >= 1
+    for c in report.controllers:
+        assert c.ratio_to_clairvoyant is None
+        assert c.best_count_curve is not None and c.best_count_curve.sum() >= 1
 
 
 def test_only_clairvoyant_has_no_best_count_plot(tmp_path: Path):
-    from lpac_physics.viz.eval_curves import EvalCurves
     from lpac_physics.viz.figures import write_eval_figures
 
     report = evaluate(tmp_path / "e", tiny(**{"run.controllers": ("clairvoyant",), "run.steps": 3}),
                       1, 0, progress=False)  # fmt: skip
-    assert report["controllers"]["clairvoyant"]["best_count_curve"] is None
-    write_eval_figures(EvalCurves.from_report(report), tmp_path / "e")
+    assert report.controller("clairvoyant").best_count_curve is None
+    write_eval_figures(report, tmp_path / "e")
     assert (tmp_path / "e" / "cost.png").is_file()
     assert not (tmp_path / "e" / "best_count.png").exists()
 
@@ -372,4 +380,4 @@ def test_evaluate_a_scenario_with_a_grid_file(tmp_path: Path):
                                  "run.controllers": ("clairvoyant",)})  # fmt: skip
     report = evaluate(tmp_path / "e", use_field_file(base, "idf_file", str(grid)), 1, 0,
                       progress=False)  # fmt: skip
-    assert report["controllers"]["clairvoyant"]["ratio_to_clairvoyant"] == 1.0
+    assert report.controller("clairvoyant").ratio_to_clairvoyant == 1.0

@@ -15,7 +15,7 @@ from test_cli import SMALL_TOML
 
 from lpac_physics.cli import main
 from lpac_physics.config import BASELINE_NAMES
-from lpac_physics.viz.eval_curves import EvalCurves, load_eval
+from lpac_physics.sim.eval_report import EvalReport, load_eval
 from lpac_physics.viz.figures import curve_styles, write_eval_figures
 
 WORLDS, STEPS = 3, 12
@@ -102,23 +102,24 @@ def test_curves_are_the_eval_json_and_the_per_world_statistics(eval_dir: Path) -
     assert len(worlds) == WORLDS
     for c in ev.controllers:
         stored = data["controllers"][c.name]
-        np.testing.assert_array_equal(c.cost_mean, stored["mean_curve"])
-        np.testing.assert_array_equal(c.cost_std, stored["std_curve"])
+        np.testing.assert_array_equal(c.mean_curve, stored["mean_curve"])
+        np.testing.assert_array_equal(c.std_curve, stored["std_curve"])
         observed = np.array([w["controllers"][c.name]["observed_fraction"] for w in worlds])
-        np.testing.assert_allclose(c.observed_mean, observed.mean(axis=0), rtol=1e-12)
-        assert c.observed_std is not None
-        np.testing.assert_allclose(c.observed_std, observed.std(axis=0), rtol=1e-12, atol=1e-15)
-        assert (c.best_count is None) == (c.name == "clairvoyant")
-        if c.best_count is not None:
-            assert np.all((c.best_count >= 0) & (c.best_count <= WORLDS))
+        np.testing.assert_allclose(c.observed_mean_curve, observed.mean(axis=0), rtol=1e-12)
+        assert c.observed_std_curve is not None
+        np.testing.assert_allclose(c.observed_std_curve, observed.std(axis=0), rtol=1e-12,
+                                   atol=1e-15)  # fmt: skip
+        assert (c.best_count_curve is None) == (c.name == "clairvoyant")
+        if c.best_count_curve is not None:
+            assert np.all((c.best_count_curve >= 0) & (c.best_count_curve <= WORLDS))
 
 
 def test_an_eval_from_before_observed_std_still_plots(eval_dir: Path, tmp_path: Path) -> None:
     data = report(eval_dir)
     for c in data["controllers"].values():
         del c["observed_std_curve"]
-    ev = EvalCurves.from_report(data)
-    assert all(c.observed_std is None for c in ev.controllers)
+    ev = EvalReport.from_json(data)
+    assert all(c.observed_std_curve is None for c in ev.controllers)
     written = write_eval_figures(ev, tmp_path)
     assert [p.name for p in written] == [f"{s}.png" for s in FIGURES]
 
@@ -126,7 +127,7 @@ def test_an_eval_from_before_observed_std_still_plots(eval_dir: Path, tmp_path: 
 def test_only_clairvoyant_gives_no_best_count_figure(eval_dir: Path, tmp_path: Path) -> None:
     data = report(eval_dir)
     data["controllers"] = {"clairvoyant": data["controllers"]["clairvoyant"]}
-    written = write_eval_figures(EvalCurves.from_report(data), tmp_path, ("pdf",))
+    written = write_eval_figures(EvalReport.from_json(data), tmp_path, ("pdf",))
     assert [p.name for p in written] == ["cost.pdf", "observed.pdf"]
     assert not (tmp_path / "best_count.pdf").exists()
 

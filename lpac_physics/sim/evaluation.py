@@ -2,23 +2,19 @@
 
 World w of an evaluation with seed S is the scenario with seed ``world_seed(S, w)`` (field and
 starts). Each world's curves are written to ``DIR/worlds/world-NNNNNN.json`` as soon as it is
-done, so an interrupted evaluation resumes with the worlds that are missing. ``DIR/eval.json``:
-  controllers: name -> {ratio_to_clairvoyant, final_mean, final_std, mean_curve, std_curve,
-                        best_count_curve, observed_mean_curve, observed_std_curve,
-                        final_per_world}
-``ratio_to_clairvoyant`` is final_mean / Clairvoyant's final_mean (null without Clairvoyant).
-``best_count_curve[t]`` counts the worlds where the controller has the lowest cost at step t
-among the non-clairvoyant controllers (ties count for each); null for Clairvoyant itself.
-With ``paired_against`` = NAME, every other controller also has ``paired`` (``Paired``): its
-final cost minus NAME's, world by world, and their statistics.
+done, so an interrupted evaluation resumes with the worlds that are missing. The report
+(``sim.eval_report.EvalReport``) is ``DIR/eval.json``; with ``paired_against`` = NAME, every
+other controller also has ``paired`` (``Paired``): its final cost minus NAME's, world by world,
+and their statistics.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +24,7 @@ from lpac_physics.atomic import write_text_atomic
 from lpac_physics.config import ConfigError, Scenario, from_toml, to_toml
 from lpac_physics.parallel import ParallelMap, SerialMap
 from lpac_physics.progress import Progress
+from lpac_physics.sim.eval_report import ControllerStats, EvalReport, Paired
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
 from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs, world_seed
@@ -62,31 +59,6 @@ def evaluate_world(task: EvalTask) -> dict:
     return out
 
 
-@dataclass(frozen=True)
-class Paired:
-    """A controller's final cost minus another's on the same worlds.
-
-    Attributes:
-      against: the other controller.
-      mean: mean difference over the worlds (negative: this controller ends lower).
-      standard_error: std of the differences (ddof 1) / sqrt(worlds); None for one world.
-      upper_95: one-sided 95 % upper confidence bound on the mean difference (Student's t,
-        worlds - 1 degrees of freedom); below 0 means lower with 95 % confidence. None for one
-        world.
-      wins: worlds where this controller ends strictly lower.
-      worlds: number of worlds.
-      per_world: the differences, world by world.
-    """
-
-    against: str
-    mean: float
-    standard_error: float | None
-    upper_95: float | None
-    wins: int
-    worlds: int
-    per_world: list[float]
-
-
 def paired_difference(final: np.ndarray, reference: np.ndarray, against: str) -> Paired:
     """``Paired`` of per-world final costs ``final`` against ``reference`` (same worlds)."""
     d = np.asarray(final, dtype=np.float64) - np.asarray(reference, dtype=np.float64)
@@ -118,8 +90,8 @@ def evaluate(
     parallel_map: ParallelMap | None = None,
     progress: bool | None = None,
     paired_against: str | None = None,
-) -> dict:
-    """Runs (or resumes) the evaluation into ``root``; returns the eval.json content."""
+) -> EvalReport:
+    """Runs (or resumes) the evaluation into ``root``; returns its report (``eval.json``)."""
     if worlds < 1:
         raise ValueError(f"--worlds must be >= 1, got {worlds}")
     if paired_against is not None and paired_against not in scenario.run.controllers:
@@ -158,14 +130,15 @@ def evaluate(
             results[tasks[i].index] = result
             bar.advance()
     report = summarise([results[w] for w in range(worlds)], scenario, seed, paired_against)
-    report["wall_time_s"] = time.perf_counter() - start
+    report = dataclasses.replace(report, wall_time_s=time.perf_counter() - start)
     write_outputs(root, report)
     return report
 
 
 def summarise(
     per_world: list[dict], scenario: Scenario, seed: int, paired_against: str | None = None
-) -> dict:
+) -> EvalReport:
+    """The report of the worlds' curves (``evaluate_world``'s, in world order)."""
     names = list(scenario.run.controllers)
     costs = {n: np.array([w["controllers"][n]["normalized_cost"] for w in per_world])
              for n in names}  # fmt: skip
@@ -179,67 +152,63 @@ def summarise(
         for c, n in enumerate(rivals):
             best[n] = (stack[c] <= lowest + 1e-12).sum(axis=0)
     expert_final = float(costs[EXPERT][:, -1].mean()) if EXPERT in costs else None
-    controllers = {}
+    controllers = []
     for n in names:
         final = costs[n][:, -1]
-        controllers[n] = {
-            "ratio_to_clairvoyant": (
-                float(final.mean()) / expert_final if expert_final else None
-            ),
-            "final_mean": float(final.mean()),
-            "final_std": float(final.std()),
-            "mean_curve": costs[n].mean(axis=0).tolist(),
-            "std_curve": costs[n].std(axis=0).tolist(),
-            "best_count_curve": best[n].tolist() if n in best else None,
-            "observed_mean_curve": observed[n].mean(axis=0).tolist(),
-            "observed_std_curve": observed[n].std(axis=0).tolist(),
-            "final_per_world": final.tolist(),
-        }
+        paired = None
         if paired_against is not None and n != paired_against:
             paired = paired_difference(final, costs[paired_against][:, -1], paired_against)
-            controllers[n]["paired"] = asdict(paired)
-    return {
-        "scenario": scenario.name,
-        "worlds": len(per_world),
-        "steps": scenario.run.steps,
-        "seed": seed,
-        "world_seeds": [w["seed"] for w in per_world],
-        "dt_s": scenario.control.dt_s,
-        "controllers": controllers,
-    }
+        controllers.append(ControllerStats(
+            name=n,
+            ratio_to_clairvoyant=float(final.mean()) / expert_final if expert_final else None,
+            final_mean=float(final.mean()),
+            final_std=float(final.std()),
+            mean_curve=costs[n].mean(axis=0),
+            std_curve=costs[n].std(axis=0),
+            best_count_curve=best.get(n),
+            observed_mean_curve=observed[n].mean(axis=0),
+            observed_std_curve=observed[n].std(axis=0),
+            final_per_world=final,
+            paired=paired,
+        ))  # fmt: skip
+    return EvalReport(
+        scenario=scenario.name,
+        worlds=len(per_world),
+        steps=scenario.run.steps,
+        seed=seed,
+        world_seeds=tuple(int(w["seed"]) for w in per_world),
+        dt_s=scenario.control.dt_s,
+        controllers=tuple(controllers),
+    )
 
 
-def write_outputs(root: Path, report: dict) -> None:
+def write_outputs(root: Path, report: EvalReport) -> None:
     """``eval.json`` and ``eval.csv``; the figures are ``viz.figures.write_eval_figures``'."""
-    write_text_atomic(root / "eval.json", json.dumps(report, indent=1) + "\n")
-    c = report["controllers"]
-    names = list(c)
-    lines = ["step," + ",".join(f"{n}_mean,{n}_std" for n in names)]
-    for t in range(report["steps"] + 1):
-        cells = (f"{c[n]['mean_curve'][t]:.8g},{c[n]['std_curve'][t]:.8g}" for n in names)
+    write_text_atomic(root / "eval.json", json.dumps(report.to_json(), indent=1) + "\n")
+    lines = ["step," + ",".join(f"{c.name}_mean,{c.name}_std" for c in report.controllers)]
+    for t in range(report.steps + 1):
+        cells = (f"{c.mean_curve[t]:.8g},{c.std_curve[t]:.8g}" for c in report.controllers)
         lines.append(f"{t}," + ",".join(cells))
     write_text_atomic(root / "eval.csv", "\n".join(lines) + "\n")
 
 
-def eval_table(report: dict) -> str:
-    w = max([24, *(len(n) + 2 for n in report["controllers"])])  # lpac:PATH names can be long
+def eval_table(report: EvalReport) -> str:
+    w = max([24, *(len(c.name) + 2 for c in report.controllers)])  # lpac:PATH can be long
     head = (
         f"{'controller':<{w}}{'final mean':>12}{'std':>9}{'/ clairvoyant':>15}{'best at end':>13}"
     )
     rows = [head, "-" * len(head)]
-    for n, c in report["controllers"].items():
-        ratio = "-" if c["ratio_to_clairvoyant"] is None else f"{c['ratio_to_clairvoyant']:.3f}"
-        best = "-" if c["best_count_curve"] is None else str(c["best_count_curve"][-1])
-        rows.append(f"{n:<{w}}{c['final_mean']:>12.4f}{c['final_std']:>9.4f}{ratio:>15}{best:>13}")
-    paired = {n: c["paired"] for n, c in report["controllers"].items() if "paired" in c}
+    for c in report.controllers:
+        ratio = "-" if c.ratio_to_clairvoyant is None else f"{c.ratio_to_clairvoyant:.3f}"
+        best = "-" if c.best_count_curve is None else str(int(c.best_count_curve[-1]))
+        rows.append(f"{c.name:<{w}}{c.final_mean:>12.4f}{c.final_std:>9.4f}{ratio:>15}{best:>13}")
+    paired = [(c.name, c.paired) for c in report.controllers if c.paired is not None]
     if paired:
-        against = next(iter(paired.values()))["against"]
-        rows += ["", f"final cost minus {against}'s, world by world:"]
+        rows += ["", f"final cost minus {paired[0][1].against}'s, world by world:"]
         head = f"{'controller':<{w}}{'mean':>12}{'std error':>11}{'95 % upper':>12}{'wins':>10}"
         rows += [head, "-" * len(head)]
-        for n, p in paired.items():
-            se = "-" if p["standard_error"] is None else f"{p['standard_error']:.4f}"
-            upper = "-" if p["upper_95"] is None else f"{p['upper_95']:+.4f}"
-            wins = f"{p['wins']}/{p['worlds']}"
-            rows.append(f"{n:<{w}}{p['mean']:>+12.4f}{se:>11}{upper:>12}{wins:>10}")
+        for n, p in paired:
+            se = "-" if p.standard_error is None else f"{p.standard_error:.4f}"
+            upper = "-" if p.upper_95 is None else f"{p.upper_95:+.4f}"
+            rows.append(f"{n:<{w}}{p.mean:>+12.4f}{se:>11}{upper:>12}{f'{p.wins}/{p.worlds}':>10}")
     return "\n".join(rows)

@@ -17,7 +17,7 @@ import numpy as np
 
 from lpac_physics.atomic import atomic_file
 from lpac_physics.config import POLICY_PREFIX, Scenario
-from lpac_physics.viz.eval_curves import EvalCurves
+from lpac_physics.sim.eval_report import EvalReport
 
 if TYPE_CHECKING:
     from lpac_physics.sim.runner import ControllerResult
@@ -145,19 +145,20 @@ def plot_run(out_dir: Path, scenario: Scenario, results: Sequence[ControllerResu
     plot_curves(curves, Path(out_dir) / "cost.png", dt_s=scenario.control.dt_s, title=title)
 
 
-def plot_eval_cost(ev: EvalCurves, path: Path) -> None:
+def plot_eval_cost(ev: EvalReport, path: Path) -> None:
     """Mean normalised cost over the worlds, with a +-1 std band (the paper's cost figure)."""
     styles = curve_styles([c.name for c in ev.controllers])
     with _figure(_step_label(ev.dt_s), "Normalized coverage cost", ev.title, path) as ax:
         for c in ev.controllers:
-            _line(ax, c.cost_mean, styles[c.name], c.cost_std)
+            _line(ax, c.mean_curve, styles[c.name], c.std_curve)
         _finish(ax, ev.steps, "best")
 
 
-def plot_eval_best_count(ev: EvalCurves, path: Path) -> bool:
+def plot_eval_best_count(ev: EvalReport, path: Path) -> bool:
     """Worlds where each ranked controller has the lowest cost, per step; False (nothing
     written) when no controller is ranked (only Clairvoyant ran)."""
-    ranked = [(c.name, c.best_count) for c in ev.controllers if c.best_count is not None]
+    ranked = [(c.name, c.best_count_curve) for c in ev.controllers
+              if c.best_count_curve is not None]  # fmt: skip
     if not ranked:
         return False
     styles = curve_styles([c.name for c in ev.controllers])
@@ -171,19 +172,19 @@ def plot_eval_best_count(ev: EvalCurves, path: Path) -> bool:
     return True
 
 
-def plot_eval_observed(ev: EvalCurves, path: Path) -> None:
+def plot_eval_observed(ev: EvalReport, path: Path) -> None:
     """Mean observed area in % of the world, with a +-1 std band where it was recorded."""
     styles = curve_styles([c.name for c in ev.controllers])
     ylabel = "Observed area (% of the world)"
     with _figure(_step_label(ev.dt_s), ylabel, ev.title, path) as ax:
         for c in ev.controllers:
-            std = None if c.observed_std is None else 100.0 * c.observed_std
-            _line(ax, 100.0 * c.observed_mean, styles[c.name], std)
+            std = None if c.observed_std_curve is None else 100.0 * c.observed_std_curve
+            _line(ax, 100.0 * c.observed_mean_curve, styles[c.name], std)
         _finish(ax, ev.steps, "best")
 
 
 def write_eval_figures(
-    ev: EvalCurves, out_dir: Path, formats: Sequence[str] = ("png",)
+    ev: EvalReport, out_dir: Path, formats: Sequence[str] = ("png",)
 ) -> list[Path]:
     """The three evaluation figures into ``out_dir`` as ``<stem>.<format>``; returns the files
     written (no best-count figure when only Clairvoyant ran)."""
