@@ -109,9 +109,9 @@ def cmd_generate(args: argparse.Namespace) -> int:
     report = generate(args.out, scenario, spec, make_parallel_map(args.workers), _progress(args))
     if not args.quiet:
         print(
-            f"{report['generated']} worlds generated ({report['worlds']} in {args.out}), "
-            f"{report['samples']} samples in {report['seconds']:.1f} s "
-            f"({report['samples_per_s']:.1f} samples/s)"
+            f"{report.generated} worlds generated ({report.worlds} in {args.out}), "
+            f"{report.samples} samples in {report.seconds:.1f} s "
+            f"({report.samples_per_s:.1f} samples/s)"
         )
     return 0
 
@@ -281,8 +281,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if not args.quiet:
         for h in history:
             print(
-                f"epoch {h['epoch']:>3}: train {h['train_loss']:.4f}  val {h['val_loss']:.4f}  "
-                f"{h['samples_per_s']:.1f} samples/s"
+                f"epoch {h.epoch:>3}: train {h.train_loss:.4f}  val {h.val_loss:.4f}  "
+                f"{h.samples_per_s:.1f} samples/s"
             )
         print(f"best policy: {Path(args.out) / 'best.pt'}")
     return 0
@@ -292,7 +292,9 @@ def _plot_losses(trainer: Any) -> None:
     """After each epoch: ``losses.png`` from the trainer's history (``losses.csv``)."""
     from lpac_physics.viz.figures import plot_losses
 
-    plot_losses(trainer.history, trainer.out_dir / "losses.png")
+    history = trainer.history
+    plot_losses([h.epoch for h in history], [h.train_loss for h in history],
+                [h.val_loss for h in history], trainer.out_dir / "losses.png")  # fmt: skip
 
 
 def cmd_eval(args: argparse.Namespace) -> int:

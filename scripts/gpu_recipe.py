@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     report = generate(args.out / "data", scenario, GenerationSpec(worlds=args.worlds,
                       seed=args.seed), make_parallel_map(args.workers))  # fmt: skip
     generated = time.perf_counter()
-    print(f"data: {report['generated']} worlds generated, {report['samples']} samples in "
+    print(f"data: {report.generated} worlds generated, {report.samples} samples in "
           f"{generated - start:.0f} s", flush=True)
     spec = TrainSpec(epochs=args.epochs, batch_samples=args.batch, lr=args.lr,
                      warmup_steps=args.warmup_steps, device=args.device,
@@ -60,8 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     trainer = Trainer(args.out / "data", args.out / "train", spec, LPACConfig(),
                       init_cnn=args.init_cnn)  # fmt: skip
     for h in trainer.run():
-        print(f"epoch {h['epoch']:>3}: train {h['train_loss']:.4f}  val {h['val_loss']:.4f}  "
-              f"{h['samples_per_s']:.0f} samples/s", flush=True)
+        print(f"epoch {h.epoch:>3}: train {h.train_loss:.4f}  val {h.val_loss:.4f}  "
+              f"{h.samples_per_s:.0f} samples/s", flush=True)
     print(f"trained in {time.perf_counter() - generated:.0f} s; policies in {args.out / 'train'}")
     return 0
 

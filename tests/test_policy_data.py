@@ -62,9 +62,9 @@ pytestmark = pytest.mark.usefixtures("single_threaded")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("data") / "expert"
     report = generate(root, SCENARIO, SPEC, SerialMap(), progress=False)
-    assert report["worlds"] == 2 and report["generated"] == 2
-    assert report["samples"] == sum(len(load_chunk(chunk_path(root, w))["steps"]) for w in (0, 1))
-    assert report["samples_per_s"] > 0
+    assert report.worlds == 2 and report.generated == 2
+    assert report.samples == sum(len(load_chunk(chunk_path(root, w))["steps"]) for w in (0, 1))
+    assert report.samples_per_s > 0
     return root
 
 
@@ -272,14 +272,14 @@ def test_resume_regenerates_only_the_missing_chunk(copy: Path, dataset: Path):
     stale = copy / "world-000001abcd.tmp"
     stale.write_bytes(b"half a chunk")
     report = generate(copy, SCENARIO, SPEC, progress=False)
-    assert report["generated"] == 1 and report["worlds"] == 2
-    assert report["samples"] == len(load_chunk(chunk_path(copy, 1))["steps"])
+    assert report.generated == 1 and report.worlds == 2
+    assert report.samples == len(load_chunk(chunk_path(copy, 1))["steps"])
     assert keep.stat().st_mtime_ns == before  # not rewritten
     assert chunks_equal(load_chunk(chunk_path(copy, 1)), load_chunk(chunk_path(dataset, 1)))
     assert not stale.exists()
     assert not list(copy.glob("*.tmp"))
     # nothing missing: nothing generated
-    assert generate(copy, SCENARIO, SPEC, progress=False)["generated"] == 0
+    assert generate(copy, SCENARIO, SPEC, progress=False).generated == 0
 
 
 def test_a_manifest_written_before_a_schema_addition_still_resumes(copy: Path):
@@ -294,7 +294,7 @@ def test_a_manifest_written_before_a_schema_addition_still_resumes(copy: Path):
     m["scenario"] = "\n".join(older)
     mpath.write_text(json.dumps(m))
     chunk_path(copy, 1).unlink()
-    assert generate(copy, SCENARIO, SPEC, progress=False)["generated"] == 1
+    assert generate(copy, SCENARIO, SPEC, progress=False).generated == 1
 
 
 def test_more_worlds_in_the_same_folder_is_other_settings(copy: Path):
@@ -345,7 +345,7 @@ def test_no_converged_samples_when_not_asked(tmp_path: Path):
 def test_process_map_gives_the_same_chunks_as_serial(dataset: Path, tmp_path: Path):
     root = tmp_path / "parallel"
     report = generate(root, SCENARIO, SPEC, ProcessMap(2), progress=False)
-    assert report["generated"] == 2
+    assert report.generated == 2
     for w in (0, 1):
         assert chunks_equal(load_chunk(chunk_path(dataset, w)), load_chunk(chunk_path(root, w)))
 
@@ -502,7 +502,7 @@ def test_an_old_manifest_without_episode_resumes_as_fixed(copy: Path):
     del m["spec"]["episode"]
     (copy / MANIFEST).write_text(json.dumps(m))
     chunk_path(copy, 1).unlink()
-    assert generate(copy, SCENARIO, SPEC, progress=False)["generated"] == 1
+    assert generate(copy, SCENARIO, SPEC, progress=False).generated == 1
     with pytest.raises(DatasetError, match="other settings"):
         generate(copy, SCENARIO, GenerationSpec(**{**SPEC.__dict__, "episode": "until-converged"}),
                  progress=False)  # fmt: skip

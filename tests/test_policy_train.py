@@ -162,11 +162,11 @@ def trained(data_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[T
 
 def test_trainer_writes_history_best_policy_and_curves(trained):
     trainer, history, out = trained
-    assert [h["epoch"] for h in history] == [1, 2]
+    assert [h.epoch for h in history] == [1, 2]
     for h in history:
-        assert h["train_loss"] > 0 and h["val_loss"] > 0 and h["samples_per_s"] > 0
+        assert h.train_loss > 0 and h.val_loss > 0 and h.samples_per_s > 0
     assert trainer.epoch == 2
-    assert trainer.best_val == min(h["val_loss"] for h in history)
+    assert trainer.best_val == min(h.val_loss for h in history)
     policy = load_policy(out / BEST)
     assert policy.model.config == SMALL
     assert policy.action_std == pytest.approx(trainer.action_std)
@@ -180,8 +180,8 @@ def test_trainer_writes_history_best_policy_and_curves(trained):
     rows = list(csv.DictReader((out / "losses.csv").open()))
     assert [int(r["epoch"]) for r in rows] == [1, 2]
     for r, h in zip(rows, history, strict=True):
-        assert float(r["train_loss"]) == pytest.approx(h["train_loss"])
-        assert float(r["val_loss"]) == pytest.approx(h["val_loss"])
+        assert float(r["train_loss"]) == pytest.approx(h.train_loss)
+        assert float(r["val_loss"]) == pytest.approx(h.val_loss)
     assert not (out / "losses.png").exists()  # drawn by the CLI (tests/test_cli_policy.py)
     assert (out / CHECKPOINT).is_file()
     assert not list(out.glob("*.tmp"))
@@ -255,7 +255,7 @@ def test_save_epochs_keeps_each_epochs_policy_and_may_be_turned_on_when_resuming
 def test_training_reduces_the_loss_with_a_larger_learning_rate(data_dir: Path, tmp_path: Path):
     spec = dataclasses.replace(SPEC, epochs=6, lr=3e-3, weight_decay=0.0, seed=2)
     history = Trainer(data_dir, tmp_path / "run", spec, SMALL).run(progress=False)
-    assert history[-1]["train_loss"] < 0.8 * history[0]["train_loss"]
+    assert history[-1].train_loss < 0.8 * history[0].train_loss
 
 
 def test_resume_continues_to_the_same_weights_as_a_straight_run(
@@ -269,11 +269,11 @@ def test_resume_continues_to_the_same_weights_as_a_straight_run(
     second = Trainer(data_dir, out, SPEC, SMALL)  # more epochs: allowed to change
     assert second.epoch == 1 and len(second.history) == 1
     history = second.run(progress=False)
-    assert [h["epoch"] for h in history] == [1, 2]
+    assert [h.epoch for h in history] == [1, 2]
     assert state_equal(second.model, straight.model)
     for a, b in zip(history, straight_history, strict=True):
-        assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-6)
-        assert a["val_loss"] == pytest.approx(b["val_loss"], rel=1e-6)
+        assert a.train_loss == pytest.approx(b.train_loss, rel=1e-6)
+        assert a.val_loss == pytest.approx(b.val_loss, rel=1e-6)
     # a finished run resumed with the same epochs does nothing more
     third = Trainer(data_dir, out, SPEC, SMALL)
     assert third.run(progress=False) == history
@@ -461,12 +461,12 @@ def test_the_recipe_saves_the_average_and_logs_the_rate(data_dir: Path, tmp_path
     assert state_equal(last, trainer.average.model)
     assert not state_equal(trainer.average.model, trainer.model)
     for h in history:  # the rate of each epoch's last step
-        want = learning_rate(spec.lr, h["epoch"] * steps - 1, spec.epochs * steps,
+        want = learning_rate(spec.lr, h.epoch * steps - 1, spec.epochs * steps,
                              spec.warmup_steps, True, spec.final_lr_fraction)  # fmt: skip
-        assert h["lr"] == pytest.approx(want)
+        assert h.lr == pytest.approx(want)
     with open(tmp_path / "run" / "losses.csv") as f:
         rows = list(csv.DictReader(f))
-    assert [float(r["lr"]) for r in rows] == pytest.approx([h["lr"] for h in history])
+    assert [float(r["lr"]) for r in rows] == pytest.approx([h.lr for h in history])
 
 
 def test_the_recipe_resumes_mid_epoch_to_the_straight_runs_weights_and_average(
@@ -551,8 +551,8 @@ def test_cached_features_train_as_the_frozen_cnn_does(
                      dataclasses.replace(base, mode="cached-features"), init_policy=trained_cnn)
     cached.run(progress=False)
     for a, b in zip(frozen.history, cached.history, strict=True):
-        assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-4)
-        assert a["val_loss"] == pytest.approx(b["val_loss"], rel=1e-4)
+        assert a.train_loss == pytest.approx(b.train_loss, rel=1e-4)
+        assert a.val_loss == pytest.approx(b.val_loss, rel=1e-4)
     for name, tensor in frozen.model.state_dict().items():
         torch.testing.assert_close(cached.model.state_dict()[name], tensor, atol=1e-5, rtol=1e-4)
     assert list((tmp_path / "cached" / "features").glob("*/*-identity.pt"))  # one per world

@@ -262,17 +262,36 @@ def _same_settings(existing: dict, scenario: Scenario, spec: GenerationSpec) -> 
         return False
 
 
+@dataclass(frozen=True)
+class GenerationReport:
+    """What one ``generate`` call did.
+
+    Attributes:
+      worlds: the dataset's worlds (``GenerationSpec.worlds``).
+      generated: worlds made by this call (the others were there: a resumed run).
+      samples: samples in the chunks made by this call.
+      seconds: its wall time.
+    """
+
+    worlds: int
+    generated: int
+    samples: int
+    seconds: float
+
+    @property
+    def samples_per_s(self) -> float:
+        return self.samples / self.seconds if self.seconds > 0 else 0.0
+
+
 def generate(
     root: str | Path,
     scenario: Scenario,
     spec: GenerationSpec,
     parallel_map: ParallelMap | None = None,
     progress: bool | None = None,
-) -> dict:
-    """Generates the missing worlds of a dataset in ``root`` (resuming what is there).
-
-    Returns {"worlds", "generated", "samples", "seconds", "samples_per_s"}. Raises DatasetError
-    if ``root`` holds a dataset made with other settings.
+) -> GenerationReport:
+    """Generates the missing worlds of a dataset in ``root`` (resuming what is there). Raises
+    DatasetError if ``root`` holds a dataset made with other settings.
     """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
@@ -309,14 +328,7 @@ def generate(
         for _, count in run(generate_world, tasks):
             samples += count
             bar.advance()
-    seconds = time.perf_counter() - start
-    return {
-        "worlds": spec.worlds,
-        "generated": len(tasks),
-        "samples": samples,
-        "seconds": seconds,
-        "samples_per_s": samples / seconds if seconds > 0 else 0.0,
-    }
+    return GenerationReport(spec.worlds, len(tasks), samples, time.perf_counter() - start)
 
 
 def _read_manifest(root: Path) -> dict:

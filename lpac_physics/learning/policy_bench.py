@@ -77,7 +77,7 @@ def datagen_figures() -> dict[str, float]:
     figures = {"datagen_samples_per_s_1_process": samples / (time.perf_counter() - t)}
     with tempfile.TemporaryDirectory() as tmp:
         report = generate(tmp, scenario, spec, ProcessMap(2), progress=False)
-    figures["datagen_samples_per_s_2_processes"] = report["samples_per_s"]
+    figures["datagen_samples_per_s_2_processes"] = report.samples_per_s
     return figures
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -56,6 +57,19 @@ MODES: tuple[Mode, ...] = ("full", "frozen-conv", "frozen-cnn", "cached-features
 # Settings a run may resume with changed: they decide how long it runs and what it writes, not
 # what it learns.
 RESUMABLE_CHANGES = frozenset({"epochs", "checkpoint_minutes", "save_epochs", "device"})
+
+
+@dataclass(frozen=True)
+class EpochRecord:
+    """One finished epoch: mean training loss over its batches, validation loss of the saved
+    model (the weights' average), its wall time, rate and last learning rate."""
+
+    epoch: int
+    train_loss: float
+    val_loss: float
+    seconds: float
+    samples_per_s: float
+    lr: float
 
 
 @dataclass(frozen=True)
@@ -313,7 +327,7 @@ class Trainer:
         self.batch_in_epoch = 0
         self.running = (0.0, 0)
         self.best_val = math.inf
-        self.history: list[dict] = []
+        self.history: list[EpochRecord] = []
         self._resume()
 
     # ----------------------------------------------------------------- checkpoints
@@ -334,7 +348,7 @@ class Trainer:
             "batch_in_epoch": self.batch_in_epoch,
             "running": list(self.running),
             "best_val": self.best_val,
-            "history": self.history,
+            "history": [asdict(h) for h in self.history],
             "action_mean": self.action_mean.tolist(),
             "action_std": self.action_std.tolist(),
         }
@@ -377,7 +391,7 @@ class Trainer:
         self.batch_in_epoch = int(state["batch_in_epoch"])
         self.running = (float(state["running"][0]), int(state["running"][1]))
         self.best_val = float(state["best_val"])
-        self.history = list(state["history"])
+        self.history = [EpochRecord(**h) for h in state["history"]]
 
     def _checkpoint(self) -> None:
         save_atomic(self._state(), self.out_dir / CHECKPOINT)
@@ -446,12 +460,12 @@ class Trainer:
             "spec": asdict(self.spec),
             "epochs_done": self.epoch,
             "best_val_loss": self.best_val,
-            "history": self.history,
+            "history": [asdict(h) for h in self.history],
         }
 
     def run(
         self, progress: bool | None = None, after_epoch: Callable[[Trainer], None] | None = None
-    ) -> list[dict]:
+    ) -> list[EpochRecord]:
         """Trains to ``spec.epochs``, calling ``after_epoch`` (e.g. to draw ``losses.csv``) once
         each epoch's files are written; on Ctrl-C writes a checkpoint at the last finished batch
         and re-raises, so the next run resumes exactly there."""
@@ -465,7 +479,7 @@ class Trainer:
 
     def _run(
         self, progress: bool | None, after_epoch: Callable[[Trainer], None] | None
-    ) -> list[dict]:
+    ) -> list[EpochRecord]:
         spec = self.spec
         bs = spec.batch_samples
         if spec.mode == "cached-features" and self.epoch < spec.epochs:
@@ -528,14 +542,14 @@ class Trainer:
                 self.action_std, bs, spec.bf16, self.val_features,
             )  # fmt: skip
             total, count = self.running
-            self.history.append({
-                "epoch": self.epoch + 1,
-                "train_loss": total / max(count, 1),
-                "val_loss": val,
-                "seconds": seconds,
-                "samples_per_s": seen / seconds if seconds > 0 else 0.0,
-                "lr": self.optimizer.param_groups[0]["lr"],
-            })  # fmt: skip
+            self.history.append(EpochRecord(
+                epoch=self.epoch + 1,
+                train_loss=total / max(count, 1),
+                val_loss=val,
+                seconds=seconds,
+                samples_per_s=seen / seconds if seconds > 0 else 0.0,
+                lr=self.optimizer.param_groups[0]["lr"],
+            ))  # fmt: skip
             self.epoch += 1
             self.batch_in_epoch = 0
             self.running = (0.0, 0)
@@ -552,9 +566,9 @@ class Trainer:
 
     def write_curves(self) -> None:
         path = self.out_dir / "losses.csv"
-        keys = ["epoch", "train_loss", "val_loss", "seconds", "samples_per_s", "lr"]
+        keys = [f.name for f in dataclasses.fields(EpochRecord)]
         with open(path, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(keys)
             for row in self.history:
-                w.writerow([row.get(k, "") for k in keys])
+                w.writerow([getattr(row, k) for k in keys])

@@ -205,12 +205,13 @@ def write_eval_figures(
     return written
 
 
-def plot_losses(history: Sequence[Mapping[str, float]], path: Path) -> None:
+def plot_losses(
+    epochs: Sequence[int], train_loss: Sequence[float], val_loss: Sequence[float], path: Path
+) -> None:
     """Training and validation loss per epoch (log scale)."""
     with _figure("Epoch", "MSE (normalised actions)", "training", path) as ax:
-        epochs = [h["epoch"] for h in history]
-        ax.plot(epochs, [h["train_loss"] for h in history], "o-", label="train")
-        ax.plot(epochs, [h["val_loss"] for h in history], "s-", label="validation")
-        if history and min(min(h["train_loss"], h["val_loss"]) for h in history) > 0:
+        ax.plot(epochs, train_loss, "o-", label="train")
+        ax.plot(epochs, val_loss, "s-", label="validation")
+        if len(epochs) and min(*train_loss, *val_loss) > 0:
             ax.set_yscale("log")
         ax.legend()
