@@ -572,6 +572,17 @@ def _toml_value(value: Any) -> str:
     raise TypeError(f"cannot write {type(value).__name__} to TOML")
 
 
+def same_scenario(stored_toml: object, scenario: Scenario) -> bool:
+    """Whether a scenario stored by ``to_toml`` resolves to ``scenario``. Compared as resolved
+    settings, so a key added to the schema later does not stop a job from resuming."""
+    if not isinstance(stored_toml, str):
+        return False
+    try:
+        return from_toml(stored_toml) == scenario
+    except (ConfigError, KeyError, TypeError):
+        return False
+
+
 def to_toml(scenario: Scenario) -> str:
     """The fully resolved scenario as TOML (every key, defaults included); loads back equal."""
     data = to_dict(scenario)

@@ -41,17 +41,11 @@ from typing import Literal
 import numpy as np
 
 from lpac_physics.atomic import atomic_file, write_text_atomic
-from lpac_physics.config import (
-    CONTROLLER_NAMES,
-    POLICY_PREFIX,
-    ConfigError,
-    Scenario,
-    from_toml,
-    to_toml,
-)
+from lpac_physics.config import CONTROLLER_NAMES, POLICY_PREFIX, Scenario, same_scenario, to_toml
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.cvt import ClairvoyantCVT
 from lpac_physics.control.mixing import ExpertMix
+from lpac_physics.job_folder import JobFolder, JobFolderError
 from lpac_physics.parallel import ParallelMap, SerialMap
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.progress import Progress
@@ -62,6 +56,7 @@ from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rng
 from lpac_physics.world.field import ImportanceField
 
 MANIFEST = "manifest.json"
+CHUNK_FILE = "world-{:06d}.npz"
 WORLD_ID_STRIDE = 1_000_000
 FORMAT = "lpac-physics/expert-data"
 UNTIL_CONVERGED = "until-converged"
@@ -71,7 +66,7 @@ FILTERED_FROM = "filtered_from"  # manifest key of a dataset made by ``until_con
 Episode = Literal["until-converged", "fixed"]
 
 
-class DatasetError(ValueError):
+class DatasetError(JobFolderError):
     """A dataset folder that cannot be used as asked; the message says why and what to do."""
 
 
@@ -134,8 +129,12 @@ class WorldTask:
     path: str
 
 
+def _folder(root: Path) -> JobFolder:
+    return JobFolder(root, MANIFEST, CHUNK_FILE, DatasetError)
+
+
 def chunk_path(root: Path, index: int) -> Path:
-    return root / f"world-{index:06d}.npz"
+    return _folder(root).item(index)
 
 
 class _EpisodeRecorder:
@@ -250,16 +249,19 @@ def _manifest(scenario: Scenario, spec: GenerationSpec) -> dict:
     return {"format": FORMAT, "version": 1, "spec": asdict(spec), "scenario": to_toml(scenario)}
 
 
-def _same_settings(existing: dict, scenario: Scenario, spec: GenerationSpec) -> bool:
-    """Compared as resolved settings, so keys added to the schema later do not break resuming."""
+def _resumable(existing: dict, root: Path, scenario: Scenario, spec: GenerationSpec) -> bool:
+    """Whether ``root``'s manifest ``existing`` was generated with these settings (compared as
+    resolved settings, so keys added to the schema later do not break resuming)."""
+    if FILTERED_FROM in existing:
+        raise DatasetError(
+            f"{root} was filtered from {existing[FILTERED_FROM]}, not generated; generate into "
+            "a new folder"
+        )
     # manifests written before ``episode`` existed describe "fixed" episodes
     saved = {"episode": FIXED, **existing.get("spec", {})}
     if saved != json.loads(json.dumps(asdict(spec))):
         return False
-    try:
-        return from_toml(existing["scenario"]) == scenario
-    except (ConfigError, KeyError, TypeError):
-        return False
+    return same_scenario(existing.get("scenario"), scenario)
 
 
 @dataclass(frozen=True)
@@ -294,33 +296,16 @@ def generate(
     DatasetError if ``root`` holds a dataset made with other settings.
     """
     root = Path(root)
-    root.mkdir(parents=True, exist_ok=True)
-    manifest = _manifest(scenario, spec)
-    mpath = root / MANIFEST
-    if mpath.exists():
-        existing = _read_manifest(root)
-        if FILTERED_FROM in existing:
-            raise DatasetError(
-                f"{root} was filtered from {existing[FILTERED_FROM]}, not generated; generate "
-                "into a new folder"
-            )
-        if not _same_settings(existing, scenario, spec):
-            raise DatasetError(
-                f"{root} holds a dataset generated with other settings; use a new folder, or the "
-                f"same settings to resume (see {mpath})"
-            )
-    else:
-        write_text_atomic(mpath, json.dumps(manifest, indent=2))
     if spec.driver != "clairvoyant":  # fail here, not in every worker
         make_controller(spec.driver, scenario, ImportanceField(np.zeros((1, 1))))
-    for stale in root.glob("*.tmp"):
-        stale.unlink()
-    missing = [w for w in range(spec.worlds) if not chunk_path(root, w).exists()]
-    tasks = [
-        WorldTask(w, scenario.replace(seed=world_seed(spec.seed, w)), spec,
-                  str(chunk_path(root, w)))
-        for w in missing
-    ]  # fmt: skip
+    folder = _folder(root)
+    folder.start(
+        _manifest(scenario, spec), lambda stored: _resumable(stored, root, scenario, spec),
+        f"{root} holds a dataset generated with other settings; use a new folder, or the same "
+        f"settings to resume (see {folder.settings_path})",
+    )
+    tasks = [WorldTask(w, scenario.replace(seed=world_seed(spec.seed, w)), spec,
+                       str(folder.item(w))) for w in folder.missing(spec.worlds)]  # fmt: skip
     run = parallel_map or SerialMap()
     samples = 0
     start = time.perf_counter()
@@ -332,17 +317,15 @@ def generate(
 
 
 def _read_manifest(root: Path) -> dict:
-    path = root / MANIFEST
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
+    folder = _folder(root)
+    data = folder.settings("regenerate the dataset")
+    if data is None:
         raise DatasetError(
             f"{root} is not a dataset: {MANIFEST} is missing; pass a folder written by "
             "`lpac-physics generate --out DIR`"
-        ) from None
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{path} is not valid JSON ({exc}); regenerate the dataset") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        )
+    path = folder.settings_path
+    if data.get("format") != FORMAT:
         raise DatasetError(f"{path} is not an lpac-physics expert-data manifest")
     return data
 

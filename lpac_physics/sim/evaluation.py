@@ -21,7 +21,8 @@ import numpy as np
 from scipy import stats
 
 from lpac_physics.atomic import write_text_atomic
-from lpac_physics.config import ConfigError, Scenario, from_toml, to_toml
+from lpac_physics.config import Scenario, same_scenario, to_toml
+from lpac_physics.job_folder import JobFolder
 from lpac_physics.parallel import ParallelMap, SerialMap
 from lpac_physics.progress import Progress
 from lpac_physics.sim.eval_report import ControllerStats, EvalReport, Paired
@@ -31,6 +32,8 @@ from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rng
 from lpac_physics.world.field import ImportanceField
 
 EXPERT = "clairvoyant"
+SETTINGS = "settings.json"
+WORLD_FILE = "worlds/world-{:06d}.json"
 
 
 @dataclass(frozen=True)
@@ -68,20 +71,6 @@ def paired_difference(final: np.ndarray, reference: np.ndarray, against: str) ->
     return Paired(against, float(d.mean()), se, upper, int((d < 0).sum()), m, d.tolist())
 
 
-def _same_settings(stored: dict, scenario: Scenario, worlds: int, seed: int) -> bool:
-    """Compared as resolved settings, so keys added to the schema later do not break resuming."""
-    if stored.get("worlds") != worlds or stored.get("seed") != seed:
-        return False
-    try:
-        return from_toml(stored["scenario"]) == scenario
-    except (ConfigError, KeyError, TypeError):
-        return False
-
-
-def _world_path(root: Path, index: int) -> Path:
-    return root / "worlds" / f"world-{index:06d}.json"
-
-
 def evaluate(
     root: str | Path,
     scenario: Scenario,
@@ -102,27 +91,20 @@ def evaluate(
     for name in scenario.run.controllers:  # a bad name or policy file fails here, not per world
         make_controller(name, scenario, ImportanceField(np.zeros((1, 1))))
     root = Path(root)
-    (root / "worlds").mkdir(parents=True, exist_ok=True)
-    settings = {"scenario": to_toml(scenario), "worlds": worlds, "seed": seed}
-    spath = root / "settings.json"
-    if spath.exists():
-        if not _same_settings(json.loads(spath.read_text()), scenario, worlds, seed):
-            raise ValueError(
-                f"{root} holds an evaluation with other settings; use a new --out folder or the "
-                "same settings to resume it"
-            )
-    else:
-        write_text_atomic(spath, json.dumps(settings, indent=1) + "\n")
+    folder = JobFolder(root, SETTINGS, WORLD_FILE)
+    folder.start(
+        {"scenario": to_toml(scenario), "worlds": worlds, "seed": seed},
+        lambda stored: (stored.get("worlds"), stored.get("seed")) == (worlds, seed)
+        and same_scenario(stored.get("scenario"), scenario),
+        f"{root} holds an evaluation with other settings; use a new --out folder or the same "
+        "settings to resume it",
+    )
     write_text_atomic(root / "scenario.toml", to_toml(scenario))
-    results: dict[int, dict] = {}
-    tasks = []
-    for w in range(worlds):
-        path = _world_path(root, w)
-        if path.exists():
-            results[w] = json.loads(path.read_text())
-        else:
-            s = scenario.replace(seed=world_seed(seed, w))
-            tasks.append(EvalTask(w, s, str(path)))
+    missing = folder.missing(worlds)
+    results = {w: json.loads(folder.item(w).read_text()) for w in range(worlds)
+               if w not in missing}  # fmt: skip
+    tasks = [EvalTask(w, scenario.replace(seed=world_seed(seed, w)), str(folder.item(w)))
+             for w in missing]  # fmt: skip
     start = time.perf_counter()
     run = parallel_map or SerialMap()
     with Progress(len(tasks), "eval", unit="world", enabled=progress) as bar:
