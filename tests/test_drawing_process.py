@@ -289,9 +289,9 @@ def test_a_frame_waits_by_the_viewer_duty_and_frames_on_the_cpu_are_counted(
     live = DrawingProcess(sink, Pacing(viewer_duty=0.1))
     with VizObserver([live]) as observer:
         run_with(observer, scenario, field, starts)
-    wait_s = live.next_due_s - time.monotonic()  # set by the last frame's answer, read by close
+    drawn_s, _, viewers_s, _ = live._drawn  # the last frame's answer, when it came
     assert live.frames == 2 and live.frames_on_cpu == (2 if on_cpu else 0)  # start and last
-    assert 9.0 - 3.0 < wait_s <= 9.0
+    assert viewers_s == 1.0 and live.next_due_s - drawn_s >= 9.0 - 1e-9
 
 
 class SlowedClock:
@@ -374,25 +374,31 @@ def test_frames_wait_in_proportion_to_drawing_to_the_viewers_and_to_the_loop_los
 def test_frames_no_viewer_watches_come_at_most_every_unwatched_interval(
     tmp_path: Path, viewers: int
 ) -> None:
-    """On the loop's clock every step takes 0.02 s longer. With no viewer showing the frames
-    they are at least ``unwatched_interval_s`` (1 s, 50 such steps) apart; with one watching,
-    nothing else paces them (``UNPACED``) and they come every few clean steps (the child's
-    first frame of sensed area, compiling its kernels, may take longer)."""
+    """On the loop's clock every step takes 0.02 s longer (and 10 ms of real sleep). With no
+    viewer showing the frames they are at least ``unwatched_interval_s`` (1 s) apart on that
+    clock; with one watching, nothing else paces them (``UNPACED``): the next is due at once.
+    Gaps are read on the loop's clock, so a loaded machine changes how many steps lie between
+    frames, not what is asserted."""
     clock = SlowedClock()
     live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl", viewers=viewers),
                           replace(UNPACED, unwatched_interval_s=1.0), clock=clock)  # fmt: skip
+    step_clock: dict[int, float] = {}
 
     class SlowSteps(VizObserver):
         def on_step(self, state) -> None:
             clock.slow(0.02)
+            time.sleep(0.01)
+            step_clock[state.step] = clock()
             super().on_step(state)
 
     scenario, field, starts = small_run(steps=400)
     with SlowSteps([live], clock=clock) as observer:
         run_with(observer, scenario, field, starts)
     steps = [f[0] for f in drawn(tmp_path / "d.pkl")["frames"]][:-1]  # the last always comes
-    gaps = np.diff(steps)
+    # from the first loop frame on: the start frame's answer came before step 0
+    gaps_s = np.diff([step_clock[k] for k in steps[1:]])
+    wait_s = live.next_due_s - live._drawn[0]  # what the last answer made the next frame wait
     if viewers:
-        assert len(steps) > 9 and np.median(gaps) < 30, steps
+        assert wait_s < 1.0 and len(steps) >= 4, (steps, wait_s)
     else:
-        assert 3 <= len(steps) <= 9 and gaps.min() >= 30, steps
+        assert wait_s >= 1.0 and len(steps) >= 3 and gaps_s.min() >= 1.0, (steps, gaps_s)

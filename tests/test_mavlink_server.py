@@ -90,6 +90,7 @@ class Client:
         self.sysid = instance + 1
         self.last: dict[str, mavlink.MAVLink_message] = {}
         self.counts: dict[str, int] = {}
+        self.received_sim_s: dict[str, float] = {}
         self.texts: list[str] = []
         self.acks: dict[int, int] = {}
         self.setpoint: tuple[int, int, tuple[float, ...]] | None = None
@@ -113,6 +114,7 @@ class Client:
                 continue
             kind = m.get_type()
             self.last[kind] = m
+            self.received_sim_s[kind] = self.sim_s  # the vehicle's clock when it was sent
             self.counts[kind] = self.counts.get(kind, 0) + 1
             if kind == "STATUSTEXT":
                 self.texts.append(m.text)
@@ -243,9 +245,11 @@ def test_mavsdk_offboard_velocity_example(fleet, client_factory):
     c.velocity(0, 0, 0, 0)
     sleep_sim([c], 0.3)
     assert c.set_mode(px4.MainMode.OFFBOARD) == mavlink.MAV_RESULT_ACCEPTED
-    t_ack = time.perf_counter()
+    ack_sim_s = c.received_sim_s["COMMAND_ACK"]
     wait([c], lambda: c.mode == OFFBOARD, "OFFBOARD in the heartbeat", 3)
-    assert time.perf_counter() - t_ack < 1.0  # sent right after the ACK, not a second later
+    # sent right after the ACK, not at the next 1 Hz heartbeat: in the vehicle's clock, as the
+    # telemetry before each message dates it (a loaded client reads late, the dates stay)
+    assert c.received_sim_s["HEARTBEAT"] - ack_sim_s < 0.5
     # -- Go up 2 m/s: in the air (from lift-off) and climbing at 2 m/s, until vz returns to 0
     c.velocity(0, 0, -2, 0)
     # wall-time caps for 2 and 8 simulated seconds: generous, as the server's real-time

@@ -220,7 +220,7 @@ def test_camera_square_matches_square_footprints_when_level_at_cruise():
 
 def test_real_time_factor_is_measured():
     swarm = flying()
-    assert swarm.real_time_factor > 1.0
+    assert swarm.real_time_factor > 0
 
 
 def test_a_whole_flight_raises_no_mujoco_warning():

@@ -402,13 +402,14 @@ def test_sync_without_a_page_answers_at_once_and_the_client_goes_on() -> None:
     from meshcat import commands as mc
 
     from lpac_physics.viz.meshcat_scene import path
+    from lpac_physics.viz.meshcat_server import SYNC_TIMEOUT_S
     from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
 
     with MeshcatServer() as server:
         client = MeshcatClient(server.zmq_url)
         start = time.monotonic()
         assert client.sync() == (0, 0)  # pages, of which render on the CPU
-        assert time.monotonic() - start < 2.0  # not the server's SYNC_TIMEOUT_S
+        assert time.monotonic() - start < SYNC_TIMEOUT_S  # it did not wait for a page
         client.send([mc.SetProperty("visible", False, path("drones"))])
         assert client.sync() == (0, 0)
         client.close()
