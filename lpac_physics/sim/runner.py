@@ -1,4 +1,9 @@
-"""The run loop: one controller on one world from given starts, on the scenario's backend."""
+"""The run loop: one controller on one world, on the scenario's backend or a given one.
+
+It is the only loop that steps robots: ``run`` and ``eval``, expert-data generation (an
+``ExpertMix`` controller and a recording observer), ``bench`` and ``fly`` (the MAVLink fleet as the
+backend) all run it; observers watch each step, ``stop_when`` ends a run early.
+"""
 
 from __future__ import annotations
 
