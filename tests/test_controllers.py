@@ -247,14 +247,14 @@ def test_the_expert_mix_executes_one_answer_per_step_and_keeps_both():
 
     for beta, who in ((1.0, 0), (0.0, 1)):
         r, seen, answers = mixed(beta)
-        for executed, pair in zip(seen.commands, answers, strict=True):
+        for executed, pair in zip(seen.commands[:-1], answers, strict=True):
             np.testing.assert_array_equal(executed, pair[who])
         alone = run_controller(make_controller(("clairvoyant", "decentralized-cvt")[who], s,
                                                field), s, field, starts, 15)  # fmt: skip
         np.testing.assert_array_equal(r.final_positions_m, alone.final_positions_m)
     r, seen, answers = mixed(0.5)
     chose = [int(np.array_equal(c, a[1]) and not np.array_equal(a[0], a[1]))
-             for c, a in zip(seen.commands, answers, strict=True)]  # fmt: skip
+             for c, a in zip(seen.commands[:-1], answers, strict=True)]  # fmt: skip
     assert 0 < sum(chose) < len(chose)  # both flew some steps
     np.testing.assert_array_equal(mixed(0.5)[0].final_positions_m, r.final_positions_m)
     with pytest.raises(ValueError, match="expert_probability"):
