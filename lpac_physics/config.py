@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lpac_physics.physics.camera import MOUNTS, CameraParams
+from lpac_physics.physics.camera import MAPPED_AT, MOUNTS, CameraParams
 from lpac_physics.physics.gps import GpsParams
 from lpac_physics.physics.params import FOOTPRINT_SIDE_M, PhysicsConfig, check_rates
 
@@ -158,6 +158,12 @@ class PhysicsSection:
         "mujoco: the camera on a nadir gimbal (footprint: the fov square at the drone's "
         "altitude) or fixed to the airframe (tilting moves and stretches it)",
         choices=MOUNTS,
+    )  # fmt: skip
+    camera_mapped_at: str = _spec(
+        _CAMERA.mapped_at,
+        "mujoco: each image is mapped at the drone's GPS fix, as a real vehicle georeferences "
+        "it, or at its true position (an ideal map: the paper's noise study)",
+        choices=MAPPED_AT,
     )  # fmt: skip
     gps_rate_hz: float = _spec(
         _GPS.rate_hz, "mujoco: GPS fixes per second; the period is a whole number of ticks",
@@ -324,7 +330,7 @@ def physics_config(s: Scenario) -> PhysicsConfig:
         ),
         camera=CameraParams.for_footprint(
             s.sensor.fov_m, p.cruise_altitude_m, max_depth_m=p.camera_max_depth_m,
-            mount=p.camera_mount,
+            mount=p.camera_mount, mapped_at=p.camera_mapped_at,
         ),
     )
     try:

@@ -143,7 +143,7 @@ def test_the_ceiling_is_checked_against_the_cruise_altitude():
 
 def test_the_camera_footprint_grows_with_the_altitude_flown():
     # a nadir gimbal: the footprint is the square of side 2 tan(half fov) z at the true altitude
-    # z; above the camera's 30 m depth limit it sees nothing
+    # z, mapped at the GPS position; above the camera's 30 m depth limit it sees nothing
     swarm = swarm_of(((50.0, 50.0), (200.0, 50.0), (50.0, 200.0)))
     swarm.set_altitude_setpoints(np.array([0, 1, 2]), np.array([10.0, 25.0, 32.0]))
     swarm.takeoff(max_time_s=30.0)
@@ -155,7 +155,7 @@ def test_the_camera_footprint_grows_with_the_altitude_flown():
     print(f"altitudes {z.round(3).tolist()}: cells {cells.tolist()}, squares {side**2}")
     assert cells[2] == 0
     for k in (0, 1):
-        want = square_footprints(swarm.true_positions_m[k : k + 1], float(side[k]), 1.0)
+        want = square_footprints(swarm.measured_positions_m[k : k + 1], float(side[k]), 1.0)
         np.testing.assert_array_equal(cols[robots == k], want[1])
         assert np.abs((hi - lo)[robots == k] - (want[3] - want[2])).max() <= 1
     assert cells[1] / cells[0] == pytest.approx((25.0 / 10.0) ** 2, rel=0.03)

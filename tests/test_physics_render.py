@@ -90,11 +90,14 @@ def test_the_footprint_drawn_on_the_ground_fills_exactly_the_frustum(field, posi
 
 def test_a_flying_drone_renders_what_it_senses(field):
     # a body-fixed camera on a drone speeding up (tilted), pose from the swarm: the cells it
-    # senses, painted on the ground, fill its rendered view
+    # senses, painted on the ground, fill its rendered view (an exact GPS, as footprints are
+    # mapped at the GPS position)
+    from lpac_physics.physics.gps import GpsParams
     from lpac_physics.physics.params import PhysicsConfig
     from lpac_physics.physics.swarm import MujocoSwarm
 
-    config = PhysicsConfig(camera=CameraParams(1.6, mount="body"))
+    exact = GpsParams(noise_sigma_m=0.0, bias_sigma_m=0.0)
+    config = PhysicsConfig(camera=CameraParams(1.6, mount="body"), gps=exact)
     swarm = MujocoSwarm(np.array([[60.0, 60.0]]), field.size_m, 0.2, 5.0, config)
     swarm.takeoff()
     for _ in range(3):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lpac_physics.physics.camera import CameraParams
 from lpac_physics.physics.gps import GpsParams
 from lpac_physics.physics.params import PhysicsConfig, check_rates
 from lpac_physics.physics.swarm import Mode, MujocoSwarm
@@ -198,7 +199,7 @@ def test_footprints_feed_the_sensed_maps():
     sensed.add_footprints(*swarm.footprints(field.resolution_m))
     # level at ~20 m: each drone sees the paper's 64 m x 64 m square (up to a row at the edges)
     want = SensedMaps(field, swarm.num_robots)
-    want.sense_square(swarm.true_positions_m, 64.0)
+    want.sense_square(swarm.measured_positions_m, 64.0)
     got, ref = sensed.robots.cells, want.robots.cells
     print(f"cells per drone: camera {got.tolist()} vs square {ref.tolist()}")
     assert (np.abs(got - ref) <= 2 * 64).all()
@@ -208,14 +209,25 @@ def test_footprints_feed_the_sensed_maps():
     assert 0 not in robots and set(robots.tolist()) == {1, 2, 3}
 
 
-def test_camera_square_matches_square_footprints_when_level_at_cruise():
+def test_camera_square_is_mapped_at_the_gps_position_when_level_at_cruise():
     swarm = flying()
     for _ in range(30):
         swarm.step(np.zeros((4, 2)))
+    assert not np.allclose(swarm.measured_positions_m, swarm.true_positions_m, atol=0.5)
     robots, cols, lo, hi = swarm.footprints(1.0)
-    ref = square_footprints(swarm.true_positions_m, 64.0, 1.0)
+    ref = square_footprints(swarm.measured_positions_m, 64.0, 1.0)
     assert len(robots) == len(ref[0]) and (hi - lo == 64).all()
     np.testing.assert_array_equal(cols, ref[1])
+
+
+def test_an_ideal_map_places_the_camera_square_at_the_true_position():
+    swarm = flying(camera=CameraParams.for_footprint(64.0, 20.0, mapped_at="true"))
+    for _ in range(30):
+        swarm.step(np.zeros((4, 2)))
+    _, cols, _, _ = swarm.footprints(1.0)
+    np.testing.assert_array_equal(cols, square_footprints(swarm.true_positions_m, 64.0, 1.0)[1])
+    with pytest.raises(ValueError, match="mapped_at must be one of gps, true"):
+        CameraParams.for_footprint(64.0, 20.0, mapped_at="estimate")
 
 
 def test_real_time_factor_is_measured():

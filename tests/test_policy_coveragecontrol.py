@@ -198,3 +198,14 @@ def test_cli_bad_inputs_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixtu
         assert code.value.code == 2
         assert "required: --" in capsys.readouterr().err
     assert not Path("o.pt").exists()
+
+
+def test_the_shipped_policy_has_a_coveragecontrol_form():
+    from lpac_physics.sim.registry import SHIPPED_POLICY
+
+    shipped = load_policy(SHIPPED_POLICY)
+    back = from_coveragecontrol(to_coveragecontrol(shipped))
+    assert back.model.config == shipped.model.config
+    for (key, ours), theirs in zip(shipped.model.state_dict().items(),
+                                   back.model.state_dict().values(), strict=True):  # fmt: skip
+        assert torch.equal(ours, theirs), key

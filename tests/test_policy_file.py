@@ -232,11 +232,12 @@ def test_a_version_1_file_loads_as_the_relu_head_with_plain_positions(tmp_path: 
     torch.testing.assert_close(forward(loaded), forward(old), rtol=0, atol=0)
 
 
-def test_the_shipped_policy_still_loads():
+def test_the_shipped_policy_loads_in_the_reference_architecture():
     from lpac_physics.sim.registry import SHIPPED_POLICY
 
     policy = load_policy(SHIPPED_POLICY)
-    assert policy.model.config.head == "relu" and policy.model.num_parameters() == 1_806_146
+    assert policy.model.config == LPACConfig() and policy.model.num_parameters() == 1_806_210
+    assert policy.stop_speed_mps == 1.5
 
 
 @pytest.mark.parametrize("bad", [(1.0, 0.0), (1.0, float("nan")), (1.0, 2.0, 3.0), "x"])

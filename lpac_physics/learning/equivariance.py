@@ -5,8 +5,8 @@ so the ideal policy is equivariant: f(g x) = T_g f(x), with T_g the 2 x 2 orthog
 acting on velocities. Training sees a random g per sample, but a finite run leaves the network
 f = h + b + r: an equivariant part h, a constant b in the network's own frame, and a remainder
 r. The constant is the harmful part in closed loop: every robot, everywhere, gets the same push,
-which the shipped behaviour-cloned policy turned into a drift of 50-110 m to the west over 900
-steps (lpac_physics/assets/lpac-k3/README.md).
+which a behaviour-cloned policy of this project (a push of (-0.130, -0.030) m/s) turned into a
+drift of 50-110 m to the west over 900 steps.
 
 ``symmetry_bias`` estimates b as the mean over samples x and symmetries g of
 f(g x) - T_g e(x), where e(x) = (1/8) sum_g' T_g'^-1 f(g' x) is the group average. For

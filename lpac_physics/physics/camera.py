@@ -39,6 +39,9 @@ import numpy as np
 
 _EPS = 1e-12  # |normal_y| below this is a constraint on x alone
 MOUNTS = ("gimbal", "body")
+# where a drone maps its image: at its GPS fix, as a real vehicle georeferences it, or at its
+# true position (an ideal map)
+MAPPED_AT = ("gps", "true")
 _VERTEX_TOL_M = 1e-7  # m; slack when testing polygon vertices against the five constraints
 
 
@@ -56,12 +59,17 @@ class CameraParams:
     # any pitch (5278 cells at 11 deg, 2650 at 27 deg; 35876 at 26 deg with 100 m)
     mount: str = "gimbal"  # "gimbal": nadir-pointing, heading with the body; "body": fixed to
     # the airframe (module docstring)
+    mapped_at: str = "gps"  # MAPPED_AT; "gps": the latest image is centred where the drone's
+    # controller is told it is, as on a real vehicle
 
     def __post_init__(self) -> None:
         if self.mount not in MOUNTS:
             raise ValueError(
                 f"CameraParams.mount must be one of {', '.join(MOUNTS)}, got {self.mount!r}"
             )
+        if self.mapped_at not in MAPPED_AT:
+            raise ValueError(f"CameraParams.mapped_at must be one of {', '.join(MAPPED_AT)}, "
+                             f"got {self.mapped_at!r}")  # fmt: skip
         if not (math.isfinite(self.half_fov_tan) and self.half_fov_tan > 0):
             raise ValueError(f"CameraParams.half_fov_tan must be > 0, got {self.half_fov_tan}")
         if not self.max_depth_m > 0:
@@ -74,14 +82,16 @@ class CameraParams:
         altitude_m: float,
         max_depth_m: float | None = None,
         mount: str | None = None,
+        mapped_at: str | None = None,
     ) -> CameraParams:
         """The camera that sees a square of ``side_m`` when level at ``altitude_m`` (depth limit
-        ``max_depth_m`` and ``mount``, default the class defaults)."""
+        ``max_depth_m``, ``mount`` and ``mapped_at``, default the class defaults)."""
         if not (side_m > 0 and altitude_m > 0):
             raise ValueError(f"need side_m > 0 and altitude_m > 0, got {side_m}, {altitude_m}")
         depth = cls.max_depth_m if max_depth_m is None else max_depth_m
         return cls(half_fov_tan=side_m / (2.0 * altitude_m), max_depth_m=depth,
-                   mount=cls.mount if mount is None else mount)  # fmt: skip
+                   mount=cls.mount if mount is None else mount,
+                   mapped_at=cls.mapped_at if mapped_at is None else mapped_at)  # fmt: skip
 
     @property
     def fov_deg(self) -> float:

@@ -256,13 +256,21 @@ class MujocoSwarm:
         return pose[0:3].copy(), camera_rotations(rot, self.config.camera)[0]
 
     def footprints(self, resolution_m: float) -> tuple[np.ndarray, ...]:
-        """Camera footprints of the flying drones at their true poses, the camera on its mount
-        (``config.camera.mount``: a nadir gimbal or the airframe): (robots, cols, lo, hi) for
-        ``SensedMaps.add_footprints`` (see ``camera.camera_footprints``)."""
+        """Camera footprints of the flying drones, the camera on its mount (``config.camera.mount``:
+        a nadir gimbal or the airframe): (robots, cols, lo, hi) for ``SensedMaps.add_footprints``
+        (see ``camera.camera_footprints``).
+
+        Each footprint's shape comes from the drone's true altitude and attitude. With
+        ``camera.mapped_at = "gps"`` it is placed where the drone's GPS puts it: a robot maps its
+        image at its own position estimate, so its latest image is centred on the position its
+        controller is given, as on a real vehicle (the importance read there is the field's, off
+        by the GPS error); with "true", at the true position."""
         idx = np.flatnonzero(self.active)
         pose = self._qpos[idx]
         rot = camera_rotations(rotations_from_quaternions(pose[:, 3:7]), self.config.camera)
-        robots, cols, lo, hi = camera_footprints(pose[:, 0:3], rot, self.config.camera,
+        xy = self._measured[idx] if self.config.camera.mapped_at == "gps" else pose[:, 0:2]
+        mapped_at = np.column_stack([xy, pose[:, 2]])
+        robots, cols, lo, hi = camera_footprints(mapped_at, rot, self.config.camera,
                                                  resolution_m)  # fmt: skip
         return idx[robots], cols, lo, hi
 

@@ -35,7 +35,7 @@ class LPACController:
       name: how the controller is reported.
       bf16: run the CNN in bfloat16 (see ``policy.inference``); None = if the CPU is fast at it.
       group_average: average the network over the square's 8 symmetries at every step
-        (``equivariance.group_averaged_velocities``): exactly equivariant, 8 x the network's
+        (``symmetry.group_averaged_velocities``): exactly equivariant, 8 x the network's
         cost. A diagnostic (scripts/mirror_probe.py); the shipped policy runs without it.
     """
 

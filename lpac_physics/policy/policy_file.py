@@ -49,8 +49,8 @@ class Policy:
       stop_speed_mps: a robot whose command is slower than this is commanded 0 (m/s; 0 = off).
         The CVT baselines' law stops a robot at its goal exactly and freezes it once it stops
         moving (``GoalSeekingLaw``); a regression network has no such fixed point and leaves a
-        small residual velocity at rest (lpac_physics/assets/lpac-k3/README.md), which this rule
-        removes. Chosen in closed loop on selection worlds, not learned.
+        residual velocity where the expert would rest, which this rule removes. Chosen in closed
+        loop on selection worlds, not learned (lpac_physics/assets/lpac-k3/README.md).
       info: free-form training record (dataset, epochs, losses) kept with the weights.
     """
 

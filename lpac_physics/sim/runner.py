@@ -133,8 +133,9 @@ def run_controller(
     None: the robots are where the backend has them).
 
     The robots take off first (MuJoCo; nothing for points). Sensing happens then and after every
-    move (each robot's footprint where it truly is). Controllers get the measured positions
-    (GPS on MuJoCo), clipped to the world they know. The cost is scored on the true positions of
+    move (MuJoCo: each camera footprint mapped at the drone's GPS position, see
+    ``MujocoSwarm.footprints``). Controllers get the measured positions (GPS on MuJoCo), clipped
+    to the world they know. The cost is scored on the true positions of
     the robots still in the run: a robot lost to an event (``events``) stops counting, while its
     teammates' controllers keep seeing its last position (with no robot left, the last
     positions of all are scored). ``observers`` are shown the start, every step from step 0
