@@ -455,9 +455,10 @@ def test_run_with_the_viewer_says_how_many_frames_it_drew(
     assert (both is None) != (copying_only is None), drawn[0]
     if both is not None:
         total, frames, copying = (float(v) for v in both.groups())
-        assert 0 < copying < 20 and abs(total - frames - copying) <= 0.11, drawn[0]
+        # a share printed to 0.1 %: on a loaded machine the copies' share rounds to 0.0
+        assert 0 <= copying < 20 and abs(total - frames - copying) <= 0.11, drawn[0]
     else:
-        assert 0 < float(copying_only.group(1)) < 20, drawn[0]
+        assert 0 <= float(copying_only.group(1)) < 20, drawn[0]
 
 
 def test_the_viewer_line_names_a_page_that_renders_on_the_cpu() -> None:

@@ -25,8 +25,9 @@ class Backend(Protocol):
 
     ``true_positions_m`` (N, 2) drive the cost; ``measured_positions_m`` (N, 2) are what
     controllers get (GPS on the physics backend). ``sense`` adds what the robots see to their
-    sensed maps (the physics backend maps each camera image at the GPS fix by default). ``active`` (N,) marks robots still in the
-    run; a robot lost to an event (``events``) keeps its last position and ignores commands.
+    sensed maps (the physics backend maps each camera image at the GPS fix by default).
+    ``active`` (N,) marks robots still in the run; a robot lost to an event (``events``) keeps
+    its last position and ignores commands.
     ``time_s`` is simulated time, takeoff included; ``collisions`` counts robot-robot contacts.
     A command u means what it means to the kinematic points, p <- p + u dt: the MuJoCo drones
     fly it as that motion from where they are (``physics.lowlevel``), so the same controllers
