@@ -346,10 +346,10 @@ def test_the_loop_time_frames_cost_is_measured_and_kept_to_the_loop_duty(
     estimated = phases if meter.estimated == len(phases) else phases[:-1]
     busy_steps = sum(len(p) for p in estimated)
     assert meter.estimated == len(estimated) >= 2, (meter, phases)
-    # what was added to those steps; their real times (a few ms, more on a loaded machine, where
-    # the drawing process takes from the loop too) differ little
+    # what was added to those steps, plus what their real times differ by: a few ms, on a loaded
+    # machine (the drawing process taking from the loop too) up to ~0.15 s a busy step
     lost_s = 1.21 * busy_steps
-    assert meter.lost_s == pytest.approx(lost_s, rel=0.08), (meter, phases)
+    assert 0.92 * lost_s <= meter.lost_s <= lost_s + 0.2 * busy_steps, (meter, phases)
     if loop_duty == 1.0:
         assert meter.fraction > 0.25, meter
     else:
