@@ -312,13 +312,13 @@ class SlowedClock:
 def test_the_loop_time_frames_cost_is_measured_and_kept_to_the_loop_duty(
     tmp_path: Path, loop_duty: float
 ) -> None:
-    """On the clock the observer and the sink read, every step of the run takes 0.1 s longer,
-    and a step while a frame is in flight 1.3 s longer (and 10 ms slept, so that the frame is
-    drawn within the step): so long that the steps' real times hardly count. The sink's
-    estimate of the loop time lost to frames is the 1.21 s more a busy step took; with
-    ``loop_duty`` 5 % the frames are spaced so that the loss stays near 5 % of the loop's time,
-    without (1.0) they follow each other (``MIN_CLEAN_STEPS`` after each settling phase) and
-    the loss is a third of it or more."""
+    """On the clock the observer and the sink read, every step of the run takes 1 s longer,
+    and a step while a frame is in flight 13 s longer (and 10 ms slept, so that the frame is
+    drawn within the step): so long that the steps' real times hardly count, even on a loaded
+    machine. The sink's estimate of the loop time lost to frames is the 12.1 s more a busy step
+    took; with ``loop_duty`` 5 % the frames are spaced so that the loss stays near 5 % of the
+    loop's time, without (1.0) they follow each other (``MIN_CLEAN_STEPS`` after each settling
+    phase) and the loss is a third of it or more."""
     clock = SlowedClock()
     live = DrawingProcess(partial(KeepingSink, tmp_path / "d.pkl"),
                           replace(UNPACED, loop_duty=loop_duty), clock=clock)  # fmt: skip
@@ -329,7 +329,7 @@ def test_the_loop_time_frames_cost_is_measured_and_kept_to_the_loop_duty(
         def on_step(self, state) -> None:
             nonlocal last_busy
             busy = live.loop_loss.in_flight  # as the step that ends now ran
-            clock.slow(1.3 if busy else 0.1)
+            clock.slow(13.0 if busy else 1.0)
             if busy:
                 time.sleep(0.01)
                 if not last_busy:
@@ -346,10 +346,10 @@ def test_the_loop_time_frames_cost_is_measured_and_kept_to_the_loop_duty(
     estimated = phases if meter.estimated == len(phases) else phases[:-1]
     busy_steps = sum(len(p) for p in estimated)
     assert meter.estimated == len(estimated) >= 2, (meter, phases)
-    # what was added to those steps, plus what their real times differ by: a few ms, on a loaded
-    # machine (the drawing process taking from the loop too) up to ~0.15 s a busy step
-    lost_s = 1.21 * busy_steps
-    assert 0.92 * lost_s <= meter.lost_s <= lost_s + 0.2 * busy_steps, (meter, phases)
+    # what was added to those steps; their real times (a few ms, up to ~0.15 s on a loaded
+    # machine, where the drawing process takes from the loop too) differ little
+    lost_s = 12.1 * busy_steps
+    assert meter.lost_s == pytest.approx(lost_s, rel=0.08), (meter, phases)
     if loop_duty == 1.0:
         assert meter.fraction > 0.25, meter
     else:
