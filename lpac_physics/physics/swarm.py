@@ -269,9 +269,8 @@ class MujocoSwarm:
         pose = self._qpos[idx]
         rot = camera_rotations(rotations_from_quaternions(pose[:, 3:7]), self.config.camera)
         xy = self._measured[idx] if self.config.camera.mapped_at == "gps" else pose[:, 0:2]
-        mapped_at = np.column_stack([xy, pose[:, 2]])
-        robots, cols, lo, hi = camera_footprints(mapped_at, rot, self.config.camera,
-                                                 resolution_m)  # fmt: skip
+        robots, cols, lo, hi = camera_footprints(np.column_stack([xy, pose[:, 2]]), rot,
+                                                 self.config.camera, resolution_m)  # fmt: skip
         return idx[robots], cols, lo, hi
 
     def sense(self, sensed: SensedMaps, fov_m: float) -> None:
