@@ -137,8 +137,9 @@ def run_controller(
     ``MujocoSwarm.footprints``). Controllers get the measured positions (GPS on MuJoCo), clipped
     to the world they know. The cost is scored on the true positions of the robots still in the
     run: a robot lost to an event (``events``) stops counting, while its teammates' controllers
-    keep seeing its last position (with no robot left, the last positions of all are scored). ``observers`` are shown the start, every step from step 0
-    (with the controller's answer to it) and the result. ``stop_when`` (optional) is asked after
+    keep seeing its last position (with no robot left, the last positions of all are scored).
+    ``observers`` are shown the start, every step from step 0 (with the controller's answer to
+    it) and the result. ``stop_when`` (optional) is asked after
     every step's observers; true ends the run there, with shorter cost arrays. ``scored=False``
     skips the coverage cost (``normalized_cost`` and ``initial_cost`` are then NaN), for loops
     that only record. ``interruptible``: Ctrl-C ends the run with the steps done
