@@ -488,7 +488,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    backend_help = "override run.backend: kinematic points or MuJoCo quadrotors"
+    backend_help = ("override run.backend: kinematic points (kinematic-gps: measured by [physics]"
+                    "'s GPS) or MuJoCo quadrotors")
     run = sub.add_parser("run", help="run controllers on a scenario (default: the paper's)")
     run.add_argument("scenario", nargs="?", help="scenario TOML; omitted = the paper's setting")
     run.add_argument(

@@ -20,13 +20,13 @@ from typing import Any
 
 from lpac_physics.physics.camera import MAPPED_AT, MOUNTS, CameraParams
 from lpac_physics.physics.gps import GpsParams
-from lpac_physics.physics.params import FOOTPRINT_SIDE_M, PhysicsConfig, check_rates
+from lpac_physics.physics.params import FOOTPRINT_SIDE_M, PhysicsConfig, check_rates, whole_ratio
 
 BASELINE_NAMES = ("clairvoyant", "centralized-cvt", "decentralized-cvt")
 CONTROLLER_NAMES = (*BASELINE_NAMES, "lpac")
 # "lpac:PATH" names a policy file other than the shipped one.
 POLICY_PREFIX = "lpac:"
-BACKENDS = ("kinematic", "mujoco")
+BACKENDS = ("kinematic", "kinematic-gps", "mujoco")
 
 
 class ConfigError(ValueError):
@@ -161,29 +161,35 @@ class PhysicsSection:
     )  # fmt: skip
     camera_mapped_at: str = _spec(
         _CAMERA.mapped_at,
-        "mujoco: each image is mapped at the drone's GPS fix, as a real vehicle georeferences "
-        "it, or at its true position (an ideal map: the paper's noise study)",
+        "mujoco, kinematic-gps: each image is mapped at the robot's GPS fix, as a real vehicle "
+        "georeferences it, or at its true position (an ideal map: the paper's noise study)",
         choices=MAPPED_AT,
     )  # fmt: skip
     gps_rate_hz: float = _spec(
-        _GPS.rate_hz, "mujoco: GPS fixes per second; the period is a whole number of ticks",
+        _GPS.rate_hz,
+        "mujoco, kinematic-gps: GPS fixes per second; the period is a whole number of ticks "
+        "(mujoco) and divides control.dt_s",
         unit="Hz", lo=0.0, lo_open=True, hi=1000.0,
     )  # fmt: skip
     gps_noise_sigma_m: float = _spec(
-        _GPS.noise_sigma_m, "mujoco: white GPS noise per axis (the paper's noise study: 5-20 m)",
+        _GPS.noise_sigma_m,
+        "mujoco, kinematic-gps: white GPS noise per axis (the paper's noise study: 5-20 m)",
         unit="m", lo=0.0,
     )  # fmt: skip
     gps_bias_sigma_m: float = _spec(
-        _GPS.bias_sigma_m, "mujoco: stationary std per axis of the slowly drifting GPS bias",
+        _GPS.bias_sigma_m,
+        "mujoco, kinematic-gps: stationary std per axis of the slowly drifting GPS bias",
         unit="m", lo=0.0,
     )  # fmt: skip
     gps_bias_time_constant_s: float = _spec(
-        _GPS.bias_time_constant_s, "mujoco: correlation time of the GPS bias", unit="s",
+        _GPS.bias_time_constant_s, "mujoco, kinematic-gps: correlation time of the GPS bias",
+        unit="s",
         lo=0.0, lo_open=True,
     )  # fmt: skip
     gps_dropout_probability: float = _spec(
         _GPS.dropout_probability,
-        "mujoco: probability that a fix is lost (the last one is kept)", lo=0.0, hi=0.99,
+        "mujoco, kinematic-gps: probability that a fix is lost (the last one is kept)",
+        lo=0.0, hi=0.99,
     )  # fmt: skip
 
 
@@ -195,7 +201,10 @@ class RunConfig:
         choices=CONTROLLER_NAMES,
     )
     backend: str = _spec(
-        "kinematic", "robots: points at the control rate, or quadrotors in MuJoCo ([physics])",
+        "kinematic",
+        "robots: points at the control rate; points whose positions come from [physics]'s GPS "
+        "(kinematic-gps: fixes, noise, bias, dropouts; images mapped by camera_mapped_at); or "
+        "quadrotors in MuJoCo ([physics])",
         choices=BACKENDS,
     )  # fmt: skip
 
@@ -283,6 +292,8 @@ def _check_scenario(s: Scenario) -> None:
         raise ConfigError(f"run.controllers = {list(s.run.controllers)} lists one twice")
     if s.run.backend == "mujoco":
         physics_config(s)
+    if s.run.backend == "kinematic-gps":
+        gps_fixes_per_step(s)
 
 
 # check_rates' parameter names -> the scenario keys that set them
@@ -321,13 +332,7 @@ def physics_config(s: Scenario) -> PhysicsConfig:
         crash_speed_mps=p.crash_speed_mps,
         geofence_margin_m=p.geofence_margin_m,
         seed=s.seed,
-        gps=GpsParams(
-            rate_hz=p.gps_rate_hz,
-            noise_sigma_m=p.gps_noise_sigma_m,
-            bias_sigma_m=p.gps_bias_sigma_m,
-            bias_time_constant_s=p.gps_bias_time_constant_s,
-            dropout_probability=p.gps_dropout_probability,
-        ),
+        gps=gps_params(s),
         camera=CameraParams.for_footprint(
             s.sensor.fov_m, p.cruise_altitude_m, max_depth_m=p.camera_max_depth_m,
             mount=p.camera_mount, mapped_at=p.camera_mapped_at,
@@ -340,11 +345,35 @@ def physics_config(s: Scenario) -> PhysicsConfig:
     return config
 
 
+def gps_params(s: Scenario) -> GpsParams:
+    """The GPS model of ``[physics]`` (the MuJoCo drones' and the kinematic-gps points')."""
+    p = s.physics
+    return GpsParams(
+        rate_hz=p.gps_rate_hz,
+        noise_sigma_m=p.gps_noise_sigma_m,
+        bias_sigma_m=p.gps_bias_sigma_m,
+        bias_time_constant_s=p.gps_bias_time_constant_s,
+        dropout_probability=p.gps_dropout_probability,
+    )
+
+
+def gps_fixes_per_step(s: Scenario) -> int:
+    """GPS fixes per control step of the kinematic-gps points, or a ConfigError with the fix."""
+    try:
+        return whole_ratio(
+            s.control.dt_s, 1.0 / s.physics.gps_rate_hz, "control period",
+            "pick physics.gps_rate_hz so that control.dt_s is a whole number of GPS periods "
+            f"(e.g. {1.0 / s.control.dt_s:g} Hz)",
+        )  # fmt: skip
+    except ValueError as err:
+        raise ConfigError(f'run.backend = "kinematic-gps": {err}') from None
+
+
 def position_noise_m(s: Scenario) -> float:
     """White noise per axis (m) of the positions the scenario's controllers get: the GPS's on
-    the MuJoCo backend (D-CVT's freeze uses it, ``GoalSeekingLaw``), 0 for the kinematic points
-    and for a noise-free GPS (the reference's freeze test then)."""
-    return s.physics.gps_noise_sigma_m if s.run.backend == "mujoco" else 0.0
+    the MuJoCo and kinematic-gps backends (D-CVT's freeze uses it, ``GoalSeekingLaw``), 0 for
+    exact points and for a noise-free GPS (the reference's freeze test then)."""
+    return s.physics.gps_noise_sigma_m if s.run.backend != "kinematic" else 0.0
 
 
 # --------------------------------------------------------------------------- loading

@@ -67,6 +67,50 @@ def test_kinematic_clamps_and_rejects_bad_commands():
     np.testing.assert_array_equal(swarm.true_positions_m, p)  # nothing moved
 
 
+def test_gps_points_measure_by_the_gps_and_map_at_the_fix():
+    from lpac_physics.config import ConfigError
+    from lpac_physics.physics.gps import GpsParams, GpsReceivers
+    from lpac_physics.sensing.sensed import SensedMaps
+    from lpac_physics.sim.swarms import make_backend
+
+    field = ImportanceField(np.ones((100, 100)))
+    starts = np.array([[30.0, 30.0], [60.0, 70.0]])
+
+    def swarm(mapped_at: str = "gps", noise: float = 3.0) -> KinematicSwarm:
+        gps = GpsReceivers(GpsParams(noise_sigma_m=noise, bias_sigma_m=0.0), 2,
+                           np.random.default_rng(1))  # fmt: skip
+        return KinematicSwarm(starts, field.size_m, 0.2, 5.0, gps=gps, gps_fixes_per_step=2,
+                              mapped_at=mapped_at)  # fmt: skip
+
+    def sensed_centre(points: KinematicSwarm, robot: int) -> np.ndarray:
+        maps = SensedMaps(field, points.num_robots)
+        points.sense(maps, 10.0)
+        cells = np.argwhere(maps.robots.dense(robot))
+        return (cells.min(axis=0) + cells.max(axis=0) + 1) / 2.0
+
+    points = swarm()
+    assert points.name == "kinematic-gps" and "noise_sigma_m=3.0" in repr(points)
+    points.step(np.array([[5.0, 0.0], [0.0, 0.0]]))
+    np.testing.assert_allclose(points.true_positions_m, [[31.0, 30.0], [60.0, 70.0]])
+    assert points.gps.fixes == 3  # the start's fix, then two per step
+    fix = points.measured_positions_m
+    assert 0.1 < np.abs(fix - points.true_positions_m).max() < 15.0
+    for robot in (0, 1):  # squares on the fix (to the cell), or on the truth
+        np.testing.assert_allclose(sensed_centre(points, robot), fix[robot], atol=1.0)
+    at_truth = swarm("true")
+    np.testing.assert_allclose(sensed_centre(at_truth, 1), starts[1], atol=0.5)
+    exact = swarm(noise=0.0)  # no bias, no noise: the fix is the position
+    np.testing.assert_array_equal(exact.measured_positions_m, exact.true_positions_m)
+    with pytest.raises(ValueError, match="mapped_at must be one of gps, true"):
+        swarm("camera")
+    s = small(**{"run.backend": "kinematic-gps"})
+    built = [make_backend(s, field, starts).measured_positions_m for _ in range(2)]
+    np.testing.assert_array_equal(built[0], built[1])  # the physics stream of the seed
+    assert not np.array_equal(built[0], starts)
+    with pytest.raises(ConfigError, match=r"kinematic-gps.*physics\.gps_rate_hz.*5 Hz"):
+        small(**{"run.backend": "kinematic-gps", "physics.gps_rate_hz": 3.0})
+
+
 def test_same_seed_same_curves_bit_for_bit():
     a = run_scenario(small(seed=7))
     b = run_scenario(small(seed=7))

@@ -3,6 +3,7 @@ determinism, resume, bad folders; the pluggable parallel map; ``world_seed``."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from lpac_physics.comm.graph import disk_graph
-from lpac_physics.config import Scenario, from_toml
+from lpac_physics.config import Scenario, from_toml, gps_params
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.cvt import ClairvoyantCVT
 from lpac_physics.control.observation import Observation
@@ -30,10 +31,17 @@ from lpac_physics.learning.dataset import (
     until_converged_dataset,
 )
 from lpac_physics.parallel import ProcessMap, SerialMap, make_parallel_map
+from lpac_physics.physics.gps import GpsReceivers
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.kinematic import KinematicSwarm
-from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs, world_seed
+from lpac_physics.sim.worlds import (
+    build_field,
+    initial_positions,
+    physics_rng,
+    scenario_rngs,
+    world_seed,
+)
 
 SCENARIO = Scenario().replace(**{"world.size_m": 128.0, "robots.count": 4,
                                  "world.num_features": 3, "run.steps": 12,
@@ -80,32 +88,45 @@ def chunks_equal(a: dict, b: dict) -> bool:
 
 
 def replay(world: int, spec: GenerationSpec = SPEC, scenario: Scenario = SCENARIO) -> list[dict]:
-    """The expert's episode rerun here: per control step, positions, maps, graph and actions."""
+    """The expert's episode rerun here: per control step, positions, maps, graph and actions.
+
+    On kinematic-gps points the positions, the sensed squares and the maps are the GPS fixes'
+    (two per 0.2 s step at 10 Hz) and the expert is given the true positions."""
     s = scenario.replace(seed=world_seed(spec.seed, world))
     world_rng, robots_rng = scenario_rngs(s.seed)
     field = build_field(s, world_rng)
     swarm = KinematicSwarm(initial_positions(s, field, robots_rng), field.size_m, s.control.dt_s,
                            s.control.max_speed_mps)  # fmt: skip
+    gps = None
+    if s.run.backend == "kinematic-gps":
+        gps = GpsReceivers(gps_params(s), swarm.num_robots, physics_rng(s.seed))
+    measured = swarm.true_positions_m if gps is None else gps.fix(swarm.true_positions_m)
     sensed = SensedMaps(field, swarm.num_robots)
     law = GoalSeekingLaw(s.control.max_speed_mps, s.control.dt_s, s.control.freeze_oscillating)
     expert = ClairvoyantCVT(field, law)
     builder = MapBuilder(MapSpec(spec.window_cells, spec.map_px, comm_range_m=s.comm.range_m),
                          field.shape, field.resolution_m)  # fmt: skip
     out = []
-    sensed.sense_square(swarm.true_positions_m, s.sensor.fov_m)
+    sensed.sense_square(measured, s.sensor.fov_m)
     for t in range(s.run.steps + spec.max_extra_steps + 1):
-        p = swarm.measured_positions_m
-        obs = Observation(t, p, sensed, disk_graph(p, s.comm.range_m))
+        p = np.clip(measured, 0.0, field.size_m)
+        graph = disk_graph(p, s.comm.range_m)
+        truth = Observation(t, swarm.true_positions_m, sensed, graph)
         if t == 0:
-            expert.reset(obs)
-        u = expert.actions(obs)
-        maps = builder.build(sensed, p, obs.graph)
+            expert.reset(truth)
+        u = expert.actions(truth)
+        maps = builder.build(sensed, p, graph)
         out.append(
-            {"positions": p, "actions": u, "graph": obs.graph, "maps": maps,
+            {"positions": p, "actions": u, "graph": graph, "maps": maps,
              "converged": expert.converged}
         )  # fmt: skip
         swarm.step(u)
-        sensed.sense_square(swarm.true_positions_m, s.sensor.fov_m)
+        if gps is None:
+            measured = swarm.true_positions_m
+        else:
+            for _ in range(2):
+                measured = gps.fix(swarm.true_positions_m)
+        sensed.sense_square(measured, s.sensor.fov_m)
     return out
 
 
@@ -148,15 +169,15 @@ def test_samples_every_few_steps_plus_converged_copies(dataset: Path):
             assert np.array_equal(a[k][-1], a[k][-2])
 
 
-def test_stored_samples_equal_a_replay_of_the_expert(dataset: Path):
+def check_against_replay(dataset: Path, spec: GenerationSpec, scenario: Scenario) -> None:
     data = load_dataset(dataset)
-    for w in (0, 1):
+    for w in range(spec.worlds):
         a = load_chunk(chunk_path(dataset, w))
-        episode = replay(w)
+        episode = replay(w, spec, scenario)
         final = int(a["steps"][-1])
         # the converged sample is the first step at or after run.steps where the expert converged
         # (or the last extra step)
-        stops = [t for t in range(SCENARIO.run.steps, len(episode)) if episode[t]["converged"]]
+        stops = [t for t in range(scenario.run.steps, len(episode)) if episode[t]["converged"]]
         assert final == (stops[0] if stops else len(episode) - 1)
         in_data = np.flatnonzero(data.world == w)
         maps = data.maps(in_data)
@@ -172,6 +193,31 @@ def test_stored_samples_equal_a_replay_of_the_expert(dataset: Path):
             np.testing.assert_allclose(maps[k][:, 1:], e["maps"][:, 1:], atol=1e-5)
         assert np.abs(a["actions"][:3]).max() > 0.1  # the expert moves early on
         assert a["importance"].max() > 0
+
+
+def test_stored_samples_equal_a_replay_of_the_expert(dataset: Path):
+    check_against_replay(dataset, SPEC, SCENARIO)
+
+
+def test_gps_points_store_the_fixes_and_label_from_the_truth(tmp_path: Path):
+    """kinematic-gps data: the learner's inputs are the GPS fixes (maps sensed at them), the
+    labels the expert's at the true positions."""
+    scenario = SCENARIO.replace(**{"run.backend": "kinematic-gps",
+                                   "physics.gps_noise_sigma_m": 1.0})  # fmt: skip
+    spec = dataclasses.replace(SPEC, worlds=1)
+    generate(tmp_path, scenario, spec, SerialMap(), progress=False)
+    check_against_replay(tmp_path, spec, scenario)
+    exact = replay(0, spec, SCENARIO)
+    a = load_chunk(chunk_path(tmp_path, 0))
+    error = a["positions"][0] - exact[0]["positions"]  # same starts, measured by the GPS
+    assert 0.3 < np.abs(error).mean() < 5.0
+
+
+def test_expert_data_is_made_on_points_only(tmp_path: Path):
+    mujoco = SCENARIO.replace(**{"run.backend": "mujoco"})
+    with pytest.raises(DatasetError, match=r"generated on points.*kinematic or kinematic-gps"):
+        generate(tmp_path / "d", mujoco, SPEC, SerialMap(), progress=False)
+    assert not (tmp_path / "d").exists()
 
 
 def test_expert_data_maps_have_cnn_shape(dataset: Path):

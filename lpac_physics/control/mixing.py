@@ -4,10 +4,14 @@ DAgger's mixture: with probability ``expert_probability`` (beta) the expert's co
 executed at a step, else the learner's, so the robots visit the states the learner leads them
 to while the expert labels every one of them. Both answers of the last step are kept
 (``expert_actions``, ``learner_actions``) for whoever records them. Without a learner it is the
-expert alone.
+expert alone. ``expert_view`` can show the expert more than the learner sees (the true
+positions where the learner gets GPS fixes: a privileged expert whose labels are right for where
+the robots are).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -23,6 +27,8 @@ class ExpertMix:
       learner: executed otherwise; None: the expert is always executed.
       expert_probability: beta in [0, 1].
       rng: one uniform draw per step with a learner (none without), so a run is reproducible.
+      expert_view: what the expert is given in place of each observation (None: the
+        observation itself); the learner always gets the observation.
     """
 
     def __init__(
@@ -31,6 +37,7 @@ class ExpertMix:
         learner: Controller | None = None,
         expert_probability: float = 0.0,
         rng: np.random.Generator | None = None,
+        expert_view: Callable[[Observation], Observation] | None = None,
     ) -> None:
         if not 0.0 <= expert_probability <= 1.0:
             raise ValueError(f"expert_probability must be in [0, 1], got {expert_probability}")
@@ -40,6 +47,7 @@ class ExpertMix:
         self.learner = learner
         self.expert_probability = float(expert_probability)
         self.rng = rng
+        self.expert_view = expert_view
         self.name = expert.name if learner is None else f"{learner.name}+{expert.name}"
         self.expert_actions: np.ndarray | None = None
         self.learner_actions: np.ndarray | None = None
@@ -52,13 +60,16 @@ class ExpertMix:
             f"expert_probability={self.expert_probability})"
         )
 
+    def _expert_sees(self, observation: Observation) -> Observation:
+        return observation if self.expert_view is None else self.expert_view(observation)
+
     def reset(self, observation: Observation) -> None:
-        self.expert.reset(observation)
+        self.expert.reset(self._expert_sees(observation))
         if self.learner is not None:
             self.learner.reset(observation)
 
     def actions(self, observation: Observation) -> np.ndarray:
-        self.expert_actions = self.expert.actions(observation)
+        self.expert_actions = self.expert.actions(self._expert_sees(observation))
         if self.learner is None:
             return self.expert_actions
         self.learner_actions = self.learner.actions(observation)

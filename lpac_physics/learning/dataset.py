@@ -34,7 +34,7 @@ import json
 import time
 import zipfile
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -45,13 +45,14 @@ from lpac_physics.config import CONTROLLER_NAMES, POLICY_PREFIX, Scenario, same_
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.cvt import ClairvoyantCVT
 from lpac_physics.control.mixing import ExpertMix
+from lpac_physics.control.observation import Observation
 from lpac_physics.job_folder import JobFolder, JobFolderError
 from lpac_physics.parallel import ParallelMap, SerialMap
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.progress import Progress
-from lpac_physics.sim.kinematic import KinematicSwarm
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import ControllerResult, RunStart, StepState, run_controller
+from lpac_physics.sim.swarms import make_backend
 from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rngs, world_seed
 from lpac_physics.world.field import ImportanceField
 
@@ -64,6 +65,7 @@ FIXED = "fixed"
 EPISODES = (UNTIL_CONVERGED, FIXED)
 FILTERED_FROM = "filtered_from"  # manifest key of a dataset made by ``until_converged_dataset``
 Episode = Literal["until-converged", "fixed"]
+POINT_BACKENDS = ("kinematic", "kinematic-gps")
 
 
 class DatasetError(JobFolderError):
@@ -197,7 +199,9 @@ class _EpisodeRecorder:
 
 def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.ndarray]:
     """Runs the Clairvoyant expert (or ``spec.driver`` mixed with it) on the scenario's world
-    on the kinematic points; returns one chunk's arrays."""
+    on the kinematic points (``run.backend`` kinematic or kinematic-gps); returns one chunk's
+    arrays. The expert is shown the true positions; positions, maps and the driver get the
+    measured ones (equal on exact points)."""
     world_rng, robots_rng = scenario_rngs(scenario.seed)
     field = build_field(scenario, world_rng)
     starts = initial_positions(scenario, field, robots_rng)
@@ -206,13 +210,18 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
     freeze = c.freeze_oscillating and expert_drives
     expert = ClairvoyantCVT(field, GoalSeekingLaw(c.max_speed_mps, c.dt_s, freeze))
     learner = None if expert_drives else make_controller(spec.driver, scenario, field)
-    mix = ExpertMix(expert, learner, spec.expert_mix, np.random.default_rng([scenario.seed, 7]))
+    points = make_backend(scenario, field, starts)  # exact, or measured by a GPS (kinematic-gps)
+
+    def at_true_positions(obs: Observation) -> Observation:
+        return replace(obs, positions_m=points.true_positions_m)
+
+    mix = ExpertMix(expert, learner, spec.expert_mix, np.random.default_rng([scenario.seed, 7]),
+                    expert_view=at_true_positions)  # fmt: skip
     builder = MapBuilder(
         MapSpec(spec.window_cells, spec.map_px, comm_range_m=scenario.comm.range_m), field.shape,
         field.resolution_m,
     )  # fmt: skip
     recorder = _EpisodeRecorder(mix, builder, scenario, spec)
-    points = KinematicSwarm(starts, field.size_m, c.dt_s, c.max_speed_mps)
     run_controller(mix, scenario, field, None, recorder.last + 1, observers=(recorder,),
                    backend=points, stop_when=lambda _: recorder.finished,
                    scored=False)  # fmt: skip
@@ -296,6 +305,12 @@ def generate(
     DatasetError if ``root`` holds a dataset made with other settings.
     """
     root = Path(root)
+    if scenario.run.backend not in POINT_BACKENDS:
+        raise DatasetError(
+            f'expert data is generated on points, not on run.backend = "{scenario.run.backend}"'
+            f"; set it to {' or '.join(POINT_BACKENDS)} (kinematic-gps: GPS-measured points, "
+            "the [physics] GPS model)"
+        )
     if spec.driver != "clairvoyant":  # fail here, not in every worker
         make_controller(spec.driver, scenario, ImportanceField(np.zeros((1, 1))))
     folder = _folder(root)

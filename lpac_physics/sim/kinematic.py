@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from lpac_physics.control.commands import checked_commands
+from lpac_physics.physics.camera import MAPPED_AT
+from lpac_physics.physics.gps import GpsReceivers
 from lpac_physics.sensing.sensed import SensedMaps
 
 # The reference keeps robots this far inside the world's edges.
@@ -14,9 +16,12 @@ EDGE_MARGIN_M = 1e-4
 class KinematicSwarm:
     """N point robots, p <- p + v dt with |v| <= max speed, kept inside [0, W] x [0, H].
 
-    Positions are measured exactly. ``step`` rejects non-finite or wrongly shaped commands
-    (nothing moves in that case). Points never collide, crash or leave the world: ``collisions``
-    stays 0 and ``events`` empty (the ``control.backend.Backend`` interface).
+    Positions are measured exactly, or by ``gps`` (``physics.GpsReceivers``: the first fix at
+    the starts, then ``gps_fixes_per_step`` fixes after every move); with a GPS, each robot's
+    sensed square is centred on its fix (``mapped_at = "gps"``, as a real vehicle maps its
+    image) or on its true position ("true"). ``step`` rejects non-finite or wrongly shaped
+    commands (nothing moves in that case). Points never collide, crash or leave the world:
+    ``collisions`` stays 0 and ``events`` empty (the ``control.backend.Backend`` interface).
     """
 
     name = "kinematic"
@@ -28,11 +33,23 @@ class KinematicSwarm:
         world_size_m: tuple[float, float],
         dt_s: float,
         max_speed_mps: float,
+        gps: GpsReceivers | None = None,
+        gps_fixes_per_step: int = 1,
+        mapped_at: str = "gps",
     ) -> None:
+        if mapped_at not in MAPPED_AT:
+            raise ValueError(f"mapped_at must be one of {', '.join(MAPPED_AT)}, got {mapped_at!r}")
+        if gps_fixes_per_step < 1:
+            raise ValueError(f"gps_fixes_per_step must be >= 1, got {gps_fixes_per_step}")
         self.world_size_m = (float(world_size_m[0]), float(world_size_m[1]))
         self.dt_s = float(dt_s)
         self.max_speed_mps = float(max_speed_mps)
         self._positions = self._clamp(np.array(positions_m, dtype=np.float64))
+        self.gps = gps
+        self.name = "kinematic" if gps is None else "kinematic-gps"
+        self.gps_fixes_per_step = int(gps_fixes_per_step)
+        self.mapped_at = mapped_at
+        self._measured = self._positions if gps is None else gps.fix(self._positions)
         self.time_s = 0.0
         self.steps = 0
         self.events: list = []
@@ -40,7 +57,8 @@ class KinematicSwarm:
     def __repr__(self) -> str:
         return (
             f"KinematicSwarm(num_robots={self.num_robots}, world_size_m={self.world_size_m}, "
-            f"dt_s={self.dt_s}, max_speed_mps={self.max_speed_mps})"
+            f"dt_s={self.dt_s}, max_speed_mps={self.max_speed_mps}, "
+            f"gps={'exact' if self.gps is None else self.gps.params})"
         )
 
     @property
@@ -53,7 +71,7 @@ class KinematicSwarm:
 
     @property
     def measured_positions_m(self) -> np.ndarray:
-        return self._positions.copy()
+        return self._measured.copy()
 
     @property
     def active(self) -> np.ndarray:
@@ -64,8 +82,9 @@ class KinematicSwarm:
         """Nothing to do: points start where they cover."""
 
     def sense(self, sensed: SensedMaps, fov_m: float) -> None:
-        """Every robot senses the ``fov_m`` square centred on it."""
-        sensed.sense_square(self._positions, fov_m)
+        """Every robot senses the ``fov_m`` square centred on it (on its fix: see the class)."""
+        at_fix = self.gps is not None and self.mapped_at == "gps"
+        sensed.sense_square(self._measured if at_fix else self._positions, fov_m)
 
     def _clamp(self, p: np.ndarray) -> np.ndarray:
         sx, sy = self.world_size_m
@@ -77,5 +96,10 @@ class KinematicSwarm:
     def step(self, velocities_mps: np.ndarray) -> None:
         v = checked_commands(velocities_mps, self.num_robots, self.max_speed_mps)
         self._positions = self._clamp(self._positions + v * self.dt_s)
+        if self.gps is None:
+            self._measured = self._positions
+        else:
+            for _ in range(self.gps_fixes_per_step):
+                self._measured = self.gps.fix(self._positions)
         self.time_s += self.dt_s
         self.steps += 1
