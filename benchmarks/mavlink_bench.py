@@ -46,7 +46,7 @@ class Listener:
         for i in range(n):
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-            s.bind(("127.0.0.1", px4.API_REMOTE_PORT + off + i))
+            s.bind(("127.0.0.1", px4.ports_of_instance(i).api_remote + off))
             s.setblocking(False)
             self.socks.append(s)
         self.addr0: tuple[str, int] | None = None

@@ -378,6 +378,7 @@ def _mavlink_common(args: argparse.Namespace, scenario: Scenario) -> dict[str, A
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    from lpac_physics.mavlink import px4
     from lpac_physics.mavlink.server import ServerStats, build_server
     from lpac_physics.mavlink.settings import ServeConfig
 
@@ -394,12 +395,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     with server:
         if not args.quiet:
-            first, last = config.api_ports(0), config.api_ports(server.swarm.num_robots - 1)
+            api = [config.api_ports(i) for i in range(server.swarm.num_robots)]
             ids = server.system_ids
             print(f"serving {len(ids)} PX4 vehicles (system ids {ids[0]}-{ids[-1]}) on "
-                  f"{config.bind}:{first[0]}-{last[0]}, sending to {config.remote_host}:"
-                  f"{first[1]}-{last[1]}; speed {config.speed:g}x; Ctrl-C stops",
-                  flush=True)  # fmt: skip
+                  f"{config.bind}:{px4.port_ranges([p[0] for p in api])}, sending to "
+                  f"{config.remote_host}:{px4.port_ranges([p[1] for p in api])}; speed "
+                  f"{config.speed:g}x; Ctrl-C stops", flush=True)  # fmt: skip
         try:
             server.run(on_status=status if live else None)
         except (KeyboardInterrupt, SystemError) as err:
@@ -464,14 +465,16 @@ def _add_mavlink_parsers(sub: argparse._SubParsersAction) -> None:
     serve.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     serve.add_argument("--no-gcs", action="store_true", help="no GCS link (ports 18570+i)")
     serve.add_argument("--instance", type=int, default=0,
-                       help="PX4 instance of the first drone (system id instance + 1, ports +i)")
+                       help="PX4 instance of the first drone (system id instance + 1; ports: PX4's "
+                            "for instances 0-9, then API 14900+j bound, 14600+j client)")
     serve.add_argument("--stats", metavar="FILE", help="write the link counters as JSON")
     serve.set_defaults(func=cmd_serve)
 
     fly = sub.add_parser("fly", help="fly PX4 vehicles in offboard with a coverage controller")
     common(fly)
     fly.add_argument("--vehicles", type=int, required=True,
-                     help="N vehicles: system ids 1..N, listened for on 14540+i")
+                     help="N vehicles: system ids 1..N, listened for on 14540+i (i < 10; from "
+                          "10 on, 14600+i)")
     fly.add_argument("--controller", default="decentralized-cvt",
                      help=f"{', '.join(CONTROLLER_NAMES)} or lpac:PATH")
     fly.add_argument("--steps", type=int, help="control steps (default run.steps)")

@@ -81,7 +81,7 @@ class Client:
     keeps the latest message of each type, streams a setpoint at 20 Hz while one is set."""
 
     def __init__(self, cfg: ServeConfig, instance: int, key: bytes | None = None) -> None:
-        port = px4.API_REMOTE_PORT + cfg.port_offset + instance
+        port = cfg.api_ports(instance)[1]
         self.conn = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{port}", source_system=245, source_component=190
         )
@@ -662,6 +662,87 @@ def test_a_handler_error_is_counted_but_ctrl_c_in_a_handler_stops_the_server(mon
         with pytest.raises(SystemError):
             deliver(_interrupt_in_a_kernel())
         assert server.handler_errors == 1
+
+
+def _heartbeat(sock: socket.socket, target: tuple[str, int], autopilot: bool = False) -> None:
+    if autopilot:  # what a vehicle (ours or PX4) sends
+        kind, ap = mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4
+    else:  # what MAVSDK, QGroundControl and MAVROS send
+        kind, ap = mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID
+    sender = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    sock.sendto(sender.heartbeat_encode(kind, ap, 0, 0, 0).pack(sender), target)
+
+
+def test_a_link_latches_its_client_and_never_its_own_sockets_or_an_autopilot(monkeypatch):
+    """The first client that announces itself keeps the link while it speaks; a second local
+    process, a vehicle's heartbeat or the server's own sockets never take it over."""
+    from lpac_physics.mavlink import server as server_module
+
+    scenario = load_scenario(SCENARIO).replace(**{"robots.count": 2})
+    cfg = ServeConfig(speed=SPEED, gcs=False,
+                      port_offset=free_offset(np.random.default_rng(98), 2))  # fmt: skip
+    sockets = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
+    for sock in sockets:
+        sock.bind(("127.0.0.1", 0))
+    client, hostile, autopilot = sockets
+    with build_server(scenario, cfg) as server:
+        e, other = server.groups[0].endpoints
+        target = ("127.0.0.1", cfg.api_ports(0)[0])
+        default = e.remote
+
+        def deliver(sock: socket.socket, autopilot: bool = False) -> None:
+            _heartbeat(sock, target, autopilot)
+            time.sleep(0.05)
+            server._receive(0, 0)
+
+        deliver(autopilot, autopilot=True)
+        _heartbeat(other.sock, target)  # vehicle 2's own socket, as when ports overlapped
+        time.sleep(0.05)
+        server._receive(0, 0)
+        assert e.remote == default and not e.latched
+        deliver(client)
+        assert e.remote == client.getsockname() and e.latched
+        deliver(hostile)
+        assert e.remote == client.getsockname()  # the client spoke within PARTNER_SILENT_S
+        monkeypatch.setattr(server_module, "PARTNER_SILENT_S", 0.3)
+        deliver(client)  # speaking keeps the link
+        time.sleep(0.2)
+        deliver(hostile)
+        assert e.remote == client.getsockname()
+        time.sleep(0.4)  # the client is silent: gone
+        deliver(autopilot, autopilot=True)
+        assert e.remote == client.getsockname()
+        deliver(hostile)
+        assert e.remote == hostile.getsockname()
+    for sock in sockets:
+        sock.close()
+
+
+def test_eleven_vehicles_and_a_ground_station_each_get_their_own_streams():
+    """Vehicle 11 (instance 10) sends its API link to 14610, not to QGroundControl's 14550,
+    which gets every vehicle's GCS link and nothing else."""
+    with served(11, gcs=True) as (_server, cfg):
+        api = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        api.bind(("127.0.0.1", cfg.api_ports(10)[1]))
+        gcs.bind(("127.0.0.1", px4.GCS_REMOTE_PORT + cfg.port_offset))
+        assert cfg.api_ports(10)[1] == 14610 + cfg.port_offset
+        seen: dict[str, dict[int, int]] = {"api": {}, "gcs": {}}
+        parser = {name: mavlink.MAVLink(None) for name in seen}
+        end = time.perf_counter() + 3.0
+        while time.perf_counter() < end:
+            for name, sock in (("api", api), ("gcs", gcs)):
+                sock.settimeout(0.01)
+                try:
+                    data = sock.recv(65535)
+                except TimeoutError:
+                    continue
+                for m in parser[name].parse_buffer(data) or []:
+                    seen[name][m.get_srcSystem()] = seen[name].get(m.get_srcSystem(), 0) + 1
+        api.close()
+        gcs.close()
+    assert set(seen["api"]) == {11} and seen["api"][11] > 20
+    assert set(seen["gcs"]) == set(range(1, 12))
 
 
 def test_the_codec_drops_garbage_but_not_ctrl_c(monkeypatch):

@@ -180,6 +180,24 @@ def test_configs_reject_bad_values_with_the_fix():
     assert c.api_ports(1) == (14593, 14553) and c.gcs_ports(1) == (18583, 14560)
 
 
+def test_every_instance_has_ports_of_its_own_and_px4s_for_the_first_ten():
+    """No instance's port is another's, the GCS's or 14550 (issue: from 40 vehicles on, PX4's
+    layout sends each vehicle's API link to another vehicle's bound port)."""
+    ports = [px4.ports_of_instance(j) for j in range(px4.MAX_INSTANCE + 1)]
+    for j in range(10):  # PX4 SITL's layout
+        assert ports[j] == px4.InstancePorts(14580 + j, 14540 + j, 18570 + j, 14550)
+    owned = [q for p in ports for q in (p.api_local, p.api_remote, p.gcs_local)]
+    assert len(set(owned)) == len(owned) and 14550 not in owned
+    assert {p.gcs_remote for p in ports} == {14550}  # QGroundControl's, told apart by system id
+    assert ports[10].api_remote == 14610 and ports[254].api_local == 15154
+    serve, fly = ServeConfig(port_offset=7, first_instance=30), FlyConfig(vehicles=255)
+    assert serve.api_ports(2) == (14900 + 32 + 7, 14600 + 32 + 7)
+    assert [fly.port(i) for i in range(255)] == [p.api_remote for p in ports]
+    assert px4.port_ranges([14541, 14540, 14610, 14612, 14611]) == "14540-14541, 14610-14612"
+    with pytest.raises(ValueError, match="instance 255: need 0-254"):
+        px4.ports_of_instance(255)
+
+
 def test_sliced_step_is_step():
     a = MujocoSwarm(STARTS, WORLD, 0.2, 5.0)
     b = MujocoSwarm(STARTS, WORLD, 0.2, 5.0)

@@ -14,12 +14,54 @@ from pymavlink.dialects.v20 import common as mavlink
 from lpac_physics.enums import CodeEnum
 
 AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1: the only component MAVSDK treats as autopilot
-# PX4 SITL instance i: the API (offboard) link binds 14580 + i and sends to 14540 + i; the GCS
-# link binds 18570 + i and sends to 14550.
+# PX4 SITL instance j: the API (offboard) link binds 14580 + j and sends to 14540 + j; the GCS
+# link binds 18570 + j and sends to 14550.
 API_LOCAL_PORT = 14580
 API_REMOTE_PORT = 14540
 GCS_LOCAL_PORT = 18570
 GCS_REMOTE_PORT = 14550
+# From j = 10 PX4's API client port would be the GCS's 14550, from j = 40 another instance's
+# bound port; instances 10 and up get a block of their own (ports_of_instance).
+PX4_BLOCK_INSTANCES = 10
+API_LOCAL_PORT_BEYOND = 14900  # + j: 14910-15154
+API_REMOTE_PORT_BEYOND = 14600  # + j: 14610-14854
+MAX_INSTANCE = 254  # system id = instance + 1 <= 255
+
+
+@dataclass(frozen=True)
+class InstancePorts:
+    """The UDP ports of one simulated vehicle, before any port offset: its API link binds
+    ``api_local`` and sends to ``api_remote`` (where MAVSDK listens); its GCS link binds
+    ``gcs_local`` and sends to ``gcs_remote`` (QGroundControl's 14550, shared by all)."""
+
+    api_local: int
+    api_remote: int
+    gcs_local: int
+    gcs_remote: int
+
+
+def ports_of_instance(instance: int) -> InstancePorts:
+    """PX4 SITL's ports for instances 0-9; for 10-254 the API link moves to a block of its own
+    (binds 14900 + j, sends to 14600 + j), so no port of any instance is another's or the GCS's.
+    """
+    if not 0 <= instance <= MAX_INSTANCE:
+        raise ValueError(f"instance {instance}: need 0-{MAX_INSTANCE} (system id = instance + 1)")
+    if instance < PX4_BLOCK_INSTANCES:
+        api = (API_LOCAL_PORT + instance, API_REMOTE_PORT + instance)
+    else:
+        api = (API_LOCAL_PORT_BEYOND + instance, API_REMOTE_PORT_BEYOND + instance)
+    return InstancePorts(*api, GCS_LOCAL_PORT + instance, GCS_REMOTE_PORT)
+
+
+def port_ranges(ports: list[int]) -> str:
+    """Ports as runs: [14540, 14541, 14610] -> "14540-14541, 14610"."""
+    runs: list[list[int]] = []
+    for p in sorted(ports):
+        if runs and p == runs[-1][1] + 1:
+            runs[-1][1] = p
+        else:
+            runs.append([p, p])
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
 # PX4 SITL's default home (PX4_HOME_LAT/LON/ALT): Zurich.
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 
@@ -147,15 +189,16 @@ def free_port_offset(rng: np.random.Generator, vehicles: int, first_instance: in
     all free on 127.0.0.1 right now (for tests and benchmarks that run beside other servers)."""
     for _ in range(50):
         off = int(rng.integers(1000, 20000))
-        ports = [p + off + first_instance + i for i in range(vehicles)
-                 for p in (API_LOCAL_PORT, API_REMOTE_PORT, GCS_LOCAL_PORT)]
-        ports.append(GCS_REMOTE_PORT + off)
+        ports = {GCS_REMOTE_PORT + off}
+        for j in range(first_instance, first_instance + vehicles):
+            p = ports_of_instance(j)
+            ports.update(q + off for q in (p.api_local, p.api_remote, p.gcs_local))
         socks = []
         try:
-            for p in ports:
+            for port in ports:
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 socks.append(s)
-                s.bind(("127.0.0.1", p))
+                s.bind(("127.0.0.1", port))
             return off
         except OSError:
             continue

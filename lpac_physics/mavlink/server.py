@@ -5,6 +5,12 @@ swarm's commands (``Vehicles.control``); the period is flown in slices of a few 
 (``MujocoSwarm.step_slices``), and after each slice the loop sends the telemetry that is due,
 then waits for the slice's wall-clock time while it answers whatever arrives. Sockets are opened
 by ``open`` (or ``with``), never by the constructor.
+
+Who a link talks to (``Endpoint.partner``): it sends to PX4's default address until a client
+announces itself with a HEARTBEAT that is not an autopilot's (MAVSDK, QGroundControl and MAVROS
+send MAV_AUTOPILOT_INVALID), then latches that client. Another address takes the link over only
+after the partner has been silent for ``PARTNER_SILENT_S``, so a second local process cannot
+steal a vehicle's telemetry from a live client; the server's own sockets are never a partner.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from lpac_physics.mavlink.px4_params import ParamStore
 from lpac_physics.mavlink.settings import ServeConfig
 from lpac_physics.mavlink.telemetry import Snapshot, StreamSchedule, Telemetry
 
+PARTNER_SILENT_S = 5.0  # wall s; a client heartbeats at 1 Hz, so 5 missed beats: it is gone
 MAX_DATAGRAM = 1400  # bytes; telemetry of one slice is packed into datagrams up to this size
 SLICE_S = 0.01  # s; longest simulated time between two telemetry sends
 _PARAM_MSGS = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
@@ -36,11 +43,14 @@ _MISSION_MSGS = ("MISSION_REQUEST_LIST", "MISSION_COUNT", "MISSION_CLEAR_ALL")
 
 @dataclass
 class Endpoint:
-    """One vehicle's socket on one link."""
+    """One vehicle's socket on one link; ``remote`` is where it sends (the default address,
+    then the latched client: module docstring), ``heard_s`` when the client last spoke."""
 
     sock: socket.socket
     codec: Codec
     remote: tuple[str, int]
+    latched: bool = False
+    heard_s: float = -float("inf")
     pending: list[bytes] = field(default_factory=list)
     tx_messages: int = 0
     tx_bytes: int = 0
@@ -123,6 +133,7 @@ class MavlinkServer:
         self.slices = min((d for d in range(1, ticks + 1) if ticks % d == 0),
                           key=lambda d: (abs(d - want), d))  # fmt: skip
         self.groups: list[LinkGroup] = []
+        self._own_ports: set[int] = set()
         self._selector: selectors.BaseSelector | None = None
         self._snap: Snapshot | None = None
         self._time_s = 0.0
@@ -159,6 +170,7 @@ class MavlinkServer:
                     codec = Codec(int(self.system_ids[i]), px4.AUTOPILOT_COMPONENT,
                                   c.signing_key, link_id=len(self.groups))  # fmt: skip
                     endpoints.append(Endpoint(sock, codec, (c.remote_host, remote)))
+                    self._own_ports.add(local)
                     self._selector.register(sock, selectors.EVENT_READ, (len(self.groups), i))
                 self.groups.append(LinkGroup(name, endpoints, StreamSchedule(n, rates)))
         except BaseException:
@@ -245,8 +257,7 @@ class MavlinkServer:
             except OSError:  # e.g. ICMP port unreachable reported on a later call
                 continue
             messages = e.codec.decode(data)
-            if addr != e.remote and any(m.get_type() == "HEARTBEAT" for m in messages):
-                e.remote = addr  # answer the client that announces itself (heartbeat, 1 Hz)
+            self._choose_partner(e, addr, messages)
             for m in messages:
                 try:
                     self._dispatch(group, k, e, m)
@@ -255,6 +266,29 @@ class MavlinkServer:
                         raise
                     self.handler_errors += 1
                     self.last_handler_error = f"{m.get_type()}: {err!r}"
+
+    def _choose_partner(self, e: Endpoint, addr: tuple[str, int],
+                        messages: list[mavlink.MAVLink_message]) -> None:  # fmt: skip
+        """Latch the client that announces itself (module docstring)."""
+        now = time.perf_counter()
+        if e.latched and addr == e.remote:
+            if messages:
+                e.heard_s = now
+            return
+        if e.latched and now - e.heard_s < PARTNER_SILENT_S:
+            return
+        if self._is_own(addr) or not any(
+            m.get_type() == "HEARTBEAT" and m.autopilot == mavlink.MAV_AUTOPILOT_INVALID
+            for m in messages
+        ):
+            return
+        e.remote, e.latched, e.heard_s = addr, True, now
+
+    def _is_own(self, addr: tuple[str, int]) -> bool:
+        """Whether ``addr`` is one of this server's sockets (a datagram it sent to itself)."""
+        host, port = addr
+        local = host == self.config.bind or host.startswith("127.") or self.config.bind == "0.0.0.0"
+        return local and port in self._own_ports
 
     # --- messages --------------------------------------------------------------------------------
     def _dispatch(self, group: int, k: int, e: Endpoint, m: mavlink.MAVLink_message) -> None:

@@ -28,10 +28,11 @@ def _check_offset(offset: int) -> None:
 class ServeConfig:
     """How ``serve`` exposes the drones.
 
-    Vehicle i is PX4 SITL instance j = first_instance + i: system id j + 1, binds
-    API_LOCAL_PORT + offset + j and sends to API_REMOTE_PORT + offset + j on ``remote_host``
-    until a client talks to it, then to that client; the same with the GCS ports when ``gcs``
-    is on.
+    Vehicle i is PX4 SITL instance j = first_instance + i: system id j + 1, its ports
+    ``px4.ports_of_instance(j)`` plus ``port_offset`` (PX4's for j < 10: binds 14580 + j, sends
+    to 14540 + j on ``remote_host``; a block of their own beyond). It sends there until a
+    client announces itself, then to that client (``server.Endpoint``); the same with the GCS
+    ports when ``gcs`` is on.
     """
 
     bind: str = "127.0.0.1"
@@ -48,9 +49,9 @@ class ServeConfig:
         _check_bind(self.bind)
         _check_bind(self.remote_host)
         _check_offset(self.port_offset)
-        if not 0 <= self.first_instance <= 254:
-            raise ValueError(f"--instance {self.first_instance}: need 0-254 (system id = "
-                             "instance + 1)")  # fmt: skip
+        if not 0 <= self.first_instance <= px4.MAX_INSTANCE:
+            raise ValueError(f"--instance {self.first_instance}: need 0-{px4.MAX_INSTANCE} "
+                             "(system id = instance + 1)")  # fmt: skip
         if not (math.isfinite(self.speed) and 0.01 <= self.speed <= 1000.0):
             raise ValueError(f"--speed {self.speed!r}: give a factor in [0.01, 1000] "
                              "(1 = real time)")  # fmt: skip
@@ -60,18 +61,21 @@ class ServeConfig:
             raise ValueError("signing key must be 32 bytes")
 
     def api_ports(self, i: int) -> tuple[int, int]:
-        j = self.port_offset + self.first_instance + i
-        return px4.API_LOCAL_PORT + j, px4.API_REMOTE_PORT + j
+        """(bound, sent to) of vehicle i's API link."""
+        p = px4.ports_of_instance(self.first_instance + i)
+        return p.api_local + self.port_offset, p.api_remote + self.port_offset
 
     def gcs_ports(self, i: int) -> tuple[int, int]:
-        j = self.port_offset + self.first_instance + i
-        return px4.GCS_LOCAL_PORT + j, px4.GCS_REMOTE_PORT + self.port_offset
+        """(bound, sent to) of vehicle i's GCS link."""
+        p = px4.ports_of_instance(self.first_instance + i)
+        return p.gcs_local + self.port_offset, p.gcs_remote + self.port_offset
 
 
 @dataclass(frozen=True)
 class FlyConfig:
     """How ``fly`` reaches its vehicles: vehicle i (system id i + 1) is listened for on
-    ``bind``:API_REMOTE_PORT + offset + i, as MAVSDK's udp://:14540 listens."""
+    ``bind``: the API client port of PX4 instance i plus the offset (14540 + i for i < 10, as
+    MAVSDK's udp://:14540 listens; ``px4.ports_of_instance``)."""
 
     vehicles: int
     bind: str = "127.0.0.1"
@@ -95,4 +99,4 @@ class FlyConfig:
             raise ValueError(f"lead_s {self.lead_s!r}: need 0 <= lead < 1 s")
 
     def port(self, i: int) -> int:
-        return px4.API_REMOTE_PORT + self.port_offset + i
+        return px4.ports_of_instance(i).api_remote + self.port_offset
