@@ -10,6 +10,7 @@ time (time_boot_ms).
 from __future__ import annotations
 
 import math
+import os
 import socket
 import struct
 import threading
@@ -29,6 +30,11 @@ from lpac_physics.mavlink.px4_params import float_as_int, int_as_float
 from lpac_physics.mavlink.server import MavlinkServer, build_server
 from lpac_physics.mavlink.settings import ServeConfig
 from lpac_physics.physics.swarm import Mode
+
+# MAVLink 2 from the first frame: mavutil otherwise switches on the first v2 frame it receives,
+# rebuilding its parser without the signing set up on it
+os.environ["MAVLINK20"] = "1"
+mavutil.set_dialect(mavutil.current_dialect)
 
 SCENARIO = "scenarios/px4-demo.toml"
 SPEED = 4.0
@@ -511,8 +517,8 @@ def test_link_services_params_missions_intervals(fleet, client_factory):
 def test_signing_ignores_and_counts_unsigned_and_foreign_commands():
     rng = np.random.default_rng(99)
     key = rng.bytes(32)
-    with served(1, speed=4.0, signing_key=key, gcs=True) as (server, cfg):
-        good = Client(cfg, 0, key)
+    with served(2, speed=4.0, signing_key=key, gcs=True) as (server, cfg):
+        good, other = Client(cfg, 0, key), Client(cfg, 1, key)
         gcs = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{px4.GCS_REMOTE_PORT + cfg.port_offset}", source_system=255)
         gcs.setup_signing(key, sign_outgoing=True)
@@ -539,13 +545,20 @@ def test_signing_ignores_and_counts_unsigned_and_foreign_commands():
             assert good.command(400, 0) == mavlink.MAV_RESULT_ACCEPTED  # signed: obeyed
             wait([good], lambda: not good.armed, "disarmed")
             sock.sendto(replay, target)  # a replayed signed message is refused
-            sock.close()
             sleep_sim([good], 1.0)
             assert not good.armed
+            broadcast = mavlink.MAVLink_command_long_message(0, 0, 400, 0, 1, 0, 0, 0, 0, 0,
+                                                             0).pack(good.conn.mav)  # fmt: skip
+            sock.sendto(broadcast, target)  # vehicle 1 arms
+            sock.sendto(broadcast, ("127.0.0.1", cfg.api_ports(1)[0]))  # replayed to vehicle 2
+            sock.close()
+            sleep_sim([good, other], 1.0)
+            assert good.armed and not other.armed
             s = server.stats()
-            assert s.rx.unsigned == 5 and s.rx.bad_signature == 5 + 1
+            assert s.rx.unsigned == 5 and s.rx.bad_signature == 5 + 1 + 1
         finally:
             good.close()
+            other.close()
             gcs.close()
 
 

@@ -12,7 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from lpac_physics.mavlink import px4
-from lpac_physics.mavlink.codec import Codec, load_signing_key
+from lpac_physics.mavlink.codec import Codec, SeenSignatures, load_signing_key
 from lpac_physics.mavlink.coordinates import (
     Q_FLU_FRD,
     Q_NED_ENU,
@@ -165,6 +165,28 @@ def test_codec_counts_what_it_drops_and_signing_rejects_unsigned_and_foreign(tmp
         load_signing_key(hexkey)
     with pytest.raises(ValueError, match="token_hex"):
         load_signing_key(tmp_path / "missing")
+
+
+def test_a_signed_frame_is_accepted_by_one_vehicle_of_a_group_at_most():
+    """A captured signed broadcast (ARM, target system 0) replayed to another vehicle under the
+    shared key is refused there; fresh frames to each vehicle are accepted, in any order."""
+    key = np.random.default_rng(6).bytes(32)
+    seen = SeenSignatures()
+    vehicles = [Codec(i, 1, key, seen=seen) for i in (1, 2)]
+    alone = Codec(2, 1, key)  # no group: the replay would pass
+    gcs = Codec(245, 190, key)
+    arm = mavlink.MAVLink_command_long_message(0, 0, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    captured = gcs.encode(arm)
+    assert [m.get_type() for m in vehicles[0].decode(captured)] == ["COMMAND_LONG"]
+    assert vehicles[1].decode(captured) == [] and vehicles[1].rx.bad_signature == 1
+    assert len(alone.decode(captured)) == 1
+    first, second = gcs.encode(arm), gcs.encode(arm)
+    assert len(vehicles[1].decode(second)) == 1 and len(vehicles[0].decode(first)) == 1
+    small = SeenSignatures(capacity=2)
+    assert [small.first_time(b) for b in (b"a", b"b", b"a", b"c", b"a")] == [
+        True, True, False, True, True]  # "a" was forgotten when "c" came
+    with pytest.raises(ValueError, match="capacity"):
+        SeenSignatures(0)
 
 
 def test_configs_reject_bad_values_with_the_fix():

@@ -53,17 +53,46 @@ class RxCounters:
     unknown: int = 0  # a message id this dialect does not know
 
 
+class SeenSignatures:
+    """The signed frames accepted by any endpoint of a group that shares one key (a server's
+    vehicles): a frame one vehicle accepted is refused by the others, whose own timestamp
+    tables have not seen it, so a captured broadcast command cannot be replayed to another
+    vehicle. Frames are told apart by their signature block (link id, timestamp, signature).
+    Bounded: past ``capacity`` the oldest are forgotten; by then they are minutes old, and
+    MAVLink refuses a new stream's frames that are more than a minute old."""
+
+    def __init__(self, capacity: int = 1 << 17) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self.capacity = capacity
+        self._seen: dict[bytes, None] = {}
+
+    def first_time(self, block: bytes) -> bool:
+        """Whether ``block`` is new; it is remembered either way."""
+        if block in self._seen:
+            return False
+        self._seen[block] = None
+        if len(self._seen) > self.capacity:
+            del self._seen[next(iter(self._seen))]
+        return True
+
+
 class _MAVLink(mavlink.MAVLink):
     """pymavlink's MAVLink with the signature checked before the replay timestamp is stored:
     pymavlink stores the timestamp of any signed frame first, so one forged frame with a
-    timestamp far ahead would make every genuine frame after it look replayed."""
+    timestamp far ahead would make every genuine frame after it look replayed. With ``seen``,
+    a frame another endpoint of the group has accepted is refused too."""
+
+    seen: SeenSignatures | None = None
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         key = self.signing.secret_key
         assert key is not None
         if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
             return False
-        return super().check_signature(msgbuf, srcSystem, srcComponent)
+        if not super().check_signature(msgbuf, srcSystem, srcComponent):
+            return False
+        return self.seen is None or self.seen.first_time(bytes(msgbuf[-13:]))
 
 
 class Codec:
@@ -74,11 +103,14 @@ class Codec:
       key: signing key; with it every outgoing message is signed and only correctly signed
         incoming messages are accepted (the rest are counted).
       link_id: the signing link id of our outgoing stream.
+      seen: with a key, the group's accepted frames (``SeenSignatures``), shared by endpoints
+        that share the key, so a frame is accepted by one of them at most.
     """
 
     def __init__(self, system: int, component: int, key: bytes | None = None,
-                 link_id: int = 0) -> None:  # fmt: skip
+                 link_id: int = 0, seen: SeenSignatures | None = None) -> None:  # fmt: skip
         self.mav = _MAVLink(None, srcSystem=system, srcComponent=component)
+        self.mav.seen = seen
         self.mav.robust_parsing = True
         self.rx = RxCounters()
         self.signed = key is not None

@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from lpac_physics.config import Scenario
 from lpac_physics.interrupts import is_interrupt
 from lpac_physics.mavlink import px4, services
-from lpac_physics.mavlink.codec import Codec, RxCounters
+from lpac_physics.mavlink.codec import Codec, RxCounters, SeenSignatures
 from lpac_physics.mavlink.fleet import FlyableSwarm, Response, Vehicles
 from lpac_physics.mavlink.px4_params import ParamStore
 from lpac_physics.mavlink.settings import ServeConfig
@@ -134,6 +134,7 @@ class MavlinkServer:
                           key=lambda d: (abs(d - want), d))  # fmt: skip
         self.groups: list[LinkGroup] = []
         self._own_ports: set[int] = set()
+        self._seen_signatures = SeenSignatures()  # one key for all: no cross-vehicle replay
         self._selector: selectors.BaseSelector | None = None
         self._snap: Snapshot | None = None
         self._time_s = 0.0
@@ -168,7 +169,8 @@ class MavlinkServer:
                             "--port-offset"
                         ) from None
                     codec = Codec(int(self.system_ids[i]), px4.AUTOPILOT_COMPONENT,
-                                  c.signing_key, link_id=len(self.groups))  # fmt: skip
+                                  c.signing_key, link_id=len(self.groups),
+                                  seen=self._seen_signatures)  # fmt: skip
                     endpoints.append(Endpoint(sock, codec, (c.remote_host, remote)))
                     self._own_ports.add(local)
                     self._selector.register(sock, selectors.EVENT_READ, (len(self.groups), i))
