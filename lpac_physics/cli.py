@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -377,6 +381,23 @@ def _mavlink_common(args: argparse.Namespace, scenario: Scenario) -> dict[str, A
     return {"home": home, "bind": args.bind, "port_offset": args.port_offset, "signing_key": key}
 
 
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt inside the block (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     from lpac_physics.mavlink import px4
     from lpac_physics.mavlink.server import ServerStats, build_server
@@ -384,7 +405,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     config = ServeConfig(speed=args.speed, gcs=not args.no_gcs, first_instance=args.instance,
-                         duration_s=args.duration or float("inf"),
+                         duration_s=float("inf") if args.duration is None else args.duration,
                          **_mavlink_common(args, scenario))  # fmt: skip
     server = build_server(scenario, config)
     live = not args.quiet and sys.stderr.isatty()
@@ -402,7 +423,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
                   f"{config.remote_host}:{px4.port_ranges([p[1] for p in api])}; speed "
                   f"{config.speed:g}x; Ctrl-C stops", flush=True)  # fmt: skip
         try:
-            server.run(on_status=status if live else None)
+            with _sigterm_as_interrupt():  # a service manager's stop ends it as Ctrl-C does
+                server.run(on_status=status if live else None)
         except (KeyboardInterrupt, SystemError) as err:
             if not is_interrupt(err):
                 raise

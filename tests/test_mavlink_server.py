@@ -508,6 +508,15 @@ def test_link_services_params_missions_intervals(fleet, client_factory):
     assert c.command(510, att) == mavlink.MAV_RESULT_ACCEPTED
     wait([c], lambda: "MESSAGE_INTERVAL" in c.last, "MESSAGE_INTERVAL")
     assert c.last["MESSAGE_INTERVAL"].interval_us == 10000
+    # 500 Hz asked: one per slice of the server's loop is sent, and reported
+    slice_us = round(fleet[0].slice_s * 1e6)
+    assert slice_us > 2000
+    assert attitude_rate(2000) == pytest.approx(1e6 / slice_us, rel=0.2)
+    c.last.pop("MESSAGE_INTERVAL")
+    assert c.command(510, att) == mavlink.MAV_RESULT_ACCEPTED
+    wait([c], lambda: "MESSAGE_INTERVAL" in c.last, "MESSAGE_INTERVAL")
+    assert c.last["MESSAGE_INTERVAL"].interval_us == slice_us
+    attitude_rate(0)
     # anything else: UNSUPPORTED, promptly
     assert c.command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500) == mavlink.MAV_RESULT_UNSUPPORTED
     assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, px4.MainMode.POSCTL) == (

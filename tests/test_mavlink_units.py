@@ -127,6 +127,9 @@ def test_stream_schedule_follows_rates_and_set_message_interval():
     assert s.set_interval(1, att, 0) and s.interval_us(1, att) == 10000
     assert not s.set_interval(1, 99999, 1000) and not s.set_interval(1, att, float("nan"))
     assert not s.set_interval(0, att, -5)
+    sliced = StreamSchedule(1, px4.API_RATES_HZ, min_interval_s=0.008)
+    assert sliced.set_interval(0, att, 2000) and sliced.interval_us(0, att) == 8000
+    assert s.min_interval_s == 1.0 / px4.MAX_STREAM_HZ
     s.set_interval(1, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 500000)  # 2 Hz
     counts = np.zeros((2, len(s.ids)), dtype=int)
     for step in range(1, 1000):  # 10 s in 10 ms slices, the first at 0.01 s

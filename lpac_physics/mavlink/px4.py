@@ -135,7 +135,8 @@ GCS_RATES_HZ: dict[int, float] = {
     _M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
     _M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
 }
-# SET_MESSAGE_INTERVAL is honoured up to this rate (PX4 caps streams at the link's rate too)
+# SET_MESSAGE_INTERVAL is honoured up to this rate, and up to one message per slice of the
+# server's loop (PX4 caps streams at the link's rate too)
 MAX_STREAM_HZ = 500.0
 
 

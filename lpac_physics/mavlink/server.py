@@ -143,6 +143,11 @@ class MavlinkServer:
         self.handler_errors = 0
         self.last_handler_error = ""
 
+    @property
+    def slice_s(self) -> float:
+        """Simulated seconds per slice: telemetry goes out at most once per slice."""
+        return self.swarm.dt_s / self.slices
+
     # --- sockets ---------------------------------------------------------------------------------
     def open(self) -> MavlinkServer:
         c = self.config
@@ -174,7 +179,8 @@ class MavlinkServer:
                     endpoints.append(Endpoint(sock, codec, (c.remote_host, remote)))
                     self._own_ports.add(local)
                     self._selector.register(sock, selectors.EVENT_READ, (len(self.groups), i))
-                self.groups.append(LinkGroup(name, endpoints, StreamSchedule(n, rates)))
+                schedule = StreamSchedule(n, rates, min_interval_s=self.slice_s)
+                self.groups.append(LinkGroup(name, endpoints, schedule))
         except BaseException:
             self.close()
             raise

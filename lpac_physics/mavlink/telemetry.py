@@ -258,9 +258,13 @@ def _cm(v: float) -> int:
 
 class StreamSchedule:
     """When each of a link's streams is next due, for every vehicle: (N, M) arrays over the
-    stream ids ``ids``; intervals change with MAV_CMD_SET_MESSAGE_INTERVAL."""
+    stream ids ``ids``; intervals change with MAV_CMD_SET_MESSAGE_INTERVAL, down to
+    ``min_interval_s`` (the server's slice: it sends at most once per slice) and never below
+    1 / ``px4.MAX_STREAM_HZ``."""
 
-    def __init__(self, num_vehicles: int, default_rates_hz: dict[int, float]) -> None:
+    def __init__(self, num_vehicles: int, default_rates_hz: dict[int, float],
+                 min_interval_s: float = 0.0) -> None:  # fmt: skip
+        self.min_interval_s = max(float(min_interval_s), 1.0 / px4.MAX_STREAM_HZ)
         ids = set(default_rates_hz) | {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
         self.ids = np.array(sorted(ids))
         self._column = {int(m): i for i, m in enumerate(self.ids)}
@@ -273,8 +277,9 @@ class StreamSchedule:
         return msg_id in self._column
 
     def set_interval(self, vehicle: int, msg_id: int, interval_us: float) -> bool:
-        """PX4's rule: 0 = the default, -1 = off, > 0 = that interval (capped at
-        MAX_STREAM_HZ); False for a message that is not a stream here or a bad interval."""
+        """PX4's rule: 0 = the default, -1 = off, > 0 = that interval, or ``min_interval_s``
+        if shorter (what will be sent, and what ``interval_us`` reports); False for a message
+        that is not a stream here or a bad interval."""
         i = self._column.get(msg_id)
         if i is None or not np.isfinite(interval_us) or interval_us < -1:
             return False
@@ -283,7 +288,7 @@ class StreamSchedule:
         elif interval_us == -1:
             value = np.inf
         elif interval_us > 0:
-            value = max(interval_us * 1e-6, 1.0 / px4.MAX_STREAM_HZ)
+            value = max(interval_us * 1e-6, self.min_interval_s)
         else:
             return False
         self.interval_s[vehicle, i] = value
