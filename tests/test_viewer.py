@@ -415,6 +415,29 @@ def test_sync_without_a_page_answers_at_once_and_the_client_goes_on() -> None:
         client.close()
 
 
+def test_a_malformed_request_is_answered_and_the_server_goes_on() -> None:
+    """A first frame or a batch path that is not UTF-8, an empty request: each gets an error
+    reply, and the next request is served (a REP socket left unanswered reads nothing more)."""
+    import zmq
+
+    from lpac_physics.viz.meshcat_viewer import MeshcatClient, MeshcatServer
+
+    with MeshcatServer() as server:
+        raw = zmq.Context.instance().socket(zmq.REQ)
+        raw.setsockopt(zmq.RCVTIMEO, 10_000)
+        raw.setsockopt(zmq.LINGER, 0)
+        raw.connect(server.zmq_url)
+        for request in ([b"\xff\xfe"], [b"\xff", b"/a", b"x"], [b"batch", b"",
+                        b"set_transform", b"/\xff", b"x"]):  # fmt: skip
+            raw.send_multipart(request)
+            assert raw.recv().startswith(b"error"), request
+        raw.close()
+        client = MeshcatClient(server.zmq_url)
+        assert client.sync() == (0, 0)
+        assert "MeshCat" in client.scene_html()
+        client.close()
+
+
 def test_a_batch_builds_the_same_scene_as_one_request_per_command() -> None:
     """The server's ``batch`` (what ``MeshcatClient.send`` sends) applies its commands as
     meshcat's one-request-per-command protocol does: the same scene tree, which is what a page

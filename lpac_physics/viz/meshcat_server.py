@@ -216,6 +216,7 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = Fal
     page draws at most ``max_fps`` frames a second (0 = as often as the browser does); see
     ``served_page`` for the other two."""
     import tornado.web
+    import zmq
     from meshcat.servers import zmqserver
 
     page = served_page(
@@ -240,6 +241,19 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = Fal
         sync_timer: Any = None
 
         def handle_zmq(self, frames: list[bytes]) -> None:
+            """Every request gets a reply: the ZeroMQ REP socket reads no further request until
+            the last one is answered, so one that raised here (a first frame that is not
+            UTF-8, a path that is not) would stop the live view for good."""
+            try:
+                self.route(frames)
+            except Exception as err:
+                try:
+                    self.zmq_socket.send(f"error: malformed request ({type(err).__name__})"
+                                         .encode())  # fmt: skip
+                except zmq.ZMQError:  # it was answered before it raised
+                    pass
+
+        def route(self, frames: list[bytes]) -> None:
             if frames[0] == BATCH:
                 self.zmq_socket.send(self.apply_batch(frames[2:]))
             elif frames[0] != SYNC:
@@ -262,8 +276,12 @@ def make_bridge(max_fps: float = DEFAULT_MAX_FPS, multisample_on_cpu: bool = Fal
             if len(frames) % 3 or any(c[0].decode(errors="replace") not in
                                       zmqserver.MESHCAT_COMMANDS for c in commands):  # fmt: skip
                 return b"error: a batch is (type, path, data) frames of meshcat commands"
-            for kind, path_bytes, data in commands:
-                path = [part for part in path_bytes.decode().split("/") if part]
+            try:
+                paths = [c[1].decode() for c in commands]
+            except UnicodeDecodeError:
+                return b"error: a path of the batch is not UTF-8"
+            for (kind, path_bytes, data), text in zip(commands, paths, strict=True):
+                path = [part for part in text.split("/") if part]
                 node = zmqserver.find_node(self.tree, path)
                 if not (kind == b"set_object" and node.object == data):  # meshcat's cache
                     self.forward_to_websockets((kind, path_bytes, data))
