@@ -63,16 +63,21 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = _scenario_with_overrides(args)
     out = Path(args.out) if args.out else Path("runs") / scenario.name
+    _check_run_folder(out, args.force)
     results: list[ControllerResult] = []
     with open_viz(args.viewer, args.record) as viz:
         if viz is not None and viz.web_url and not args.quiet:
             print(f"viewer: open {viz.web_url} (serving on this machine only)", flush=True)
         observer = viz.observer if viz is not None else None
-        # written after each controller, so Ctrl-C keeps the finished ones (complete = false)
-        for result in iter_scenario(scenario, progress=_progress(args), observer=observer):
+        # written after each controller, so Ctrl-C keeps the finished ones and the steps done
+        # of the one it stopped (complete = false)
+        for result in iter_scenario(scenario, progress=_progress(args), observer=observer,
+                                    interruptible=True):  # fmt: skip
             results.append(result)
-            write_run(out, scenario, results, plot_run,
-                      complete=len(results) == len(scenario.run.controllers))  # fmt: skip
+            complete = len(results) == len(scenario.run.controllers) and not result.interrupted
+            write_run(out, scenario, results, plot_run, complete=complete)
+            if result.interrupted:
+                raise KeyboardInterrupt
         if viz is not None and viz.web_url and sys.stdin.isatty() and sys.stdout.isatty():
             _hold_viewer(viz.web_url)
     if viz is not None and viz.live is not None and not args.quiet:
@@ -85,6 +90,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(summary_table(results))
         print(f"wrote {out}/summary.json, cost.csv, cost.png, scenario.toml")
     return 0
+
+
+def _check_run_folder(out: Path, force: bool) -> None:
+    """``run``'s output folder may be new, empty, or (with --force) hold an earlier run."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; name a folder (it is created if missing)")
+    if (out / "summary.json").exists() and not force:
+        raise ValueError(f"{out} holds the results of an earlier run (summary.json); pass --force "
+                         "to replace them, or choose another --out")  # fmt: skip
 
 
 def _hold_viewer(url: str) -> None:
@@ -524,6 +538,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.add_argument("--steps", type=int, help="override run.steps")
     run.add_argument("--out", help="output folder (default runs/<scenario name>)")
+    run.add_argument("--force", action="store_true",
+                     help="replace the results of an earlier run in --out")
     run.add_argument("--idf", help="importance grid file (.npy/.npz) replacing the world")
     run.add_argument("--positions", help="initial positions file (x,y per line)")
     run.add_argument("--backend", choices=BACKENDS, help=backend_help)

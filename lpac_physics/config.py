@@ -11,6 +11,7 @@ import dataclasses
 import difflib
 import json
 import math
+import re
 import tomllib
 import typing
 from collections.abc import Iterable
@@ -243,7 +244,17 @@ class Scenario:
         return _build(Scenario, data, "")
 
 
+# a scenario's name labels its outputs and names its default output folder, runs/NAME
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+
+
 def _check_scenario(s: Scenario) -> None:
+    if not NAME_PATTERN.fullmatch(s.name):
+        shown = s.name if len(s.name) <= 40 else s.name[:40] + "..."
+        raise ConfigError(
+            f"name = {shown!r}: use 1-64 letters, digits, '.', '_' or '-', the first a letter or "
+            "digit (it names the output folder runs/NAME)"
+        )
     w = s.world
     for key in ("sigma_range_m", "scale_range"):
         lo, hi = getattr(w, key)

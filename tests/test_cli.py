@@ -328,6 +328,25 @@ def test_bad_input_exits_2_with_one_error_line(
     assert not (out / "summary.json").exists()
 
 
+def test_run_never_overwrites_an_earlier_run_without_force(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "o"
+    run_ok(str(files["small"]), "--steps", "2", "--out", str(out), "--controller", "clairvoyant")
+    before = (out / "summary.json").read_bytes()
+    capsys.readouterr()
+    code = main(["run", str(files["small"]), "--steps", "3", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "earlier run" in err and "--force" in err and err.count("\n") == 1
+    assert (out / "summary.json").read_bytes() == before  # nothing lost
+    run_ok(str(files["small"]), "--steps", "3", "--out", str(out), "--force")
+    assert summary(out)["steps"] == 3
+    a_file = write(tmp_path / "file", "x")
+    assert main(["run", str(files["small"]), "--steps", "1", "--out", str(a_file),
+                 "--quiet"]) == 2  # fmt: skip
+    assert "is a file; name a folder" in capsys.readouterr().err
+
+
 def test_bad_input_cases_are_all_tested(files: dict[str, Path]) -> None:
     assert sorted(_bad_inputs(files["dir"])) == sorted(BAD_NAMES)
 

@@ -81,7 +81,8 @@ def test_defaults_are_the_paper_setting() -> None:
 def small_scenario() -> Scenario:
     return Scenario().replace(
         **{
-            "name": 'odd "name" \\ with é',
+            "name": "small-1.0_b",
+            "robots.positions_file": '/data/odd "name" \\ with é.csv',
             "seed": 12345,
             "world.size_m": 96.0,
             "world.resolution_m": 0.5,
@@ -128,8 +129,16 @@ def test_to_toml_round_trip_with_a_file_source(changes: dict[str, Any]) -> None:
 
 
 def test_to_toml_round_trip_with_control_characters_in_a_string() -> None:
-    scenario = Scenario().replace(name="line one\nline two\x01")
+    scenario = Scenario().replace(**{"robots.positions_file": "line one\nline two\x01"})
     assert from_dict(tomllib.loads(to_toml(scenario))) == scenario
+
+
+@pytest.mark.parametrize("name", ["", "../../x", "/abs/dir", "a b", "$\\alpha$", "x" * 65,
+                                  ".hidden", "n" * 5_000_000])  # fmt: skip
+def test_a_name_that_cannot_name_a_folder_is_refused_up_front(name: str) -> None:
+    with pytest.raises(ConfigError, match=r"name = .*: use 1-64 letters") as caught:
+        Scenario().replace(name=name)
+    assert len(str(caught.value)) < 200
 
 
 def test_load_scenario_resolves_relative_paths_against_the_files_folder(

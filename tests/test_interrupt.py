@@ -86,21 +86,26 @@ def scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_run_keeps_the_controllers_that_finished(scenario: Path, tmp_path: Path) -> None:
+    """Ctrl-C during the second controller: the first one's run and the steps the second had
+    done are written (complete = false)."""
     out = tmp_path / "run"
-    steps = 1500  # ~1 s per controller here: Ctrl-C lands while the second one runs
+    steps = 3000  # ~2 s per controller here: Ctrl-C lands while the second or third runs
     ended = interrupt_when(
         ["run", str(scenario), "--steps", str(steps), "--out", str(out), "--quiet"],
-        lambda: (out / "summary.json").exists(),
+        lambda: (out / "summary.json").exists(), settle_s=1.0,
     )
     assert_interrupted(ended)
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["complete"] is False
     done = list(summary["controllers"])
-    assert 1 <= len(done) < 3 and done[0] == "clairvoyant"
-    for c in summary["controllers"].values():
-        assert len(c["normalized_cost"]) == steps + 1
+    assert 2 <= len(done) <= 3 and done[0] == "clairvoyant"
+    *finished, stopped = summary["controllers"].values()
+    for c in finished:
+        assert len(c["normalized_cost"]) == steps + 1 and not c["interrupted"]
+    assert stopped["interrupted"] and 1 <= len(stopped["normalized_cost"]) < steps + 1
     header, *rows = (out / "cost.csv").read_text(encoding="utf-8").splitlines()
     assert header == "step," + ",".join(done) and len(rows) == steps + 1
+    assert rows[-1].endswith(",")  # the stopped controller's missing steps are empty
     assert (out / "cost.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "scenario.toml").is_file()
 

@@ -11,10 +11,13 @@ from lpac_physics.sim.worlds import build_field, initial_positions, scenario_rng
 
 
 def iter_scenario(
-    scenario: Scenario, progress: bool | None = False, observer: StepObserver | None = None
+    scenario: Scenario, progress: bool | None = False, observer: StepObserver | None = None,
+    interruptible: bool = False,
 ) -> Iterator[ControllerResult]:
     """Each controller's result as soon as it is done, so a caller can save it before the next.
-    ``observer`` (e.g. the viewer) watches every controller's run in turn."""
+    ``observer`` (e.g. the viewer) watches every controller's run in turn. ``interruptible``:
+    Ctrl-C ends the current controller's run, which is yielded with the steps done
+    (``ControllerResult.interrupted``), and no other runs."""
     world_rng, robots_rng = scenario_rngs(scenario.seed)
     field = build_field(scenario, world_rng)
     starts = initial_positions(scenario, field, robots_rng)
@@ -23,7 +26,11 @@ def iter_scenario(
     for controller in controllers:
         steps = scenario.run.steps
         observers = () if observer is None else (observer,)
-        yield run_controller(controller, scenario, field, starts, steps, progress, observers)
+        result = run_controller(controller, scenario, field, starts, steps, progress, observers,
+                                interruptible=interruptible)  # fmt: skip
+        yield result
+        if result.interrupted:
+            return
 
 
 def run_scenario(

@@ -49,11 +49,13 @@ def _write_run(
     }
     write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=1) + "\n")
     names = [r.name for r in results]
-    table = np.column_stack(
-        [np.arange(scenario.run.steps + 1)] + [r.normalized_cost for r in results]
-    )
+    rows = scenario.run.steps + 1  # an interrupted run's missing steps are empty cells
+    table = np.full((rows, len(results)), np.nan)
+    for k, r in enumerate(results):
+        table[: len(r.normalized_cost), k] = r.normalized_cost[:rows]
     lines = ["step," + ",".join(names)]
-    lines += [f"{int(row[0])}," + ",".join(f"{v:.10g}" for v in row[1:]) for row in table]
+    lines += [f"{t}," + ",".join("" if np.isnan(v) else f"{v:.10g}" for v in row)
+              for t, row in enumerate(table)]  # fmt: skip
     write_text_atomic(out_dir / "cost.csv", "\n".join(lines) + "\n")
 
 
