@@ -4,12 +4,14 @@ system), so an interrupted write never leaves half a file in place of the old on
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 
 @contextmanager
@@ -36,3 +38,19 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     """``path`` holds ``text`` (UTF-8), written atomically."""
     with atomic_file(path) as f:
         f.write(text.encode("utf-8"))
+
+
+def strict_json(value: Any, indent: int | None = None) -> str:
+    """JSON text that any parser reads: a non-finite float (NaN, infinity), which JSON has no
+    word for, is written as null."""
+
+    def finite(v: Any) -> Any:
+        if isinstance(v, float):
+            return v if math.isfinite(v) else None
+        if isinstance(v, dict):
+            return {k: finite(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [finite(x) for x in v]
+        return v
+
+    return json.dumps(finite(value), indent=indent, allow_nan=False)

@@ -196,7 +196,7 @@ class PhysicsSection:
 
 @dataclass(frozen=True)
 class RunConfig:
-    steps: int = _spec(900, "control steps per controller", lo=0, hi=10_000_000)
+    steps: int = _spec(900, "control steps per controller", lo=1, hi=10_000_000)
     controllers: tuple[str, ...] = _spec(
         BASELINE_NAMES, "controllers to run, in order ('lpac:PATH' = another policy file)",
         choices=CONTROLLER_NAMES,

@@ -265,6 +265,11 @@ def _bad_inputs(d: Path) -> dict[str, tuple[list[str], list[str]]]:
     outside_grid = write(d / "outside_grid.csv", "10,10\n100,10\n")  # inside 128 m, not the grid
     negative = d / "negative.npy"
     np.save(negative, -np.ones((8, 8)))
+    np.save(d / "zero.npy", np.zeros((8, 8)))
+    np.save(d / "huge.npy", np.full((8, 8), 1e306))
+    outside_features = write(d / "far.json", '[{"mean": [5000, 5000], "sigma": 10, "scale": 5}]')
+    far = write(d / "far.toml", SMALL_TOML.replace("num_features = 4", f"features_file = "
+                                                   f"'{outside_features}'"))  # fmt: skip
     small = str(d / "small.toml")
     return {
         "unknown controller": (
@@ -291,6 +296,10 @@ def _bad_inputs(d: Path) -> dict[str, tuple[list[str], list[str]]]:
             ["outside_grid.csv", "outside", "48"],
         ),
         "negative steps": ([small, "--steps", "-1"], ["run.steps", "-1"]),
+        "no steps": ([small, "--steps", "0"], ["run.steps = 0", "[1,"]),
+        "zero idf": ([small, "--idf", str(d / "zero.npy")], ["zero.npy", "zero everywhere"]),
+        "overflowing idf": ([small, "--idf", str(d / "huge.npy")], ["huge.npy", "too large"]),
+        "features outside": ([str(far)], ["far.json", "zero everywhere", "inside the world"]),
     }
 
 
@@ -307,6 +316,10 @@ BAD_NAMES = [
     "positions outside",
     "positions outside the grid",
     "negative steps",
+    "no steps",
+    "zero idf",
+    "overflowing idf",
+    "features outside",
 ]
 
 

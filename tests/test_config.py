@@ -97,7 +97,7 @@ def small_scenario() -> Scenario:
             "control.max_speed_mps": 2.5,
             "control.local_window_m": 48.0,
             "control.freeze_oscillating": False,
-            "run.steps": 0,
+            "run.steps": 1,
             "run.controllers": ("decentralized-cvt", "clairvoyant"),
         }
     )
@@ -281,7 +281,7 @@ def test_wrong_type_names_key_value_and_allowed(
         ({"control": {"dt_s": 0}}, "control.dt_s", "0", "(0, 10]"),
         ({"control": {"max_speed_mps": -1.0}}, "control.max_speed_mps", "-1", "(0, inf]"),
         ({"control": {"local_window_m": 0.0}}, "control.local_window_m", "0", "(0, inf]"),
-        ({"run": {"steps": -1}}, "run.steps", "-1", "[0, 1e+07]"),
+        ({"run": {"steps": -1}}, "run.steps", "-1", "[1, 1e+07]"),
         ({"seed": -1}, "seed", "-1", "[0, "),
     ],
 )
@@ -302,10 +302,10 @@ def test_non_finite_number_rejected() -> None:
 
 
 def test_int_accepted_for_float_and_bounds_inclusive() -> None:
-    s = from_dict({"world": {"size_m": 128}, "comm": {"range_m": 0}, "run": {"steps": 0}})
+    s = from_dict({"world": {"size_m": 128}, "comm": {"range_m": 0}, "run": {"steps": 1}})
     assert s.world.size_m == 128.0 and isinstance(s.world.size_m, float)
     assert s.comm.range_m == 0.0
-    assert s.run.steps == 0
+    assert s.run.steps == 1
     assert isinstance(from_dict({"world": {"sigma_range_m": [1, 2]}}).world.sigma_range_m[0], float)
 
 
@@ -553,3 +553,13 @@ def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[prefix + k] = v
     return out
+
+
+def test_strict_json_writes_non_finite_numbers_as_null() -> None:
+    import json
+
+    from lpac_physics.atomic import strict_json
+
+    text = strict_json({"a": [1.0, float("nan"), float("inf")], "b": (2, -float("inf")), "c": "x"})
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in strict JSON")) == {
+        "a": [1.0, None, None], "b": [2, None], "c": "x"}

@@ -4,14 +4,13 @@
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from lpac_physics.atomic import write_text_atomic
+from lpac_physics.atomic import strict_json, write_text_atomic
 from lpac_physics.config import Scenario, to_toml
 from lpac_physics.interrupts import deferred_interrupt
 from lpac_physics.sim.runner import ControllerResult
@@ -47,7 +46,7 @@ def _write_run(
         **extra,
         "controllers": {r.name: r.to_json() for r in results},
     }
-    write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=1) + "\n")
+    write_text_atomic(out_dir / "summary.json", strict_json(summary, indent=1) + "\n")
     names = [r.name for r in results]
     rows = scenario.run.steps + 1  # an interrupted run's missing steps are empty cells
     table = np.full((rows, len(results)), np.nan)

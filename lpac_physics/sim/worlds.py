@@ -55,14 +55,35 @@ def scenario_features(scenario: Scenario, rng: np.random.Generator) -> GaussianF
 
 
 def build_field(scenario: Scenario, rng: np.random.Generator) -> ImportanceField:
+    """The scenario's importance field; a ValueError if there is nothing to cover or its cost
+    would overflow."""
     w = scenario.world
     if w.idf_file:
-        return ImportanceField(loaders.load_grid(w.idf_file), w.resolution_m)
+        field = ImportanceField(loaders.load_grid(w.idf_file), w.resolution_m)
+        return _coverable(field, w.idf_file, "scale the grid down", "give it positive cells")
     features = scenario_features(scenario, rng)
     assert features is not None
     cells = round(w.size_m / w.resolution_m)
     values = rasterize(features, (cells, cells), w.resolution_m, w.truncation_sigmas)
-    return ImportanceField(values, w.resolution_m)
+    return _coverable(ImportanceField(values, w.resolution_m),
+                      w.features_file or w.points_file or "the random features",
+                      "lower the features' scale",
+                      "put features inside the world, with a positive scale")  # fmt: skip
+
+
+def _coverable(field: ImportanceField, source: str, if_large: str,
+               if_zero: str) -> ImportanceField:  # fmt: skip
+    """``field`` if its coverage cost is a finite positive number for any robot positions."""
+    with np.errstate(over="ignore"):
+        total = float(field.values.sum(dtype=np.float64)) * field.resolution_m**2
+        worst = total * float(np.sum(np.square(field.size_m))) * 1e3
+    if not np.isfinite(worst):
+        raise ValueError(f"{source}: the importance values are too large (their total "
+                         f"{total:g} overflows the coverage cost); {if_large}")  # fmt: skip
+    if total <= 0:
+        raise ValueError(f"{source}: the importance field is zero everywhere, so there is nothing "
+                         f"to cover; {if_zero}")  # fmt: skip
+    return field
 
 
 def initial_positions(
