@@ -69,6 +69,8 @@ class JobFolder:
         """Opens the folder for ``settings``: writes them into a new folder, or checks a stored
         one with ``same(stored)`` (raising ``conflict`` where it is false); removes the
         temporary files of writes that were interrupted."""
+        if self.root.exists() and not self.root.is_dir():
+            raise self.error(f"{self.root} is a file; name a folder (it is created if missing)")
         stored = self.settings(f"delete it to start again, or use a new folder ({self.root})")
         if stored is None:
             write_text_atomic(self.settings_path, json.dumps(settings, indent=1) + "\n")

@@ -188,11 +188,12 @@ def test_grid_negative_gives_first_index_and_value(tmp_path: Path) -> None:
         load_grid(path)
 
 
-def test_grid_corrupt_npy_wraps_numpy_error(tmp_path: Path) -> None:
+def test_grid_corrupt_npy_says_what_it_is_not_and_never_to_load_it_unsafely(tmp_path: Path):
     path = tmp_path / "g.npy"
     path.write_bytes(b"this is not a numpy file at all")
-    with raises_for(path, r"cannot read as a \.npy array file \(ValueError: .*pickled"):
+    with raises_for(path, r"is not a \.npy file of numbers .*numpy\.save") as err:
         load_grid(path)
+    assert "allow_pickle" not in str(err.value)
 
 
 def test_grid_truncated_npz(tmp_path: Path) -> None:

@@ -213,6 +213,14 @@ def test_gps_points_store_the_fixes_and_label_from_the_truth(tmp_path: Path):
     assert 0.3 < np.abs(error).mean() < 5.0
 
 
+def test_a_file_given_as_the_dataset_folder_is_named(tmp_path: Path):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    with pytest.raises(DatasetError, match="is a file; name a folder"):
+        generate(a_file, SCENARIO, SPEC, SerialMap(), progress=False)
+    assert a_file.read_text() == "x"
+
+
 def test_expert_data_is_made_on_points_only(tmp_path: Path):
     mujoco = SCENARIO.replace(**{"run.backend": "mujoco"})
     with pytest.raises(DatasetError, match=r"generated on points.*kinematic or kinematic-gps"):

@@ -147,8 +147,10 @@ def test_corrupted_bytes_name_the_path(saved):
 def test_garbage_text_file(tmp_path: Path):
     path = tmp_path / "p.pt"
     path.write_text("not a torch file at all\n")
-    with pytest.raises(PolicyFileError, match=str(path)):
+    with pytest.raises(PolicyFileError, match=str(path)) as err:
         load_policy(path)
+    assert "not a PyTorch zip archive" in str(err.value)
+    assert "weights_only" not in str(err.value)  # torch's advice would run the file's code
 
 
 def edit_payload(path: Path, change) -> None:

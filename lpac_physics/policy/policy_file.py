@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import pickle
+import zipfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -139,6 +140,11 @@ def load_policy(path: str | Path) -> Policy:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"policy file not found: {path}")
+    if not zipfile.is_zipfile(path):  # torch.save's format; torch's own error would advise
+        # loading it with weights_only=False, which runs whatever code it holds
+        raise PolicyFileError(f"{path} is not a PyTorch zip archive (another format, or corrupted "
+                              "or truncated); pass a policy file written by `lpac-physics "
+                              "train` or `policy import`")  # fmt: skip
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:

@@ -194,6 +194,12 @@ def _read_array(path: Path, suffix: str) -> np.ndarray:
         raise
     # numpy raises many types here: ValueError, OSError, EOFError, BadZipFile, zlib.error, ...
     except Exception as exc:
+        if "pickled" in str(exc):  # numpy's text would advise loading it unsafely
+            raise WorldFileError(
+                path, f"is not a {suffix} file of numbers (it is not NumPy's format, or it holds "
+                "pickled objects, which are never loaded); save the grid with numpy.save(path, "
+                "grid) or numpy.savez(path, grid=grid)"
+            ) from None
         raise WorldFileError(
             path, f"cannot read as a {suffix} array file ({type(exc).__name__}: {exc})"
         ) from exc
