@@ -45,7 +45,7 @@ def _scenario_with_overrides(args: argparse.Namespace) -> Scenario:
         changes["run.backend"] = args.backend
     if args.idf is not None:
         path = Path(args.idf).resolve()
-        loaders.load_grid(path)  # fail now, with the file's own message
+        loaders.grid_shape(path)  # fail now on a file that is not a grid, before its data
         scenario = use_field_file(scenario, "idf_file", str(path))
     if args.positions is not None:
         path = Path(args.positions).resolve()

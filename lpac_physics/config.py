@@ -11,6 +11,7 @@ import dataclasses
 import difflib
 import json
 import math
+import os
 import re
 import tomllib
 import typing
@@ -244,6 +245,64 @@ class Scenario:
         return _build(Scenario, data, "")
 
 
+# --------------------------------------------------------------------------- memory
+@dataclass(frozen=True)
+class MemoryEstimate:
+    """What a run holds, in bytes, by the keys that set it (``memory_estimate``)."""
+
+    field: int  # world.size_m / world.resolution_m: values, prefix sums, rasterisation
+    sensed: int  # robots.count x cells per side: every robot's sensed row runs
+    graph: int  # robots.count and comm.range_m: the expected directed edges
+
+    @property
+    def total(self) -> int:
+        return self.field + self.sensed + self.graph
+
+
+_PARTS = {
+    "field": "world.size_m / world.resolution_m",
+    "sensed": "robots.count with world.size_m / world.resolution_m",
+    "graph": "robots.count with comm.range_m",
+}
+
+
+def memory_estimate(cells_per_side: int | tuple[int, int], robots: int,
+                    range_fraction: float) -> MemoryEstimate:  # fmt: skip
+    """Bytes of a world of ``cells_per_side`` (W or (W, H)) with ``robots`` robots whose range
+    is ``range_fraction`` of the world's side: the field 40 B a cell (8 for the values, 24 for
+    the prefix sums, 8 while rasterising), the sensed sets 36 B a robot per column (4 runs of two
+    int32 and a count, for the robot and the union), the graph 32 B per expected edge."""
+    w, h = (cells_per_side, cells_per_side) if isinstance(cells_per_side, int) else cells_per_side
+    share = min(1.0, math.pi * range_fraction**2)
+    return MemoryEstimate(field=40 * w * h, sensed=36 * (robots + 1) * w,
+                          graph=int(32 * robots * max(robots - 1, 0) * share))  # fmt: skip
+
+
+def memory_limit_bytes() -> int:
+    """What a run may hold: 80 % of this machine's memory (64 GiB where it cannot be read)."""
+    try:
+        return int(0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 64 << 30
+
+
+def check_memory(estimate: MemoryEstimate, source: str = "") -> None:
+    """A ConfigError naming the largest part's keys, the estimate and the limit if the run
+    cannot fit (checked before anything is allocated)."""
+    limit = memory_limit_bytes()
+    if estimate.total <= limit:
+        return
+    part = max(_PARTS, key=lambda k: getattr(estimate, k))
+    raise ConfigError(
+        f"{source}this run needs about {estimate.total / 2**30:.1f} GiB ({_PARTS[part]}: "
+        f"{getattr(estimate, part) / 2**30:.1f} GiB), more than the {limit / 2**30:.1f} GiB "
+        "this machine allows (80 % of its memory); make the world coarser or smaller, or use "
+        "fewer robots"
+    )
+
+
+MAX_CELLS_PER_SIDE = 65536
+
 # a scenario's name labels its outputs and names its default output folder, runs/NAME
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 
@@ -281,16 +340,24 @@ def _check_scenario(s: Scenario) -> None:
                 f"world.geo_origin_lat_lon = [{lat:g}, {lon:g}]: need lat in [-90, 90], "
                 "lon in [-180, 180]"
             )
-    if w.size_m / w.resolution_m > 65536:
+    if w.size_m / w.resolution_m > MAX_CELLS_PER_SIDE:
         raise ConfigError(
             f"world.size_m / world.resolution_m = {w.size_m / w.resolution_m:g} cells per side; "
-            "at most 65536 (coarsen the resolution)"
+            f"at most {MAX_CELLS_PER_SIDE} (coarsen the resolution)"
         )
     if not w.idf_file and abs(round(w.size_m / w.resolution_m) - w.size_m / w.resolution_m) > 1e-9:
         raise ConfigError(
             f"world.size_m = {w.size_m:g} is not a whole number of cells of "
             f"world.resolution_m = {w.resolution_m:g}"
         )
+    for key, value in (("sensor.fov_m", s.sensor.fov_m),
+                       ("control.local_window_m", s.control.local_window_m)):  # fmt: skip
+        if value > 4 * w.size_m:
+            raise ConfigError(f"{key} = {value:g} is more than 4 x world.size_m = {w.size_m:g}; "
+                              "a robot sees or maps no more than the world")  # fmt: skip
+    if not w.idf_file:  # a grid's size is known once its header is read (world.loaders)
+        check_memory(memory_estimate(round(w.size_m / w.resolution_m), s.robots.count,
+                                     s.comm.range_m / w.size_m))  # fmt: skip
     if s.sensor.fov_m < s.world.resolution_m:
         raise ConfigError(
             f"sensor.fov_m = {s.sensor.fov_m:g} is smaller than one cell "
@@ -404,6 +471,9 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
     except UnicodeDecodeError as err:
         raise ConfigError(f"{path}: not UTF-8 text: {err}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: nested too deeply to be a scenario; a scenario's values "
+                          "are numbers, strings and short lists") from None
     try:
         scenario = from_dict(data)
     except ConfigError as err:
@@ -429,6 +499,8 @@ def from_toml(text: str) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"scenario is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError("scenario is nested too deeply to be one") from None
     return from_dict(data)
 
 
@@ -499,6 +571,8 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
 def _unknown_key(dotted: str, valid: Iterable[str]) -> ConfigError:
     """'unknown key' error naming the closest valid key and all valid keys of that section."""
     valid = list(valid)
+    if len(dotted) > 100:
+        return ConfigError(f"unknown key {_shown(dotted)} ({len(dotted):,} characters)")
     section, _, key = dotted.rpartition(".")
     close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
     hint = f"; did you mean '{section + '.' if section else ''}{close[0]}'?" if close else ""
@@ -524,9 +598,19 @@ def _describe(kind: Any) -> str:
     return f"a list of {len(args)} {_describe(args[0]).split(' ', 1)[1]}s"
 
 
+MAX_STRING = 4096  # characters of any string value (paths, names, controllers)
+MAX_ITEMS = 1000  # items of any list value
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)``, cut to a readable length for an error line."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _coerce(key: str, value: Any, kind: Any, meta: Any) -> Any:
     def bad(allowed: str) -> ConfigError:
-        return ConfigError(f"{key} = {value!r}: expected {allowed}")
+        return ConfigError(f"{key} = {_shown(value)}: expected {allowed}")
 
     if kind is bool:
         if not isinstance(value, bool):
@@ -548,12 +632,15 @@ def _coerce(key: str, value: Any, kind: Any, meta: Any) -> Any:
     if kind is str:
         if not isinstance(value, str):
             raise bad(_describe(kind))
+        if len(value) > MAX_STRING:
+            raise ConfigError(f"{key} = {_shown(value)}: {len(value):,} characters; at most "
+                              f"{MAX_STRING}")  # fmt: skip
         choices = meta.get("choices")
         if choices and value not in choices and not _is_policy_choice(value, choices):
             close = difflib.get_close_matches(value, choices, n=1, cutoff=0.5)
             hint = f"did you mean {close[0]!r}? " if close else ""
             raise ConfigError(
-                f"{key} = {value!r} is not known; {hint}allowed: {', '.join(choices)}"
+                f"{key} = {_shown(value)} is not known; {hint}allowed: {', '.join(choices)}"
             )
         return value
     origin = typing.get_origin(kind)
@@ -561,6 +648,8 @@ def _coerce(key: str, value: Any, kind: Any, meta: Any) -> Any:
         args = typing.get_args(kind)
         if not isinstance(value, list | tuple):
             raise bad(_describe(kind))
+        if len(value) > MAX_ITEMS:
+            raise ConfigError(f"{key}: a list of {len(value):,} items; at most {MAX_ITEMS}")
         item = args[0]
         if args[-1] is not Ellipsis and len(value) != len(args):
             raise bad(_describe(kind))

@@ -360,6 +360,30 @@ def test_run_never_overwrites_an_earlier_run_without_force(
     assert "is a file; name a folder" in capsys.readouterr().err
 
 
+def test_a_grid_that_would_not_fit_is_refused_from_its_header(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch
+) -> None:
+    """A small .npz that would inflate to 12.8 GB (a 40000 x 40000 header): refused with the
+    estimate and the limit before its data is read; a grid wider than 65536 cells too."""
+    import zipfile
+
+    from lpac_physics import config
+
+    monkeypatch.setattr(config, "memory_limit_bytes", lambda: 16 << 30)
+    bomb = tmp_path / "bomb.npz"
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as z, z.open("grid.npy", "w") as f:
+        np.lib.format.write_array_header_1_0(
+            f, {"descr": "<f8", "fortran_order": False, "shape": (40000, 40000)})
+        f.write(bytes(8))
+    long = tmp_path / "long.npy"
+    np.save(long, np.ones((1, 70000)))
+    for grid, says in ((bomb, "needs about 59.6 GiB"), (long, "1 x 70000 cells; at most 65536")):
+        assert main(["run", str(files["small"]), "--idf", str(grid), "--steps", "1", "--out",
+                     str(tmp_path / "o"), "--quiet"]) == 2  # fmt: skip
+        err = capsys.readouterr().err
+        assert str(grid) in err and says in err and err.count("\n") == 1, err
+
+
 def test_bad_input_cases_are_all_tested(files: dict[str, Path]) -> None:
     assert sorted(_bad_inputs(files["dir"])) == sorted(BAD_NAMES)
 

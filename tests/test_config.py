@@ -134,7 +134,7 @@ def test_to_toml_round_trip_with_control_characters_in_a_string() -> None:
 
 
 @pytest.mark.parametrize("name", ["", "../../x", "/abs/dir", "a b", "$\\alpha$", "x" * 65,
-                                  ".hidden", "n" * 5_000_000])  # fmt: skip
+                                  ".hidden", "n" * 100])  # fmt: skip
 def test_a_name_that_cannot_name_a_folder_is_refused_up_front(name: str) -> None:
     with pytest.raises(ConfigError, match=r"name = .*: use 1-64 letters") as caught:
         Scenario().replace(name=name)
@@ -563,3 +563,38 @@ def test_strict_json_writes_non_finite_numbers_as_null() -> None:
     text = strict_json({"a": [1.0, float("nan"), float("inf")], "b": (2, -float("inf")), "c": "x"})
     assert json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in strict JSON")) == {
         "a": [1.0, None, None], "b": [2, None], "c": "x"}
+
+
+def test_a_run_that_cannot_fit_is_refused_before_anything_is_allocated(monkeypatch) -> None:
+    from lpac_physics import config
+
+    monkeypatch.setattr(config, "memory_limit_bytes", lambda: 1 << 30)
+    Scenario()  # the paper's: about 45 MB
+    with pytest.raises(ConfigError, match=r"needs about 10\.0 GiB \(world\.size_m / "
+                       r"world\.resolution_m: 10\.0 GiB\), more than the 1\.0 GiB"):  # fmt: skip
+        Scenario().replace(**{"world.size_m": 16384.0})
+    with pytest.raises(ConfigError, match=r"robots\.count with comm\.range_m"):
+        Scenario().replace(**{"robots.count": 20000, "comm.range_m": 1024.0})
+    e = config.memory_estimate(1024, 32, 0.125)
+    assert e.field == 40 * 1024**2 and e.sensed == 36 * 33 * 1024 and e.graph > 0
+
+
+@pytest.mark.parametrize("key", ["sensor.fov_m", "control.local_window_m"])
+def test_a_view_larger_than_the_world_is_refused(key: str) -> None:
+    with pytest.raises(ConfigError, match=rf"{re.escape(key)} = 1e\+300 is more than 4 x "):
+        Scenario().replace(**{key: 1e300})
+
+
+@pytest.mark.parametrize("toml", [
+    'name = "x"\nseed = ' + "[" * 100_000 + "]" * 100_000,
+    '[robots]\npositions_file = "' + "p" * 5_000_000 + '"',
+    '[run]\nbackend = "' + "b" * 5_000_000 + '"',
+    "k" * 5_000_000 + " = 1",
+    "[run]\ncontrollers = [" + '"lpac",' * 100_000 + "]",
+])  # fmt: skip
+def test_a_hostile_scenario_file_ends_in_one_short_line(toml: str, tmp_path: Path) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text(toml)
+    with pytest.raises(ConfigError) as caught:
+        load_scenario(path)
+    assert len(str(caught.value)) < 300 and "\n" not in str(caught.value)

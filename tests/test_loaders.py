@@ -6,6 +6,7 @@ import json
 import math
 import pickle
 import re
+import zipfile
 from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from lpac_physics.world.gaussian import GaussianFeatures, features_at
 from lpac_physics.world.loaders import (
     EARTH_RADIUS_M,
     WorldFileError,
+    grid_shape,
     load_features_json,
     load_grid,
     load_points,
@@ -516,3 +518,19 @@ def test_features_from_points_rejects_bad_input() -> None:
         features_at(rng, np.zeros((3, 2)), (0, 2), (1, 2))
     with pytest.raises(ValueError, match="scale_range"):
         features_at(rng, np.zeros((3, 2)), (1, 2), (2, 1))
+
+
+def test_grid_shape_reads_the_header_alone(tmp_path: Path) -> None:
+    np.save(tmp_path / "g.npy", np.ones((3, 5)))
+    np.savez_compressed(tmp_path / "g.npz", grid=np.ones((4, 6)), other=np.ones(2))
+    assert grid_shape(tmp_path / "g.npy") == (3, 5)
+    assert grid_shape(tmp_path / "g.npz") == (4, 6)
+    bomb = tmp_path / "bomb.npz"  # a 40000 x 40000 header over 8 bytes of data
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as z, z.open("grid.npy", "w") as f:
+        np.lib.format.write_array_header_1_0(
+            f, {"descr": "<f8", "fortran_order": False, "shape": (40000, 40000)})
+        f.write(bytes(8))
+    assert grid_shape(bomb) == (40000, 40000)
+    (tmp_path / "bad.npy").write_bytes(b"not numpy")
+    with raises_for(tmp_path / "bad.npy", "cannot read the header"):
+        grid_shape(tmp_path / "bad.npy")

@@ -159,6 +159,13 @@ def edit_payload(path: Path, change) -> None:
     torch.save(payload, path)
 
 
+def test_an_architecture_too_big_to_run_is_named_before_it_is_built(saved):
+    _, path = saved
+    edit_payload(path, lambda p: p["architecture"].update(gnn_width=200_000))
+    with pytest.raises(PolicyFileError, match=rf"{path}: its architecture: .*more than"):
+        load_policy(path)
+
+
 def test_declared_architecture_mismatching_weights_names_the_tensors(saved):
     _, path = saved
 

@@ -446,3 +446,18 @@ def test_inference_model_in_bfloat16_is_close():
     assert got.dtype == torch.float32
     # bfloat16 keeps 8 bits of mantissa in the CNN: a few per cent of the output's scale
     assert (got - ref).abs().max() <= 0.05 * ref.abs().max() + 1e-3
+
+
+@pytest.mark.parametrize("changes", [{}, {"head": "relu", "position_offset": 0.0},
+                                     {"hops": 2, "gnn_width": 64, "mlp_hidden": (16,),
+                                      "cnn_layers": 2, "neighbour_maps": False,
+                                      "positions": False},
+                                     {"mlp_hidden": (32, 16, 8), "map_size_px": 24}])  # fmt: skip
+def test_the_parameter_count_from_the_architecture_is_the_networks(changes: dict):
+    config = LPACConfig(**changes)
+    assert config.parameter_count == sum(p.numel() for p in LPAC(config).parameters())
+
+
+def test_a_network_too_big_to_run_is_refused_before_it_is_allocated():
+    with pytest.raises(ValueError, match=r"parameters, more than 100,000,000"):
+        LPACConfig(gnn_width=200_000)

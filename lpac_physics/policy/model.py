@@ -32,6 +32,9 @@ HEADS = ("reference", "relu")
 REFERENCE_POSITION_OFFSET = 0.5
 
 
+MAX_PARAMETERS = 100_000_000  # 400 MB of float32 weights
+
+
 @dataclass(frozen=True)
 class LPACConfig:
     """Architecture of the LPAC network (defaults: the paper's LPAC-K3, 1.8 M parameters).
@@ -83,6 +86,28 @@ class LPACConfig:
         if self.head == "reference" and not self.mlp_hidden:
             raise ValueError("the reference head needs at least one hidden width (mlp_hidden)")
         object.__setattr__(self, "position_offset", float(self.position_offset))
+        if self.parameter_count > MAX_PARAMETERS:
+            raise ValueError(
+                f"LPACConfig: {self.parameter_count:,} parameters, more than {MAX_PARAMETERS:,} "
+                "(the paper's LPAC-K3 has 1.8 M); a network this size does not fit a run"
+            )
+
+    @property
+    def parameter_count(self) -> int:
+        """Trainable parameters of ``LPAC(self)``, counted from the architecture alone (so a
+        policy file's is checked before anything is allocated)."""
+        k, c = self.cnn_kernel, self.cnn_channels
+        reduced = self.map_size_px - self.cnn_layers * (k - 1)
+        cnn = sum(k * k * cin * c + c + 2 * c
+                  for cin in [self.in_channels] + [c] * (self.cnn_layers - 1))  # fmt: skip
+        cnn += reduced * reduced * c * self.cnn_features + self.cnn_features
+        widths = [self.gnn_input] + [self.gnn_width] * self.gnn_layers
+        gnn = sum((self.hops + 1) * a * b + b for a, b in itertools.pairwise(widths))
+        hidden = [self.gnn_width, *self.mlp_hidden]
+        head = sum(a * b + b for a, b in itertools.pairwise(hidden))
+        if self.head == "reference":  # BatchNorm between the MLP's layers
+            head += sum(2 * b for b in self.mlp_hidden[:-1])
+        return cnn + gnn + head + hidden[-1] * 2 + 2
 
     @property
     def in_channels(self) -> int:

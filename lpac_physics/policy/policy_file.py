@@ -168,7 +168,10 @@ def load_policy(path: str | Path) -> Policy:
         architecture = dict(payload["architecture"])
         if version == 1:
             architecture = {**VERSION_1_ARCHITECTURE, **architecture}
-        config = LPACConfig.from_dict(architecture)
+        try:
+            config = LPACConfig.from_dict(architecture)
+        except (TypeError, ValueError) as exc:  # checked before the network is allocated
+            raise PolicyFileError(f"{path}: its architecture: {exc}") from None
         model = LPAC(config)
         state = payload["state_dict"]
         check_state_dict(model, state, str(path))

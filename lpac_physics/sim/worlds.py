@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lpac_physics.config import Scenario
+from lpac_physics.config import MAX_CELLS_PER_SIDE, Scenario, check_memory, memory_estimate
 from lpac_physics.world import loaders
 from lpac_physics.world.field import ImportanceField
 from lpac_physics.world.gaussian import (
@@ -59,6 +59,7 @@ def build_field(scenario: Scenario, rng: np.random.Generator) -> ImportanceField
     would overflow."""
     w = scenario.world
     if w.idf_file:
+        _check_grid_fits(scenario)
         field = ImportanceField(loaders.load_grid(w.idf_file), w.resolution_m)
         return _coverable(field, w.idf_file, "scale the grid down", "give it positive cells")
     features = scenario_features(scenario, rng)
@@ -69,6 +70,19 @@ def build_field(scenario: Scenario, rng: np.random.Generator) -> ImportanceField
                       w.features_file or w.points_file or "the random features",
                       "lower the features' scale",
                       "put features inside the world, with a positive scale")  # fmt: skip
+
+
+def _check_grid_fits(scenario: Scenario) -> None:
+    """The grid file's size, from its header, against the cell and memory limits."""
+    w = scenario.world
+    shape = loaders.grid_shape(w.idf_file)
+    if len(shape) == 2 and max(shape) > MAX_CELLS_PER_SIDE:
+        raise ValueError(f"{w.idf_file}: a grid of {shape[0]} x {shape[1]} cells; at most "
+                         f"{MAX_CELLS_PER_SIDE} a side (coarsen it)")  # fmt: skip
+    if len(shape) == 2:
+        fraction = scenario.comm.range_m / (max(shape) * w.resolution_m)
+        need = memory_estimate((shape[0], shape[1]), scenario.robots.count, fraction)
+        check_memory(need, f"{w.idf_file}: ")
 
 
 def _coverable(field: ImportanceField, source: str, if_large: str,

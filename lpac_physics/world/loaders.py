@@ -114,6 +114,9 @@ def _read_json(path: Path) -> Any:
         raise WorldFileError(
             path, f"invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}"
         ) from exc
+    except RecursionError:
+        raise WorldFileError(path, "is nested too deeply to be a features or points file; "
+                             "write a flat list of features") from None
 
 
 def _finite_float(value: Any) -> float | None:
@@ -165,21 +168,55 @@ def _check_inside(
 # Grids
 
 
-def _grid_from_npz(path: Path, archive: Any) -> np.ndarray:
-    """The one array of an ``.npz``, or the first of ``GRID_KEYS`` present."""
+def _grid_key(path: Path, archive: Any) -> str:
+    """The key of an ``.npz``'s one array, or of the first of ``GRID_KEYS`` present."""
     keys = list(archive.files)
     if not keys:
         raise WorldFileError(path, "the .npz archive holds no arrays; save the grid into it")
     if len(keys) == 1:
-        return archive[keys[0]]
+        return keys[0]
     for key in GRID_KEYS:
         if key in keys:
-            return archive[key]
+            return key
     raise WorldFileError(
         path,
         f"the .npz archive holds several arrays ({', '.join(keys)}) and none has a grid key; "
         f"store the grid under one of {', '.join(GRID_KEYS)} or save it alone",
     )
+
+
+def _grid_from_npz(path: Path, archive: Any) -> np.ndarray:
+    return archive[_grid_key(path, archive)]
+
+
+def _header_shape(f: Any) -> tuple[int, ...]:
+    version = np.lib.format.read_magic(f)
+    read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+            else np.lib.format.read_array_header_2_0)  # fmt: skip
+    shape, _, _ = read(f)
+    return tuple(int(n) for n in shape)
+
+
+def grid_shape(path: PathLike) -> tuple[int, ...]:
+    """The shape of the grid ``load_grid`` would read, from its header alone: a compressed
+    ``.npz`` can inflate to far more memory than it takes on disk, so its size is checked
+    before its data is read."""
+    p = _existing_file(path)
+    suffix = _check_suffix(p, GRID_SUFFIXES)
+    try:
+        if suffix == ".npy":
+            with p.open("rb") as f:
+                return _header_shape(f)
+        with np.load(p, allow_pickle=False) as archive:
+            key = _grid_key(p, archive)
+            with archive.zip.open(f"{key}.npy") as f:
+                return _header_shape(f)
+    except WorldFileError:
+        raise
+    except Exception as exc:  # numpy and zipfile raise many types on a damaged header
+        raise WorldFileError(
+            p, f"cannot read the header of a {suffix} array file ({type(exc).__name__}: {exc})"
+        ) from None
 
 
 def _read_array(path: Path, suffix: str) -> np.ndarray:
