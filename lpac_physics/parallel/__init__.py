@@ -9,13 +9,16 @@ Ctrl-C: a terminal sends SIGINT to the whole process group. Workers ignore it, s
 is idle or unpickling its next task would die with a traceback of its own; the parent gets
 the KeyboardInterrupt and stops the workers itself. Workers are spawned with SIGINT blocked
 (the mask survives exec) until their initializer ignores it, so none is caught starting up.
+On Linux a worker dies with its parent, however the parent dies (``_die_with``).
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
 import signal
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
@@ -59,7 +62,24 @@ def ignore_sigint() -> None:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
-def _worker_setup() -> None:
+def _die_with(parent_pid: int) -> None:
+    """On Linux this process is killed when its parent dies, even by kill -9 or the OOM killer
+    (``prctl(PR_SET_PDEATHSIG)``), so no worker outlives the job; and it exits now if the
+    parent is already gone."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL))
+        except (OSError, AttributeError):  # no prctl here: the parent's cleanup still runs
+            pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _worker_setup(parent_pid: int) -> None:
+    _die_with(parent_pid)
     ignore_sigint()  # the parent handles Ctrl-C (module docstring)
     os.environ["NUMBA_NUM_THREADS"] = "1"
     os.environ["OMP_NUM_THREADS"] = "1"
@@ -96,7 +116,7 @@ class ProcessMap:
     def __call__(self, fn: Callable[[T], R], tasks: Sequence[T]) -> Iterator[tuple[int, R]]:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(
-            self.workers, mp_context=ctx, initializer=_worker_setup
+            self.workers, mp_context=ctx, initializer=_worker_setup, initargs=(os.getpid(),)
         ) as pool:
             pending: dict[Future[Any], int] = {}
             queue = iter(enumerate(tasks))
