@@ -258,6 +258,7 @@ POLICY_ACTIONS = {"import": "policy import", "export": "policy export"}
 
 def cmd_train(args: argparse.Namespace) -> int:
     from lpac_physics.learning.allocator import retain_freed_memory
+    from lpac_physics.learning.dataset import missing_worlds
     from lpac_physics.learning.train import Trainer, TrainSpec
     from lpac_physics.policy.model import LPACConfig
 
@@ -284,6 +285,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     )  # fmt: skip
     trainer = Trainer(args.data, args.out, spec, architecture, init_policy=args.init,
                       init_cnn=args.init_cnn, features_dir=args.features_cache)  # fmt: skip
+    for root in args.data:  # an interrupted generation trains, but not without a word
+        if missing := missing_worlds(root):
+            print(f"lpac-physics: warning: {root} lacks {len(missing)} of its worlds (e.g. "
+                  f"world {missing[0]}); finish it with the same `lpac-physics generate`",
+                  file=sys.stderr)  # fmt: skip
     if not args.quiet:
         print(
             f"training {trainer.model.num_parameters():,} parameters on "

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -109,6 +110,17 @@ def test_generate_episode_options_and_the_data_command(
     one_error_line(capsys, "--until-converged")
     assert main(["data", str(tmp_path / "none")]) == 2
     one_error_line(capsys, "manifest.json is missing")
+
+
+def test_train_on_an_unfinished_dataset_says_so(pipeline, tmp_path: Path, capsys):
+    partial = tmp_path / "partial"
+    shutil.copytree(pipeline["data"], partial)
+    (partial / "world-000001.npz").unlink()
+    args = ["train", str(partial), "--out", str(tmp_path / "t"), "--epochs", "1",
+            "--max-samples", "2", "--precision", "fp32", "--batch", "2", "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert f"warning: {partial} lacks 1 of its worlds (e.g. world 1)" in err
 
 
 def test_train_writes_a_loadable_policy_and_curves(pipeline):

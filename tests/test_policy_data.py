@@ -7,6 +7,7 @@ import dataclasses
 import json
 import math
 import shutil
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -287,13 +288,22 @@ def test_load_dataset_without_manifest(tmp_path: Path):
         load_dataset(tmp_path)
 
 
-@pytest.mark.parametrize("damage", ["garbage", "truncate", "missing-array"])
+@pytest.mark.parametrize("damage", ["garbage", "truncate", "deflate", "missing-array"])
 def test_corrupted_chunk_is_named_on_load(copy: Path, damage: str):
     path = chunk_path(copy, 1)
     if damage == "garbage":
         path.write_bytes(b"\x00garbage" * 100)
     elif damage == "truncate":
         path.write_bytes(path.read_bytes()[:200])
+    elif damage == "deflate":  # bytes flipped inside the biggest array's compressed stream
+        with zipfile.ZipFile(path) as archive:
+            member = max(archive.infolist(), key=lambda i: i.compress_size)
+        data = bytearray(path.read_bytes())
+        local = member.header_offset  # local header: name and extra lengths at 26 and 28
+        name, extra = (int.from_bytes(data[local + k : local + k + 2], "little") for k in (26, 28))
+        start = local + 30 + name + extra + 10  # a zlib.error, not a CRC mismatch
+        data[start : start + 16] = bytes(b ^ 0xFF for b in data[start : start + 16])
+        path.write_bytes(bytes(data))
     else:
         a = load_chunk(path)
         del a["actions"]

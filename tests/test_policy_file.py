@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -142,6 +143,20 @@ def test_corrupted_bytes_name_the_path(saved):
     with pytest.raises(PolicyFileError) as err:
         load_policy(path)
     assert str(path) in str(err.value)
+
+
+def test_flipped_bits_inside_a_weight_are_refused_naming_the_member(saved):
+    """torch.load does not check the archive's CRC-32s: 64 bytes flipped inside a tensor's data
+    would load as 16 changed weights."""
+    _, path = saved
+    with zipfile.ZipFile(path) as archive:
+        member = max(archive.infolist(), key=lambda i: i.file_size)
+    data = bytearray(path.read_bytes())
+    start = member.header_offset + 30 + len(member.filename) + len(member.extra) + 256
+    data[start : start + 64] = bytes(b ^ 0xFF for b in data[start : start + 64])
+    path.write_bytes(bytes(data))
+    with pytest.raises(PolicyFileError, match=rf"is damaged: {member.filename} does not match"):
+        load_policy(path)
 
 
 def test_garbage_text_file(tmp_path: Path):

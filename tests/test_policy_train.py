@@ -371,6 +371,33 @@ def test_corrupted_checkpoint_is_a_clear_error(data_dir: Path, tmp_path: Path):
     assert str(out / CHECKPOINT) in str(err.value)
 
 
+@pytest.mark.parametrize(("field", "value"), [("epoch", 10**12), ("batch_in_epoch", -1),
+                                              ("step", -5)])  # fmt: skip
+def test_a_checkpoint_with_an_impossible_position_is_refused(
+    data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, field: str, value: int
+):
+    out = tmp_path / "run"
+    spec = dataclasses.replace(SPEC, checkpoint_minutes=0.0)
+    trainer = Trainer(data_dir, out, spec, SMALL)
+    calls = {"n": 0}
+    real = trainer.optimizer.step
+
+    def interrupt_at_second_step(*args, **kwargs):
+        if calls["n"] == 1:
+            raise KeyboardInterrupt
+        calls["n"] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(trainer.optimizer, "step", interrupt_at_second_step)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.run(progress=False)
+    state = torch.load(out / CHECKPOINT, weights_only=True)
+    state[field] = value
+    torch.save(state, out / CHECKPOINT)
+    with pytest.raises(PolicyFileError, match=r"corrupted \(epoch .* outside"):
+        Trainer(data_dir, out, spec, SMALL)
+
+
 @pytest.mark.parametrize(
     ("spec", "arch", "named"),
     [

@@ -33,6 +33,7 @@ from __future__ import annotations
 import json
 import time
 import zipfile
+import zlib
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -273,6 +274,13 @@ def _resumable(existing: dict, root: Path, scenario: Scenario, spec: GenerationS
     return same_scenario(existing.get("scenario"), scenario)
 
 
+def missing_worlds(root: str | Path) -> list[int]:
+    """The worlds of ``root``'s manifest that have no chunk yet (an unfinished generation)."""
+    root = Path(root)
+    total = int(_read_manifest(root)["spec"]["worlds"])
+    return [w for w in range(total) if not chunk_path(root, w).exists()]
+
+
 @dataclass(frozen=True)
 class GenerationReport:
     """What one ``generate`` call did.
@@ -387,7 +395,7 @@ class ExpertData:
 
 
 # what numpy raises reading a truncated or damaged .npz
-CORRUPT_CHUNK = (zipfile.BadZipFile, ValueError, OSError, EOFError)
+CORRUPT_CHUNK = (zipfile.BadZipFile, ValueError, OSError, EOFError, zlib.error)
 
 
 def _corrupted(path: Path, exc: Exception) -> DatasetError:

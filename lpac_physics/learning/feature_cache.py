@@ -23,7 +23,7 @@ import torch
 
 from lpac_physics.learning.dataset import ExpertData
 from lpac_physics.policy.model import LPAC
-from lpac_physics.policy.policy_file import save_atomic
+from lpac_physics.policy.policy_file import damaged_member, save_atomic
 from lpac_physics.policy.symmetry import symmetry_maps
 from lpac_physics.progress import Progress
 
@@ -153,6 +153,8 @@ def _read_world(
     if path is None or not path.exists():
         return None
     try:
+        if damaged_member(path) is not None:  # flipped bits torch.load would not notice
+            return None
         stored = torch.load(path, map_location="cpu", weights_only=True)
     except Exception:  # a damaged file: computed again and replaced
         return None

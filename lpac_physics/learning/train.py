@@ -43,6 +43,7 @@ from lpac_physics.policy.policy_file import (
     Policy,
     PolicyFileError,
     check_state_dict,
+    damaged_member,
     load_policy,
     save_atomic,
     save_policy,
@@ -358,10 +359,14 @@ class Trainer:
         if not path.exists():
             return
         try:
+            damaged = damaged_member(path)
+            if damaged is not None:
+                raise ValueError(f"{damaged} does not match its checksum")
             state = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:
             raise PolicyFileError(
-                f"{path} is corrupted ({exc}); delete it to start over, or restore a copy"
+                f"{path} is corrupted ({str(exc).splitlines()[0] if str(exc) else exc!r}); "
+                "delete it to start over, or restore a copy"
             ) from None
         spec = asdict(self.spec)
         saved = state.get("spec", {})
@@ -389,6 +394,14 @@ class Trainer:
         self.step = int(state.get("step", 0))
         self.epoch = int(state["epoch"])
         self.batch_in_epoch = int(state["batch_in_epoch"])
+        epochs = max(self.spec.epochs, int(saved.get("epochs", 0)))
+        if not (0 <= self.epoch <= epochs and 0 <= self.batch_in_epoch
+                <= self.batches_per_epoch() and self.step >= 0):  # fmt: skip
+            raise PolicyFileError(
+                f"{path} is corrupted (epoch {self.epoch}, batch {self.batch_in_epoch}, step "
+                f"{self.step} outside {epochs} epochs of {self.batches_per_epoch()} batches); "
+                "delete it to start over"
+            )
         self.running = (float(state["running"][0]), int(state["running"][1]))
         self.best_val = float(state["best_val"])
         self.history = [EpochRecord(**h) for h in state["history"]]

@@ -135,6 +135,13 @@ def save_policy(policy: Policy, path: str | Path) -> None:
     )
 
 
+def damaged_member(path: str | Path) -> str | None:
+    """The first member of a torch.save zip archive whose CRC-32 does not match its bytes, or
+    None: ``torch.load`` does not check them, so flipped bits in a weight would load."""
+    with zipfile.ZipFile(path) as archive:
+        return archive.testzip()
+
+
 def load_policy(path: str | Path) -> Policy:
     """Loads a policy saved by ``save_policy``; errors name what is wrong with the file."""
     path = Path(path)
@@ -145,6 +152,14 @@ def load_policy(path: str | Path) -> Policy:
         raise PolicyFileError(f"{path} is not a PyTorch zip archive (another format, or corrupted "
                               "or truncated); pass a policy file written by `lpac-physics "
                               "train` or `policy import`")  # fmt: skip
+    try:
+        damaged = damaged_member(path)
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise PolicyFileError(f"{path} is not a readable policy file (corrupted or truncated?): "
+                              f"{type(exc).__name__}: {exc}") from None  # fmt: skip
+    if damaged is not None:
+        raise PolicyFileError(f"{path} is damaged: {damaged} does not match its checksum; "
+                              "restore the file from a copy or train it again")  # fmt: skip
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:
