@@ -22,6 +22,7 @@ from lpac_physics.config import (
     load_scenario,
     use_field_file,
 )
+from lpac_physics.errors import MissingPackageError
 from lpac_physics.interrupts import is_interrupt
 from lpac_physics.policy.threads import (
     request_thread_invariant_products,
@@ -755,7 +756,7 @@ def main(argv: list[str] | None = None) -> int:
         if is_interrupt(err):
             print("lpac-physics: interrupted", file=sys.stderr)
             return 130
-        if isinstance(err, (ConfigError, ValueError, OSError)):
+        if isinstance(err, (ConfigError, ValueError, OSError, MissingPackageError)):
             print(f"lpac-physics: error: {err}", file=sys.stderr)
             return 2
         raise

@@ -384,6 +384,17 @@ def test_a_grid_that_would_not_fit_is_refused_from_its_header(
         assert str(grid) in err and says in err and err.count("\n") == 1, err
 
 
+def test_the_viewer_without_its_package_is_one_line_with_the_install(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch
+) -> None:
+    monkeypatch.setitem(sys.modules, "meshcat", None)  # as if it were not installed
+    code = main(["run", str(files["small"]), "--steps", "1", "--out", str(tmp_path / "o"),
+                 "--viewer", "meshcat", "--quiet"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err
+    assert "needs the meshcat package: pip install" in err
+
+
 def test_bad_input_cases_are_all_tested(files: dict[str, Path]) -> None:
     assert sorted(_bad_inputs(files["dir"])) == sorted(BAD_NAMES)
 

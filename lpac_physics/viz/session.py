@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from lpac_physics.errors import MissingPackageError
 from lpac_physics.viz.observer import FrameSink, LiveSink, VizObserver
 
 if TYPE_CHECKING:
@@ -63,7 +64,7 @@ def open_viz(viewer: str | None, record: str | Path | None) -> Iterator[VizSessi
         import meshcat  # noqa: F401
         import msgpack  # noqa: F401
     except ImportError as error:
-        raise RuntimeError(
+        raise MissingPackageError(
             f"the viewer needs the {error.name} package: "
             f"pip install -c constraints.txt {error.name}"
         ) from error
