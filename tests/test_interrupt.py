@@ -356,6 +356,32 @@ def test_ctrl_c_stops_a_process_map_without_worker_tracebacks(tmp_path: Path) ->
     assert ended.stderr == ""
 
 
+CLOSE_SCRIPT = """\
+import os, signal, threading, time
+from lpac_physics.parallel import ProcessMap
+
+if __name__ == "__main__":
+    # Ctrl-C while the workers are still starting: every task is queued, none runs
+    threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+    try:
+        for _ in ProcessMap(2)(time.sleep, [5.0] * 6):
+            pass
+    except KeyboardInterrupt:
+        time.sleep(1.0)  # the pool's thread notices, and fails the futures it still holds
+"""
+
+
+def test_stopping_a_process_map_with_queued_tasks_prints_nothing(tmp_path: Path) -> None:
+    """Stopped with tasks queued (Ctrl-C in the first seconds of ``generate --workers 2``), the
+    pool's thread must not print an InvalidStateError traceback for a cancelled future."""
+    script = tmp_path / "close.py"
+    script.write_text(CLOSE_SCRIPT, encoding="utf-8")
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          env=env, timeout=120)  # fmt: skip
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+
+
 def _children(pid: int) -> list[int]:
     """Processes whose parent is ``pid`` (from /proc)."""
     out = []

@@ -136,8 +136,9 @@ class ProcessMap:
                     for future in done:
                         yield pending.pop(future), future.result()
             finally:
-                for future in pending:
-                    future.cancel()
+                # no future.cancel() here: the pool's thread sets an error on every future it
+                # still holds once its workers are gone, and on a cancelled one that raises
+                # InvalidStateError (a traceback after Ctrl-C)
                 if not finished:  # interrupted, failed, or closed early by the caller
                     _stop_workers(pool)
 
