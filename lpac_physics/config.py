@@ -122,8 +122,9 @@ _CAMERA = _PHYSICS.camera
 
 @dataclass(frozen=True)
 class PhysicsSection:
-    """The MuJoCo backend (``run.backend = "mujoco"``); the kinematic backend ignores it. Rates
-    and altitudes are cross-checked when the backend is mujoco. See ``physics_config``."""
+    """The MuJoCo backend (``run.backend = "mujoco"``); kinematic-gps reads its GPS keys and
+    ``camera_mapped_at``, the kinematic backend none. Rates and altitudes are cross-checked when
+    the backend is mujoco. See ``physics_config``."""
 
     dt_s: float = _spec(
         _PHYSICS.physics_dt_s, "mujoco: physics time step; divides the low-level period",

@@ -177,9 +177,13 @@ def test_unknown_backend_suggests_the_closest() -> None:
         from_dict({"run": {"backend": "mujuco"}})
 
 
-def test_every_physics_key_is_documented_as_mujoco_only() -> None:
+def test_every_physics_key_says_which_backends_read_it() -> None:
+    """The GPS keys and camera_mapped_at serve kinematic-gps too; the rest only MuJoCo."""
+    both = {"camera_mapped_at"} | {f.name for f in dataclasses.fields(PhysicsSection)
+                                   if f.name.startswith("gps_")}  # fmt: skip
     for f in dataclasses.fields(PhysicsSection):
-        assert f.metadata["doc"].startswith("mujoco: "), f.name
+        prefix = "mujoco, kinematic-gps: " if f.name in both else "mujoco: "
+        assert f.metadata["doc"].startswith(prefix), f.name
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)
