@@ -90,9 +90,9 @@ def test_run_keeps_the_controllers_that_finished(scenario: Path, tmp_path: Path)
     done are written (complete = false)."""
     out = tmp_path / "run"
     steps = 3000  # ~2 s per controller here: Ctrl-C lands while the second or third runs
-    ended = interrupt_when(
+    ended = interrupt_when(  # cost.png is the first controller's last output: the second starts
         ["run", str(scenario), "--steps", str(steps), "--out", str(out), "--quiet"],
-        lambda: (out / "summary.json").exists(), settle_s=1.0,
+        lambda: (out / "cost.png").exists(), settle_s=0.5,
     )
     assert_interrupted(ended)
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
