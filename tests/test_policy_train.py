@@ -280,6 +280,22 @@ def test_resume_continues_to_the_same_weights_as_a_straight_run(
     assert state_equal(third.model, straight.model)
 
 
+def run_until_step(trainer: Trainer, steps: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Runs ``trainer`` until Ctrl-C lands in its optimiser step after ``steps`` steps."""
+    calls = {"n": 0}
+    real = trainer.optimizer.step
+
+    def interrupt(*args, **kwargs):
+        if calls["n"] == steps:
+            raise KeyboardInterrupt
+        calls["n"] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(trainer.optimizer, "step", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.run(progress=False)
+
+
 def test_resume_in_the_middle_of_an_epoch(
     data_dir: Path, tmp_path: Path, trained, monkeypatch: pytest.MonkeyPatch
 ):
@@ -288,19 +304,7 @@ def test_resume_in_the_middle_of_an_epoch(
     straight, _, _ = trained
     out = tmp_path / "mid"
     spec = dataclasses.replace(SPEC, checkpoint_minutes=0.0)
-    trainer = Trainer(data_dir, out, spec, SMALL)
-    calls = {"n": 0}
-    real = trainer.optimizer.step
-
-    def interrupt_at_third_step(*args, **kwargs):
-        if calls["n"] == 2:
-            raise KeyboardInterrupt
-        calls["n"] += 1
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(trainer.optimizer, "step", interrupt_at_third_step)
-    with pytest.raises(KeyboardInterrupt):
-        trainer.run(progress=False)
+    run_until_step(Trainer(data_dir, out, spec, SMALL), 2, monkeypatch)
     resumed = Trainer(data_dir, out, spec, SMALL)
     assert resumed.epoch == 0 and resumed.batch_in_epoch == 2
     assert resumed.running[1] == 2 * SPEC.batch_samples
@@ -378,19 +382,7 @@ def test_a_checkpoint_with_an_impossible_position_is_refused(
 ):
     out = tmp_path / "run"
     spec = dataclasses.replace(SPEC, checkpoint_minutes=0.0)
-    trainer = Trainer(data_dir, out, spec, SMALL)
-    calls = {"n": 0}
-    real = trainer.optimizer.step
-
-    def interrupt_at_second_step(*args, **kwargs):
-        if calls["n"] == 1:
-            raise KeyboardInterrupt
-        calls["n"] += 1
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(trainer.optimizer, "step", interrupt_at_second_step)
-    with pytest.raises(KeyboardInterrupt):
-        trainer.run(progress=False)
+    run_until_step(Trainer(data_dir, out, spec, SMALL), 1, monkeypatch)
     state = torch.load(out / CHECKPOINT, weights_only=True)
     state[field] = value
     torch.save(state, out / CHECKPOINT)
