@@ -44,6 +44,8 @@ def _scenario_with_overrides(args: argparse.Namespace) -> Scenario:
         changes["run.steps"] = args.steps
     if getattr(args, "backend", None) is not None:
         changes["run.backend"] = args.backend
+    if getattr(args, "reference_compat", False):
+        changes["control.reference_compat"] = True
     if args.idf is not None:
         path = Path(args.idf).resolve()
         loaders.grid_shape(path)  # fail now on a file that is not a grid, before its data
@@ -536,6 +538,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     backend_help = ("override run.backend: kinematic points (kinematic-gps: measured by [physics]"
                     "'s GPS) or MuJoCo quadrotors")
+    compat_help = ("the CVTs as the paper's reference implementation (control.reference_compat; "
+                   "kinematic backend): empty cells' goals, its position history")
     run = sub.add_parser("run", help="run controllers on a scenario (default: the paper's)")
     run.add_argument("scenario", nargs="?", help="scenario TOML; omitted = the paper's setting")
     run.add_argument(
@@ -550,6 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--idf", help="importance grid file (.npy/.npz) replacing the world")
     run.add_argument("--positions", help="initial positions file (x,y per line)")
     run.add_argument("--backend", choices=BACKENDS, help=backend_help)
+    run.add_argument("--reference-compat", action="store_true", help=compat_help)
     run.add_argument("--quiet", action="store_true", help="no progress bar or table")
     run.add_argument("--viewer", choices=("meshcat",),
                      help="live 3-D view in a browser (Meshcat, on 127.0.0.1 only)")
@@ -704,6 +709,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", help="output folder (default runs/eval-<scenario name>)")
     ev.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
     ev.add_argument("--backend", choices=BACKENDS, help=backend_help)
+    ev.add_argument("--reference-compat", action="store_true", help=compat_help)
     ev.add_argument("--paired-against", metavar="NAME",
                     help="also give every other controller's final cost minus NAME's, world by "
                     "world: mean, standard error, one-sided 95 %% upper bound, wins")

@@ -111,6 +111,11 @@ class ControlConfig:
     freeze_oscillating: bool = _spec(
         True, "stop a robot for good once it revisits its position (the reference's check)"
     )
+    reference_compat: bool = _spec(
+        False,
+        "CVTs as the reference implementation: an empty cell's goal is its exact polygon's "
+        "vertex mean; its position history (kinematic backend only)",
+    )  # fmt: skip
 
 
 # The physics section's defaults are the physics layer's own (lpac_physics/physics), read here so
@@ -369,6 +374,11 @@ def _check_scenario(s: Scenario) -> None:
             CONTROLLER_NAMES))  # fmt: skip
     if len(set(s.run.controllers)) != len(s.run.controllers):
         raise ConfigError(f"run.controllers = {list(s.run.controllers)} lists one twice")
+    if s.control.reference_compat and s.run.backend != "kinematic":
+        raise ConfigError(
+            f'control.reference_compat needs run.backend = "kinematic" (got "{s.run.backend}"): '
+            "the reference's rules assume exact positions; drop it or use the kinematic backend"
+        )
     if s.run.backend == "mujoco":
         physics_config(s)
     if s.run.backend == "kinematic-gps":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -11,6 +12,9 @@ SAME_POSITION_M = 1e-4
 # ...and a goal closer than this needs no motion (the reference's kEps).
 AT_GOAL_M = 1e-10
 OSCILLATION_WINDOW = 6
+# The reference's position history per robot (its RobotPosHistorySize, params/
+# coverage_control_params.toml); only ``reference_history`` uses it.
+REFERENCE_HISTORY_SIZE = 40
 # With noisy positions (position_noise_m > 0, see GoalSeekingLaw): commanded-path points closer
 # than min(FREEZE_NOISE_SIGMAS x noise, PATH_TOLERANCE_STEPS x v_max dt) coincide. 2 sigma: 86 %
 # of the fixes of a robot at rest lie that close to it (2D Gaussian); half a full-speed step: a
@@ -49,6 +53,12 @@ class GoalSeekingLaw:
     never fires (Clairvoyant then ends at 0.484, the points at 0.481). A deadband test (goal
     within 2 sigma of the fix) was tried and dropped: with 5 m noise it froze robots whose goals
     were still forming near them early on (D-CVT 0.842, C-CVT 0.729 against 0.502).
+
+    ``reference_history`` keeps the positions as the reference implementation does (exact
+    positions only): a list of at most ``REFERENCE_HISTORY_SIZE`` that, once full, drops its
+    oldest entry instead of recording the new position. After the first 40 steps only every
+    second position is recorded, and on the other steps the test compares the previous
+    position, so a robot at rest freezes after 4-6 steps instead of 2.
     """
 
     def __init__(
@@ -57,12 +67,19 @@ class GoalSeekingLaw:
         dt_s: float,
         freeze_oscillating: bool = True,
         position_noise_m: float = 0.0,
+        reference_history: bool = False,
     ) -> None:
         if not (math.isfinite(position_noise_m) and position_noise_m >= 0):
             raise ValueError(
                 f"position_noise_m must be finite and >= 0 (0 = exact positions), got "
                 f"{position_noise_m}"
             )
+        if reference_history and position_noise_m > 0:
+            raise ValueError(
+                "reference_history needs exact positions (position_noise_m = 0): the "
+                "reference's test compares positions within 0.1 mm"
+            )
+        self.reference_history = reference_history
         self.max_speed_mps = float(max_speed_mps)
         self.dt_s = float(dt_s)
         self.freeze_oscillating = freeze_oscillating
@@ -75,13 +92,15 @@ class GoalSeekingLaw:
         self._path: np.ndarray | None = None
         self._last_step = np.zeros((0, 2))
         self._seen = 0
+        self._reference: deque[np.ndarray] = deque()
         self.moving = np.zeros(0, dtype=bool)
 
     def __repr__(self) -> str:
         return (
             f"GoalSeekingLaw(max_speed_mps={self.max_speed_mps}, dt_s={self.dt_s}, "
             f"freeze_oscillating={self.freeze_oscillating}, "
-            f"position_noise_m={self.position_noise_m})"
+            f"position_noise_m={self.position_noise_m}, "
+            f"reference_history={self.reference_history})"
         )
 
     def reset(self, num_robots: int) -> None:
@@ -89,6 +108,7 @@ class GoalSeekingLaw:
         self._path = np.full((OSCILLATION_WINDOW, num_robots, 2), np.nan)
         self._last_step = np.zeros((num_robots, 2))
         self._seen = 0
+        self._reference = deque()
         self.moving = np.zeros(num_robots, dtype=bool)
 
     def frozen(self, positions_m: np.ndarray) -> np.ndarray:
@@ -97,6 +117,8 @@ class GoalSeekingLaw:
         if self._history is None or self._history.shape[1] != len(positions_m):
             self.reset(len(positions_m))
         assert self._history is not None and self._path is not None
+        if self.reference_history:
+            return self._reference_frozen(positions_m)
         slot = self._seen % OSCILLATION_WINDOW
         self._history[slot] = positions_m
         noisy = self.position_noise_m > 0
@@ -113,6 +135,19 @@ class GoalSeekingLaw:
             dist = np.linalg.norm(self._path[recent] - self._path[slot][None], axis=2)
             return (dist < self.path_tolerance_m).sum(axis=0) > 2
         dist = np.linalg.norm(self._history[recent] - positions_m[None], axis=2)
+        return (dist < SAME_POSITION_M).sum(axis=0) > 2
+
+    def _reference_frozen(self, positions_m: np.ndarray) -> np.ndarray:
+        history = self._reference
+        if len(history) == REFERENCE_HISTORY_SIZE:
+            history.popleft()
+        else:
+            history.append(np.array(positions_m, dtype=float))
+        if not self.freeze_oscillating or len(history) < 3:
+            return np.zeros(len(positions_m), dtype=bool)
+        window = min(OSCILLATION_WINDOW, len(history) - 1)
+        recent = np.stack([history[-1 - k] for k in range(window)])
+        dist = np.linalg.norm(recent - history[-1][None], axis=2)
         return (dist < SAME_POSITION_M).sum(axis=0) > 2
 
     def __call__(self, positions_m: np.ndarray, goals_m: np.ndarray) -> np.ndarray:

@@ -5,6 +5,10 @@
 | ClairvoyantCVT | all robots | the whole true field |
 | CentralizedCVT | all robots | union of everything any robot has sensed so far |
 | DecentralizedCVT | itself + graph neighbours | its own sensed cells in its local window |
+
+With ``reference_compat`` a robot whose cell holds no importance heads for the mean of its exact
+cell's vertices (the reference implementation's rule) instead of its grid cell's area centroid;
+give them a law with ``reference_history`` too for the reference's freeze timing.
 """
 
 from __future__ import annotations
@@ -13,7 +17,13 @@ import numpy as np
 
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.observation import Observation
-from lpac_physics.coverage.voronoi import VoronoiCells, local_voronoi_cells, voronoi_cells
+from lpac_physics.coverage.polygon import box_polygon, vertex_mean, voronoi_polygon
+from lpac_physics.coverage.voronoi import (
+    ZERO_MASS,
+    VoronoiCells,
+    local_voronoi_cells,
+    voronoi_cells,
+)
 from lpac_physics.world.field import ImportanceField
 
 
@@ -22,27 +32,45 @@ class _CentroidSeeking:
 
     name = ""
 
-    def __init__(self, law: GoalSeekingLaw) -> None:
+    def __init__(self, law: GoalSeekingLaw, reference_compat: bool = False) -> None:
         self.law = law
+        self.reference_compat = reference_compat
         self.cells: VoronoiCells | None = None
+        self._goals: np.ndarray | None = None
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.law!r})"
+        return f"{type(self).__name__}({self.law!r}{self._repr_options()})"
+
+    def _repr_options(self) -> str:
+        return ", reference_compat=True" if self.reference_compat else ""
 
     def cells_for(self, observation: Observation) -> VoronoiCells:
+        raise NotImplementedError
+
+    def exact_cell(self, observation: Observation, robot: int) -> np.ndarray:
+        """Robot ``robot``'s exact Voronoi polygon among the sites this controller uses."""
         raise NotImplementedError
 
     def reset(self, observation: Observation) -> None:
         self.law.reset(observation.num_robots)
         self.cells = None
+        self._goals = None
 
     def actions(self, observation: Observation) -> np.ndarray:
         self.cells = self.cells_for(observation)
-        return self.law(observation.positions_m, self.cells.centroid_m)
+        goals = self.cells.centroid_m
+        if self.reference_compat:
+            empty = np.flatnonzero(self.cells.mass < ZERO_MASS)
+            if len(empty):
+                goals = goals.copy()
+                for robot in empty:
+                    goals[robot] = vertex_mean(self.exact_cell(observation, int(robot)))
+        self._goals = goals
+        return self.law(observation.positions_m, goals)
 
     @property
     def goals_m(self) -> np.ndarray | None:
-        return None if self.cells is None else self.cells.centroid_m
+        return self._goals
 
     @property
     def converged(self) -> bool:
@@ -54,12 +82,17 @@ class ClairvoyantCVT(_CentroidSeeking):
 
     name = "clairvoyant"
 
-    def __init__(self, field: ImportanceField, law: GoalSeekingLaw) -> None:
-        super().__init__(law)
+    def __init__(
+        self, field: ImportanceField, law: GoalSeekingLaw, reference_compat: bool = False
+    ) -> None:
+        super().__init__(law, reference_compat)
         self.field = field
 
     def cells_for(self, observation: Observation) -> VoronoiCells:
         return voronoi_cells(self.field, observation.positions_m)
+
+    def exact_cell(self, observation: Observation, robot: int) -> np.ndarray:
+        return _world_cell(observation, robot)
 
 
 class CentralizedCVT(_CentroidSeeking):
@@ -71,21 +104,47 @@ class CentralizedCVT(_CentroidSeeking):
         sensed = observation.sensed
         return voronoi_cells(sensed.field, observation.positions_m, sensed.union, 0)
 
+    def exact_cell(self, observation: Observation, robot: int) -> np.ndarray:
+        return _world_cell(observation, robot)
+
 
 class DecentralizedCVT(_CentroidSeeking):
     """Each robot: itself and its neighbours as sites, its own sensed cells in its local window."""
 
     name = "decentralized-cvt"
 
-    def __init__(self, law: GoalSeekingLaw, window_m: float) -> None:
-        super().__init__(law)
+    def __init__(
+        self, law: GoalSeekingLaw, window_m: float, reference_compat: bool = False
+    ) -> None:
+        super().__init__(law, reference_compat)
         self.window_m = float(window_m)
 
     def __repr__(self) -> str:
-        return f"DecentralizedCVT({self.law!r}, window_m={self.window_m})"
+        return f"DecentralizedCVT({self.law!r}, window_m={self.window_m}{self._repr_options()})"
 
     def cells_for(self, observation: Observation) -> VoronoiCells:
         sensed = observation.sensed
         return local_voronoi_cells(
             sensed.field, observation.positions_m, observation.graph, sensed.robots, self.window_m
         )
+
+    def exact_cell(self, observation: Observation, robot: int) -> np.ndarray:
+        """Among itself and its graph neighbours (wherever they are), clipped to its local
+        window: the cells [round(p) - w/2, round(p) + w/2) of ``local_voronoi_cells``."""
+        field = observation.sensed.field
+        r = field.resolution_m
+        half = int(np.floor(self.window_m / r + 0.5)) // 2
+        positions = observation.positions_m
+        centre = np.floor(positions[robot] / r + 0.5).astype(int)
+        lo = np.maximum(centre - half, 0) * r
+        hi = np.minimum(centre + half, field.shape) * r
+        neighbours = observation.graph.neighbours(robot)
+        return voronoi_polygon(positions[robot], positions[neighbours], box_polygon(*lo, *hi))
+
+
+def _world_cell(observation: Observation, robot: int) -> np.ndarray:
+    field = observation.sensed.field
+    width, height = np.asarray(field.shape) * field.resolution_m
+    positions = observation.positions_m
+    others = np.delete(positions, robot, axis=0)
+    return voronoi_polygon(positions[robot], others, box_polygon(0.0, 0.0, width, height))

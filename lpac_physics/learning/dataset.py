@@ -209,7 +209,8 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
     c = scenario.control
     expert_drives = spec.driver == "clairvoyant"
     freeze = c.freeze_oscillating and expert_drives
-    expert = ClairvoyantCVT(field, GoalSeekingLaw(c.max_speed_mps, c.dt_s, freeze))
+    law = GoalSeekingLaw(c.max_speed_mps, c.dt_s, freeze, reference_history=c.reference_compat)
+    expert = ClairvoyantCVT(field, law, c.reference_compat)
     learner = None if expert_drives else make_controller(spec.driver, scenario, field)
     points = make_backend(scenario, field, starts)  # exact, or measured by a GPS (kinematic-gps)
 

@@ -20,7 +20,9 @@ def _law(s: Scenario, noisy_freeze: bool = False) -> GoalSeekingLaw:
     on GPS fixes too (``GoalSeekingLaw`` docstring: measured, it hurts Clairvoyant and C-CVT)."""
     c = s.control
     noise = position_noise_m(s) if noisy_freeze else 0.0
-    return GoalSeekingLaw(c.max_speed_mps, c.dt_s, c.freeze_oscillating, noise)
+    return GoalSeekingLaw(
+        c.max_speed_mps, c.dt_s, c.freeze_oscillating, noise, reference_history=c.reference_compat
+    )
 
 
 def lpac_controller(path: str | Path, scenario: Scenario, name: str = "lpac") -> Controller:
@@ -42,9 +44,11 @@ def lpac_controller(path: str | Path, scenario: Scenario, name: str = "lpac") ->
 
 
 _FACTORIES: dict[str, Callable[[Scenario, ImportanceField], Controller]] = {
-    "clairvoyant": lambda s, f: ClairvoyantCVT(f, _law(s)),
-    "centralized-cvt": lambda s, f: CentralizedCVT(_law(s)),
-    "decentralized-cvt": lambda s, f: DecentralizedCVT(_law(s, True), s.control.local_window_m),
+    "clairvoyant": lambda s, f: ClairvoyantCVT(f, _law(s), s.control.reference_compat),
+    "centralized-cvt": lambda s, f: CentralizedCVT(_law(s), s.control.reference_compat),
+    "decentralized-cvt": lambda s, f: DecentralizedCVT(
+        _law(s, True), s.control.local_window_m, s.control.reference_compat
+    ),
     "lpac": lambda s, f: lpac_controller(SHIPPED_POLICY, s),
 }
 assert tuple(_FACTORIES) == CONTROLLER_NAMES
