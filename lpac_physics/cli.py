@@ -342,6 +342,22 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from lpac_physics.parallel import make_parallel_map
+    from lpac_physics.sim.sweep import load_sweep, run_sweep
+    from lpac_physics.viz.figures import write_sweep_figures
+
+    spec = load_sweep(args.sweep)
+    out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.sweep).stem}"
+    report = run_sweep(out, spec, make_parallel_map(args.workers), _progress(args))
+    figures = write_sweep_figures(report, out)
+    if not args.quiet:
+        names = ", ".join(p.name for p in figures)
+        print(f"{len(spec.cells)} cells x {spec.worlds} worlds: wrote {out}/sweep.json, "
+              f"sweep.csv{', ' + names if names else ''}")  # fmt: skip
+    return 0
+
+
 def cmd_figures(args: argparse.Namespace) -> int:
     from lpac_physics.sim.eval_report import load_eval
     from lpac_physics.viz.figures import write_eval_figures
@@ -715,6 +731,14 @@ def build_parser() -> argparse.ArgumentParser:
                     "world: mean, standard error, one-sided 95 %% upper bound, wins")
     ev.add_argument("--quiet", action="store_true", help="no progress bar or table")
     ev.set_defaults(func=cmd_eval, seed=None, idf=None, positions=None)
+
+    sw = sub.add_parser("sweep", help="an eval in every cell of a grid of scenario keys")
+    sw.add_argument("sweep", metavar="SWEEP.toml",
+                    help="sweep file: [sweep] controllers, worlds, steps, seed; [grid] keys")
+    sw.add_argument("--out", help="output folder (default runs/sweep-<file name>; resumed)")
+    sw.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    sw.set_defaults(func=cmd_sweep)
 
     fig = sub.add_parser("figures", help="the paper's figures from an `eval` folder")
     fig.add_argument("eval_dir", metavar="EVAL_DIR", help="folder written by `eval` (eval.json)")

@@ -71,6 +71,74 @@ def paired_difference(final: np.ndarray, reference: np.ndarray, against: str) ->
     return Paired(against, float(d.mean()), se, upper, int((d < 0).sum()), m, d.tolist())
 
 
+class EvalJob:
+    """One evaluation folder: checks the request, opens (or resumes) ``root``, and lists the
+    worlds still to run as ``tasks``; ``add`` takes each finished world and ``finish`` writes
+    the report. ``evaluate`` runs one; a sweep runs the tasks of many through one map."""
+
+    def __init__(
+        self,
+        root: str | Path,
+        scenario: Scenario,
+        worlds: int,
+        seed: int,
+        paired_against: str | None = None,
+    ) -> None:
+        if worlds < 1:
+            raise ValueError(f"--worlds must be >= 1, got {worlds}")
+        check_controllers(scenario, paired_against)
+        self.root = Path(root)
+        self.scenario = scenario
+        self.worlds = worlds
+        self.seed = seed
+        self.paired_against = paired_against
+        folder = JobFolder(self.root, SETTINGS, WORLD_FILE)
+        folder.start(
+            {"scenario": to_toml(scenario), "worlds": worlds, "seed": seed},
+            lambda stored: (stored.get("worlds"), stored.get("seed")) == (worlds, seed)
+            and same_scenario(stored.get("scenario"), scenario),
+            f"{self.root} holds an evaluation with other settings; use a new --out folder or "
+            "the same settings to resume it",
+        )
+        write_text_atomic(self.root / "scenario.toml", to_toml(scenario))
+        missing = folder.missing(worlds)
+        self._results = {w: json.loads(folder.item(w).read_text()) for w in range(worlds)
+                         if w not in missing}  # fmt: skip
+        self.tasks = [EvalTask(w, scenario.replace(seed=world_seed(seed, w)), str(folder.item(w)))
+                      for w in missing]  # fmt: skip
+
+    @property
+    def complete(self) -> bool:
+        return len(self._results) == self.worlds
+
+    def add(self, result: dict) -> None:
+        """A world's result (``evaluate_world``'s)."""
+        self._results[int(result["world"])] = result
+
+    def finish(self, wall_time_s: float | None = None) -> EvalReport:
+        """The report of all worlds, written to ``eval.json`` and ``eval.csv``; ``wall_time_s``
+        the time its tasks took (None where they ran beside others')."""
+        if not self.complete:
+            raise RuntimeError(f"{self.root}: {self.worlds - len(self._results)} worlds missing")
+        per_world = [self._results[w] for w in range(self.worlds)]
+        report = summarise(per_world, self.scenario, self.seed, self.paired_against)
+        report = dataclasses.replace(report, wall_time_s=wall_time_s)
+        write_outputs(self.root, report)
+        return report
+
+
+def check_controllers(scenario: Scenario, paired_against: str | None = None) -> None:
+    """Fails now on a bad controller name or policy file, or a ``paired_against`` that is not
+    evaluated, rather than in every world."""
+    if paired_against is not None and paired_against not in scenario.run.controllers:
+        raise ValueError(
+            f"--paired-against {paired_against} is not one of the controllers evaluated "
+            f"({', '.join(scenario.run.controllers)}); add it with --controller"
+        )
+    for name in scenario.run.controllers:
+        make_controller(name, scenario, ImportanceField(np.zeros((1, 1))))
+
+
 def evaluate(
     root: str | Path,
     scenario: Scenario,
@@ -81,40 +149,14 @@ def evaluate(
     paired_against: str | None = None,
 ) -> EvalReport:
     """Runs (or resumes) the evaluation into ``root``; returns its report (``eval.json``)."""
-    if worlds < 1:
-        raise ValueError(f"--worlds must be >= 1, got {worlds}")
-    if paired_against is not None and paired_against not in scenario.run.controllers:
-        raise ValueError(
-            f"--paired-against {paired_against} is not one of the controllers evaluated "
-            f"({', '.join(scenario.run.controllers)}); add it with --controller"
-        )
-    for name in scenario.run.controllers:  # a bad name or policy file fails here, not per world
-        make_controller(name, scenario, ImportanceField(np.zeros((1, 1))))
-    root = Path(root)
-    folder = JobFolder(root, SETTINGS, WORLD_FILE)
-    folder.start(
-        {"scenario": to_toml(scenario), "worlds": worlds, "seed": seed},
-        lambda stored: (stored.get("worlds"), stored.get("seed")) == (worlds, seed)
-        and same_scenario(stored.get("scenario"), scenario),
-        f"{root} holds an evaluation with other settings; use a new --out folder or the same "
-        "settings to resume it",
-    )
-    write_text_atomic(root / "scenario.toml", to_toml(scenario))
-    missing = folder.missing(worlds)
-    results = {w: json.loads(folder.item(w).read_text()) for w in range(worlds)
-               if w not in missing}  # fmt: skip
-    tasks = [EvalTask(w, scenario.replace(seed=world_seed(seed, w)), str(folder.item(w)))
-             for w in missing]  # fmt: skip
+    job = EvalJob(root, scenario, worlds, seed, paired_against)
     start = time.perf_counter()
     run = parallel_map or SerialMap()
-    with Progress(len(tasks), "eval", unit="world", enabled=progress) as bar:
-        for i, result in run(evaluate_world, tasks):
-            results[tasks[i].index] = result
+    with Progress(len(job.tasks), "eval", unit="world", enabled=progress) as bar:
+        for _, result in run(evaluate_world, job.tasks):
+            job.add(result)
             bar.advance()
-    report = summarise([results[w] for w in range(worlds)], scenario, seed, paired_against)
-    report = dataclasses.replace(report, wall_time_s=time.perf_counter() - start)
-    write_outputs(root, report)
-    return report
+    return job.finish(time.perf_counter() - start)
 
 
 def summarise(

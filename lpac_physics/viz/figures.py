@@ -21,6 +21,7 @@ from lpac_physics.sim.eval_report import EvalReport
 
 if TYPE_CHECKING:
     from lpac_physics.sim.runner import ControllerResult
+    from lpac_physics.sim.sweep import SweepReport
 
 FIGURE_FORMATS = ("png", "pdf")
 EVAL_FIGURES = ("cost", "best_count", "observed")  # file stems, in this order
@@ -215,3 +216,91 @@ def plot_losses(
         if len(epochs) and min(*train_loss, *val_loss) > 0:
             ax.set_yscale("log")
         ax.legend()
+
+
+def _sweep_metric(report: EvalReport, name: str) -> tuple[float, float, str]:
+    """A controller's figure in one cell: its % lower final cost than the paired controller
+    (the paper's "improvement over D-CVT") where the sweep pairs, else its ratio to
+    Clairvoyant, else its final J/J0; with its spread and the axis label."""
+    c = report.controller(name)
+    if c.paired is not None:
+        ref = report.controller(c.paired.against).final_mean
+        se = c.paired.standard_error or 0.0
+        against = curve_styles([c.paired.against])[c.paired.against].label
+        return -100.0 * c.paired.mean / ref, 100.0 * se / ref, f"% lower final cost than {against}"
+    if c.ratio_to_clairvoyant is not None:
+        expert = c.final_mean / c.ratio_to_clairvoyant
+        return c.ratio_to_clairvoyant, c.final_std / expert, "final cost / Clairvoyant's"
+    return c.final_mean, c.final_std, "final J / J0"
+
+
+def _sweep_rivals(sweep: SweepReport) -> list[str]:
+    first = sweep.reports[0]
+    skip = {"clairvoyant"} if any(c.ratio_to_clairvoyant is not None for c in first.controllers
+                                  if c.name != "clairvoyant") else set()  # fmt: skip
+    if sweep.spec.paired_against is not None:
+        skip.add(sweep.spec.paired_against)
+    return [c.name for c in first.controllers if c.name not in skip]
+
+
+def _axis_ticks(axis: Any) -> list[str]:
+    return [" / ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in point)
+            for point in axis.values]  # fmt: skip
+
+
+def write_sweep_figures(sweep: SweepReport, out_dir: Path) -> list[Path]:
+    """The sweep's figure into ``out_dir``: for a 1-D grid a line per controller with a band
+    (one std over worlds, or the paired standard error), for a 2-D grid a heatmap per
+    controller; none for a grid of 0 or more than 2 axes (axes of one value do not count).
+    Returns the files written."""
+    axes = [a for a in sweep.spec.axes if len(a.values) > 1]
+    names = _sweep_rivals(sweep)
+    if len(axes) not in (1, 2) or not names:
+        return []
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    styles = curve_styles(names)
+    if len(axes) == 1:
+        path = out_dir / "sweep.png"
+        x = np.arange(len(axes[0].values))
+        ylabel = _sweep_metric(sweep.reports[0], names[0])[2]
+        with _figure(axes[0].label, ylabel, "", path) as ax:
+            for name in names:
+                values = np.array([_sweep_metric(r, name)[:2] for r in sweep.reports])
+                s = styles[name]
+                ax.plot(x, values[:, 0], "o-", color=s.color, label=s.label)
+                ax.fill_between(x, values[:, 0] - values[:, 1], values[:, 0] + values[:, 1],
+                                color=s.color, alpha=0.2, linewidth=0)  # fmt: skip
+            ax.set_xticks(x, _axis_ticks(axes[0]))
+            ax.legend()
+        return [path]
+    rows, cols = (len(a.values) for a in axes)
+    written = []
+    plt = _pyplot()
+    for k, name in enumerate(names):
+        grid = np.array([_sweep_metric(r, name)[0] for r in sweep.reports]).reshape(rows, cols)
+        label = _sweep_metric(sweep.reports[0], name)[2]
+        path = out_dir / f"sweep-{k}.png"
+        with plt.rc_context(_PAPER_RC):
+            fig, ax = plt.subplots(figsize=(1.2 * cols + 2.4, 1.0 * rows + 1.6))
+            try:
+                image = ax.imshow(grid, cmap="viridis", origin="lower", aspect="auto")
+                lo, hi = float(grid.min()), float(grid.max())
+                for (i, j), value in np.ndenumerate(grid):
+                    bright = hi > lo and (value - lo) / (hi - lo) > 0.6  # viridis' yellow end
+                    ax.text(j, i, f"{value:.2f}", ha="center", va="center", fontsize=8,
+                            color="black" if bright else "white")  # fmt: skip
+                ax.set_xticks(range(cols), _axis_ticks(axes[1]))
+                ax.set_yticks(range(rows), _axis_ticks(axes[0]))
+                ax.set_xlabel(axes[1].label)
+                ax.set_ylabel(axes[0].label)
+                ax.grid(False)
+                ax.set_title(f"{styles[name].label}: {label}", fontsize=9)
+                fig.colorbar(image, ax=ax)
+                fig.tight_layout()
+                with atomic_file(path) as f:
+                    fig.savefig(f, format="png")
+            finally:
+                plt.close(fig)
+        written.append(path)
+    return written
