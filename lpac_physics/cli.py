@@ -24,6 +24,7 @@ from lpac_physics.config import (
 )
 from lpac_physics.errors import MissingPackageError
 from lpac_physics.interrupts import is_interrupt
+from lpac_physics.parallel import EXECUTORS, ParallelMap, make_parallel_map
 from lpac_physics.policy.threads import (
     request_thread_invariant_products,
     start_numba_keeping_torch_threads,
@@ -119,7 +120,6 @@ def _progress(args: argparse.Namespace) -> bool | None:
 
 def cmd_generate(args: argparse.Namespace) -> int:
     from lpac_physics.learning.dataset import GenerationSpec, generate
-    from lpac_physics.parallel import make_parallel_map
 
     scenario = _scenario_with_overrides(args)
     optional = {"episode": args.episode, "converged_samples": args.converged_samples}
@@ -127,7 +127,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         worlds=args.worlds, seed=args.seed_base, every=args.every, driver=args.driver,
         expert_mix=args.expert_mix, **{k: v for k, v in optional.items() if v is not None},
     )  # fmt: skip
-    report = generate(args.out, scenario, spec, make_parallel_map(args.workers), _progress(args))
+    report = generate(args.out, scenario, spec, _parallel_map(args), _progress(args))
     if not args.quiet:
         print(
             f"{report.generated} worlds generated ({report.worlds} in {args.out}), "
@@ -325,14 +325,13 @@ def _plot_losses(trainer: Any) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from lpac_physics.parallel import make_parallel_map
     from lpac_physics.sim.evaluation import eval_table, evaluate
     from lpac_physics.viz.figures import write_eval_figures
 
     scenario = _scenario_with_overrides(args)
     out = Path(args.out) if args.out else Path("runs") / f"eval-{scenario.name}"
     report = evaluate(
-        out, scenario, args.worlds, args.seed_base, make_parallel_map(args.workers),
+        out, scenario, args.worlds, args.seed_base, _parallel_map(args),
         _progress(args), args.paired_against,
     )  # fmt: skip
     write_eval_figures(report, out)
@@ -342,14 +341,17 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parallel_map(args: argparse.Namespace) -> ParallelMap:
+    return make_parallel_map(args.workers, args.executor, args.ray_address)
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from lpac_physics.parallel import make_parallel_map
     from lpac_physics.sim.sweep import load_sweep, run_sweep
     from lpac_physics.viz.figures import write_sweep_figures
 
     spec = load_sweep(args.sweep)
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.sweep).stem}"
-    report = run_sweep(out, spec, make_parallel_map(args.workers), _progress(args))
+    report = run_sweep(out, spec, _parallel_map(args), _progress(args))
     figures = write_sweep_figures(report, out)
     if not args.quiet:
         names = ", ".join(p.name for p in figures)
@@ -596,6 +598,7 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--converged-samples", type=int,
                      help="copies of the converged state at an episode's end (default 1)")
     gen.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    _add_executor(gen)
     gen.add_argument(
         "--driver", default="clairvoyant", metavar="CONTROLLER",
         help="controller that moves the robots (lpac:PATH = DAgger-style data on the learner's "
@@ -724,6 +727,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="base seed of the worlds (training data uses 0)")  # fmt: skip
     ev.add_argument("--out", help="output folder (default runs/eval-<scenario name>)")
     ev.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    _add_executor(ev)
     ev.add_argument("--backend", choices=BACKENDS, help=backend_help)
     ev.add_argument("--reference-compat", action="store_true", help=compat_help)
     ev.add_argument("--paired-against", metavar="NAME",
@@ -737,6 +741,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="sweep file: [sweep] controllers, worlds, steps, seed; [grid] keys")
     sw.add_argument("--out", help="output folder (default runs/sweep-<file name>; resumed)")
     sw.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
+    _add_executor(sw)
     sw.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     sw.set_defaults(func=cmd_sweep)
 
@@ -764,6 +769,15 @@ def build_parser() -> argparse.ArgumentParser:
     schema.set_defaults(func=cmd_schema)
     _add_mavlink_parsers(sub)
     return parser
+
+
+def _add_executor(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--executor", choices=EXECUTORS, default="local",
+                        help="where the worlds run: processes on this machine, or Ray tasks "
+                        "(pip install -e '.[cluster]')")  # fmt: skip
+    parser.add_argument("--ray-address", metavar="HOST:PORT",
+                        help="with --executor ray: join this cluster (default: start one on "
+                        "this machine with --workers CPUs)")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -3,7 +3,7 @@
 A ``ParallelMap`` takes a picklable top-level function and a list of tasks and yields
 ``(index, result)`` as results complete, in any order. ``SerialMap`` runs in-process;
 ``ProcessMap`` uses worker processes on this machine (spawned, so Numba's and PyTorch's threads
-are never forked). A cluster backend only has to implement the same call.
+are never forked); ``ray_map.RayMap`` Ray tasks, on a cluster or on this machine.
 
 Ctrl-C: a terminal sends SIGINT to the whole process group. Workers ignore it, since one that
 is idle or unpickling its next task would die with a traceback of its own; the parent gets
@@ -143,6 +143,20 @@ class ProcessMap:
                     _stop_workers(pool)
 
 
-def make_parallel_map(workers: int) -> ParallelMap:
-    """Serial for 1 worker, processes otherwise."""
+EXECUTORS = ("local", "ray")
+
+
+def make_parallel_map(
+    workers: int, executor: str = "local", ray_address: str | None = None
+) -> ParallelMap:
+    """``executor`` local: serial for 1 worker, processes otherwise; ray: a ``RayMap`` (joining
+    ``ray_address``, or a cluster of this machine with ``workers`` CPUs)."""
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}; choose from {', '.join(EXECUTORS)}")
+    if ray_address is not None and executor != "ray":
+        raise ValueError("--ray-address needs --executor ray")
+    if executor == "ray":
+        from lpac_physics.parallel.ray_map import RayMap
+
+        return RayMap(ray_address, workers if ray_address is None else None)
     return SerialMap() if workers <= 1 else ProcessMap(workers)
