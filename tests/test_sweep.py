@@ -208,3 +208,16 @@ def test_the_readme_example_is_a_valid_sweep(tmp_path):
         {"world.size_m": s, "robots.count": n, "world.num_features": f}
         for s, n in ((1024.0, 32), (2048.0, 128)) for f in (16, 32)
     ]  # fmt: skip
+
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+@pytest.mark.parametrize(
+    "path",
+    [p for p in sorted(EXPERIMENTS.glob("*.toml")) if "\n[sweep]" in p.read_text(encoding="utf-8")],
+    ids=lambda p: p.name,
+)
+def test_every_shipped_experiment_is_a_valid_sweep(path):
+    spec = load_sweep(path)
+    assert spec.worlds == 100 and spec.steps == 900 and spec.cells
