@@ -1,8 +1,10 @@
 """The run loop: one controller on one world, on the scenario's backend or a given one.
 
-It is the only loop that steps robots: ``run`` and ``eval``, expert-data generation (an
-``ExpertMix`` controller and a recording observer), ``bench`` and ``fly`` (the MAVLink fleet as the
-backend) all run it; observers watch each step, ``stop_when`` ends a run early.
+``Episode`` is the only code that steps robots: ``run_controller`` drives it with a controller
+for ``run`` and ``eval``, expert-data generation (an ``ExpertMix`` controller and a recording
+observer), ``bench`` and ``fly`` (the MAVLink fleet as the backend), and the PettingZoo
+environment (``lpac_physics.envs``) with agents' actions; observers watch each step,
+``stop_when`` ends a run early.
 """
 
 from __future__ import annotations
@@ -149,53 +151,29 @@ def run_controller(
         raise ValueError("give run_controller either positions_m or a backend, not both")
     if backend is None:
         assert positions_m is not None
-        positions_m = field.check_positions(positions_m, "initial positions")
-        backend = make_backend(scenario, field, positions_m)
-    sensed = SensedMaps(field, backend.num_robots)
-    fov = scenario.sensor.fov_m
-    comm_range = scenario.comm.range_m
-    size = np.array(field.size_m, dtype=np.float64)
-
-    def observe(step: int) -> Observation:
-        p = np.clip(backend.measured_positions_m, 0.0, size)
-        return Observation(step, p, sensed, disk_graph(p, comm_range))
-
-    def cost() -> float:
-        return coverage_cost(field, scored_positions(backend, size)) if scored else math.nan
-
+        backend = make_backend(scenario, field, field.check_positions(positions_m,
+                                                                      "initial positions"))
     start_info = RunStart(controller.name, scenario, field, steps, backend)
     for observer in observers:
         observer.on_start(start_info)
     start = time.perf_counter()
-    backend.takeoff()
-    backend.sense(sensed, fov)
-    j0 = cost()
-    costs = np.full(steps + 1, math.nan)
-    observed = np.empty(steps + 1)
-    costs[0] = 1.0 if scored else math.nan
-    observed[0] = sensed.observed_fraction()
-    converged_step = None
-    obs = observe(0)
+    episode = Episode(scenario, field, backend, steps, scored)
+    obs = episode.observation
     controller.reset(obs)
-    done, interrupted = 0, False  # costs[: done + 1] are written
+    converged_step = None
+    interrupted = False
     with Progress(steps, controller.name, enabled=progress) as bar:
         try:
             for t in range(steps + 1):
                 commands = controller.actions(obs) if t < steps else None
                 if commands is not None and converged_step is None and controller.converged:
                     converged_step = t
-                state = StepState(t, backend.time_s, backend, sensed, obs, commands)
+                state = StepState(t, backend.time_s, backend, episode.sensed, obs, commands)
                 for observer in observers:
                     observer.on_step(state)
                 if commands is None or (stop_when is not None and stop_when(state)):
                     break
-                backend.step(commands)
-                backend.sense(sensed, fov)
-                if scored:
-                    costs[t + 1] = cost() / j0 if j0 > 0 else 1.0
-                observed[t + 1] = sensed.observed_fraction()
-                obs = observe(t + 1)
-                done = t + 1
+                obs = episode.step(commands)
                 bar.advance()
         except (KeyboardInterrupt, SystemError) as err:
             if not (interruptible and is_interrupt(err)):
@@ -204,10 +182,10 @@ def run_controller(
     wall = time.perf_counter() - start
     result = ControllerResult(
         name=controller.name,
-        normalized_cost=costs[: done + 1],
-        observed_fraction=observed[: done + 1],
+        normalized_cost=episode.normalized_cost,
+        observed_fraction=episode.observed_fraction,
         final_positions_m=backend.true_positions_m,
-        initial_cost=j0,
+        initial_cost=episode.initial_cost,
         converged_step=converged_step,
         wall_time_s=wall,
         real_time_factor=backend.time_s / wall if wall > 0 else float("nan"),
@@ -219,6 +197,81 @@ def run_controller(
     for observer in observers:
         observer.on_end(result)
     return result
+
+
+class Episode:
+    """One run's state, stepped by commands: the backend, what the robots have sensed, the
+    cost and observed-area curves. ``run_controller`` drives it with a controller; an agent
+    loop (``lpac_physics.envs``) drives it with actions.
+
+    Made, the robots have taken off (MuJoCo; nothing for points) and sensed, J_0 is scored and
+    ``observation`` is step 0's. Each ``step(commands)`` moves them (commands (N, 2) in m/s),
+    senses, scores and returns the next observation. Controllers get the measured positions
+    (GPS on MuJoCo) clipped to the world they know; the cost is scored on the true positions
+    of the robots still in the run (``scored_positions``). ``scored=False`` skips the cost
+    (NaN), for loops that only record.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        field: ImportanceField,
+        backend: Backend,
+        steps: int,
+        scored: bool = True,
+    ) -> None:
+        self.field = field
+        self.backend = backend
+        self.steps = int(steps)
+        self.scored = scored
+        self.sensed = SensedMaps(field, backend.num_robots)
+        self._fov_m = scenario.sensor.fov_m
+        self._comm_range_m = scenario.comm.range_m
+        self._size_m = np.array(field.size_m, dtype=np.float64)
+        backend.takeoff()
+        backend.sense(self.sensed, self._fov_m)
+        self.initial_cost = self.cost()
+        self._costs = np.full(self.steps + 1, math.nan)
+        self._observed = np.empty(self.steps + 1)
+        self._costs[0] = 1.0 if scored else math.nan
+        self._observed[0] = self.sensed.observed_fraction()
+        self.t = 0
+        self.observation = self._observe(0)
+
+    def _observe(self, step: int) -> Observation:
+        p = np.clip(self.backend.measured_positions_m, 0.0, self._size_m)
+        return Observation(step, p, self.sensed, disk_graph(p, self._comm_range_m))
+
+    def cost(self) -> float:
+        """J of the robots' true positions now (NaN when not scored)."""
+        if not self.scored:
+            return math.nan
+        return coverage_cost(self.field, scored_positions(self.backend, self._size_m))
+
+    def step(self, commands: np.ndarray) -> Observation:
+        """Moves the robots by ``commands`` for one control period; the next observation."""
+        if self.t >= self.steps:
+            raise RuntimeError(f"the episode has run its {self.steps} steps")
+        self.backend.step(commands)
+        self.backend.sense(self.sensed, self._fov_m)
+        t = self.t + 1  # counted done only once its figures are written (Ctrl-C in between)
+        if self.scored:
+            j0 = self.initial_cost
+            self._costs[t] = self.cost() / j0 if j0 > 0 else 1.0
+        self._observed[t] = self.sensed.observed_fraction()
+        self.observation = self._observe(t)
+        self.t = t
+        return self.observation
+
+    @property
+    def normalized_cost(self) -> np.ndarray:
+        """(t + 1,) J / J_0 of the steps done, step 0 included (1.0 throughout if J_0 = 0)."""
+        return self._costs[: self.t + 1].copy()
+
+    @property
+    def observed_fraction(self) -> np.ndarray:
+        """(t + 1,) fraction of the world any robot has sensed, step by step."""
+        return self._observed[: self.t + 1].copy()
 
 
 def scored_positions(backend: Backend, size_m: np.ndarray) -> np.ndarray:
