@@ -36,6 +36,16 @@ class Graph:
         src = np.repeat(np.arange(self.num_nodes), self.degrees())
         return np.stack([src, self.idx], axis=1)
 
+    @classmethod
+    def from_adjacency(cls, adjacency: np.ndarray) -> Graph:
+        """The graph of a symmetric (N, N) 0/1 matrix (its diagonal ignored)."""
+        a = np.asarray(adjacency, dtype=bool).copy()
+        if a.ndim != 2 or a.shape[0] != a.shape[1] or not (a == a.T).all():
+            raise ValueError(f"adjacency must be a symmetric square matrix, got {a.shape}")
+        np.fill_diagonal(a, False)
+        ptr = np.concatenate([[0], np.cumsum(a.sum(axis=1))]).astype(np.int64)
+        return cls(ptr, np.nonzero(a)[1].astype(np.int64))
+
     def adjacency(self) -> np.ndarray:
         """Dense (N, N) 0/1 adjacency matrix."""
         a = np.zeros((self.num_nodes, self.num_nodes))

@@ -79,8 +79,15 @@ class LPACController:
         assert self._builder is not None
         p = observation.positions_m
         maps = self._builder.build(observation.sensed, p, observation.graph)
-        edge_index, edge_weight = graph_tensors(observation.graph)
-        positions = torch.from_numpy((p / self._world_size).astype(np.float32))
+        return self.velocities(maps, p, observation.graph, self._world_size)
+
+    def velocities(
+        self, maps: np.ndarray, positions_m: np.ndarray, graph: Graph, world_size_m: float
+    ) -> np.ndarray:
+        """Commands (N, 2) in m/s from the robots' maps (N, 4, S, S), measured positions,
+        communication graph and the world's side (positions are normalised by it)."""
+        edge_index, edge_weight = graph_tensors(graph)
+        positions = torch.from_numpy((positions_m / world_size_m).astype(np.float32))
         inputs = (torch.from_numpy(maps), positions, edge_index, edge_weight)
         if self.group_average:
             v = group_averaged_velocities(self.policy, self.network, *inputs)
