@@ -31,7 +31,6 @@ from pettingzoo import ParallelEnv
 from lpac_physics.comm.graph import Graph
 from lpac_physics.config import Scenario, load_scenario
 from lpac_physics.control.commands import saturate
-from lpac_physics.coverage.voronoi import voronoi_cells
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.sim.runner import Episode
 from lpac_physics.sim.swarms import make_backend
@@ -177,9 +176,8 @@ class CoverageParallelEnv(ParallelEnv):
         j0 = episode.initial_cost
         active = episode.backend.active
         share = np.zeros(len(active))
-        if active.any() and j0 > 0:
-            cells = voronoi_cells(episode.field, episode.backend.true_positions_m[active])
-            share[active] = cells.cost / j0
+        if active.any() and j0 > 0:  # the episode's cost, robot by robot (the active ones)
+            share[active] = episode.cell_costs / j0
         cost = float(episode.normalized_cost[-1])
         return {a: {"cost_share": float(share[self._index[a]]), "normalized_cost": cost}
                 for a in self.agents}  # fmt: skip

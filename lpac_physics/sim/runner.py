@@ -22,7 +22,7 @@ from lpac_physics.config import Scenario
 from lpac_physics.control.backend import Backend
 from lpac_physics.control.controller import Controller
 from lpac_physics.control.observation import Observation
-from lpac_physics.coverage.voronoi import coverage_cost
+from lpac_physics.coverage.voronoi import voronoi_cells
 from lpac_physics.interrupts import is_interrupt
 from lpac_physics.progress import Progress
 from lpac_physics.sensing.sensed import SensedMaps
@@ -228,6 +228,7 @@ class Episode:
         self._fov_m = scenario.sensor.fov_m
         self._comm_range_m = scenario.comm.range_m
         self._size_m = np.array(field.size_m, dtype=np.float64)
+        self.cell_costs = np.zeros(0)
         backend.takeoff()
         backend.sense(self.sensed, self._fov_m)
         self.initial_cost = self.cost()
@@ -243,10 +244,13 @@ class Episode:
         return Observation(step, p, self.sensed, disk_graph(p, self._comm_range_m))
 
     def cost(self) -> float:
-        """J of the robots' true positions now (NaN when not scored)."""
+        """J of the robots' true positions now (NaN when not scored); ``cell_costs`` keeps
+        each scored robot's share of it."""
         if not self.scored:
             return math.nan
-        return coverage_cost(self.field, scored_positions(self.backend, self._size_m))
+        positions = scored_positions(self.backend, self._size_m)
+        self.cell_costs = voronoi_cells(self.field, positions).cost
+        return float(self.cell_costs.sum())
 
     def step(self, commands: np.ndarray) -> Observation:
         """Moves the robots by ``commands`` for one control period; the next observation."""
