@@ -288,7 +288,7 @@ def test_load_dataset_without_manifest(tmp_path: Path):
         load_dataset(tmp_path)
 
 
-@pytest.mark.parametrize("damage", ["garbage", "truncate", "deflate", "missing-array"])
+@pytest.mark.parametrize("damage", ["garbage", "truncate", "deflate", "missing-array", "nan"])
 def test_corrupted_chunk_is_named_on_load(copy: Path, damage: str):
     path = chunk_path(copy, 1)
     if damage == "garbage":
@@ -306,13 +306,18 @@ def test_corrupted_chunk_is_named_on_load(copy: Path, damage: str):
         path.write_bytes(bytes(data))
     else:
         a = load_chunk(path)
-        del a["actions"]
+        if damage == "nan":  # a well-formed file with NaN labels: named, not trained on
+            a["actions"][0, 0, 0] = np.nan
+        else:
+            del a["actions"]
         with open(path, "wb") as f:
             np.savez(f, **a)
     with pytest.raises(DatasetError) as err:
         load_dataset(copy)
     assert str(path) in str(err.value)
-    assert ("lacks ['actions']" if damage == "missing-array" else "corrupted") in str(err.value)
+    expected = {"missing-array": "lacks ['actions']",
+                "nan": "actions holds NaN or infinite values (1 of"}  # fmt: skip
+    assert expected.get(damage, "corrupted") in str(err.value)
 
 
 # --------------------------------------------------------------------------- generation

@@ -416,6 +416,14 @@ def load_chunk(path: Path) -> dict[str, np.ndarray]:
             "resolution_m", "comm_range_m", "grid_cells"}  # fmt: skip
     if need - set(arrays):
         raise DatasetError(f"{path} lacks {sorted(need - set(arrays))}; regenerate it")
+    for name in ("importance", "positions", "actions"):
+        bad = int(np.size(arrays[name]) - np.count_nonzero(np.isfinite(arrays[name])))
+        if bad:
+            raise DatasetError(
+                f"{path}: {name} holds NaN or infinite values ({bad:,} of "
+                f"{np.size(arrays[name]):,}); delete the file "
+                "and rerun `lpac-physics generate` with the same settings to remake that world"
+            )
     return arrays
 
 
