@@ -547,12 +547,28 @@ def _add_mavlink_parsers(sub: argparse._SubParsersAction) -> None:
                      help="wall seconds to wait for the vehicles at each stage")
     fly.set_defaults(func=cmd_fly)
 
+class _HelpWithDefaults(argparse.HelpFormatter):
+    """An option's help ends with its default, unless it has none or already names it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        default = action.default
+        if (not action.option_strings or default in (None, False, [], argparse.SUPPRESS)
+                or "default" in text or text == argparse.SUPPRESS):  # fmt: skip
+            return action.help
+        return f"{text} (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _HelpWithDefaults)
+        super().__init__(*args, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="lpac-physics", description="LPAC multi-robot coverage control."
-    )
+    parser = _Parser(prog="lpac-physics", description="LPAC multi-robot coverage control.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     backend_help = ("override run.backend: kinematic points (kinematic-gps: measured by [physics]"
                     "'s GPS) or MuJoCo quadrotors")

@@ -544,3 +544,25 @@ def test_the_viewer_line_names_a_page_that_renders_on_the_cpu() -> None:
     cpu = live_view_line(12, 12)
     assert cpu.startswith("viewer: 12 frames drawn live; the page renders WebGL on the CPU")
     assert "chrt --idle 0" in cpu
+
+
+def test_every_option_with_a_default_shows_it_in_its_help():
+    import argparse
+
+    from lpac_physics.cli import build_parser
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    checked = 0
+    for name, sub in commands.choices.items():
+        text = " ".join(sub.format_help().split())
+        for action in sub._actions:
+            if not action.option_strings or action.default in (None, False, [], argparse.SUPPRESS):
+                continue
+            if action.help == argparse.SUPPRESS:
+                continue
+            checked += 1
+            assert "default" in " ".join((action.help or "").split()) or (
+                f"(default: {action.default})" in text
+            ), f"{name} {action.option_strings[0]} hides its default {action.default!r}"
+    assert checked > 20
