@@ -474,22 +474,30 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     if path is None:
         return Scenario()
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"scenario file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from None
-    except UnicodeDecodeError as err:
-        raise ConfigError(f"{path}: not UTF-8 text: {err}") from None
-    except RecursionError:
-        raise ConfigError(f"{path}: nested too deeply to be a scenario; a scenario's values "
-                          "are numbers, strings and short lists") from None
+    data = read_toml(path, "scenario", "a scenario's values are numbers, strings and short lists")
     try:
         scenario = from_dict(data)
     except ConfigError as err:
         raise ConfigError(f"{path}: {err}") from None
     return resolve_paths(scenario, path.parent)
+
+
+def read_toml(
+    path: Path, what: str, nesting_hint: str, error: type[ConfigError] = ConfigError
+) -> dict[str, Any]:
+    """The parsed TOML file at ``path``, a ``what`` (e.g. "scenario"); a missing, non-TOML,
+    non-UTF-8 or too deeply nested file raises ``error`` naming it (``nesting_hint`` ends the
+    last of these)."""
+    if not path.is_file():
+        raise error(f"{what} file not found: {path}")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
+        raise error(f"{path}: not valid TOML: {err}") from None
+    except UnicodeDecodeError as err:
+        raise error(f"{path}: not UTF-8 text: {err}") from None
+    except RecursionError:
+        raise error(f"{path}: nested too deeply to be a {what}; {nesting_hint}") from None
 
 
 def resolve_paths(scenario: Scenario, base: Path) -> Scenario:

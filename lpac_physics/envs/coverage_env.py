@@ -136,20 +136,18 @@ class CoverageParallelEnv(ParallelEnv):
         if extra:
             raise ValueError(f"actions for {extra[0]!r}, which is not in env.agents")
         episode.step(saturate(commands, self._max_speed))
-        cost = float(episode.normalized_cost[-1])
+        cost = episode.latest_normalized_cost
         reward = self._last_cost - cost
         self._last_cost = cost
         active = episode.backend.active
         ending = episode.t >= episode.steps
         previous = self.agents
-        observations = self._observations()
+        observations = self._observations()  # of every agent of this step, as are infos
         infos = self._infos()
         rewards = {a: reward for a in previous}
         terminations = {a: not bool(active[self._index[a]]) for a in previous}
         truncations = {a: ending and not terminations[a] for a in previous}
         self.agents = [] if ending else [a for a in previous if not terminations[a]]
-        observations = {a: observations[a] for a in previous}
-        infos = {a: infos[a] for a in previous}
         return observations, rewards, terminations, truncations, infos
 
     def _observations(self) -> dict[str, dict[str, np.ndarray]]:
@@ -178,7 +176,7 @@ class CoverageParallelEnv(ParallelEnv):
         share = np.zeros(len(active))
         if active.any() and j0 > 0:  # the episode's cost, robot by robot (the active ones)
             share[active] = episode.cell_costs / j0
-        cost = float(episode.normalized_cost[-1])
+        cost = episode.latest_normalized_cost
         return {a: {"cost_share": float(share[self._index[a]]), "normalized_cost": cost}
                 for a in self.agents}  # fmt: skip
 

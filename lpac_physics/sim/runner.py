@@ -268,6 +268,11 @@ class Episode:
         return self.observation
 
     @property
+    def latest_normalized_cost(self) -> float:
+        """J / J_0 after the steps done (NaN when not scored)."""
+        return float(self._costs[self.t])
+
+    @property
     def normalized_cost(self) -> np.ndarray:
         """(t + 1,) J / J_0 of the steps done, step 0 included (1.0 throughout if J_0 = 0)."""
         return self._costs[: self.t + 1].copy()

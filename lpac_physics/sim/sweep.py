@@ -20,14 +20,13 @@ import itertools
 import json
 import math
 import time
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from lpac_physics.atomic import write_text_atomic
-from lpac_physics.config import ConfigError, Scenario, load_scenario, resolve_paths
+from lpac_physics.config import ConfigError, Scenario, load_scenario, read_toml, resolve_paths
 from lpac_physics.job_folder import JobFolder, JobFolderError
 from lpac_physics.parallel import ParallelMap, SerialMap
 from lpac_physics.progress import Progress
@@ -126,16 +125,8 @@ def load_sweep(path: str | Path) -> SweepSpec:
     """The sweep in a TOML file, every cell validated; a ``SweepError`` names the file, the
     key and the fix."""
     path = Path(path)
-    if not path.is_file():
-        raise SweepError(f"sweep file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as err:
-        raise SweepError(f"{path}: not valid TOML: {err}") from None
-    except UnicodeDecodeError as err:
-        raise SweepError(f"{path}: not UTF-8 text: {err}") from None
-    except RecursionError:
-        raise SweepError(f"{path}: nested too deeply to be a sweep file") from None
+    data = read_toml(path, "sweep", "a sweep file holds [sweep] and [grid] tables of short "
+                     "lists", SweepError)  # fmt: skip
     try:
         return _spec(data, path.parent)
     except ConfigError as err:
