@@ -50,6 +50,7 @@ class Hover:
     """Zero commands: the drones hold where they took off."""
 
     name = "hover"
+    message_floats = 0
     converged = True
 
     def reset(self, observation: Observation) -> None:
@@ -63,6 +64,7 @@ class RandomHeadings:
     """5 m/s in a new random direction for every drone every period."""
 
     name = "moving"
+    message_floats = 0
     converged = False
 
     def __init__(self, rng: np.random.Generator) -> None:

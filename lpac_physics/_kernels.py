@@ -299,14 +299,16 @@ def local_voronoi_moments(
     px: np.ndarray,
     py: np.ndarray,
     nbr_ptr: np.ndarray,
-    nbr_idx: np.ndarray,
+    nbr_x: np.ndarray,
+    nbr_y: np.ndarray,
     half_window: int,
     prefix: np.ndarray,
     runs: np.ndarray,
     counts: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """Moments of each robot's own Voronoi cell among itself and its neighbours (CSR lists),
+    """Moments of each robot's own Voronoi cell among itself and its neighbours (CSR lists of
+    where it believes each neighbour is: ``nbr_x[e]``, ``nbr_y[e]`` for e in its row),
     clipped to its local window of columns/rows [round(p) - half_window, round(p) + half_window)
     and weighted by the cells in its own runs ``runs[k]`` / ``counts[k]``.
 
@@ -332,10 +334,9 @@ def local_voronoi_moments(
             empty = False
             dk = xc - px[k]
             for e in range(nbr_ptr[k], nbr_ptr[k + 1]):
-                j = nbr_idx[e]
-                dj = xc - px[j]
-                dy = py[j] - py[k]
-                rhs = py[j] * py[j] - py[k] * py[k] + dj * dj - dk * dk
+                dj = xc - nbr_x[e]
+                dy = nbr_y[e] - py[k]
+                rhs = nbr_y[e] * nbr_y[e] - py[k] * py[k] + dj * dj - dk * dk
                 if dy > 0.0:
                     hi = min(hi, rhs / (2.0 * dy))
                 elif dy < 0.0:

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from lpac_physics.comm.channel import LOSS_MODELS, ChannelParams
 from lpac_physics.physics.camera import MAPPED_AT, MOUNTS, CameraParams
 from lpac_physics.physics.gps import GpsParams
 from lpac_physics.physics.params import FOOTPRINT_SIDE_M, PhysicsConfig, check_rates, whole_ratio
@@ -29,6 +30,7 @@ CONTROLLER_NAMES = (*BASELINE_NAMES, "lpac")
 # "lpac:PATH" names a policy file other than the shipped one.
 POLICY_PREFIX = "lpac:"
 BACKENDS = ("kinematic", "kinematic-gps", "mujoco")
+_CHANNEL = ChannelParams()
 
 
 class ConfigError(ValueError):
@@ -97,8 +99,45 @@ class SensorConfig:
 
 @dataclass(frozen=True)
 class CommConfig:
+    """The communication graph and its channel (``comm.channel``: the defaults are the paper's
+    perfect channel). The channel applies to the controllers that talk to their neighbours,
+    D-CVT and LPAC."""
+
     range_m: float = _spec(128.0, "communication range (edge when distance <= range)", unit="m",
                            lo=0.0)  # fmt: skip
+    packet_loss: float = _spec(
+        _CHANNEL.packet_loss,
+        "probability that one message on one directed link in one step is lost", lo=0.0, hi=1.0,
+    )  # fmt: skip
+    loss_model: str = _spec(
+        _CHANNEL.loss_model, "losses independent (bernoulli) or in bursts (gilbert-elliott)",
+        choices=LOSS_MODELS,
+    )  # fmt: skip
+    burst_length_steps: float = _spec(
+        _CHANNEL.burst_length_steps, "gilbert-elliott: mean run of lost messages on a link",
+        unit="steps", lo=1.0,
+    )  # fmt: skip
+    latency_steps: int = _spec(
+        _CHANNEL.latency_steps, "control steps from sending a message to its arrival",
+        unit="steps", lo=0, hi=1000,
+    )  # fmt: skip
+    bandwidth_floats: int = _spec(
+        _CHANNEL.bandwidth_floats,
+        "floats a robot can send per step (0 = unlimited); a longer message takes several steps",
+        lo=0,
+    )  # fmt: skip
+    timeout_steps: int = _spec(
+        _CHANNEL.timeout_steps,
+        "a received message older than this is no longer used (its sender drops out)",
+        unit="steps", lo=0, hi=1000,
+    )  # fmt: skip
+
+    def channel(self) -> ChannelParams:
+        return ChannelParams(
+            packet_loss=self.packet_loss, loss_model=self.loss_model,
+            burst_length_steps=self.burst_length_steps, latency_steps=self.latency_steps,
+            bandwidth_floats=self.bandwidth_floats, timeout_steps=self.timeout_steps,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -379,6 +418,14 @@ def _check_scenario(s: Scenario) -> None:
             f'control.reference_compat needs run.backend = "kinematic" (got "{s.run.backend}"): '
             "the reference's rules assume exact positions; drop it or use the kinematic backend"
         )
+    try:
+        s.comm.channel()
+    except ValueError as err:
+        raise channel_error(err) from None
+    c = s.comm
+    if c.loss_model == "bernoulli" and c.burst_length_steps != _CHANNEL.burst_length_steps:
+        raise ConfigError('comm.burst_length_steps has no effect with comm.loss_model = '
+                          '"bernoulli"; remove it or use "gilbert-elliott"')  # fmt: skip
     if s.run.backend == "mujoco":
         physics_config(s)
     if s.run.backend == "kinematic-gps":
@@ -456,6 +503,12 @@ def gps_fixes_per_step(s: Scenario) -> int:
         )  # fmt: skip
     except ValueError as err:
         raise ConfigError(f'run.backend = "kinematic-gps": {err}') from None
+
+
+def channel_error(err: ValueError) -> ConfigError:
+    """A ``comm.channel`` error as a ConfigError: its messages name its fields, comm's keys."""
+    keys = "|".join(f.name for f in dataclasses.fields(ChannelParams))
+    return ConfigError(re.sub(rf"\b({keys})\b", r"comm.\1", str(err)))
 
 
 def position_noise_m(s: Scenario) -> float:

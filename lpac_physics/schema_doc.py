@@ -19,8 +19,8 @@ def schema_markdown() -> str:
         "| key | type | default | unit / allowed | meaning |",
         "| --- | --- | --- | --- | --- |",
     ]
-    for row in schema_rows():  # key and default in code spans
-        cells = (f"`{c}`" if i in (0, 2) else c for i, c in enumerate(row))
+    for row in schema_rows():  # key and default in code spans; a "|" in a cell escaped
+        cells = (f"`{c}`" if i in (0, 2) else c.replace("|", "\\|") for i, c in enumerate(row))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -239,6 +239,7 @@ class InterruptedAt:
 
     def __init__(self, inner, at: int) -> None:
         self.inner, self.at, self.name = inner, at, inner.name
+        self.message_floats = inner.message_floats
 
     def reset(self, observation) -> None:
         self.inner.reset(observation)

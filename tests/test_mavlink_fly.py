@@ -155,6 +155,7 @@ class StallingOnce:
     def __init__(self, inner, stall_at: int, stall_s: float) -> None:
         self.inner, self.stall_at, self.stall_s = inner, stall_at, stall_s
         self.name = inner.name
+        self.message_floats = inner.message_floats
         self.seen: list[np.ndarray] = []
 
     def reset(self, observation) -> None:

@@ -15,10 +15,13 @@ class Controller(Protocol):
 
     ``reset`` is called once with the first observation of a run; ``actions`` returns (N, 2)
     velocity commands in m/s, world frame; ``converged`` is True when the last ``actions`` asked
-    no robot to move.
+    no robot to move. ``message_floats`` is what one robot broadcasts to its neighbours per step
+    (0 for a centralised controller, which the channel then leaves alone: ``comm.channel``);
+    one that talks reads what it heard from ``Observation.inbox``.
     """
 
     name: str
+    message_floats: int
 
     def reset(self, observation: Observation) -> None: ...
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from lpac_physics.comm.channel import MessageLog
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.observation import Observation
 from lpac_physics.coverage.polygon import box_polygon, vertex_mean, voronoi_polygon
@@ -31,6 +32,7 @@ class _CentroidSeeking:
     """Common part: goals = centroids of some Voronoi cells, actions from the control law."""
 
     name = ""
+    message_floats = 0  # centralised: no messages between robots
 
     def __init__(self, law: GoalSeekingLaw, reference_compat: bool = False) -> None:
         self.law = law
@@ -109,24 +111,38 @@ class CentralizedCVT(_CentroidSeeking):
 
 
 class DecentralizedCVT(_CentroidSeeking):
-    """Each robot: itself and its neighbours as sites, its own sensed cells in its local window."""
+    """Each robot: itself and the neighbours it hears as sites (where their last message put
+    them, ``Observation.inbox``), its own sensed cells in its local window. Its message is its
+    position, 2 floats."""
 
     name = "decentralized-cvt"
+    message_floats = 2
 
     def __init__(
         self, law: GoalSeekingLaw, window_m: float, reference_compat: bool = False
     ) -> None:
         super().__init__(law, reference_compat)
         self.window_m = float(window_m)
+        self._sent: MessageLog | None = None
+        self._neighbours_m = np.zeros((0, 2))
 
     def __repr__(self) -> str:
         return f"DecentralizedCVT({self.law!r}, window_m={self.window_m}{self._repr_options()})"
 
+    def reset(self, observation: Observation) -> None:
+        super().reset(observation)
+        self._sent = MessageLog.for_inbox(observation.received(), observation.num_robots, 2)
+
     def cells_for(self, observation: Observation) -> VoronoiCells:
+        if self._sent is None:
+            self.reset(observation)
+        assert self._sent is not None
         sensed = observation.sensed
-        return local_voronoi_cells(
-            sensed.field, observation.positions_m, observation.graph, sensed.robots, self.window_m
-        )
+        inbox = observation.received()
+        self._sent.write(observation.step, observation.positions_m)
+        self._neighbours_m = self._sent.read(inbox)
+        return local_voronoi_cells(sensed.field, observation.positions_m, inbox.heard,
+                                   sensed.robots, self.window_m, self._neighbours_m)  # fmt: skip
 
     def exact_cell(self, observation: Observation, robot: int) -> np.ndarray:
         """Among itself and its graph neighbours (wherever they are), clipped to its local
@@ -138,8 +154,9 @@ class DecentralizedCVT(_CentroidSeeking):
         centre = np.floor(positions[robot] / r + 0.5).astype(int)
         lo = np.maximum(centre - half, 0) * r
         hi = np.minimum(centre + half, field.shape) * r
-        neighbours = observation.graph.neighbours(robot)
-        return voronoi_polygon(positions[robot], positions[neighbours], box_polygon(*lo, *hi))
+        heard = observation.received().heard
+        neighbours = self._neighbours_m[heard.ptr[robot] : heard.ptr[robot + 1]]
+        return voronoi_polygon(positions[robot], neighbours, box_polygon(*lo, *hi))
 
 
 def _world_cell(observation: Observation, robot: int) -> np.ndarray:

@@ -49,6 +49,8 @@ class ExpertMix:
         self.rng = rng
         self.expert_view = expert_view
         self.name = expert.name if learner is None else f"{learner.name}+{expert.name}"
+        self.message_floats = max(expert.message_floats,
+                                  0 if learner is None else learner.message_floats)  # fmt: skip
         self.expert_actions: np.ndarray | None = None
         self.learner_actions: np.ndarray | None = None
         self._expert_executed = True

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lpac_physics.comm.channel import Inbox
 from lpac_physics.comm.graph import Graph
 from lpac_physics.sensing.sensed import SensedMaps
 
@@ -18,13 +19,21 @@ class Observation:
       step: control step index (0 at the start).
       positions_m: (N, 2) measured positions (exact on the kinematic backend).
       sensed: every robot's cumulative sensed cells and their union.
-      graph: communication graph on the measured positions.
+      graph: communication graph on the measured positions (who is in range).
+      inbox: what each robot holds from the robots in range (``comm.channel``), for the
+        controllers that talk to their neighbours; None: the perfect channel, every robot in
+        range heard at this step.
     """
 
     step: int
     positions_m: np.ndarray
     sensed: SensedMaps
     graph: Graph
+    inbox: Inbox | None = None
+
+    def received(self) -> Inbox:
+        """The inbox, the perfect channel's when none was given."""
+        return Inbox.fresh(self.step, self.graph) if self.inbox is None else self.inbox
 
     @property
     def num_robots(self) -> int:

@@ -114,22 +114,34 @@ def local_voronoi_cells(
     graph: Graph,
     observed: RunMasks,
     window_m: float,
+    neighbour_positions_m: np.ndarray | None = None,
 ) -> VoronoiCells:
     """Each robot's own cell among itself and its graph neighbours, inside its square local window
     of side ``window_m`` (cells [round(p) - w/2, round(p) + w/2)), weighted by its own mask
-    ``observed`` (one mask per robot)."""
+    ``observed`` (one mask per robot).
+
+    ``neighbour_positions_m`` (E, 2), aligned with ``graph.idx``: where each robot believes each
+    of its neighbours is (a message it received, ``comm.channel``); default their positions in
+    ``positions_m``. ``graph`` may then be directed (robot i's row: those it heard)."""
     sites = _sites(field, positions_m)
     if observed.count != len(sites):
         raise ValueError(f"need one mask per robot: {observed.count} masks, {len(sites)} robots")
     if graph.num_nodes != len(sites):
         raise ValueError(f"graph has {graph.num_nodes} nodes for {len(sites)} robots")
+    if neighbour_positions_m is None:
+        neighbours = sites[graph.idx]
+    else:
+        neighbours = np.asarray(neighbour_positions_m, dtype=np.float64) / field.resolution_m
+        if neighbours.shape != (len(graph.idx), 2):
+            raise ValueError(f"neighbour_positions_m must have shape ({len(graph.idx)}, 2), "
+                             f"got {neighbours.shape}")  # fmt: skip
     half = int(np.floor(window_m / field.resolution_m + 0.5)) // 2
     out = np.empty((len(sites), K.N_MOMENTS))
     m = field.moments
     K.local_voronoi_moments(
-        np.ascontiguousarray(sites[:, 0]), np.ascontiguousarray(sites[:, 1]),
-        graph.ptr, graph.idx, half, m.prefix,
-        observed.runs, observed.counts, out,
+        np.ascontiguousarray(sites[:, 0]), np.ascontiguousarray(sites[:, 1]), graph.ptr,
+        np.ascontiguousarray(neighbours[:, 0]), np.ascontiguousarray(neighbours[:, 1]), half,
+        m.prefix, observed.runs, observed.counts, out,
     )  # fmt: skip
     return VoronoiCells.from_moments(out, sites, field.resolution_m)
 

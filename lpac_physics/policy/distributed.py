@@ -5,7 +5,9 @@ Per layer l and hop k = 1..K, robot i broadcasts m_i = d_i^-1/2 (y_i)_{l,k-1} an
 (y_i)_{lk} = d_i^-1/2 sum_{j in N(i)} m_j = sum_j s_ij (y_j)_{l,k-1}, with (y_i)_{l0} = (x_i)_{l-1}
 (the paper's Eq. for the aggregated message; pre-scaling by d^-1/2 means no robot needs its
 neighbours' degrees). Robot i then combines (z_i)_l = sum_k (y_i)_{lk} H_lk itself. The test
-suite checks this equals the batched forward pass.
+suite checks this equals the batched forward pass. ``distributed_forward`` is the plain form, one
+robot at a time; ``ChannelForward`` the batched one over a lossy, delayed channel
+(``comm.channel``), each robot using the last messages it received.
 
 Message size: robot i sends (y_i)_{lk} for k = 0..K-1 and l = 1..L, i.e. sum_l K * F_{l-1}
 floats per control step, F_0 the GNN input (34) and F_l the width (256). For L = 5, K = 3 that
@@ -21,7 +23,9 @@ import numpy as np
 import torch
 from torch_geometric.nn import TAGConv
 
+from lpac_physics.comm.channel import Inbox, MessageLog
 from lpac_physics.comm.graph import Graph
+from lpac_physics.policy.inference import InferenceModel
 from lpac_physics.policy.model import LPAC, LPACConfig
 
 
@@ -87,3 +91,72 @@ def distributed_forward(
             x = [torch.relu(combine(layer, shifted[i])) for i in range(n)]
         actions = torch.stack([model.mlp(x[i][None])[0] for i in range(n)])
     return actions, nodes
+
+
+def message_layout(config: LPACConfig) -> list[slice]:
+    """Where each hop's message lies in a robot's broadcast: after its position (2 floats), for
+    every layer l and hop k = 0..K-1 the F_{l-1} floats of d^-1/2 (y)_{lk}."""
+    widths = [config.gnn_input] + [config.gnn_width] * (config.gnn_layers - 1)
+    slices, start = [], POSITION_FLOATS
+    for width in widths:
+        for _ in range(config.hops):
+            slices.append(slice(start, start + width))
+            start += width
+    return slices
+
+
+# A robot's broadcast starts with its position: its neighbours draw it in their neighbour maps.
+POSITION_FLOATS = 2
+
+
+class ChannelForward:
+    """The network executed robot by robot over an imperfect channel, batched over robots.
+
+    Every robot computes its own CNN features and MLP; for each graph-filter hop it broadcasts
+    d_i^-1/2 (y_i)_{lk} (``d_i``: the number of robots it hears this step) and aggregates
+    (y_i)_{l,k+1} = d_i^-1/2 sum_j m_j over the messages it holds (``Inbox``), each the one its
+    sender sent at ``inbox.sent_step``: this step's when it arrived at once, else an older one
+    (``MessageLog``). Its neighbour maps draw each neighbour where its held message put it.
+    With every message from this step this is the centralised forward pass (tested).
+
+    Args:
+      network: the inference copy of the policy's model.
+      num_robots: N.
+      first: the run's first inbox (sizes the log of past messages).
+    """
+
+    def __init__(self, network: InferenceModel, num_robots: int, first: Inbox) -> None:
+        self.network = network
+        config = network.model.config
+        self.layout = message_layout(config)
+        self.log = MessageLog.for_inbox(first, num_robots, POSITION_FLOATS + message_floats(config),
+                                        np.float32)  # fmt: skip
+
+    def neighbour_positions(self, inbox: Inbox, positions_m: np.ndarray) -> np.ndarray:
+        """Logs every robot's position for this step; (E, 2) where each held message puts its
+        sender (aligned with ``inbox.senders``)."""
+        self.log.write(inbox.step, positions_m, slice(0, POSITION_FLOATS))
+        return self.log.read(inbox, slice(0, POSITION_FLOATS)).astype(np.float64)
+
+    def __call__(self, inbox: Inbox, maps: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        """Normalised actions (N, 2) from each robot's maps (N, 4, S, S) and normalised
+        positions (N, 2); call ``neighbour_positions`` first for the step's maps."""
+        net = self.network
+        receivers = torch.from_numpy(inbox.receivers)
+        degree = torch.from_numpy(inbox.heard.degrees()).float()
+        scale = torch.where(degree > 0, degree.clamp(min=1).rsqrt(), torch.zeros(()))[:, None]
+        hops = iter(self.layout)
+        with torch.inference_mode():
+            x = net.node_features(maps, positions)
+            for weight, bias in net.stacked:
+                powers = [x]
+                for _ in range(net.model.config.hops):
+                    columns = next(hops)
+                    self.log.write(inbox.step, (scale * powers[-1]).numpy(), columns)
+                    held = torch.from_numpy(self.log.read(inbox, columns))
+                    total = torch.zeros_like(powers[-1])
+                    total.index_add_(0, receivers, held)
+                    powers.append(scale * total)
+                x = torch.cat(powers, dim=1) @ weight
+                x = torch.relu(x if bias is None else x + bias)
+            return net.model.mlp(x)

@@ -73,6 +73,18 @@ class InferenceModel:
     def __repr__(self) -> str:
         return f"InferenceModel(bf16={self.bf16}, config={self.model.config})"
 
+    def node_features(self, maps: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        """(N, F_0) float32 GNN inputs: each robot's CNN features of its own maps (N, C, S, S),
+        and its normalised position (N, 2) where the model takes it."""
+        m = self.model
+        with torch.inference_mode():
+            x = self.cnn(
+                m.select_channels(maps).to(self.dtype).contiguous(memory_format=torch.channels_last)
+            ).float()
+            if m.config.positions:
+                x = torch.cat([x, m.gnn_positions(positions, torch.float32)], dim=1)
+        return x
+
     def __call__(
         self,
         maps: torch.Tensor,
@@ -82,11 +94,7 @@ class InferenceModel:
     ) -> torch.Tensor:
         m = self.model
         with torch.inference_mode():
-            x = self.cnn(
-                m.select_channels(maps).to(self.dtype).contiguous(memory_format=torch.channels_last)
-            ).float()
-            if m.config.positions:
-                x = torch.cat([x, m.gnn_positions(positions, torch.float32)], dim=1)
+            x = self.node_features(maps, positions)
             n = x.shape[0]
             if n > DENSE_SHIFT_MAX_NODES:
                 return m.act(x, edge_index, edge_weight)

@@ -8,6 +8,7 @@ import torch
 from lpac_physics.comm.graph import Graph
 from lpac_physics.control.commands import saturate
 from lpac_physics.control.observation import Observation
+from lpac_physics.policy.distributed import POSITION_FLOATS, ChannelForward, message_floats
 from lpac_physics.policy.graph_filter import edge_index_of, shift_operator
 from lpac_physics.policy.inference import InferenceModel
 from lpac_physics.policy.maps import MapBuilder, MapSpec
@@ -25,7 +26,8 @@ def graph_tensors(graph: Graph) -> tuple[torch.Tensor, torch.Tensor]:
 class LPACController:
     """Runs a trained ``Policy`` centrally on the team's observation (equal, to float rounding,
     to every robot running it on its own maps and its neighbours' messages: see
-    ``policy.distributed``).
+    ``policy.distributed``). Over an imperfect channel (``Observation.inbox``) it runs in
+    that distributed form, each robot on the last messages it received (``ChannelForward``).
 
     Args:
       policy: the trained network and its normalisation.
@@ -57,7 +59,9 @@ class LPACController:
         self.max_speed_mps = float(max_speed_mps)
         self.name = name
         self.group_average = bool(group_average)
+        self.message_floats = POSITION_FLOATS + message_floats(policy.model.config)
         self._builder: MapBuilder | None = None
+        self._channel: ChannelForward | None = None
         self._world_size = 1.0
         self._converged = False
 
@@ -68,6 +72,13 @@ class LPACController:
         self._builder = MapBuilder(spec, field.shape, field.resolution_m)
         self._world_size = float(max(field.size_m))
         self._converged = False
+        self._channel = None
+        if observation.inbox is not None:
+            if self.group_average:
+                raise ValueError("group_average runs the network centrally; it cannot run over "
+                                 "an imperfect channel (comm.packet_loss, latency, bandwidth)")
+            self._channel = ChannelForward(self.network, observation.num_robots,
+                                           observation.inbox)  # fmt: skip
 
     @property
     def converged(self) -> bool:
@@ -78,8 +89,18 @@ class LPACController:
             self.reset(observation)
         assert self._builder is not None
         p = observation.positions_m
-        maps = self._builder.build(observation.sensed, p, observation.graph)
-        return self.velocities(maps, p, observation.graph, self._world_size)
+        inbox = observation.inbox
+        if inbox is None:
+            maps = self._builder.build(observation.sensed, p, observation.graph)
+            return self.velocities(maps, p, observation.graph, self._world_size)
+        if self._channel is None:
+            raise ValueError("the run began on the perfect channel and now has an inbox; "
+                             "reset the controller with the run's first observation")
+        seen = self._channel.neighbour_positions(inbox, p)
+        maps = self._builder.build(observation.sensed, p, inbox.heard, seen)
+        positions = torch.from_numpy((p / self._world_size).astype(np.float32))
+        normalised = self._channel(inbox, torch.from_numpy(maps), positions)
+        return self._commands(self.policy.to_velocity(normalised).double().numpy())
 
     def velocities(
         self, maps: np.ndarray, positions_m: np.ndarray, graph: Graph, world_size_m: float
@@ -93,6 +114,9 @@ class LPACController:
             v = group_averaged_velocities(self.policy, self.network, *inputs)
         else:
             v = self.policy.to_velocity(self.network(*inputs)).double().numpy()
+        return self._commands(v)
+
+    def _commands(self, v: np.ndarray) -> np.ndarray:
         u = saturate(v, self.max_speed_mps)
         u = self.policy.stop_slow(u)
         self._converged = bool(np.all(np.linalg.norm(u, axis=1) < 1e-6))

@@ -116,12 +116,17 @@ class MapBuilder:
         """(N, 2) int64 cell index of every crop's first cell."""
         return nearest_cell(positions_m, self.resolution_m) - self.spec.window_cells // 2
 
-    def build(self, sensed: SensedMaps, positions_m: np.ndarray, graph: Graph) -> np.ndarray:
-        """All four channels for every robot."""
+    def build(
+        self, sensed: SensedMaps, positions_m: np.ndarray, graph: Graph,
+        neighbour_positions_m: np.ndarray | None = None,
+    ) -> np.ndarray:  # fmt: skip
+        """All four channels for every robot. ``neighbour_positions_m`` (E, 2), aligned with
+        ``graph.idx``: where each robot believes each neighbour is (a received message); default
+        their positions in ``positions_m``. ``graph`` may then be directed."""
         p = np.asarray(positions_m, dtype=np.float64)
         maps = np.zeros((len(p), NUM_CHANNELS, self.spec.size_px, self.spec.size_px), np.float32)
         maps[:, IMPORTANCE] = self.importance(sensed, p)
-        self.add_context(maps, p, graph.edges())
+        self.add_context(maps, p, graph.edges(), neighbour_positions_m)
         return maps
 
     def importance(self, sensed: SensedMaps, positions_m: np.ndarray) -> np.ndarray:
@@ -144,12 +149,15 @@ class MapBuilder:
         )  # fmt: skip
         return local
 
-    def add_context(self, maps: np.ndarray, positions_m: np.ndarray, pairs: np.ndarray) -> None:
+    def add_context(
+        self, maps: np.ndarray, positions_m: np.ndarray, pairs: np.ndarray,
+        neighbour_positions_m: np.ndarray | None = None,
+    ) -> None:  # fmt: skip
         """Fills channels 1-3 of ``maps`` (N, 4, S, S) in place from positions and the directed
-        neighbour pairs (E, 2) (i, j); channel 0 is left alone."""
+        neighbour pairs (E, 2) (i, j) (``add_neighbours``); channel 0 is left alone."""
         maps[:, BOUNDARY] = self.boundary(self.crop_origins(positions_m))
         maps[:, NEIGHBOUR_X:] = 0.0
-        self.add_neighbours(maps, positions_m, pairs)
+        self.add_neighbours(maps, positions_m, pairs, neighbour_positions_m)
 
     def boundary(self, origins: np.ndarray) -> np.ndarray:
         """(N, S, S) resampled "outside the world" indicator: 1 - (W in_x)(W in_y)^T."""
@@ -160,15 +168,20 @@ class MapBuilder:
             inside.append(((cells >= 0) & (cells < self.world_cells[axis])) @ self.weights.T)
         return 1.0 - inside[0][:, :, None] * inside[1][:, None, :]
 
-    def add_neighbours(self, maps: np.ndarray, positions_m: np.ndarray, pairs: np.ndarray) -> None:
-        """Adds channels 2 and 3 (neighbour offsets / R) in place; pairs (E, 2) are (i, j)."""
+    def add_neighbours(
+        self, maps: np.ndarray, positions_m: np.ndarray, pairs: np.ndarray,
+        neighbour_positions_m: np.ndarray | None = None,
+    ) -> None:  # fmt: skip
+        """Adds channels 2 and 3 (neighbour offsets / R) in place; pairs (E, 2) are (i, j): i's
+        maps mark j, at ``positions_m[j]`` or at ``neighbour_positions_m`` (E, 2) when given."""
         pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
         if len(pairs) == 0:
             return
         i, j = pairs[:, 0], pairs[:, 1]
         r = self.spec.comm_range_m
         size = self.spec.size_px
-        rel = positions_m[j] - positions_m[i]
+        seen = positions_m[j] if neighbour_positions_m is None else neighbour_positions_m
+        rel = seen - positions_m[i]
         pix = np.clip(np.floor((rel + r) / (2.0 * r / size)), 0, size - 1).astype(np.int64)
         np.add.at(maps, (i, NEIGHBOUR_X, pix[:, 0], pix[:, 1]), (rel[:, 0] / r).astype(np.float32))
         np.add.at(maps, (i, NEIGHBOUR_Y, pix[:, 0], pix[:, 1]), (rel[:, 1] / r).astype(np.float32))

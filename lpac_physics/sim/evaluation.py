@@ -57,6 +57,7 @@ def evaluate_world(task: EvalTask) -> dict:
             "normalized_cost": r.normalized_cost.tolist(),
             "observed_fraction": r.observed_fraction.tolist(),
             "wall_time_s": r.wall_time_s,
+            "comm": None if r.comm is None else r.comm.to_json(),
         }
     write_text_atomic(Path(task.path), json.dumps(out) + "\n")
     return out

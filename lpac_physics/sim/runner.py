@@ -9,6 +9,7 @@ environment (``lpac_physics.envs``) with agents' actions; observers watch each s
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -17,8 +18,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from lpac_physics.comm.channel import Channel, CommCounts
 from lpac_physics.comm.graph import disk_graph
-from lpac_physics.config import Scenario
+from lpac_physics.config import Scenario, channel_error
 from lpac_physics.control.backend import Backend
 from lpac_physics.control.controller import Controller
 from lpac_physics.control.observation import Observation
@@ -27,6 +29,7 @@ from lpac_physics.interrupts import is_interrupt
 from lpac_physics.progress import Progress
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.swarms import make_backend
+from lpac_physics.sim.worlds import comm_rng
 from lpac_physics.world.field import ImportanceField
 
 
@@ -47,6 +50,8 @@ class ControllerResult:
       events: robots lost to the run (flip, crash, left_world, link_lost), as JSON objects.
       backend: "kinematic", "mujoco" or "mavlink" (``Backend.name``).
       interrupted: the run was ended by Ctrl-C; the arrays hold the steps done.
+      comm: the messages its robots exchanged (``comm.channel.CommCounts``); None for a
+        centralised controller.
     """
 
     name: str
@@ -61,6 +66,7 @@ class ControllerResult:
     events: tuple[dict[str, Any], ...] = ()
     backend: str = "kinematic"
     interrupted: bool = False
+    comm: CommCounts | None = None
 
     def to_json(self) -> dict:
         return {
@@ -75,6 +81,7 @@ class ControllerResult:
             "collisions": self.collisions,
             "events": list(self.events),
             "interrupted": self.interrupted,
+            "comm": None if self.comm is None else self.comm.to_json(),
         }
 
 
@@ -157,7 +164,7 @@ def run_controller(
     for observer in observers:
         observer.on_start(start_info)
     start = time.perf_counter()
-    episode = Episode(scenario, field, backend, steps, scored)
+    episode = Episode(scenario, field, backend, steps, scored, controller.message_floats)
     obs = episode.observation
     controller.reset(obs)
     converged_step = None
@@ -193,6 +200,7 @@ def run_controller(
         events=tuple(e.to_json() for e in backend.events),
         backend=backend.name,
         interrupted=interrupted,
+        comm=episode.comm_counts,
     )
     for observer in observers:
         observer.on_end(result)
@@ -209,7 +217,9 @@ class Episode:
     senses, scores and returns the next observation. Controllers get the measured positions
     (GPS on MuJoCo) clipped to the world they know; the cost is scored on the true positions
     of the robots still in the run (``scored_positions``). ``scored=False`` skips the cost
-    (NaN), for loops that only record.
+    (NaN), for loops that only record. ``message_floats`` > 0 (a controller that talks to its
+    neighbours, ``Controller.message_floats``): the robots' messages go through the scenario's
+    channel (``comm.channel``), and ``observation.inbox`` says what each robot holds.
     """
 
     def __init__(
@@ -219,6 +229,7 @@ class Episode:
         backend: Backend,
         steps: int,
         scored: bool = True,
+        message_floats: int = 0,
     ) -> None:
         self.field = field
         self.backend = backend
@@ -229,6 +240,13 @@ class Episode:
         self._comm_range_m = scenario.comm.range_m
         self._size_m = np.array(field.size_m, dtype=np.float64)
         self.cell_costs = np.zeros(0)
+        self.channel: Channel | None = None
+        if message_floats > 0:
+            try:
+                self.channel = Channel(scenario.comm.channel(), backend.num_robots,
+                                       message_floats, comm_rng(scenario.seed))  # fmt: skip
+            except ValueError as err:
+                raise channel_error(err) from None
         backend.takeoff()
         backend.sense(self.sensed, self._fov_m)
         self.initial_cost = self.cost()
@@ -241,7 +259,14 @@ class Episode:
 
     def _observe(self, step: int) -> Observation:
         p = np.clip(self.backend.measured_positions_m, 0.0, self._size_m)
-        return Observation(step, p, self.sensed, disk_graph(p, self._comm_range_m))
+        graph = disk_graph(p, self._comm_range_m)
+        inbox = None if self.channel is None else self.channel.exchange(step, graph)
+        return Observation(step, p, self.sensed, graph, inbox)
+
+    @property
+    def comm_counts(self) -> CommCounts | None:
+        """What the robots' messages have done so far (None: no controller messages)."""
+        return None if self.channel is None else dataclasses.replace(self.channel.counts)
 
     def cost(self) -> float:
         """J of the robots' true positions now (NaN when not scored); ``cell_costs`` keeps

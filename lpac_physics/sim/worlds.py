@@ -31,6 +31,13 @@ def physics_rng(seed: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
 
 
+def comm_rng(seed: int) -> np.random.Generator:
+    """The channel's stream (lost messages): the fourth child of the scenario's SeedSequence
+    (the first three are the same however many are spawned, ``physics_rng``). Every
+    controller's run starts it afresh."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(4)[3])
+
+
 def world_seed(base_seed: int, index: int) -> int:
     """The scenario seed of world ``index`` of a family of random worlds (datasets, evaluations):
     independent streams for different (base_seed, index) pairs."""
