@@ -30,6 +30,7 @@ CONTROLLER_NAMES = (*BASELINE_NAMES, "lpac")
 # "lpac:PATH" names a policy file other than the shipped one.
 POLICY_PREFIX = "lpac:"
 BACKENDS = ("kinematic", "kinematic-gps", "mujoco")
+FAULT_KINDS = ("stop", "vanish", "sensor", "motor")
 _CHANNEL = ChannelParams()
 
 
@@ -257,6 +258,22 @@ class RunConfig:
 
 
 @dataclass(frozen=True)
+class FaultConfig:
+    """One robot's failure (a ``[[faults]]`` entry; every key is required there)."""
+
+    robot: int = _spec(0, "the robot that fails, 0 .. robots.count - 1", lo=0)
+    step: int = _spec(0, "the control step from which it has failed, below run.steps",
+                      unit="steps", lo=0)  # fmt: skip
+    kind: str = _spec(
+        "stop",
+        "stop: holds still and stops communicating; vanish: removed, its cells go to the "
+        "others; sensor: flies and talks but senses nothing; motor (mujoco): its motors stop "
+        "and it falls",
+        choices=FAULT_KINDS,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A complete experiment. ``Scenario()`` is the paper's main setting."""
 
@@ -269,6 +286,7 @@ class Scenario:
     control: ControlConfig = field(default_factory=ControlConfig)
     physics: PhysicsSection = field(default_factory=PhysicsSection)
     run: RunConfig = field(default_factory=RunConfig)
+    faults: tuple[FaultConfig, ...] = ()
 
     def __post_init__(self) -> None:
         _check_scenario(self)
@@ -418,6 +436,7 @@ def _check_scenario(s: Scenario) -> None:
             f'control.reference_compat needs run.backend = "kinematic" (got "{s.run.backend}"): '
             "the reference's rules assume exact positions; drop it or use the kinematic backend"
         )
+    _check_faults(s)
     try:
         s.comm.channel()
     except ValueError as err:
@@ -430,6 +449,25 @@ def _check_scenario(s: Scenario) -> None:
         physics_config(s)
     if s.run.backend == "kinematic-gps":
         gps_fixes_per_step(s)
+
+
+def _check_faults(s: Scenario) -> None:
+    seen = set()
+    for i, f in enumerate(s.faults):
+        where = f"faults[{i}]"
+        if f.robot >= s.robots.count:
+            raise ConfigError(f"{where}.robot = {f.robot}: there are {s.robots.count} robots, "
+                              f"0 .. {s.robots.count - 1}")  # fmt: skip
+        if f.step >= s.run.steps:
+            raise ConfigError(f"{where}.step = {f.step} is not within the run's {s.run.steps} "
+                              f"steps (run.steps); give 0 .. {s.run.steps - 1}")  # fmt: skip
+        if f.kind == "motor" and s.run.backend != "mujoco":
+            raise ConfigError(f'{where}.kind = "motor" needs run.backend = "mujoco" (a motor '
+                              'fails on a simulated quadrotor); use "stop" or "vanish" for '
+                              "points")  # fmt: skip
+        if (f.robot, f.kind) in seen:
+            raise ConfigError(f'{where}: robot {f.robot} already has a "{f.kind}" fault')
+        seen.add((f.robot, f.kind))
 
 
 # check_rates' parameter names -> the scenario keys that set them
@@ -633,11 +671,47 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
     kwargs = {}
     for name, value in data.items():
         kind = hints[name]
+        entry = _table_list_entry(kind)
         if dataclasses.is_dataclass(kind):
             kwargs[name] = _build(kind, value, f"{prefix}{name}.")
+        elif entry is not None:
+            kwargs[name] = _build_entries(entry, value, f"{prefix}{name}")
         else:
             kwargs[name] = _coerce(f"{prefix}{name}", value, kind, fields[name].metadata)
     return cls(**kwargs)
+
+
+def _table_list_entry(kind: Any) -> type | None:
+    """The dataclass of a ``tuple[Dataclass, ...]`` field (an array of tables), else None."""
+    args = typing.get_args(kind)
+    if typing.get_origin(kind) is tuple and len(args) == 2 and args[1] is Ellipsis:
+        return args[0] if dataclasses.is_dataclass(args[0]) else None
+    return None
+
+
+def _build_entries(cls: type, value: Any, key: str) -> tuple:
+    """An array of tables (``[[faults]]``): each entry gives every key of ``cls``."""
+    if not isinstance(value, list | tuple):
+        raise ConfigError(f"{key} must be a list of tables ([[{key}]] entries), got "
+                          f"{type(value).__name__} {_shown(value)}")  # fmt: skip
+    if len(value) > MAX_ITEMS:
+        raise ConfigError(f"{key}: {len(value):,} entries; at most {MAX_ITEMS}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    entries = []
+    for i, item in enumerate(value):
+        if dataclasses.is_dataclass(item):
+            item = to_dict(item)
+        where = f"{key}[{i}]"
+        if isinstance(item, dict):
+            unknown = [k for k in item if k not in names]
+            if unknown:
+                raise _unknown_key(f"{where}.{unknown[0]}", names)
+            missing = [n for n in names if n not in item]
+            if missing:
+                raise ConfigError(f"{where}: give {', '.join(missing)} (each entry needs "
+                                  f"{', '.join(names)})")  # fmt: skip
+        entries.append(_build(cls, item, f"{where}."))
+    return tuple(entries)
 
 
 def _unknown_key(dotted: str, valid: Iterable[str]) -> ConfigError:
@@ -758,7 +832,7 @@ def to_dict(obj: Any) -> dict[str, Any]:
         if dataclasses.is_dataclass(value):
             out[f.name] = to_dict(value)
         elif isinstance(value, tuple):
-            out[f.name] = list(value)
+            out[f.name] = [to_dict(v) if dataclasses.is_dataclass(v) else v for v in value]
         else:
             out[f.name] = value
     return out
@@ -797,12 +871,19 @@ def to_toml(scenario: Scenario) -> str:
         if data["world"][source]:
             for key in unused:
                 data["world"].pop(key, None)
-    head = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    tables = [f.name for f in dataclasses.fields(Scenario)
+              if _table_list_entry(typing.get_type_hints(Scenario)[f.name])]  # fmt: skip
+    head = [f"{k} = {_toml_value(v)}" for k, v in data.items()
+            if not isinstance(v, dict) and (k not in tables or not v)]  # fmt: skip
     parts = ["\n".join(head)]
     for k, v in data.items():
         if isinstance(v, dict):
             body = "\n".join(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items())
             parts.append(f"[{k}]\n{body}")
+    for k in tables:  # [[faults]] after every table; none: "faults = []" above them
+        for entry in data[k]:
+            body = "\n".join(f"{kk} = {_toml_value(vv)}" for kk, vv in entry.items())
+            parts.append(f"[[{k}]]\n{body}")
     return "\n\n".join(parts) + "\n"
 
 
@@ -816,6 +897,10 @@ def schema_rows() -> list[tuple[str, str, str, str, str]]:
             kind = hints[f.name]
             if dataclasses.is_dataclass(kind):
                 walk(kind, f"{prefix}{f.name}.")
+                continue
+            entry = _table_list_entry(kind)
+            if entry is not None:  # [[faults]]: one row per key of an entry
+                walk(entry, f"{prefix}{f.name}[].")
                 continue
             meta = f.metadata
             default = f.default

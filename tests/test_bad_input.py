@@ -23,6 +23,8 @@ def typo(word: str) -> str:
 
 def toml_with(key: str, value: str = "1") -> str:
     section, _, name = key.rpartition(".")
+    if section.endswith("[0]"):  # an entry of an array of tables, [[faults]]
+        return f"[[{section[:-3]}]]\n{name} = {value}\n"
     return (f"[{section}]\n" if section else "") + f"{name} = {value}\n"
 
 
@@ -36,6 +38,7 @@ def one_error_line(capsys: pytest.CaptureFixture[str]) -> str:
 def test_every_mistyped_key_gets_the_closest_valid_key(
     key: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    key = key.replace("[]", "[0]")  # the first [[faults]] entry
     section, _, name = key.rpartition(".")
     wrong = f"{section + '.' if section else ''}{typo(name)}"
     assert wrong != key

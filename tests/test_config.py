@@ -15,6 +15,7 @@ from lpac_physics.config import (
     BASELINE_NAMES,
     CONTROLLER_NAMES,
     ConfigError,
+    FaultConfig,
     Scenario,
     from_dict,
     load_scenario,
@@ -36,8 +37,11 @@ def leaf_keys(cls: type = Scenario, prefix: str = "") -> list[str]:
     keys = []
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
+        args = typing.get_args(hints[f.name])
         if dataclasses.is_dataclass(hints[f.name]):
             keys += leaf_keys(hints[f.name], f"{prefix}{f.name}.")
+        elif args and dataclasses.is_dataclass(args[0]):  # an array of tables, [[faults]]
+            keys += leaf_keys(args[0], f"{prefix}{f.name}[].")
         else:
             keys.append(prefix + f.name)
     return keys
@@ -529,8 +533,9 @@ def test_schema_rows_cover_every_leaf_exactly_once() -> None:
     keys = [r[0] for r in rows]
     assert len(keys) == len(set(keys))
     assert sorted(keys) == sorted(leaf_keys())
-    assert set(keys) == set(_flatten(to_dict(Scenario())))
-    defaults = _flatten(to_dict(Scenario()))
+    one_default_fault = Scenario().replace(faults=[dataclasses.asdict(FaultConfig())])
+    assert set(keys) == set(_flatten(to_dict(one_default_fault)))
+    defaults = _flatten(to_dict(one_default_fault))
     for key, kind, default, _unit, doc in rows:
         assert kind and doc, key
         assert tomllib.loads(f"v = {default}")["v"] == defaults[key], key
@@ -550,6 +555,8 @@ def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     for k, v in data.items():
         if isinstance(v, dict):
             out.update(_flatten(v, f"{prefix}{k}."))
+        elif isinstance(v, list) and v and isinstance(v[0], dict):  # [[faults]]: its first
+            out.update(_flatten(v[0], f"{prefix}{k}[]."))
         else:
             out[prefix + k] = v
     return out

@@ -11,8 +11,9 @@ from lpac_physics import _kernels
 
 @dataclass(frozen=True)
 class Graph:
-    """Undirected graph on N nodes in CSR form: the neighbours of i are ``idx[ptr[i]:ptr[i+1]]``
-    (sorted). No self loops."""
+    """Graph on N nodes in CSR form: the neighbours of i are ``idx[ptr[i]:ptr[i+1]]`` (sorted).
+    No self loops. Undirected (both directions stored) as ``disk_graph`` and ``from_adjacency``
+    build it; an ``Inbox``'s ``heard`` graph is directed (row i: the robots i heard)."""
 
     ptr: np.ndarray
     idx: np.ndarray
@@ -45,6 +46,16 @@ class Graph:
         np.fill_diagonal(a, False)
         ptr = np.concatenate([[0], np.cumsum(a.sum(axis=1))]).astype(np.int64)
         return cls(ptr, np.nonzero(a)[1].astype(np.int64))
+
+    def without(self, silent: np.ndarray) -> Graph:
+        """The graph with every edge at a ``silent`` node (N,) bool removed (nodes kept)."""
+        silent = np.asarray(silent, dtype=bool)
+        if not silent.any():
+            return self
+        src = np.repeat(np.arange(self.num_nodes), self.degrees())
+        keep = ~silent[src] & ~silent[self.idx]
+        counts = np.bincount(src[keep], minlength=self.num_nodes)
+        return Graph(np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), self.idx[keep])
 
     def adjacency(self) -> np.ndarray:
         """Dense (N, N) 0/1 adjacency matrix."""

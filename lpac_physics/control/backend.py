@@ -60,3 +60,9 @@ class Backend(Protocol):
 
     def sense(self, sensed: SensedMaps, fov_m: float) -> None:
         """Add what each active robot's sensor sees now to ``sensed``."""
+
+    def remove(self, robots: np.ndarray) -> None:
+        """Take ``robots`` out of the run (a ``vanish`` fault): inactive from now, no event."""
+
+    def fail_motors(self, robots: np.ndarray) -> None:
+        """Stop the motors of ``robots`` (a ``motor`` fault; ValueError where there are none)."""

@@ -13,6 +13,8 @@ give them a law with ``reference_history`` too for the reference's freeze timing
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from lpac_physics.comm.channel import MessageLog
@@ -91,7 +93,7 @@ class ClairvoyantCVT(_CentroidSeeking):
         self.field = field
 
     def cells_for(self, observation: Observation) -> VoronoiCells:
-        return voronoi_cells(self.field, observation.positions_m)
+        return _among_present(observation, lambda p: voronoi_cells(self.field, p))
 
     def exact_cell(self, observation: Observation, robot: int) -> np.ndarray:
         return _world_cell(observation, robot)
@@ -104,7 +106,9 @@ class CentralizedCVT(_CentroidSeeking):
 
     def cells_for(self, observation: Observation) -> VoronoiCells:
         sensed = observation.sensed
-        return voronoi_cells(sensed.field, observation.positions_m, sensed.union, 0)
+        return _among_present(
+            observation, lambda p: voronoi_cells(sensed.field, p, sensed.union, 0)
+        )
 
     def exact_cell(self, observation: Observation, robot: int) -> np.ndarray:
         return _world_cell(observation, robot)
@@ -159,9 +163,25 @@ class DecentralizedCVT(_CentroidSeeking):
         return voronoi_polygon(positions[robot], neighbours, box_polygon(*lo, *hi))
 
 
+def _among_present(
+    observation: Observation, cells: Callable[[np.ndarray], VoronoiCells]
+) -> VoronoiCells:
+    """``cells`` of the robots the team knows to be in the run, as rows of all robots (one
+    that is gone: an empty cell where it was)."""
+    present = observation.present
+    if present is None:
+        return cells(observation.positions_m)
+    rows = np.flatnonzero(present)
+    return cells(observation.positions_m[rows]).scattered(rows, observation.positions_m)
+
+
 def _world_cell(observation: Observation, robot: int) -> np.ndarray:
     field = observation.sensed.field
     width, height = np.asarray(field.shape) * field.resolution_m
     positions = observation.positions_m
-    others = np.delete(positions, robot, axis=0)
+    others = np.ones(len(positions), dtype=bool)
+    others[robot] = False
+    if observation.present is not None:
+        others &= observation.present
+    others = positions[others]
     return voronoi_polygon(positions[robot], others, box_polygon(0.0, 0.0, width, height))

@@ -23,6 +23,8 @@ class Observation:
       inbox: what each robot holds from the robots in range (``comm.channel``), for the
         controllers that talk to their neighbours; None: the perfect channel, every robot in
         range heard at this step.
+      present: (N,) bool, the robots the team knows to be in the run (a removed robot's
+        cells go to the others); None: all of them.
     """
 
     step: int
@@ -30,6 +32,7 @@ class Observation:
     sensed: SensedMaps
     graph: Graph
     inbox: Inbox | None = None
+    present: np.ndarray | None = None
 
     def received(self) -> Inbox:
         """The inbox, the perfect channel's when none was given."""

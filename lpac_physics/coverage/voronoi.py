@@ -73,6 +73,25 @@ class VoronoiCells:
         )
 
 
+    def scattered(self, rows: np.ndarray, positions_m: np.ndarray) -> VoronoiCells:
+        """These cells (of the robots ``rows``) as rows of all N robots at ``positions_m``
+        (N, 2): the others get an empty cell at their own position."""
+        n = len(positions_m)
+
+        def spread(values: np.ndarray, fill: np.ndarray | float) -> np.ndarray:
+            out = np.array(np.broadcast_to(fill, (n, *values.shape[1:])), dtype=np.float64)
+            out[rows] = values
+            return out
+
+        p = np.asarray(positions_m, dtype=np.float64)
+        return VoronoiCells(
+            mass=spread(self.mass, 0.0), centroid_m=spread(self.centroid_m, p),
+            area_m2=spread(self.area_m2, 0.0),
+            geometric_centroid_m=spread(self.geometric_centroid_m, p),
+            cost=spread(self.cost, 0.0), inertia=spread(self.inertia, 0.0),
+        )  # fmt: skip
+
+
 _NO_RUNS = np.zeros((1, 1, 2), dtype=np.int32)
 _NO_COUNTS = np.zeros(1, dtype=np.int32)
 

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from lpac_physics.config import Scenario
+from lpac_physics.config import ConfigError, Scenario
 from lpac_physics.control.commands import checked_commands
 from lpac_physics.control.controller import Controller
 from lpac_physics.mavlink import px4
@@ -211,6 +211,9 @@ class OffboardDriver:
 
     def __init__(self, scenario: Scenario, field_: ImportanceField, controller: Controller,
                  config: FlyConfig) -> None:  # fmt: skip
+        if scenario.faults:
+            raise ConfigError("faults are simulated ([[faults]]); PX4 vehicles fail on their "
+                              "own: remove the [[faults]] entries to fly")  # fmt: skip
         self.scenario = scenario
         self.field = field_
         self.controller = controller
@@ -468,6 +471,12 @@ class OffboardDriver:
             self.late_commands += 1
         self._boundary = self._wait_for(self._boundary + self.dt_s)
         self._p = self._positions(self._p)
+
+    def remove(self, robots: np.ndarray) -> None:
+        raise ValueError("a real vehicle cannot be removed by the run (faults are simulated)")
+
+    def fail_motors(self, robots: np.ndarray) -> None:
+        raise ValueError("a real vehicle's motors are not the run's to stop (faults are simulated)")
 
     def sense(self, sensed: SensedMaps, fov_m: float) -> None:
         """The flown vehicles sense the fov square at their reported positions."""

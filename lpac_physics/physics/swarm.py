@@ -142,6 +142,7 @@ class MujocoSwarm:
         self._yaw_sp = np.zeros(n)
         self._frozen_true = np.zeros((n, 2))
         self._frozen_measured = np.zeros((n, 2))
+        self._motors_off = np.zeros(n, dtype=bool)  # failed motors (a fault): no thrust
         self._on_ground = np.ones(n, dtype=bool)
         self._any_on_ground = True
         self._ground_on = True
@@ -291,6 +292,21 @@ class MujocoSwarm:
         self.modes[flying] = Mode.LANDING
         self.lowlevel.stop_vertical_velocities(np.flatnonzero(flying))
         self._run_until(Mode.LANDING, max_time_s, "land")
+
+    # --- faults ---------------------------------------------------------------------------------
+    def remove(self, robots: np.ndarray) -> None:
+        """Take ``robots`` out of the run (a fault: ``vanish``): frozen where they are, out of
+        the collision model, sensing nothing, with no event."""
+        idx = np.asarray(robots, dtype=np.int64)
+        idx = idx[self.modes[idx] < Mode.EXCLUDED]
+        self._frozen_true[idx] = self._qpos[idx, 0:2]
+        self._frozen_measured[idx] = self._measured[idx]
+        self._park(idx)
+
+    def fail_motors(self, robots: np.ndarray) -> None:
+        """Stop every motor of ``robots`` (a fault: ``motor``): no thrust from the next tick,
+        so they fall; the crash that follows is an event like any other."""
+        self._motors_off[np.asarray(robots, dtype=np.int64)] = True
 
     # --- per-drone control (the MAVLink bridge) --------------------------------------------------
     def set_phases(self, robots: np.ndarray, mode: Mode) -> None:
@@ -460,6 +476,11 @@ class MujocoSwarm:
             self._qpos, self._qvel, self.modes, self._hold_xy, self._yaw_sp, self._xfrc,
             self._vel_before,
         )  # fmt: skip
+        if self._motors_off.any():
+            off = self._motors_off & (self.modes != Mode.PARKED)  # a wreck at rest is held
+            self._xfrc[off] = 0.0
+            self.lowlevel.rotors.speeds_radps[off] = 0.0
+            min_z = min(min_z, float(self._qpos[off, 2].min(initial=np.inf)))
         near = min_z < GROUND_CHECK_M
         if near != self._ground_on:
             g = self.layout.ground_geom_id

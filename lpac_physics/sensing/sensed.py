@@ -21,6 +21,7 @@ class SensedMaps:
         self.field = field
         self.robots = RunMasks(num_robots, field.shape)
         self.union = RunMasks(1, field.shape)
+        self.blind = np.zeros(num_robots, dtype=bool)  # failed sensors: footprints dropped
 
     @property
     def num_robots(self) -> int:
@@ -29,7 +30,11 @@ class SensedMaps:
     def add_footprints(
         self, robots: np.ndarray, cols: np.ndarray, lo: np.ndarray, hi: np.ndarray
     ) -> None:
-        """Add per-column row intervals [lo, hi) of ``cols`` to the sets of ``robots``."""
+        """Add per-column row intervals [lo, hi) of ``cols`` to the sets of ``robots``; those of
+        ``blind`` robots (a failed sensor) are dropped."""
+        if self.blind.any():
+            keep = ~self.blind[robots]
+            robots, cols, lo, hi = robots[keep], cols[keep], lo[keep], hi[keep]
         self.robots.add_intervals(robots, cols, lo, hi)
         self.union.add_intervals(np.zeros_like(robots), cols, lo, hi)
 

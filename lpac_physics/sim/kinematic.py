@@ -7,6 +7,7 @@ import numpy as np
 from lpac_physics.control.commands import checked_commands
 from lpac_physics.physics.camera import MAPPED_AT
 from lpac_physics.physics.gps import GpsReceivers
+from lpac_physics.sensing.footprint import square_footprints
 from lpac_physics.sensing.sensed import SensedMaps
 
 # The reference keeps robots this far inside the world's edges.
@@ -22,6 +23,7 @@ class KinematicSwarm:
     image) or on its true position ("true"). ``step`` rejects non-finite or wrongly shaped
     commands (nothing moves in that case). Points never collide, crash or leave the world:
     ``collisions`` stays 0 and ``events`` empty (the ``control.backend.Backend`` interface).
+    A removed robot (``remove``) stays where it was, senses nothing and ignores commands.
     """
 
     name = "kinematic"
@@ -53,6 +55,7 @@ class KinematicSwarm:
         self.time_s = 0.0
         self.steps = 0
         self.events: list = []
+        self._active = np.ones(len(self._positions), dtype=bool)
 
     def __repr__(self) -> str:
         return (
@@ -75,8 +78,15 @@ class KinematicSwarm:
 
     @property
     def active(self) -> np.ndarray:
-        """(N,) which robots are still in the run: all of them."""
-        return np.ones(self.num_robots, dtype=bool)
+        """(N,) which robots are still in the run: all but the removed."""
+        return self._active.copy()
+
+    def remove(self, robots: np.ndarray) -> None:
+        """Take ``robots`` out of the run (a fault: ``vanish``)."""
+        self._active[np.asarray(robots, dtype=np.int64)] = False
+
+    def fail_motors(self, robots: np.ndarray) -> None:
+        raise ValueError("points have no motors: a motor fault needs the mujoco backend")
 
     def takeoff(self) -> None:
         """Nothing to do: points start where they cover."""
@@ -84,7 +94,13 @@ class KinematicSwarm:
     def sense(self, sensed: SensedMaps, fov_m: float) -> None:
         """Every robot senses the ``fov_m`` square centred on it (on its fix: see the class)."""
         at_fix = self.gps is not None and self.mapped_at == "gps"
-        sensed.sense_square(self._measured if at_fix else self._positions, fov_m)
+        p = self._measured if at_fix else self._positions
+        if self._active.all():
+            sensed.sense_square(p, fov_m)
+            return
+        robots, cols, lo, hi = square_footprints(p, fov_m, sensed.field.resolution_m)
+        keep = self._active[robots]
+        sensed.add_footprints(robots[keep], cols[keep], lo[keep], hi[keep])
 
     def _clamp(self, p: np.ndarray) -> np.ndarray:
         sx, sy = self.world_size_m
@@ -95,6 +111,7 @@ class KinematicSwarm:
 
     def step(self, velocities_mps: np.ndarray) -> None:
         v = checked_commands(velocities_mps, self.num_robots, self.max_speed_mps)
+        v = np.where(self._active[:, None], v, 0.0)
         self._positions = self._clamp(self._positions + v * self.dt_s)
         if self.gps is None:
             self._measured = self._positions

@@ -52,6 +52,7 @@ class ControllerResult:
       interrupted: the run was ended by Ctrl-C; the arrays hold the steps done.
       comm: the messages its robots exchanged (``comm.channel.CommCounts``); None for a
         centralised controller.
+      faults: the scenario's faults as they happened ({robot, step, kind, time_s}).
     """
 
     name: str
@@ -67,6 +68,7 @@ class ControllerResult:
     backend: str = "kinematic"
     interrupted: bool = False
     comm: CommCounts | None = None
+    faults: tuple[dict[str, Any], ...] = ()
 
     def to_json(self) -> dict:
         return {
@@ -82,6 +84,7 @@ class ControllerResult:
             "events": list(self.events),
             "interrupted": self.interrupted,
             "comm": None if self.comm is None else self.comm.to_json(),
+            "faults": list(self.faults),
         }
 
 
@@ -201,6 +204,7 @@ def run_controller(
         backend=backend.name,
         interrupted=interrupted,
         comm=episode.comm_counts,
+        faults=tuple(episode.faults_done),
     )
     for observer in observers:
         observer.on_end(result)
@@ -220,6 +224,12 @@ class Episode:
     (NaN), for loops that only record. ``message_floats`` > 0 (a controller that talks to its
     neighbours, ``Controller.message_floats``): the robots' messages go through the scenario's
     channel (``comm.channel``), and ``observation.inbox`` says what each robot holds.
+
+    The scenario's faults take effect at their step, before that step's sensing: a stopped
+    robot's commands are zero and it has no links; a vanished one is taken out of the run
+    (``Backend.remove``: no longer scored, no links, and ``observation.present`` tells the
+    centralised controllers); a failed sensor senses nothing more; failed motors are the
+    backend's (``Backend.fail_motors``: the drone falls). ``faults_done`` lists them.
     """
 
     def __init__(
@@ -247,7 +257,14 @@ class Episode:
                                        message_floats, comm_rng(scenario.seed))  # fmt: skip
             except ValueError as err:
                 raise channel_error(err) from None
+        n = backend.num_robots
+        self._faults = sorted(scenario.faults, key=lambda f: f.step)
+        self.faults_done: list[dict[str, Any]] = []
+        self.stopped = np.zeros(n, dtype=bool)
+        self.silent = np.zeros(n, dtype=bool)
+        self.vanished = np.zeros(n, dtype=bool)
         backend.takeoff()
+        self._fail(0)
         backend.sense(self.sensed, self._fov_m)
         self.initial_cost = self.cost()
         self._costs = np.full(self.steps + 1, math.nan)
@@ -259,9 +276,27 @@ class Episode:
 
     def _observe(self, step: int) -> Observation:
         p = np.clip(self.backend.measured_positions_m, 0.0, self._size_m)
-        graph = disk_graph(p, self._comm_range_m)
+        graph = disk_graph(p, self._comm_range_m).without(self.silent)
         inbox = None if self.channel is None else self.channel.exchange(step, graph)
-        return Observation(step, p, self.sensed, graph, inbox)
+        present = ~self.vanished if self.vanished.any() else None
+        return Observation(step, p, self.sensed, graph, inbox, present)
+
+    def _fail(self, step: int) -> None:
+        """The faults of ``step``."""
+        while self._faults and self._faults[0].step == step:
+            fault = self._faults.pop(0)
+            k = fault.robot
+            if fault.kind == "stop":
+                self.stopped[k] = self.silent[k] = True
+            elif fault.kind == "vanish":
+                self.vanished[k] = self.silent[k] = True
+                self.backend.remove(np.array([k]))
+            elif fault.kind == "sensor":
+                self.sensed.blind[k] = True
+            else:
+                self.backend.fail_motors(np.array([k]))
+            self.faults_done.append({"robot": k, "step": step, "kind": fault.kind,
+                                     "time_s": self.backend.time_s})  # fmt: skip
 
     @property
     def comm_counts(self) -> CommCounts | None:
@@ -281,9 +316,12 @@ class Episode:
         """Moves the robots by ``commands`` for one control period; the next observation."""
         if self.t >= self.steps:
             raise RuntimeError(f"the episode has run its {self.steps} steps")
+        if self.stopped.any():
+            commands = np.where(self.stopped[:, None], 0.0, commands)
         self.backend.step(commands)
-        self.backend.sense(self.sensed, self._fov_m)
         t = self.t + 1  # counted done only once its figures are written (Ctrl-C in between)
+        self._fail(t)
+        self.backend.sense(self.sensed, self._fov_m)
         if self.scored:
             j0 = self.initial_cost
             self._costs[t] = self.cost() / j0 if j0 > 0 else 1.0
