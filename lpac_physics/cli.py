@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import signal
@@ -350,6 +351,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from lpac_physics.viz.figures import write_sweep_figures
 
     spec = load_sweep(args.sweep)
+    if args.worlds is not None:
+        if args.worlds < 1:
+            raise ConfigError(f"--worlds {args.worlds}: give 1 or more worlds a cell")
+        spec = dataclasses.replace(spec, worlds=args.worlds)
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.sweep).stem}"
     report = run_sweep(out, spec, _parallel_map(args), _progress(args))
     figures = write_sweep_figures(report, out)
@@ -756,6 +761,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("sweep", metavar="SWEEP.toml",
                     help="sweep file: [sweep] controllers, worlds, steps, seed; [grid] keys")
     sw.add_argument("--out", help="output folder (default runs/sweep-<file name>; resumed)")
+    sw.add_argument("--worlds", type=int,
+                    help="worlds a cell instead of the file's (the first N of its worlds)")
     sw.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
     _add_executor(sw)
     sw.add_argument("--quiet", action="store_true", help="no progress bar or summary")

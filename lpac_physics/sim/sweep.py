@@ -264,7 +264,8 @@ class SweepReport:
                          "paired_against", "paired_mean", "paired_standard_error",
                          "paired_upper_95", "paired_wins"])  # fmt: skip
         for cell, report in zip(self.spec.cells, self.reports, strict=True):
-            values = [v for _, v in cell.params]
+            values = [json.dumps(v) if isinstance(v, list | tuple | dict) else v
+                      for _, v in cell.params]  # a list ([[faults]]) as JSON  # fmt: skip
             for c in report.controllers:
                 p = c.paired
                 writer.writerow([

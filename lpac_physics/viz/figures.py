@@ -244,8 +244,20 @@ def _sweep_rivals(sweep: SweepReport) -> list[str]:
 
 
 def _axis_ticks(axis: Any) -> list[str]:
-    return [" / ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in point)
-            for point in axis.values]  # fmt: skip
+    return [" / ".join(_tick(v) for v in point) for point in axis.values]
+
+
+def _tick(value: Any) -> str:
+    """A grid value as a tick label; a list of fault tables as its count by kind ("3 stop")."""
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, list | tuple) and all(isinstance(v, dict) and "kind" in v
+                                               for v in value):  # fmt: skip
+        if not value:
+            return "none"
+        kinds = sorted({v["kind"] for v in value})
+        return " + ".join(f"{sum(v['kind'] == k for v in value)} {k}" for k in kinds)
+    return str(value)
 
 
 def write_sweep_figures(sweep: SweepReport, out_dir: Path) -> list[Path]:
