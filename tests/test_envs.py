@@ -8,6 +8,7 @@ import pytest
 pytest.importorskip("pettingzoo")
 from pettingzoo.test import parallel_api_test
 
+from lpac_physics.config import ConfigError
 from lpac_physics.envs import LPACAgents, parallel_env
 from lpac_physics.sim.registry import make_controller
 from lpac_physics.sim.runner import run_controller
@@ -154,3 +155,15 @@ def test_the_readme_example_runs(capsys):
     exec(compile(code, "README.md", "exec"), {})
     lpac_cost, random_cost = (float(v) for v in capsys.readouterr().out.split())
     assert 0 < lpac_cost < random_cost  # random flying barely changes the cost (1.004 here)
+
+
+def test_a_stopped_robot_leaves_the_agents_and_a_lossy_channel_is_refused():
+    env = parallel_env(None, **SMALL, faults=[{"robot": 1, "step": 2, "kind": "stop"}])
+    env.reset(seed=0)
+    for t in range(2):  # the fault takes effect at step 2, after the second env step
+        _, _, terminations, _, _ = env.step({a: np.zeros(2) for a in env.agents})
+        assert terminations["robot_1"] == (t == 1)
+    env.step({a: np.zeros(2) for a in env.agents})
+    assert "robot_1" not in env.agents and len(env.agents) == len(env.possible_agents) - 1
+    with pytest.raises(ConfigError, match="set comm.packet_loss"):
+        parallel_env(None, **SMALL, **{"comm.packet_loss": 0.1})

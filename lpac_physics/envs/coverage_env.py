@@ -4,8 +4,10 @@ Each step every live agent gives a velocity; the swarm moves one control period 
 scenario's backend (kinematic points, GPS-measured points or MuJoCo quadrotors) through the
 same ``sim.runner.Episode`` the run loop uses, senses, and every agent gets the same reward: the
 decrease of the normalised coverage cost, (J_t - J_{t+1}) / J_0. The episode is truncated
-after ``run.steps`` steps; a robot the backend loses (a crash, a flip) leaves ``agents`` with
-``terminations`` true.
+after ``run.steps`` steps; a robot the backend loses (a crash, a flip) or a fault stops or
+removes (``[[faults]]``: stop, vanish, motor) leaves ``agents`` with ``terminations`` true.
+The agents observe their neighbours over the perfect channel: a scenario with lost, late or
+rate-limited messages (``comm.packet_loss``, ``latency_steps``, ``bandwidth_floats``) is refused.
 
 Observation of agent i (``observation_space``), everything it can know on its own:
   maps: (4, 32, 32) float32, the LPAC policy's input (its sensed importance and the boundary
@@ -29,7 +31,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from lpac_physics.comm.graph import Graph
-from lpac_physics.config import Scenario, load_scenario
+from lpac_physics.config import ConfigError, Scenario, load_scenario
 from lpac_physics.control.commands import saturate
 from lpac_physics.policy.maps import MapBuilder, MapSpec
 from lpac_physics.sim.runner import Episode
@@ -47,6 +49,12 @@ class CoverageParallelEnv(ParallelEnv):
     }  # fmt: skip
 
     def __init__(self, scenario: Scenario) -> None:
+        if not scenario.comm.channel().lossless:
+            raise ConfigError(
+                "the environment's agents observe their neighbours over the perfect channel; "
+                "set comm.packet_loss, comm.latency_steps and comm.bandwidth_floats to 0 (run "
+                "and eval apply them to the controllers)"
+            )
         self.scenario = scenario
         n = scenario.robots.count
         self.possible_agents = [f"robot_{i}" for i in range(n)]
@@ -139,13 +147,13 @@ class CoverageParallelEnv(ParallelEnv):
         cost = episode.latest_normalized_cost
         reward = self._last_cost - cost
         self._last_cost = cost
-        active = episode.backend.active
+        failed = episode.failed
         ending = episode.t >= episode.steps
         previous = self.agents
         observations = self._observations()  # of every agent of this step, as are infos
         infos = self._infos()
         rewards = {a: reward for a in previous}
-        terminations = {a: not bool(active[self._index[a]]) for a in previous}
+        terminations = {a: bool(failed[self._index[a]]) for a in previous}
         truncations = {a: ending and not terminations[a] for a in previous}
         self.agents = [] if ending else [a for a in previous if not terminations[a]]
         return observations, rewards, terminations, truncations, infos

@@ -299,6 +299,11 @@ class Episode:
                                      "time_s": self.backend.time_s})  # fmt: skip
 
     @property
+    def failed(self) -> np.ndarray:
+        """(N,) robots out of the run (lost to an event, vanished) or stopped by a fault."""
+        return ~self.backend.active | self.stopped
+
+    @property
     def comm_counts(self) -> CommCounts | None:
         """What the robots' messages have done so far (None: no controller messages)."""
         return None if self.channel is None else dataclasses.replace(self.channel.counts)
