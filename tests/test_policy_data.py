@@ -229,6 +229,14 @@ def test_expert_data_is_made_on_points_only(tmp_path: Path):
     assert not (tmp_path / "d").exists()
 
 
+@pytest.mark.parametrize("change", [{"comm.packet_loss": 0.1}, {"comm.latency_steps": 1},
+                                    {"faults": [{"robot": 0, "step": 1, "kind": "stop"}]}])
+def test_expert_data_is_made_on_the_perfect_channel_with_every_robot(tmp_path: Path, change):
+    with pytest.raises(DatasetError, match=r"records the perfect channel and every robot"):
+        generate(tmp_path / "d", SCENARIO.replace(**change), SPEC, SerialMap(), progress=False)
+    assert not (tmp_path / "d").exists()
+
+
 def test_expert_data_maps_have_cnn_shape(dataset: Path):
     data = load_dataset(dataset)
     m = data.maps(np.array([0, 2, 1]))

@@ -320,6 +320,11 @@ def generate(
             f"; set it to {' or '.join(POINT_BACKENDS)} (kinematic-gps: GPS-measured points, "
             "the [physics] GPS model)"
         )
+    if not scenario.comm.channel().lossless or scenario.faults:
+        raise DatasetError(
+            "expert data records the perfect channel and every robot: set comm.packet_loss, "
+            "comm.latency_steps and comm.bandwidth_floats to 0 and remove [[faults]]"
+        )
     if spec.driver != "clairvoyant":  # fail here, not in every worker
         make_controller(spec.driver, scenario, ImportanceField(np.zeros((1, 1))))
     folder = _folder(root)
