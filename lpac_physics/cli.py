@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from lpac_physics import __version__
+from lpac_physics.atomic import write_text_atomic
 from lpac_physics.config import (
     BACKENDS,
     CONTROLLER_NAMES,
@@ -349,6 +350,7 @@ def _parallel_map(args: argparse.Namespace) -> ParallelMap:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from lpac_physics.sim.sweep import load_sweep, run_sweep
     from lpac_physics.viz.figures import write_sweep_figures
+    from lpac_physics.viz.results_page import SWEEP_COPY
 
     spec = load_sweep(args.sweep)
     if args.worlds is not None:
@@ -357,11 +359,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         spec = dataclasses.replace(spec, worlds=args.worlds)
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.sweep).stem}"
     report = run_sweep(out, spec, _parallel_map(args), _progress(args))
+    write_text_atomic(out / SWEEP_COPY, Path(args.sweep).read_text(encoding="utf-8"))
     figures = write_sweep_figures(report, out)
     if not args.quiet:
         names = ", ".join(p.name for p in figures)
         print(f"{len(spec.cells)} cells x {spec.worlds} worlds: wrote {out}/sweep.json, "
               f"sweep.csv{', ' + names if names else ''}")  # fmt: skip
+    return 0
+
+
+def cmd_results(args: argparse.Namespace) -> int:
+    from lpac_physics.viz.results_page import write_results_page
+
+    intro = Path(args.intro).read_text(encoding="utf-8") if args.intro else ""
+    page = write_results_page([Path(f) for f in args.folders], Path(args.out), intro)
+    if not args.quiet:
+        print(f"wrote {page} ({len(args.folders)} sweeps; figures in {page.parent / 'results'})")
     return 0
 
 
@@ -767,6 +780,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_executor(sw)
     sw.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     sw.set_defaults(func=cmd_sweep)
+
+    res = sub.add_parser("results", help="the results page (Markdown) from finished sweeps")
+    res.add_argument("folders", nargs="+", metavar="SWEEP_DIR", help="sweep output folders")
+    res.add_argument("--out", default="docs/RESULTS.md", help="the page to write")
+    res.add_argument("--intro", metavar="FILE.md", help="Markdown put above the sections")
+    res.add_argument("--quiet", action="store_true", help="print nothing")
+    res.set_defaults(func=cmd_results)
 
     fig = sub.add_parser("figures", help="the paper's figures from an `eval` folder")
     fig.add_argument("eval_dir", metavar="EVAL_DIR", help="folder written by `eval` (eval.json)")

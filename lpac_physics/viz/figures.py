@@ -244,10 +244,10 @@ def _sweep_rivals(sweep: SweepReport) -> list[str]:
 
 
 def _axis_ticks(axis: Any) -> list[str]:
-    return [" / ".join(_tick(v) for v in point) for point in axis.values]
+    return [" / ".join(tick_label(v) for v in point) for point in axis.values]
 
 
-def _tick(value: Any) -> str:
+def tick_label(value: Any) -> str:
     """A grid value as a tick label; a list of fault tables as its count by kind ("3 stop")."""
     if isinstance(value, float):
         return f"{value:g}"

@@ -1,0 +1,134 @@
+"""The results page: Markdown from finished sweep folders (``lpac-physics results``).
+
+For every sweep folder, in the order given: the sweep file's header (which of the paper's
+figures it reproduces, and the paper's finding), the settings it ran with, a table with one row
+per cell (each controller's final cost over Clairvoyant's, on the same worlds), every LPAC
+controller's paired difference with D-CVT world by world (mean, standard error, worlds where it
+is lower), and the sweep's figure, copied next to the page.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lpac_physics.atomic import write_text_atomic
+from lpac_physics.viz.figures import curve_styles, tick_label
+
+SWEEP_COPY = "sweep.toml"  # the sweep file, kept in its output folder by ``sweep``
+PAIRED_WITH = "decentralized-cvt"
+
+
+class ResultsError(ValueError):
+    """A folder that is not a finished sweep; the message says which and what to do."""
+
+
+@dataclass(frozen=True)
+class CellFinals:
+    """One cell: its parameters and each controller's final J / J0, world by world."""
+
+    params: dict[str, Any]
+    finals: dict[str, np.ndarray]
+
+
+def read_cells(folder: Path) -> tuple[dict[str, Any], list[CellFinals]]:
+    """The sweep's ``sweep.json`` and, per cell, the final costs of its world files."""
+    path = folder / "sweep.json"
+    if not path.is_file():
+        raise ResultsError(f"{folder}: no sweep.json; run `lpac-physics sweep FILE --out "
+                           f"{folder}` to the end first")  # fmt: skip
+    sweep = json.loads(path.read_text(encoding="utf-8"))
+    cells = []
+    for cell in sweep["cells"]:
+        worlds = sorted((folder / cell["folder"] / "worlds").glob("*.json"))
+        if len(worlds) != sweep["worlds"]:
+            raise ResultsError(f"{folder / cell['folder']}: {len(worlds)} of {sweep['worlds']} "
+                               "worlds; finish the sweep first (it resumes)")  # fmt: skip
+        finals: dict[str, list[float]] = {}
+        for world in worlds:
+            for name, c in json.loads(world.read_text(encoding="utf-8"))["controllers"].items():
+                finals.setdefault(name, []).append(c["normalized_cost"][-1])
+        cells.append(CellFinals(cell["params"], {k: np.array(v) for k, v in finals.items()}))
+    return sweep, cells
+
+
+def sweep_header(folder: Path) -> list[str]:
+    """The leading comment lines of the sweep file kept in ``folder``, without the "#"."""
+    path = folder / SWEEP_COPY
+    if not path.is_file():
+        return []
+    lines = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if not line.startswith("#"):
+            break
+        lines.append(line[1:].strip())
+    return lines
+
+
+def _paired(a: np.ndarray, b: np.ndarray) -> str:
+    d = a - b
+    se = d.std(ddof=1) / math.sqrt(len(d)) if len(d) > 1 else math.nan
+    return f"{d.mean():+.3f} ± {se:.3f} ({int((d < 0).sum())}/{len(d)})"
+
+
+def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
+    """One sweep's part of the page; its figure is copied into ``figures_dir``."""
+    sweep, cells = read_cells(folder)
+    header = sweep_header(folder)
+    # the title: the header's first words, up to its first parenthesis or colon
+    title = re.split(r"[(:]", header[0])[0].strip().rstrip(".") if header else folder.name
+    names = [n for n in sweep["controllers"] if n != "clairvoyant"]
+    labels = curve_styles(sweep["controllers"])
+    lpacs = [n for n in names if n.startswith("lpac")] if PAIRED_WITH in names else []
+    keys = list(cells[0].params)
+    out = [f"## {title}", ""]
+    body = [line for line in header if not line.startswith(("Time:", "lpac-physics"))]
+    if body:
+        out += [" ".join(body), ""]
+    wall = sweep.get("wall_time_s")
+    out += [
+        f"{sweep['worlds']} worlds a cell (seed {sweep['seed']}), {sweep['steps']} steps"
+        + (f", {wall / 60:.0f} min" if wall else "") + f"; folder `{folder.name}`.",
+        "",
+    ]
+    head = [" / ".join(keys) or "cell"] + [f"{labels[n].label} / Clairvoyant" for n in names]
+    head += [f"{labels[n].label} - {labels[PAIRED_WITH].label} (lower in)" for n in lpacs]
+    out += ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for cell in cells:
+        expert = cell.finals.get("clairvoyant")
+        row = [" / ".join(tick_label(v) for v in cell.params.values()) or "-"]
+        for n in names:
+            mean = cell.finals[n].mean()
+            row.append(f"{mean / expert.mean():.3f}" if expert is not None else f"{mean:.3f}")
+        row += [_paired(cell.finals[n], cell.finals[PAIRED_WITH]) for n in lpacs]
+        out.append("| " + " | ".join(row) + " |")
+    out.append("")
+    if lpacs:
+        out += ["The last column: final J / J0 of LPAC minus D-CVT's, world by world (mean ± "
+                "standard error, and the worlds where LPAC's is lower).", ""]  # fmt: skip
+    figure = folder / "sweep.png"
+    if figure.is_file():
+        figures_dir.mkdir(parents=True, exist_ok=True)
+        copy = figures_dir / f"{folder.name}.png"
+        shutil.copyfile(figure, copy)
+        out += [f"![{title}]({copy.relative_to(page_dir).as_posix()})", ""]
+    return "\n".join(out)
+
+
+def write_results_page(folders: list[Path], page: Path, intro: str = "") -> Path:
+    """``page`` (Markdown) with a section per sweep folder; figures go to ``page``'s folder
+    under ``results/``."""
+    page = Path(page)
+    figures_dir = page.parent / "results"
+    parts = ["# Results", "", intro.strip(), ""] if intro.strip() else ["# Results", ""]
+    parts += [section(Path(f), figures_dir, page.parent) for f in folders]
+    page.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(page, "\n".join(parts).rstrip() + "\n")
+    return page

@@ -1,0 +1,81 @@
+"""``lpac-physics results``: the results page from finished sweep folders."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_sweep import BASE
+
+from lpac_physics.cli import main
+
+SWEEP = """\
+# Robustness to something (the paper: nothing about it): a short header.
+# Second line of the header.
+# Time: a few seconds.
+#   lpac-physics sweep robust.toml
+[sweep]
+scenario = "base.toml"
+controllers = ["clairvoyant", "decentralized-cvt", "lpac"]
+worlds = 3
+steps = 5
+seed = 4
+[grid]
+"comm.packet_loss" = [0.0, 0.5]
+"""
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    tmp = tmp_path_factory.mktemp("results")
+    (tmp / "base.toml").write_text(BASE, encoding="utf-8")
+    (tmp / "robust.toml").write_text(SWEEP, encoding="utf-8")
+    out = tmp / "robust"
+    assert main(["sweep", str(tmp / "robust.toml"), "--out", str(out), "--workers", "1",
+                 "--quiet"]) == 0  # fmt: skip
+    return out
+
+
+def test_the_page_has_a_row_per_cell_the_paired_column_and_the_figure(finished, tmp_path):
+    page = tmp_path / "docs" / "RESULTS.md"
+    intro = tmp_path / "intro.md"
+    intro.write_text("What agrees and what does not.\n")
+    assert main(["results", str(finished), "--out", str(page), "--intro", str(intro),
+                 "--quiet"]) == 0  # fmt: skip
+    text = page.read_text()
+    assert text.startswith("# Results\n\nWhat agrees and what does not.\n")
+    assert "## Robustness to something\n" in text
+    assert "Second line of the header." in text and "Time:" not in text
+    assert "3 worlds a cell (seed 4), 5 steps" in text
+    rows = [line for line in text.splitlines() if line.startswith("| 0")]
+    assert [r.split(" | ")[0] for r in rows] == ["| 0", "| 0.5"]
+    sweep = json.loads((finished / "sweep.json").read_text())
+    for row, cell in zip(rows, sweep["cells"], strict=True):
+        c = cell["controllers"]
+        ratio = c["decentralized-cvt"]["ratio_to_clairvoyant"]
+        assert row.split(" | ")[1] == f"{ratio:.3f}"
+        finals = {n: [] for n in ("decentralized-cvt", "lpac")}
+        for world in sorted((finished / cell["folder"] / "worlds").glob("*.json")):
+            for n in finals:
+                finals[n].append(json.loads(world.read_text())["controllers"][n]
+                                 ["normalized_cost"][-1])  # fmt: skip
+        d = np.subtract(finals["lpac"], finals["decentralized-cvt"])
+        assert row.split(" | ")[3].startswith(f"{d.mean():+.3f} ± ")
+        assert row.endswith(f"({int((d < 0).sum())}/3) |")
+    assert (page.parent / "results" / "robust.png").is_file()
+    assert "](results/robust.png)" in text
+
+
+def test_an_unfinished_sweep_is_named_in_one_line(finished, tmp_path, capsys):
+    partial = tmp_path / "partial"
+    shutil.copytree(finished, partial)
+    next((partial / "cells").glob("*/worlds/*.json")).unlink()
+    assert main(["results", str(partial), "--out", str(tmp_path / "R.md")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "2 of 3 worlds; finish the sweep first" in err
+    assert main(["results", str(tmp_path), "--out", str(tmp_path / "R.md")]) == 2
+    assert "no sweep.json" in capsys.readouterr().err
+    assert not (tmp_path / "R.md").exists()
