@@ -120,7 +120,7 @@ class CommConfig:
     )  # fmt: skip
     latency_steps: int = _spec(
         _CHANNEL.latency_steps, "control steps from sending a message to its arrival",
-        unit="steps", lo=0, hi=1000,
+        unit="steps", lo=0, hi=100,
     )  # fmt: skip
     bandwidth_floats: int = _spec(
         _CHANNEL.bandwidth_floats,
@@ -130,7 +130,7 @@ class CommConfig:
     timeout_steps: int = _spec(
         _CHANNEL.timeout_steps,
         "a received message older than this is no longer used (its sender drops out)",
-        unit="steps", lo=0, hi=1000,
+        unit="steps", lo=0, hi=100,
     )  # fmt: skip
 
     def channel(self) -> ChannelParams:

@@ -230,7 +230,7 @@ def plain_channel_forward(model, maps, positions, inboxes, sent_by_step):
                 for _ in range(config.hops):
                     for i in range(n):
                         d = len(inbox.heard.neighbours(i))
-                        sent[i, inbox.step, hop] = (d ** -0.5 if d else 0.0) * shifted[i][-1]
+                        sent[i, inbox.step, hop] = max(d, 1) ** -0.5 * shifted[i][-1]
                     for i in range(n):
                         row = range(inbox.heard.ptr[i], inbox.heard.ptr[i + 1])
                         d = len(row)
@@ -238,7 +238,7 @@ def plain_channel_forward(model, maps, positions, inboxes, sent_by_step):
                         for e in row:
                             total = total + sent[int(inbox.heard.idx[e]),
                                                  int(inbox.sent_step[e]), hop]  # fmt: skip
-                        shifted[i].append((d ** -0.5 if d else 0.0) * total)
+                        shifted[i].append(max(d, 1) ** -0.5 * total)
                     hop += 1
                 x = [torch.relu(sum(lin(y) for lin, y in zip(layer.lins, shifted[i], strict=True))
                                 + layer.bias) for i in range(n)]  # fmt: skip
@@ -326,3 +326,10 @@ def test_summary_json_reports_each_controllers_messages(tmp_path):
     comm = summary["controllers"]["decentralized-cvt"]["comm"]
     assert set(comm) == {"messages_sent", "messages_dropped", "floats_sent"}
     assert 0 < comm["messages_dropped"] < comm["messages_sent"]
+
+
+def test_a_held_message_that_would_outlive_the_timeout_between_sends_is_refused():
+    # 3176 floats at 400 a step: 8 steps a message, held 7 to 14 steps old
+    with pytest.raises(ValueError, match=r"up to 14 steps old, past timeout_steps = 10"):
+        channel(3, floats=3176, bandwidth_floats=400)
+    assert channel(3, floats=3176, bandwidth_floats=400, timeout_steps=14).period == 8

@@ -165,5 +165,8 @@ def test_a_stopped_robot_leaves_the_agents_and_a_lossy_channel_is_refused():
         assert terminations["robot_1"] == (t == 1)
     env.step({a: np.zeros(2) for a in env.agents})
     assert "robot_1" not in env.agents and len(env.agents) == len(env.possible_agents) - 1
+    env = parallel_env(None, **SMALL, faults=[{"robot": 3, "step": 0, "kind": "vanish"}])
+    env.reset(seed=0)
+    assert "robot_3" not in env.agents and len(env.agents) == len(env.possible_agents) - 1
     with pytest.raises(ConfigError, match=r"set comm\.packet_loss"):
         parallel_env(None, **SMALL, **{"comm.packet_loss": 0.1})

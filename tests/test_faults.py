@@ -171,3 +171,12 @@ def test_a_vanished_drone_leaves_the_run_without_an_event():
     r = run_controller(make_controller("centralized-cvt", s, field), s, field, starts, 8)
     assert r.events == () and r.collisions == 0
     assert r.faults[0]["kind"] == "vanish"
+
+
+def test_a_team_that_all_vanishes_runs_on_without_moving():
+    s = small(faults=faults(*[(r, 4, "vanish") for r in range(6)]), **{"run.steps": 10})
+    for name in ("clairvoyant", "centralized-cvt", "decentralized-cvt"):
+        seen = Recorder()
+        r = run(name, s, observers=(seen,))
+        assert len(r.normalized_cost) == 11 and np.isfinite(r.normalized_cost).all()
+        assert np.all(np.array(seen.positions[4:]) == seen.positions[4])

@@ -14,8 +14,10 @@ each held message was sent. With no loss, no latency and no bandwidth limit it i
 communication graph itself, every message from step t.
 
 Gilbert-Elliott (the two-state burst model, loss certain in the bad state and none in the good
-one): a link goes bad with probability q and recovers with probability r = 1 / L per use, L
-the mean burst length in steps; q = r p / (1 - p) makes the long-run loss rate ``packet_loss``.
+one): a link goes bad with probability q and recovers with probability r = 1 / L per message it
+carries, L the mean burst length in messages (in steps when a message is sent every step);
+q = r p / (1 - p) makes the long-run loss rate ``packet_loss``, and a link's first state is
+drawn at that rate.
 """
 
 from __future__ import annotations
@@ -168,7 +170,8 @@ class Channel:
     """The channel of one run for messages of ``message_floats`` floats among ``num_robots``.
 
     ``exchange(step, graph)`` is called once per control step, in order; it returns the
-    step's ``Inbox``.
+    step's ``Inbox``, or None while the channel is lossless (no loss, no latency, a message
+    sent within one step).
     """
 
     params: ChannelParams
@@ -179,17 +182,22 @@ class Channel:
 
     def __post_init__(self) -> None:
         n = self.num_robots
-        self.period = self.params.send_period_steps(self.message_floats)
-        self.delay = self.params.delay_steps(self.message_floats)
-        if self.delay > self.params.timeout_steps:
+        p = self.params
+        self.period = p.send_period_steps(self.message_floats)
+        self.delay = p.delay_steps(self.message_floats)
+        self.lossless = p.packet_loss == 0.0 and p.latency_steps == 0 and self.period == 1
+        oldest = self.delay + self.period - 1  # the age of a message just before the next
+        if oldest > p.timeout_steps:
             raise ValueError(
                 f"a {self.message_floats}-float message takes {self.period} steps to send at "
-                f"bandwidth_floats = {self.params.bandwidth_floats}: with latency_steps = "
-                f"{self.params.latency_steps} it arrives {self.delay} steps old, past "
-                f"timeout_steps = {self.params.timeout_steps}; raise the timeout or the bandwidth"
+                f"bandwidth_floats = {p.bandwidth_floats}: with latency_steps = "
+                f"{p.latency_steps} the one held is up to {oldest} steps old, past "
+                f"timeout_steps = {p.timeout_steps}; raise the timeout to {oldest} or the "
+                "bandwidth"
             )
         self._held = np.full((n, n), -1, dtype=np.int64)  # [i, j]: sent step of i's freshest from j
         self._bad = np.zeros((n, n), dtype=bool)  # Gilbert-Elliott state of link j -> i
+        self._used = np.zeros((n, n), dtype=bool)  # links that have carried a message
         self._pending: list[tuple[int, np.ndarray, np.ndarray, int]] = []
         self._last_step = -1
 
@@ -204,7 +212,7 @@ class Channel:
         if graph.num_nodes != n:
             raise ValueError(f"graph has {graph.num_nodes} nodes for {n} robots")
         edges = graph.edges()  # (receiver i, sender j)
-        if self.params.lossless:
+        if self.lossless:
             self._count(edges)
             return None
         if step % self.period == 0:
@@ -230,9 +238,12 @@ class Channel:
             lost = self.rng.random(len(receivers)) < p.packet_loss
         else:
             bad = self._bad[receivers, senders]
+            first = ~self._used[receivers, senders]
             u = self.rng.random(len(receivers))
             bad = np.where(bad, u >= 1.0 / p.burst_length_steps, u < p.bad_probability)
+            bad[first] = u[first] < p.packet_loss  # a link's first state: the long-run one
             self._bad[receivers, senders] = bad
+            self._used[receivers, senders] = True
             lost = bad
         self.counts.messages_dropped += int(lost.sum())
         ok = ~lost

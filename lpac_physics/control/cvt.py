@@ -64,7 +64,10 @@ class _CentroidSeeking:
         self.cells = self.cells_for(observation)
         goals = self.cells.centroid_m
         if self.reference_compat:
-            empty = np.flatnonzero(self.cells.mass < ZERO_MASS)
+            empty = self.cells.mass < ZERO_MASS
+            if observation.present is not None:  # a robot that is gone stays where it was
+                empty &= observation.present
+            empty = np.flatnonzero(empty)
             if len(empty):
                 goals = goals.copy()
                 for robot in empty:
@@ -172,7 +175,11 @@ def _among_present(
     if present is None:
         return cells(observation.positions_m)
     rows = np.flatnonzero(present)
-    return cells(observation.positions_m[rows]).scattered(rows, observation.positions_m)
+    p = observation.positions_m
+    if not len(rows):  # everyone is gone: nobody moves
+        none = np.zeros(len(p))
+        return VoronoiCells(none, p.copy(), none, p.copy(), none, none.copy())
+    return cells(p[rows]).scattered(rows, p)
 
 
 def _world_cell(observation: Observation, robot: int) -> np.ndarray:

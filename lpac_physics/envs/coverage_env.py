@@ -122,7 +122,8 @@ class CoverageParallelEnv(ParallelEnv):
         spec = MapSpec(size_px=MAP_PX, comm_range_m=scenario.comm.range_m)  # the paper's 256 cells
         self._builder = MapBuilder(spec, field.shape, field.resolution_m)
         self._last_cost = 1.0
-        self.agents = list(self.possible_agents)
+        failed = self.episode.failed  # a fault at step 0
+        self.agents = [a for a in self.possible_agents if not failed[self._index[a]]]
         return self._observations(), self._infos()
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:

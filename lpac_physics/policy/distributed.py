@@ -113,10 +113,11 @@ class ChannelForward:
     """The network executed robot by robot over an imperfect channel, batched over robots.
 
     Every robot computes its own CNN features and MLP; for each graph-filter hop it broadcasts
-    d_i^-1/2 (y_i)_{lk} (``d_i``: the number of robots it hears this step) and aggregates
-    (y_i)_{l,k+1} = d_i^-1/2 sum_j m_j over the messages it holds (``Inbox``), each the one its
-    sender sent at ``inbox.sent_step``: this step's when it arrived at once, else an older one
-    (``MessageLog``). Its neighbour maps draw each neighbour where its held message put it.
+    d_i^-1/2 (y_i)_{lk} (``d_i``: the number of robots it hears this step, at least 1) and
+    aggregates (y_i)_{l,k+1} = d_i^-1/2 sum_j m_j over the messages it holds (``Inbox``), each
+    the one its sender sent at ``inbox.sent_step``: this step's when it arrived at once, else an
+    older one (``MessageLog``). Its neighbour maps draw each neighbour where its held message
+    put it.
     With every message from this step this is the centralised forward pass (tested).
 
     Args:
@@ -129,14 +130,16 @@ class ChannelForward:
         self.network = network
         config = network.model.config
         self.layout = message_layout(config)
-        self.log = MessageLog.for_inbox(first, num_robots, POSITION_FLOATS + message_floats(config),
-                                        np.float32)  # fmt: skip
+        width = POSITION_FLOATS + message_floats(config)
+        self.log = MessageLog.for_inbox(first, num_robots, width, np.float32)
+        # positions kept exact (float64), so the neighbour maps match the centralised ones
+        self.positions = MessageLog.for_inbox(first, num_robots, POSITION_FLOATS)
 
     def neighbour_positions(self, inbox: Inbox, positions_m: np.ndarray) -> np.ndarray:
         """Logs every robot's position for this step; (E, 2) where each held message puts its
         sender (aligned with ``inbox.senders``)."""
-        self.log.write(inbox.step, positions_m, slice(0, POSITION_FLOATS))
-        return self.log.read(inbox, slice(0, POSITION_FLOATS)).astype(np.float64)
+        self.positions.write(inbox.step, positions_m)
+        return self.positions.read(inbox)
 
     def __call__(self, inbox: Inbox, maps: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
         """Normalised actions (N, 2) from each robot's maps (N, 4, S, S) and normalised
@@ -144,7 +147,9 @@ class ChannelForward:
         net = self.network
         receivers = torch.from_numpy(inbox.receivers)
         degree = torch.from_numpy(inbox.heard.degrees()).float()
-        scale = torch.where(degree > 0, degree.clamp(min=1).rsqrt(), torch.zeros(()))[:, None]
+        # d^-1/2, a robot that hears nobody taking d = 1 (as ``shift_operator`` does): what it
+        # sends is then its own features, not zeros, to those that hear it
+        scale = degree.clamp(min=1).rsqrt()[:, None]
         hops = iter(self.layout)
         with torch.inference_mode():
             x = net.node_features(maps, positions)

@@ -106,7 +106,8 @@ class StepState:
     ``backend`` and ``sensed`` are live objects the loop keeps mutating: an observer copies what
     it needs before returning. ``observation`` is what the controller saw at this step (GPS
     positions, the communication graph) and ``commands`` (N, 2) what it answered, the velocities
-    the next move executes (None at the last step, where the run ends)."""
+    the next move executes but for robots a fault stopped (None at the last step, where the run
+    ends)."""
 
     step: int
     time_s: float
@@ -225,11 +226,14 @@ class Episode:
     neighbours, ``Controller.message_floats``): the robots' messages go through the scenario's
     channel (``comm.channel``), and ``observation.inbox`` says what each robot holds.
 
-    The scenario's faults take effect at their step, before that step's sensing: a stopped
+    The scenario's faults take effect at their step, before that step's sensing (those of
+    step 0 before J_0 is scored, so J_0 is the cost of the robots in the run then): a stopped
     robot's commands are zero and it has no links; a vanished one is taken out of the run
     (``Backend.remove``: no longer scored, no links, and ``observation.present`` tells the
     centralised controllers); a failed sensor senses nothing more; failed motors are the
-    backend's (``Backend.fail_motors``: the drone falls). ``faults_done`` lists them.
+    backend's (``Backend.fail_motors``: the drone falls). ``faults_done`` lists them. A robot
+    lost to an event (a crash, after a motor fault too) stops counting, but its teammates are
+    not told: they keep its last position, as they would a silent robot they cannot see fall.
     """
 
     def __init__(
