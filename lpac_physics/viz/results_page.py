@@ -89,7 +89,11 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
     lpacs = [n for n in names if n.startswith("lpac")] if PAIRED_WITH in names else []
     keys = list(cells[0].params)
     out = [f"## {title}", ""]
-    body = [line for line in header if not line.startswith(("Time:", "lpac-physics"))]
+    body = []  # the header up to its "Time:" line (the time and the command follow it)
+    for line in header:
+        if line.startswith("Time:"):
+            break
+        body.append(line)
     if body:
         out += [" ".join(body), ""]
     wall = sweep.get("wall_time_s")
