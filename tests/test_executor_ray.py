@@ -53,7 +53,9 @@ def ray_cli() -> str:
 def cluster():
     """A head node on 127.0.0.1 with 2 CPUs, stopped after the module's tests."""
     port = free_port()
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    # no token authentication, even where an earlier local `--executor ray` left a token in
+    # ~/.ray (Ray 2.60 then turns it on for `ray start`, and a client given an address does not)
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_MODE": "disabled"}
     subprocess.run(
         [ray_cli(), "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
          "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats"],
@@ -179,3 +181,16 @@ def test_bad_executor_options(tmp_path, capsys, args, message):
 
 def test_ray_cli_is_installed_beside_python():
     assert shutil.which(ray_cli()) is not None
+
+
+def test_a_cluster_asking_for_a_token_is_named_with_the_fix(monkeypatch):
+    from lpac_physics.parallel import ray_map as module
+
+    def refuse(**kwargs):
+        raise ray.exceptions.AuthenticationError("Authentication token is missing or incorrect")
+
+    monkeypatch.setattr(module, "check_address", lambda address: None)  # as if it answered
+    monkeypatch.setattr(ray, "init", refuse)
+    ray_map = make_parallel_map(2, "ray", "127.0.0.1:6379")
+    with pytest.raises(ConnectionError, match=r"asks for its token: export RAY_AUTH_MODE=token"):
+        list(ray_map(abs, [1]))

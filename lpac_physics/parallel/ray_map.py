@@ -96,8 +96,16 @@ class RayMap:
                          _node_ip_address="127.0.0.1", runtime_env=env, log_to_driver=False,
                          configure_logging=False)  # fmt: skip
             else:
-                ray.init(address=self.address, runtime_env=env, log_to_driver=False,
-                         configure_logging=False)  # fmt: skip
+                try:
+                    ray.init(address=self.address, runtime_env=env, log_to_driver=False,
+                             configure_logging=False)  # fmt: skip
+                except ray.exceptions.AuthenticationError:
+                    raise ConnectionError(
+                        f"the Ray cluster at {self.address} asks for its token: export "
+                        "RAY_AUTH_MODE=token with the token in ~/.ray/auth_token or "
+                        "RAY_AUTH_TOKEN (`ray get-auth-token`), or start the cluster with "
+                        "RAY_AUTH_MODE=disabled"
+                    ) from None
         return ray
 
     def __call__(self, fn: Callable[[T], R], tasks: Sequence[T]) -> Iterator[tuple[int, R]]:
