@@ -49,7 +49,7 @@ def test_the_page_has_a_row_per_cell_the_paired_column_and_the_figure(finished, 
     assert text.startswith("# Results\n\nWhat agrees and what does not.\n")
     assert "## Robustness to something\n" in text
     assert "Second line of the header." in text and "Time:" not in text
-    assert "3 worlds a cell (seed 4), 5 steps" in text
+    assert "3 worlds a cell (seed 4), 5 steps, 0 CPU-min in the run loops" in text
     rows = [line for line in text.splitlines() if line.startswith("| 0")]
     assert [r.split(" | ")[0] for r in rows] == ["| 0", "| 0.5"]
     sweep = json.loads((finished / "sweep.json").read_text())

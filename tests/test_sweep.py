@@ -136,7 +136,7 @@ def test_zip_varies_keys_together(tmp_path):
 def test_figures_of_a_line_and_of_heatmaps(tmp_path):
     spec = load_sweep(write_sweep(tmp_path, '"robots.count" = [3, 5]'))
     line = write_sweep_figures(run_sweep(tmp_path / "a", spec, SerialMap(), False), tmp_path / "a")
-    assert [p.name for p in line] == ["sweep.png"]
+    assert [p.name for p in line] == ["sweep.png", "sweep-violins.png"]
     spec = load_sweep(write_sweep(tmp_path))
     maps = write_sweep_figures(run_sweep(tmp_path / "b", spec, SerialMap(), False), tmp_path / "b")
     # one heatmap per controller but Clairvoyant (the ratios' reference) and the paired one

@@ -234,6 +234,37 @@ def _sweep_metric(report: EvalReport, name: str) -> tuple[float, float, str]:
     return c.final_mean, c.final_std, "final J / J0"
 
 
+def _sweep_violins(sweep: SweepReport, axis: Any, names: list[str],
+                   styles: dict[str, CurveStyle], out_dir: Path) -> Path:  # fmt: skip
+    """``sweep-violins.png``: per cell, a violin per controller of its final cost world by
+    world, over Clairvoyant's on the same world where the sweep ran it (the paper's transfer
+    figure), else J_T / J_0."""
+    path = out_dir / "sweep-violins.png"
+    expert = any(c.name == "clairvoyant" for c in sweep.reports[0].controllers)
+    width = 0.8 / len(names)
+    ylabel = "final cost / Clairvoyant's (per world)" if expert else "final J / J0 (per world)"
+    with _figure(axis.label, ylabel, "", path) as ax:
+        for k, name in enumerate(names):
+            data = []
+            for report in sweep.reports:
+                finals = np.asarray(report.controller(name).final_per_world, dtype=np.float64)
+                if expert:
+                    finals = finals / np.asarray(report.controller("clairvoyant").final_per_world)
+                data.append(finals)
+            where = np.arange(len(data)) + (k - (len(names) - 1) / 2) * width
+            parts = ax.violinplot(data, positions=where, widths=0.9 * width, showmedians=True)
+            color = styles[name].color
+            for body in parts["bodies"]:
+                body.set_facecolor(color)
+                body.set_alpha(0.35)
+            for key in ("cmedians", "cmins", "cmaxes", "cbars"):
+                parts[key].set_color(color)
+            ax.plot([], [], color=color, label=styles[name].label)
+        ax.set_xticks(np.arange(len(sweep.reports)), _axis_ticks(axis))
+        ax.legend()
+    return path
+
+
 def _sweep_rivals(sweep: SweepReport) -> list[str]:
     first = sweep.reports[0]
     skip = {"clairvoyant"} if any(c.ratio_to_clairvoyant is not None for c in first.controllers
@@ -285,7 +316,7 @@ def write_sweep_figures(sweep: SweepReport, out_dir: Path) -> list[Path]:
                                 color=s.color, alpha=0.2, linewidth=0)  # fmt: skip
             ax.set_xticks(x, _axis_ticks(axes[0]))
             ax.legend()
-        return [path]
+        return [path, _sweep_violins(sweep, axes[0], names, styles, out_dir)]
     rows, cols = (len(a.values) for a in axes)
     written = []
     plt = _pyplot()

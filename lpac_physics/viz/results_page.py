@@ -36,6 +36,7 @@ class CellFinals:
 
     params: dict[str, Any]
     finals: dict[str, np.ndarray]
+    loop_s: float  # the worlds' run-loop seconds, all controllers
 
 
 def read_cells(folder: Path) -> tuple[dict[str, Any], list[CellFinals]]:
@@ -52,10 +53,13 @@ def read_cells(folder: Path) -> tuple[dict[str, Any], list[CellFinals]]:
             raise ResultsError(f"{folder / cell['folder']}: {len(worlds)} of {sweep['worlds']} "
                                "worlds; finish the sweep first (it resumes)")  # fmt: skip
         finals: dict[str, list[float]] = {}
+        loop_s = 0.0
         for world in worlds:
             for name, c in json.loads(world.read_text(encoding="utf-8"))["controllers"].items():
                 finals.setdefault(name, []).append(c["normalized_cost"][-1])
-        cells.append(CellFinals(cell["params"], {k: np.array(v) for k, v in finals.items()}))
+                loop_s += c["wall_time_s"]
+        cells.append(CellFinals(cell["params"], {k: np.array(v) for k, v in finals.items()},
+                                loop_s))  # fmt: skip
     return sweep, cells
 
 
@@ -96,10 +100,10 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
         body.append(line)
     if body:
         out += [" ".join(body), ""]
-    wall = sweep.get("wall_time_s")
+    cpu_min = sum(c.loop_s for c in cells) / 60  # stable when a sweep was resumed
     out += [
-        f"{sweep['worlds']} worlds a cell (seed {sweep['seed']}), {sweep['steps']} steps"
-        + (f", {wall / 60:.0f} min" if wall else "") + f"; folder `{folder.name}`.",
+        f"{sweep['worlds']} worlds a cell (seed {sweep['seed']}), {sweep['steps']} steps, "
+        f"{cpu_min:.0f} CPU-min in the run loops; folder `{folder.name}`.",
         "",
     ]
     head = [" / ".join(keys) or "cell"] + [f"{labels[n].label} / Clairvoyant" for n in names]
