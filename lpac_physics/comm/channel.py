@@ -135,14 +135,6 @@ class Inbox:
     def age_steps(self) -> np.ndarray:
         return self.step - self.sent_step
 
-    def is_fresh_for(self, graph: Graph) -> bool:
-        """Every message from this step, on exactly the links of ``graph``."""
-        return (
-            bool(np.all(self.sent_step == self.step))
-            and np.array_equal(self.heard.ptr, graph.ptr)
-            and np.array_equal(self.heard.idx, graph.idx)
-        )
-
 
 @dataclass
 class CommCounts:

@@ -18,6 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from lpac_physics.comm.channel import MessageLog
+from lpac_physics.comm.graph import Graph
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.observation import Observation
 from lpac_physics.coverage.polygon import box_polygon, vertex_mean, voronoi_polygon
@@ -130,25 +131,28 @@ class DecentralizedCVT(_CentroidSeeking):
     ) -> None:
         super().__init__(law, reference_compat)
         self.window_m = float(window_m)
-        self._sent: MessageLog | None = None
-        self._neighbours_m = np.zeros((0, 2))
+        self._sent: MessageLog | None = None  # its past positions, on a lossy channel
+        self._heard: Graph | None = None
+        self._neighbours_m: np.ndarray | None = None  # where each heard one is believed to be
 
     def __repr__(self) -> str:
         return f"DecentralizedCVT({self.law!r}, window_m={self.window_m}{self._repr_options()})"
 
     def reset(self, observation: Observation) -> None:
         super().reset(observation)
-        self._sent = MessageLog.for_inbox(observation.received(), observation.num_robots, 2)
+        self._sent = None
 
     def cells_for(self, observation: Observation) -> VoronoiCells:
-        if self._sent is None:
-            self.reset(observation)
-        assert self._sent is not None
         sensed = observation.sensed
-        inbox = observation.received()
-        self._sent.write(observation.step, observation.positions_m)
-        self._neighbours_m = self._sent.read(inbox)
-        return local_voronoi_cells(sensed.field, observation.positions_m, inbox.heard,
+        inbox = observation.inbox
+        if inbox is None:  # the perfect channel: every neighbour in range, where it is now
+            self._heard, self._neighbours_m = observation.graph, None
+        else:
+            if self._sent is None:
+                self._sent = MessageLog.for_inbox(inbox, observation.num_robots, 2)
+            self._sent.write(observation.step, observation.positions_m)
+            self._heard, self._neighbours_m = inbox.heard, self._sent.read(inbox)
+        return local_voronoi_cells(sensed.field, observation.positions_m, self._heard,
                                    sensed.robots, self.window_m, self._neighbours_m)  # fmt: skip
 
     def exact_cell(self, observation: Observation, robot: int) -> np.ndarray:
@@ -161,8 +165,12 @@ class DecentralizedCVT(_CentroidSeeking):
         centre = np.floor(positions[robot] / r + 0.5).astype(int)
         lo = np.maximum(centre - half, 0) * r
         hi = np.minimum(centre + half, field.shape) * r
-        heard = observation.received().heard
-        neighbours = self._neighbours_m[heard.ptr[robot] : heard.ptr[robot + 1]]
+        heard = self._heard
+        assert heard is not None, "exact_cell follows cells_for"
+        if self._neighbours_m is None:
+            neighbours = positions[heard.neighbours(robot)]
+        else:
+            neighbours = self._neighbours_m[heard.ptr[robot] : heard.ptr[robot + 1]]
         return voronoi_polygon(positions[robot], neighbours, box_polygon(*lo, *hi))
 
 

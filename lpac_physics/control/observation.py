@@ -34,10 +34,6 @@ class Observation:
     inbox: Inbox | None = None
     present: np.ndarray | None = None
 
-    def received(self) -> Inbox:
-        """The inbox, the perfect channel's when none was given."""
-        return Inbox.fresh(self.step, self.graph) if self.inbox is None else self.inbox
-
     @property
     def num_robots(self) -> int:
         return len(self.positions_m)
