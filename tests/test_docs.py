@@ -66,3 +66,15 @@ def test_readme_images_exist(image):
 
 def test_readme_has_a_picture():
     assert re.search(r"!\[[^\]]*\]\(docs/[^)]+\.png\)", README.read_text(encoding="utf-8"))
+
+
+DOCUMENTS = [README, *sorted((ROOT / "docs").glob("*.md"))]
+
+
+@pytest.mark.parametrize("document", DOCUMENTS, ids=lambda p: p.name)
+def test_relative_links_point_at_files(document):
+    text = document.read_text(encoding="utf-8")
+    targets = re.findall(r"\]\(([^)\s]+)\)", text)
+    local = [t.split("#", 1)[0] for t in targets if not re.match(r"[a-z]+:|#", t)]
+    missing = [t for t in local if t and not (document.parent / t).exists()]
+    assert not missing, f"{document.name} links to missing files: {missing}"

@@ -144,15 +144,15 @@ def test_on_mujoco_quadrotors():
     env.close()
 
 
-def test_the_readme_example_runs(capsys):
+def test_the_guide_example_runs(capsys):
     from pathlib import Path
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
-    code = readme.split("from lpac_physics.envs import LPACAgents", 1)[1].split("```", 1)[0]
+    guide = (Path(__file__).resolve().parents[1] / "docs" / "GUIDE.md").read_text(encoding="utf-8")
+    code = guide.split("from lpac_physics.envs import LPACAgents", 1)[1].split("```", 1)[0]
     code = "import numpy as np\nfrom lpac_physics.envs import LPACAgents" + code
-    # the README's world, for 20 steps instead of 900
+    # the guide's world, for 20 steps instead of 900
     code = code.replace('"world.size_m": 724.0}', '"world.size_m": 724.0, "run.steps": 20}')
-    exec(compile(code, "README.md", "exec"), {})
+    exec(compile(code, "docs/GUIDE.md", "exec"), {})
     lpac_cost, random_cost = (float(v) for v in capsys.readouterr().out.split())
     assert 0 < lpac_cost < random_cost  # random flying barely changes the cost (1.004 here)
 

@@ -197,10 +197,10 @@ def test_missing_required_key_and_missing_file(tmp_path):
         load_sweep(tmp_path / "none.toml")
 
 
-def test_the_readme_example_is_a_valid_sweep(tmp_path):
+def test_the_guide_example_is_a_valid_sweep(tmp_path):
     root = Path(__file__).resolve().parents[1]
-    readme = (root / "README.md").read_text(encoding="utf-8")
-    block = readme.split("```toml\n[sweep]\n", 1)[1].split("```", 1)[0]
+    guide = (root / "docs" / "GUIDE.md").read_text(encoding="utf-8")
+    block = guide.split("```toml\n[sweep]\n", 1)[1].split("```", 1)[0]
     text = "[sweep]\n" + block.replace('"paper.toml"', f'"{root / "scenarios" / "paper.toml"}"')
     (tmp_path / "sweep.toml").write_text(text, encoding="utf-8")
     spec = load_sweep(tmp_path / "sweep.toml")

@@ -8,7 +8,7 @@ worker dies is retried by Ray and rewrites the same file, so nothing is lost or 
 Results do not depend on where a task runs: every world is a function of its seed only.
 
 Ray 2.60 binds its gRPC services to the wildcard address even for a node on 127.0.0.1, so a
-cluster this map starts listens on every interface (README, "On a Ray cluster").
+cluster this map starts listens on every interface (docs/GUIDE.md, "Sweeps and clusters").
 """
 
 from __future__ import annotations
