@@ -68,8 +68,8 @@ def step_ms(
     name: str, scenario: Scenario, field: ImportanceField, starts: np.ndarray, steps: int
 ) -> tuple[float, SensedMaps]:
     """Median wall time of one step of the run loop (``sim.runner``, kinematic, unscored) over
-    the first ``steps`` steps from ``starts`` (the median, because this machine is shared and
-    noisy), and the sensed maps it ends with. The controller's first answer (compilation,
+    the first ``steps`` steps from ``starts`` (the median, which a
+    loaded machine moves least), and the sensed maps it ends with. The controller's first answer (compilation,
     caches) is not timed."""
     c = scenario.control
     clock = StepClock()

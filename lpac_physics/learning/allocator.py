@@ -3,7 +3,7 @@
 A training batch of 16 graphs puts 512 maps through the CNN: each activation is 512 x 32 x 30 x
 30 floats, about 59 MB. glibc serves a block above its mmap threshold (at most 32 MiB) with a
 fresh ``mmap`` and unmaps it on free, so every forward and backward pass faulted its whole
-working set in again: measured on the 2-core EPYC, BatchNorm and LeakyReLU took longer than the
+working set in again, and BatchNorm and LeakyReLU took longer than the
 convolutions. With malloc's mmap off and the trim threshold raised, freed blocks stay mapped and
 are reused: training went from 15.8 to 29 samples/s (BENCHMARKS.md). The price is that the
 process keeps its peak heap until it exits, which suits a training process.

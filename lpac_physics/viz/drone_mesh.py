@@ -3,7 +3,7 @@
 A browser draws each mesh with a draw call of its own. Drawn geom by geom, 32 X500s are 416
 draw calls, and on a machine without a GPU (WebGL on the CPU, SwiftShader) their per-call cost
 made each redraw of the paper's world take 0.26 s of CPU, 0.09 s with the drones hidden
-(measured 2026-12-17 on this 2-core VM, headless Chromium at 900 x 600). Merged by colour and
+(headless Chromium at 900 x 600 on 2 cores). Merged by colour and
 opacity they are 3 calls per drone.
 
 ``Triangles`` carry their own vertex normals (flat faces on boxes and caps, smooth sides on
