@@ -68,9 +68,9 @@ def step_ms(
     name: str, scenario: Scenario, field: ImportanceField, starts: np.ndarray, steps: int
 ) -> tuple[float, SensedMaps]:
     """Median wall time of one step of the run loop (``sim.runner``, kinematic, unscored) over
-    the first ``steps`` steps from ``starts`` (the median, which a
-    loaded machine moves least), and the sensed maps it ends with. The controller's first answer (compilation,
-    caches) is not timed."""
+    the first ``steps`` steps from ``starts`` (the median, which a loaded machine moves least),
+    and the sensed maps it ends with. The controller's first answer (compilation, caches) is
+    not timed."""
     c = scenario.control
     clock = StepClock()
     points = KinematicSwarm(starts, field.size_m, c.dt_s, c.max_speed_mps)

@@ -1,7 +1,7 @@
 """The bridge's pieces without sockets: frames and geodesy, PX4 mode encoding, parameters
 (bytewise integers), stream schedules, the codec and signing keys, and the swarm methods the
-bridge added (sliced stepping equals ``step``, per-drone phases, yaw setpoints), and PX4's
-takeoff altitude rule."""
+bridge added (sliced stepping equals ``step``, per-drone phases, yaw setpoints), PX4's
+takeoff altitude rule, and the batched telemetry frames against pymavlink's own packer."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from lpac_physics.mavlink import px4
-from lpac_physics.mavlink.codec import Codec, SeenSignatures, load_signing_key
+from lpac_physics.mavlink.codec import Codec, SeenSignatures, encode_batch, load_signing_key
 from lpac_physics.mavlink.coordinates import (
     Q_FLU_FRD,
     Q_NED_ENU,
@@ -27,7 +27,7 @@ from lpac_physics.mavlink.coordinates import (
 from lpac_physics.mavlink.fleet import Vehicles
 from lpac_physics.mavlink.px4_params import ParamStore, float_as_int, int_as_float
 from lpac_physics.mavlink.settings import FlyConfig, ServeConfig
-from lpac_physics.mavlink.telemetry import StreamSchedule
+from lpac_physics.mavlink.telemetry import StreamSchedule, Telemetry
 from lpac_physics.physics.swarm import Mode, MujocoSwarm
 
 STARTS = np.array([[40.0, 40.0], [60.0, 40.0]])
@@ -298,3 +298,60 @@ def test_takeoff_in_the_air_never_descends():
     vehicles.command(0, mavlink.MAV_CMD_NAV_TAKEOFF, (0,) * 6 + (488.0 + 10.0,), 0.0, estimate)
     assert vehicles.swarm.altitude_setpoints_m[0] == pytest.approx(30.0)
     assert vehicles.notices[-1].text == "Already higher than takeoff altitude"
+
+
+def _codecs(seqs: list[int]) -> list[Codec]:
+    codecs = [Codec(i + 1, 1) for i in range(len(seqs))]
+    for c, seq in zip(codecs, seqs, strict=True):
+        c.mav.seq = seq
+    return codecs
+
+
+def test_batched_telemetry_frames_are_pymavlinks_byte_for_byte():
+    """Every stream and requested message, built for all vehicles at once and framed by
+    ``encode_batch``, equals the same vehicle's pymavlink message packed by pymavlink, in
+    states that reach every branch (armed or not, modes, negative angles and altitudes)."""
+    rng = np.random.default_rng(3)
+    vehicles = _vehicles()
+    telemetry = Telemetry(vehicles, GeoOrigin(47.397742, 8.545594, 488.0))
+    st, n = vehicles.state, 2
+    ks = np.arange(n)
+    checked = 0
+    for trial in range(20):
+        st.armed[:] = rng.random(n) < 0.5
+        st.main_mode[:] = rng.integers(1, 8, n)
+        st.sub_mode[:] = rng.integers(0, 8, n)
+        st.applied_raw[:] = rng.normal(0, 50, st.applied_raw.shape)
+        st.applied_mask[:] = rng.integers(0, 4096, n)
+        st.yaw_sp[:] = rng.uniform(-4, 4, n)
+        st.yaw_rate[:] = rng.normal(0, 1, n)
+        snap = telemetry.snapshot(0.1 * (trial + 1))
+        for name in ("roll", "pitch", "yaw", "alt_m", "lat_deg", "lon_deg"):
+            getattr(snap, name)[:] += rng.normal(0, 3, n)
+        snap.velocity_ned[:] = rng.normal(0, 5, (n, 3))
+        for msg_id in telemetry.builders:
+            seqs = rng.integers(0, 256, n).tolist()
+            fast = telemetry.frames(msg_id, snap, ks, batch := _codecs(seqs))
+            plain = [c.encode(telemetry.message(msg_id, snap, k))
+                     for c, k in zip(_codecs(seqs), range(n), strict=True)]  # fmt: skip
+            assert fast == plain, mavlink.mavlink_map[msg_id].msgname
+            assert [c.mav.seq for c in batch] == [(q + 1) % 256 for q in seqs]
+            checked += 1
+    assert checked == 20 * len(telemetry.builders)
+    parsed = Codec(200, 1).decode(b"".join(fast))
+    assert [m.get_srcSystem() for m in parsed] == [1, 2]
+
+
+def test_batched_frames_trim_trailing_zeros_and_refuse_signed_links(tmp_path):
+    zero = encode_batch(_codecs([7]), mavlink.MAVLink_timesync_message, (0, 0))
+    assert zero == [_codecs([7])[0].encode(mavlink.MAVLink_timesync_message(0, 0))]
+    assert zero[0][1] == 1  # an all-zero payload keeps one byte
+    arrays = (np.array([1, 2]), 0, 0, 0, 0, np.array([[1, 2, 3, 4, 5, 6, 7, 8], [0] * 8]))
+    frames = encode_batch(_codecs([0, 0]), mavlink.MAVLink_autopilot_version_message,
+                          (*arrays, (0,) * 8, (0,) * 8, 0, 0, 9, (0,) * 18))  # fmt: skip
+    assert frames[0] == _codecs([0])[0].encode(mavlink.MAVLink_autopilot_version_message(
+        1, 0, 0, 0, 0, [1, 2, 3, 4, 5, 6, 7, 8], [0] * 8, [0] * 8, 0, 0, 9, [0] * 18))
+    assert encode_batch([], mavlink.MAVLink_timesync_message, (0, 0)) == []
+    signed = Codec(1, 1, key=bytes(range(32)))
+    with pytest.raises(ValueError, match="signed"):
+        encode_batch([signed], mavlink.MAVLink_timesync_message, (0, 0))

@@ -3,12 +3,17 @@ from one system/component, optional signing (a 32-byte key shared with the peers
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import re
+import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink
 
 from lpac_physics.interrupts import is_interrupt
@@ -171,3 +176,83 @@ class Codec:
 
 
 _reject_unsigned: Callable[[mavlink.MAVLink, int], bool] = lambda mav, msg_id: False  # noqa: E731
+
+
+# --- many messages of one type at once ------------------------------------------------------------
+_NUMPY_OF_STRUCT = {"Q": "<u8", "q": "<i8", "I": "<u4", "i": "<i4", "H": "<u2", "h": "<i2",
+                    "B": "u1", "b": "i1", "f": "<f4", "d": "<f8", "c": "S1"}  # fmt: skip
+Columns = Sequence  # per constructor field: one value for every message, or one per message
+
+
+@dataclass(frozen=True)
+class WireLayout:
+    """A MAVLink message type's payload as a NumPy structured dtype in wire order (the order
+    and types of pymavlink's own packer), with what its frames need besides."""
+
+    message_class: type
+    dtype: np.dtype
+    crc_extra: bytes  # the one byte the CRC accumulates after the frame
+
+    @staticmethod
+    @functools.cache
+    def of(message_class: type) -> WireLayout:
+        fmt = message_class.unpacker.format
+        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+        tokens = re.findall(r"(\d*)([A-Za-z])", fmt.lstrip("<"))
+        names = message_class.ordered_fieldnames
+        if len(tokens) != len(names):
+            raise ValueError(f"{message_class.__name__}: cannot map {fmt!r} onto {names}")
+        fields = []
+        for name, (count, code) in zip(names, tokens, strict=True):
+            if code == "s":
+                fields.append((name, f"S{count}"))
+            elif count and int(count) > 1:
+                fields.append((name, _NUMPY_OF_STRUCT[code], (int(count),)))
+            else:
+                fields.append((name, _NUMPY_OF_STRUCT[code]))
+        return WireLayout(message_class, np.dtype(fields), bytes([message_class.crc_extra]))
+
+    def payloads(self, columns: Columns, count: int) -> np.ndarray:
+        """(count, payload size) bytes: the constructor's fields in ``columns`` (in the order
+        of ``message_class.fieldnames``; fields left out are 0, as pymavlink's defaults)."""
+        names = self.message_class.fieldnames
+        if len(columns) > len(names):
+            raise ValueError(f"{self.message_class.__name__}: {len(columns)} columns for "
+                             f"{len(names)} fields")  # fmt: skip
+        table = np.zeros(count, dtype=self.dtype)
+        for name, column in zip(names, columns, strict=False):
+            table[name] = column
+        return table.view(np.uint8).reshape(count, self.dtype.itemsize)
+
+
+def encode_batch(codecs: Sequence[Codec], message_class: type, columns: Columns) -> list[bytes]:
+    """One message of ``message_class`` through each of ``codecs`` (unsigned), the i-th made of
+    row i of ``columns``: the frames ``codec.encode(message_class(*row))`` gives, byte for byte,
+    each codec's sequence number moved on by one, at a fraction of the cost."""
+    if any(c.signed for c in codecs):
+        raise ValueError("encode_batch: signed links sign each frame; use Codec.encode")
+    n = len(codecs)
+    if n == 0:
+        return []
+    layout = WireLayout.of(message_class)
+    body = layout.payloads(columns, n)
+    size = body.shape[1]
+    nonzero = body[:, ::-1] != 0  # MAVLink 2 drops the payload's trailing zeros (keeps one byte)
+    lengths = np.where(nonzero.any(axis=1), size - nonzero.argmax(axis=1), 1)
+    msg_id = message_class.id
+    frames = np.zeros((n, 10 + size), dtype=np.uint8)
+    frames[:, 0] = mavlink.PROTOCOL_MARKER_V2
+    frames[:, 1] = lengths
+    frames[:, 4] = [c.mav.seq for c in codecs]
+    frames[:, 5] = [c.mav.srcSystem for c in codecs]
+    frames[:, 6] = [c.mav.srcComponent for c in codecs]
+    frames[:, 7:10] = (msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16)
+    frames[:, 10:] = body
+    extra = layout.crc_extra
+    out = []
+    for codec, row, length in zip(codecs, frames, lengths.tolist(), strict=True):
+        data = row[: 10 + length].tobytes()
+        out.append(data + struct.pack("<H", mcrf4xx(data[1:] + extra, 0xFFFF)))
+        codec.mav.seq = (codec.mav.seq + 1) % 256
+    return out
+

@@ -90,6 +90,11 @@ def custom_mode(main: int, sub: int = 0) -> int:
     return (int(sub) << 24) | (int(main) << 16)
 
 
+def custom_modes(main: np.ndarray, sub: np.ndarray) -> np.ndarray:
+    """``custom_mode`` of arrays of main and sub modes."""
+    return (np.asarray(sub, np.int64) << 24) | (np.asarray(main, np.int64) << 16)
+
+
 def split_custom_mode(value: int) -> tuple[int, int]:
     """(main_mode, sub_mode) of a packed custom_mode."""
     return (int(value) >> 16) & 0xFF, (int(value) >> 24) & 0xFF

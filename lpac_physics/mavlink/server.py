@@ -342,23 +342,38 @@ class MavlinkServer:
                first: mavlink.MAVLink_message | None = None) -> None:  # fmt: skip
         assert self._snap is not None
         msgs = ([first] if first is not None else []) + out.messages
-        msgs += [self.telemetry.builders[i](self._snap, k) for i in out.requested]
+        msgs += [self.telemetry.message(i, self._snap, k) for i in out.requested]
         if out.heartbeat:  # the new mode shows at once (MAVSDK waits for it)
-            msgs.append(self.telemetry.heartbeat(self._snap, k))
+            msgs.append(self.telemetry.message(mavlink.MAVLINK_MSG_ID_HEARTBEAT, self._snap, k))
         for msg in msgs:
             e.pending.append(e.codec.encode(msg))
         self._flush_notices()
 
     # --- sending ---------------------------------------------------------------------------------
     def _send_due(self) -> None:
-        snap = self._snap
+        """The streams due now, each message type for all its vehicles at once (a signed link
+        signs frame by frame); each vehicle's frames go out in message-id order, as the
+        schedule lists them."""
+        snap, telemetry = self._snap, self.telemetry
         assert snap is not None
-        builders = self.telemetry.builders
         for g in self.groups:
             rows, ids = g.schedule.due(self._time_s)
-            for k, msg_id in zip(rows.tolist(), ids.tolist(), strict=True):
-                e = g.endpoints[k]
-                e.pending.append(e.codec.encode(builders[msg_id](snap, k)))
+            if g.endpoints and g.endpoints[0].codec.signed:
+                for k, msg_id in zip(rows.tolist(), ids.tolist(), strict=True):
+                    e = g.endpoints[k]
+                    e.pending.append(e.codec.encode(telemetry.message(msg_id, snap, k)))
+                continue
+            if not len(ids):
+                continue
+            order = np.lexsort((rows, ids))
+            rows, ids = rows[order], ids[order]
+            starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]]).tolist()
+            for start, stop in zip(starts, [*starts[1:], len(ids)], strict=True):
+                ks = rows[start:stop]
+                endpoints = [g.endpoints[k] for k in ks.tolist()]
+                frames = telemetry.frames(int(ids[start]), snap, ks, [e.codec for e in endpoints])
+                for e, frame in zip(endpoints, frames, strict=True):
+                    e.pending.append(frame)
         self._flush_notices()
         self._flush()
 

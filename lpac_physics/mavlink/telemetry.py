@@ -16,6 +16,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from lpac_physics.mavlink import px4
+from lpac_physics.mavlink.codec import Codec, Columns, WireLayout, encode_batch
 from lpac_physics.mavlink.coordinates import (
     GeoOrigin,
     attitude_ned_frd,
@@ -28,7 +29,7 @@ from lpac_physics.mavlink.fleet import FlyableSwarm, Vehicles
 
 GRAVITY_MPS2 = 9.80665
 ESTIMATE_TAU_S = 1.0  # s; time constant of the estimate's GPS error filter
-_NAN21 = [float("nan")] * 21
+_NAN21 = (float("nan"),) * 21
 
 
 @dataclass(frozen=True)
@@ -78,25 +79,52 @@ class Telemetry:
         self._last_v = np.zeros((n, 3))
         self._last_t = 0.0
         self.home_lat, self.home_lon, self.home_alt = origin.to_geodetic(vehicles.state.home)
-        self.builders: dict[int, Callable[[Snapshot, int], mavlink.MAVLink_message]] = {
-            mavlink.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: self.attitude,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self.attitude_quaternion,
-            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.local_position,
-            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position,
-            mavlink.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
-            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
-            mavlink.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
-            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: self.gps_raw,
-            mavlink.MAVLINK_MSG_ID_ALTITUDE: self.altitude,
-            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: self.battery,
-            mavlink.MAVLINK_MSG_ID_VFR_HUD: self.vfr_hud,
-            mavlink.MAVLINK_MSG_ID_ODOMETRY: self.odometry,
-            mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: self.highres_imu,
-            mavlink.MAVLINK_MSG_ID_TIMESYNC: self.timesync,
-            mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self.position_target,
-            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
-        }
+        M = mavlink
+        # what each stream or requested message is, and its fields for the vehicles ks
+        self.builders: dict[int, tuple[type, Callable[[Snapshot, np.ndarray], Columns]]] = {
+            M.MAVLINK_MSG_ID_HEARTBEAT: (M.MAVLink_heartbeat_message, self.heartbeat),
+            M.MAVLINK_MSG_ID_ATTITUDE: (M.MAVLink_attitude_message, self.attitude),
+            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+                (M.MAVLink_attitude_quaternion_message, self.attitude_quaternion),
+            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                (M.MAVLink_local_position_ned_message, self.local_position),
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+                (M.MAVLink_global_position_int_message, self.global_position),
+            M.MAVLINK_MSG_ID_SYS_STATUS: (M.MAVLink_sys_status_message, self.sys_status),
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+                (M.MAVLink_extended_sys_state_message, self.extended_sys_state),
+            M.MAVLINK_MSG_ID_HOME_POSITION: (M.MAVLink_home_position_message, self.home_position),
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: (M.MAVLink_gps_raw_int_message, self.gps_raw),
+            M.MAVLINK_MSG_ID_ALTITUDE: (M.MAVLink_altitude_message, self.altitude),
+            M.MAVLINK_MSG_ID_BATTERY_STATUS: (M.MAVLink_battery_status_message, self.battery),
+            M.MAVLINK_MSG_ID_VFR_HUD: (M.MAVLink_vfr_hud_message, self.vfr_hud),
+            M.MAVLINK_MSG_ID_ODOMETRY: (M.MAVLink_odometry_message, self.odometry),
+            M.MAVLINK_MSG_ID_HIGHRES_IMU: (M.MAVLink_highres_imu_message, self.highres_imu),
+            M.MAVLINK_MSG_ID_TIMESYNC: (M.MAVLink_timesync_message, self.timesync),
+            M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+                (M.MAVLink_position_target_local_ned_message, self.position_target),
+            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                (M.MAVLink_autopilot_version_message, self.autopilot_version),
+        }  # fmt: skip
+
+    def frames(self, msg_id: int, s: Snapshot, ks: np.ndarray, codecs: list[Codec]) -> list[bytes]:
+        """Message ``msg_id`` of vehicle ks[i] through codecs[i] (unsigned), all at once."""
+        message_class, build = self.builders[msg_id]
+        return encode_batch(codecs, message_class, build(s, ks))
+
+    def message(self, msg_id: int, s: Snapshot, k: int) -> mavlink.MAVLink_message:
+        """Message ``msg_id`` of vehicle k as a pymavlink message (for a signed link or a reply)."""
+        message_class, build = self.builders[msg_id]
+        columns = build(s, np.array([k]))
+        lengths = WireLayout.of(message_class).dtype
+        args = []
+        for name, column in zip(message_class.fieldnames, columns, strict=False):
+            array_field = lengths[name].shape != ()
+            per_vehicle = np.ndim(column) == (2 if array_field else 1)
+            value = np.asarray(column)[0] if per_vehicle else column
+            args.append([v.item() for v in np.asarray(value)] if array_field else
+                        np.asarray(value).item())  # fmt: skip
+        return message_class(*args)
 
     def snapshot(self, time_s: float) -> Snapshot:
         sw, v = self.swarm, self.vehicles
@@ -130,130 +158,125 @@ class Telemetry:
             accel, vel_body, lat, lon, alt, flat, flon, v.landed_state(), v.system_status(),
         )  # fmt: skip
 
-    # --- messages of vehicle k -------------------------------------------------------------------
-    def heartbeat(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
+    # --- fields of the vehicles ks, in each message's constructor order -------------------------
+    def heartbeat(self, s: Snapshot, ks: np.ndarray) -> Columns:
         st = self.vehicles.state
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if st.armed[k]:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        mode = px4.custom_mode(st.main_mode[k], st.sub_mode[k])
-        return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, mode,
-            int(s.system_status[k]), 3,
+        base = np.where(st.armed[ks], mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                        | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
+                        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)  # fmt: skip
+        mode = px4.custom_modes(st.main_mode[ks], st.sub_mode[ks])
+        return (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, mode,
+                s.system_status[ks], 3)  # fmt: skip
+
+    def attitude(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        r = s.rates_frd[ks]
+        return (s.time_boot_ms, s.roll[ks], s.pitch[ks], s.yaw[ks], r[:, 0], r[:, 1], r[:, 2])
+
+    def attitude_quaternion(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        q, r = s.quaternion[ks], s.rates_frd[ks]
+        return (s.time_boot_ms, q[:, 0], q[:, 1], q[:, 2], q[:, 3], r[:, 0], r[:, 1], r[:, 2],
+                (0.0, 0.0, 0.0, 0.0))  # fmt: skip
+
+    def local_position(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        p, v = s.position_ned[ks], s.velocity_ned[ks]
+        return (s.time_boot_ms, p[:, 0], p[:, 1], p[:, 2], v[:, 0], v[:, 1], v[:, 2])
+
+    def global_position(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        v, alt = s.velocity_ned[ks], s.alt_m[ks]
+        return (
+            s.time_boot_ms, _e7(s.lat_deg[ks]), _e7(s.lon_deg[ks]), _mm(alt),
+            _mm(alt - self.home_alt[ks]), _cm(v[:, 0]), _cm(v[:, 1]), _cm(v[:, 2]),
+            _centidegrees(np.degrees(s.yaw[ks])),
         )  # fmt: skip
 
-    def attitude(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        r = s.rates_frd[k]
-        return mavlink.MAVLink_attitude_message(
-            s.time_boot_ms, s.roll[k], s.pitch[k], s.yaw[k], r[0], r[1], r[2]
-        )
+    def sys_status(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        ok = np.where(s.system_status[ks] != mavlink.MAV_STATE_EMERGENCY, px4.SENSORS, 0)
+        return (px4.SENSORS, px4.SENSORS, ok, 200, 16200, 1000, 100, 0, 0, 0, 0, 0, 0)
 
-    def attitude_quaternion(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        q, r = s.quaternion[k], s.rates_frd[k]
-        return mavlink.MAVLink_attitude_quaternion_message(
-            s.time_boot_ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2], (0.0, 0.0, 0.0, 0.0)
-        )
+    def extended_sys_state(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        return (mavlink.MAV_VTOL_STATE_UNDEFINED, s.landed_state[ks])
 
-    def local_position(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        p, v = s.position_ned[k], s.velocity_ned[k]
-        return mavlink.MAVLink_local_position_ned_message(
-            s.time_boot_ms, p[0], p[1], p[2], v[0], v[1], v[2]
-        )
-
-    def global_position(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        v = s.velocity_ned[k]
-        hdg = int(np.degrees(s.yaw[k]) % 360.0 * 100.0) % 36000
-        return mavlink.MAVLink_global_position_int_message(
-            s.time_boot_ms, _e7(s.lat_deg[k]), _e7(s.lon_deg[k]), int(s.alt_m[k] * 1000),
-            int((s.alt_m[k] - self.home_alt[k]) * 1000), _cm(v[0]), _cm(v[1]), _cm(v[2]), hdg,
-        )  # fmt: skip
-
-    def sys_status(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        ok = px4.SENSORS if s.system_status[k] != mavlink.MAV_STATE_EMERGENCY else 0
-        return mavlink.MAVLink_sys_status_message(
-            px4.SENSORS, px4.SENSORS, ok, 200, 16200, 1000, 100, 0, 0, 0, 0, 0, 0
-        )
-
-    def extended_sys_state(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        return mavlink.MAVLink_extended_sys_state_message(
-            mavlink.MAV_VTOL_STATE_UNDEFINED, int(s.landed_state[k])
-        )
-
-    def home_position(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        return mavlink.MAVLink_home_position_message(
-            _e7(self.home_lat[k]), _e7(self.home_lon[k]), int(self.home_alt[k] * 1000),
+    def home_position(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        return (
+            _e7(self.home_lat[ks]), _e7(self.home_lon[ks]), _mm(self.home_alt[ks]),
             0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, s.time_usec,
         )  # fmt: skip
 
-    def gps_raw(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        v = s.velocity_ned[k]
-        cog = int(np.degrees(np.arctan2(v[1], v[0])) % 360.0 * 100.0) % 36000
-        return mavlink.MAVLink_gps_raw_int_message(
-            s.time_usec, mavlink.GPS_FIX_TYPE_3D_FIX, _e7(s.fix_lat_deg[k]),
-            _e7(s.fix_lon_deg[k]), int(s.alt_m[k] * 1000), 70, 100, _cm(np.hypot(v[0], v[1])),
-            cog, 12,
+    def gps_raw(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        v = s.velocity_ned[ks]
+        return (
+            s.time_usec, mavlink.GPS_FIX_TYPE_3D_FIX, _e7(s.fix_lat_deg[ks]),
+            _e7(s.fix_lon_deg[ks]), _mm(s.alt_m[ks]), 70, 100, _cm(np.hypot(v[:, 0], v[:, 1])),
+            _centidegrees(np.degrees(np.arctan2(v[:, 1], v[:, 0]))), 12,
         )  # fmt: skip
 
-    def altitude(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        a, rel = s.alt_m[k], s.alt_m[k] - self.home_alt[k]
-        return mavlink.MAVLink_altitude_message(
-            s.time_usec, a, a, -s.position_ned[k, 2], rel, float("nan"), rel
-        )
+    def altitude(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        a = s.alt_m[ks]
+        rel = a - self.home_alt[ks]
+        return (s.time_usec, a, a, -s.position_ned[ks, 2], rel, float("nan"), rel)
 
-    def battery(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        cells = [4050] * 4 + [65535] * 6
-        return mavlink.MAVLink_battery_status_message(
-            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, cells,
-            1000, -1, -1, 100,
+    def battery(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        return (0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500,
+                _CELLS_MV, 1000, -1, -1, 100)  # fmt: skip
+
+    def vfr_hud(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        v = s.velocity_ned[ks]
+        speed = np.hypot(v[:, 0], v[:, 1])
+        heading = np.trunc(np.degrees(s.yaw[ks]) % 360.0).astype(np.int64) % 360
+        throttle = np.where(s.landed_state[ks] != mavlink.MAV_LANDED_STATE_ON_GROUND, 50, 0)
+        return (speed, speed, heading, throttle, s.alt_m[ks], -v[:, 2])
+
+    def odometry(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        p, r, v_body = s.position_ned[ks], s.rates_frd[ks], s.velocity_frd[ks]
+        return (
+            s.time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, p[:, 0],
+            p[:, 1], p[:, 2], s.quaternion[ks], v_body[:, 0], v_body[:, 1], v_body[:, 2],
+            r[:, 0], r[:, 1], r[:, 2], _NAN21, _NAN21, 0, mavlink.MAV_ESTIMATOR_TYPE_GPS_INS, 100,
         )  # fmt: skip
 
-    def vfr_hud(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        v = s.velocity_ned[k]
-        speed = float(np.hypot(v[0], v[1]))
-        heading = int(np.degrees(s.yaw[k]) % 360.0) % 360
-        throttle = 50 if s.landed_state[k] != mavlink.MAV_LANDED_STATE_ON_GROUND else 0
-        return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, throttle, s.alt_m[k], -v[2])
+    def highres_imu(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        a, r, alt = s.accel_frd[ks], s.rates_frd[ks], s.alt_m[ks]
+        pressure_hpa = 1013.25 - 0.12 * (alt - self.home_alt[ks])
+        return (s.time_usec, a[:, 0], a[:, 1], a[:, 2], r[:, 0], r[:, 1], r[:, 2], 0.21, 0.01,
+                0.42, pressure_hpa, 0.0, alt, 25.0, 0x1FFF)  # fmt: skip
 
-    def odometry(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        p, q, r, v_body = s.position_ned[k], s.quaternion[k], s.rates_frd[k], s.velocity_frd[k]
-        return mavlink.MAVLink_odometry_message(
-            s.time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, p[0], p[1],
-            p[2], list(q), v_body[0], v_body[1], v_body[2], r[0], r[1], r[2], _NAN21, _NAN21,
-            0, mavlink.MAV_ESTIMATOR_TYPE_GPS_INS, 100,
-        )  # fmt: skip
+    def timesync(self, s: Snapshot, ks: np.ndarray) -> Columns:
+        return (0, int(s.time_s * 1e9))
 
-    def highres_imu(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        a, r = s.accel_frd[k], s.rates_frd[k]
-        return mavlink.MAVLink_highres_imu_message(
-            s.time_usec, a[0], a[1], a[2], r[0], r[1], r[2], 0.21, 0.01, 0.42, 1013.25 -
-            0.12 * float(s.alt_m[k] - self.home_alt[k]), 0.0, float(s.alt_m[k]), 25.0, 0x1FFF,
-        )  # fmt: skip
-
-    def timesync(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        return mavlink.MAVLink_timesync_message(0, int(s.time_s * 1e9))
-
-    def position_target(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
+    def position_target(self, s: Snapshot, ks: np.ndarray) -> Columns:
         st = self.vehicles.state
-        x, y, z, vx, vy, vz = (float(a) for a in st.applied_raw[k])
-        return mavlink.MAVLink_position_target_local_ned_message(
-            s.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, int(st.applied_mask[k]), x, y, z,
-            vx, vy, vz, 0.0, 0.0, 0.0, float(np.pi / 2 - st.yaw_sp[k]), -float(st.yaw_rate[k]),
+        raw = st.applied_raw[ks]
+        return (
+            s.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, st.applied_mask[ks], raw[:, 0],
+            raw[:, 1], raw[:, 2], raw[:, 3], raw[:, 4], raw[:, 5], 0.0, 0.0, 0.0,
+            np.pi / 2 - st.yaw_sp[ks], -st.yaw_rate[ks],
         )  # fmt: skip
 
-    def autopilot_version(self, s: Snapshot, k: int) -> mavlink.MAVLink_message:
+    def autopilot_version(self, s: Snapshot, ks: np.ndarray) -> Columns:
         version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL
-        return mavlink.MAVLink_autopilot_version_message(
-            px4.CAPABILITIES, version, version, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
-            int(self.vehicles.system_ids[k]), [0] * 18,
-        )  # fmt: skip
+        return (px4.CAPABILITIES, version, version, 0, 0, _ZEROS8, _ZEROS8, _ZEROS8, 0, 0,
+                self.vehicles.system_ids[ks], _ZEROS18)  # fmt: skip
 
 
-def _e7(deg: float) -> int:
-    return int(round(float(deg) * 1e7))
+_CELLS_MV = (4050,) * 4 + (65535,) * 6  # four cells, the rest unused (UINT16_MAX)
+_ZEROS8 = (0,) * 8
+_ZEROS18 = (0,) * 18
 
 
-def _cm(v: float) -> int:
-    return min(max(round(float(v) * 100.0), -32768), 32767)
+def _e7(deg: np.ndarray) -> np.ndarray:
+    return np.rint(deg * 1e7).astype(np.int64)
+
+
+def _mm(m: np.ndarray) -> np.ndarray:
+    return np.trunc(m * 1000.0).astype(np.int64)
+
+
+def _cm(v: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(v * 100.0), -32768, 32767).astype(np.int64)
+
+
+def _centidegrees(deg: np.ndarray) -> np.ndarray:
+    return np.trunc(deg % 360.0 * 100.0).astype(np.int64) % 36000
 
 
 class StreamSchedule:
