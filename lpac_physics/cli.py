@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from lpac_physics import __version__
-from lpac_physics.atomic import write_text_atomic
+from lpac_physics.atomic import strict_json, write_text_atomic
 from lpac_physics.config import (
     BACKENDS,
     CONTROLLER_NAMES,
@@ -491,7 +491,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if live:
         sys.stderr.write("\n")
     if args.stats:
-        Path(args.stats).write_text(json.dumps(stats.to_json(), indent=1) + "\n")
+        Path(args.stats).write_text(strict_json(stats.to_json(), indent=1) + "\n")
     if not args.quiet:
         print(stats.line())
     return 0
@@ -559,11 +559,17 @@ def _add_mavlink_parsers(sub: argparse._SubParsersAction) -> None:
     fly.add_argument("--controller", default="decentralized-cvt",
                      help=f"{', '.join(CONTROLLER_NAMES)} or lpac:PATH")
     fly.add_argument("--steps", type=int, help="control steps (default run.steps)")
-    fly.add_argument("--seed", type=int, help="override the scenario's seed (its world)")
+    fly.add_argument("--seed", type=int, help="the scenario seed: its world and starts "
+                     "(default: the scenario's)")  # fmt: skip
     fly.add_argument("--out", help="output folder (default runs/fly-<scenario name>)")
     fly.add_argument("--ready-timeout", type=float, default=60.0,
                      help="wall seconds to wait for the vehicles at each stage")
     fly.set_defaults(func=cmd_fly)
+
+def _no_default(default: object) -> bool:
+    """None, a flag's False, an empty list or argparse's SUPPRESS (by identity: 0 is a default)."""
+    return default is None or default is False or default == [] or default is argparse.SUPPRESS
+
 
 class _HelpWithDefaults(argparse.HelpFormatter):
     """An option's help ends with its default, unless it has none or already names it."""
@@ -571,8 +577,8 @@ class _HelpWithDefaults(argparse.HelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""
         default = action.default
-        if (not action.option_strings or default in (None, False, [], argparse.SUPPRESS)
-                or "default" in text or text == argparse.SUPPRESS):  # fmt: skip
+        if (not action.option_strings or _no_default(default) or "default" in text
+                or text == argparse.SUPPRESS):  # fmt: skip
             return action.help
         return f"{text} (default: %(default)s)"
 
@@ -598,7 +604,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--controller", action="append", metavar="NAME",
         help=f"controller to run (repeatable): {', '.join(CONTROLLER_NAMES)} or lpac:PATH",
     )  # fmt: skip
-    run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--seed", type=int, help="the scenario seed: its world and starts "
+                     "(default: the scenario's)")  # fmt: skip
     run.add_argument("--steps", type=int, help="override run.steps")
     run.add_argument("--out", help="output folder (default runs/<scenario name>)")
     run.add_argument("--force", action="store_true",
@@ -622,7 +629,9 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("scenario", nargs="?", help="scenario TOML; omitted = the paper's setting")
     gen.add_argument("--out", required=True, help="dataset folder (resumed if it exists)")
     gen.add_argument("--worlds", type=int, required=True, help="number of random worlds")
-    gen.add_argument("--seed", dest="seed_base", type=int, default=0, help="base seed of worlds")
+    gen.add_argument("--seed", dest="seed_base", type=int, default=0,
+                     help="base seed of the family of worlds, as eval's (training data uses 0, "
+                     "eval's test worlds 1000, its selection worlds 2000)")  # fmt: skip
     gen.add_argument("--every", type=int, default=5, help="store a sample every N steps")
     gen.add_argument(
         "--episode", choices=("until-converged", "fixed"),
@@ -700,7 +709,9 @@ def build_parser() -> argparse.ArgumentParser:
         "~7x slower",
     )  # fmt: skip
     train.add_argument("--device", help="where to train: cpu (default), cuda, cuda:N")
-    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--seed", type=int, default=0,
+                       help="seed of the training: initial weights, validation split, sample "
+                       "order and symmetries")  # fmt: skip
     train.add_argument("--init", metavar="POLICY", help="start from this policy file's weights")
     train.add_argument("--max-samples", type=int, default=0, help="cap samples per epoch")
     train.add_argument(
@@ -758,7 +769,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--worlds", type=int, default=20, help="number of random worlds M")
     ev.add_argument("--steps", type=int, help="steps T (default: the scenario's run.steps)")
     ev.add_argument("--seed", dest="seed_base", type=int, default=1000,
-                    help="base seed of the worlds (training data uses 0)")  # fmt: skip
+                    help="base seed of the family of worlds, as generate's (training data "
+                    "uses 0, the test worlds 1000, the selection worlds 2000)")  # fmt: skip
     ev.add_argument("--out", help="output folder (default runs/eval-<scenario name>)")
     ev.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
     _add_executor(ev)

@@ -270,8 +270,23 @@ def _bad_inputs(d: Path) -> dict[str, tuple[list[str], list[str]]]:
     outside_features = write(d / "far.json", '[{"mean": [5000, 5000], "sigma": 10, "scale": 5}]')
     far = write(d / "far.toml", SMALL_TOML.replace("num_features = 4", f"features_file = "
                                                    f"'{outside_features}'"))  # fmt: skip
+    two = write(d / "two.csv", "10,10\n20,20\n")
+    count = write(d / "count.toml", SMALL_TOML.replace("count = 6", f"count = 6\npositions_file"
+                                                       f" = '{two}'"))  # fmt: skip
+    nested = write(d / "nested.json", "[" * 100_000 + "]" * 100_000)
+    deep = write(d / "deep.toml", SMALL_TOML.replace("num_features = 4", f"features_file = "
+                                                     f"'{nested}'"))  # fmt: skip
+    long_name = d / "long.toml"  # written once: 50 MB
+    if not long_name.exists():
+        write(long_name, SMALL_TOML.replace('"small"', '"' + "x" * 50_000_000 + '"'))
     small = str(d / "small.toml")
     return {
+        "positions_file of another count": (
+            [str(count)],
+            ["two.csv", "has 2 positions", "robots.count = 6"],
+        ),
+        "deeply nested features file": ([str(deep)], ["nested.json", "nested too deeply"]),
+        "50 MB name": ([str(long_name)], ["long.toml", "name"]),
         "unknown controller": (
             [small, "--controller", "clairvoyent"],
             ["clairvoyent", "clairvoyant"],
@@ -304,6 +319,9 @@ def _bad_inputs(d: Path) -> dict[str, tuple[list[str], list[str]]]:
 
 
 BAD_NAMES = [
+    "positions_file of another count",
+    "deeply nested features file",
+    "50 MB name",
     "unknown controller",
     "typo key",
     "invalid toml",
@@ -335,6 +353,7 @@ def test_bad_input_exits_2_with_one_error_line(
     assert code == 2, err
     assert err.startswith("lpac-physics: error: "), err
     assert err.endswith("\n") and err.count("\n") == 1, err
+    assert len(err) < 1000, err[:300]  # a 50 MB value is not echoed back
     assert "Traceback" not in err
     for fragment in fragments:
         assert fragment in err, (fragment, err)
@@ -557,8 +576,9 @@ def test_every_option_with_a_default_shows_it_in_its_help():
     for name, sub in commands.choices.items():
         text = " ".join(sub.format_help().split())
         for action in sub._actions:
-            if not action.option_strings or action.default in (None, False, [], argparse.SUPPRESS):
-                continue
+            d = action.default
+            if not action.option_strings or d is None or d is False or d in ([], argparse.SUPPRESS):
+                continue  # by identity: a default of 0 is shown too
             if action.help == argparse.SUPPRESS:
                 continue
             checked += 1

@@ -192,6 +192,11 @@ def _optional_float(c: Mapping[str, Any], key: str) -> float | None:
     return None if c.get(key) is None else float(c[key])
 
 
+def _float_or_nan(value: Any) -> float:
+    """A number of the report; null (how strict JSON writes NaN) or absent reads as NaN."""
+    return np.nan if value is None else float(value)
+
+
 def _controller(name: str, c: Any, where: str) -> ControllerStats:
     if not isinstance(c, Mapping):
         raise EvalOutputError(f"{where} is not a JSON object")
@@ -201,8 +206,8 @@ def _controller(name: str, c: Any, where: str) -> ControllerStats:
     return ControllerStats(
         name=name,
         ratio_to_clairvoyant=_optional_float(c, "ratio_to_clairvoyant"),
-        final_mean=float(c.get("final_mean", mean[-1])),
-        final_std=float(c.get("final_std", np.nan)),
+        final_mean=_float_or_nan(c.get("final_mean", mean[-1])),
+        final_std=_float_or_nan(c.get("final_std")),
         mean_curve=mean,
         std_curve=_curve(c, "std_curve", where, n),
         best_count_curve=_optional_curve(c, "best_count_curve", where, n),

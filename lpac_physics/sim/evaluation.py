@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from lpac_physics.atomic import write_text_atomic
+from lpac_physics.atomic import strict_json, write_text_atomic
 from lpac_physics.config import Scenario, same_scenario, to_toml
 from lpac_physics.job_folder import JobFolder
 from lpac_physics.parallel import ParallelMap, SerialMap
@@ -59,7 +59,7 @@ def evaluate_world(task: EvalTask) -> dict:
             "wall_time_s": r.wall_time_s,
             "comm": None if r.comm is None else r.comm.to_json(),
         }
-    write_text_atomic(Path(task.path), json.dumps(out) + "\n")
+    write_text_atomic(Path(task.path), strict_json(out) + "\n")
     return out
 
 
@@ -209,7 +209,7 @@ def summarise(
 
 def write_outputs(root: Path, report: EvalReport) -> None:
     """``eval.json`` and ``eval.csv``; the figures are ``viz.figures.write_eval_figures``'."""
-    write_text_atomic(root / "eval.json", json.dumps(report.to_json(), indent=1) + "\n")
+    write_text_atomic(root / "eval.json", strict_json(report.to_json(), indent=1) + "\n")
     lines = ["step," + ",".join(f"{c.name}_mean,{c.name}_std" for c in report.controllers)]
     for t in range(report.steps + 1):
         cells = (f"{c.mean_curve[t]:.8g},{c.std_curve[t]:.8g}" for c in report.controllers)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from lpac_physics.atomic import write_text_atomic
+from lpac_physics.atomic import strict_json, write_text_atomic
 from lpac_physics.config import ConfigError, Scenario, load_scenario, read_toml, resolve_paths
 from lpac_physics.job_folder import JobFolder, JobFolderError
 from lpac_physics.parallel import ParallelMap, SerialMap
@@ -312,7 +312,7 @@ def run_sweep(
             bar.advance()
     report = SweepReport(spec, tuple(reports[j] for j in range(len(jobs))),
                          time.perf_counter() - start)  # fmt: skip
-    write_text_atomic(root / SWEEP_FILE, json.dumps(report.to_json(), indent=1) + "\n")
+    write_text_atomic(root / SWEEP_FILE, strict_json(report.to_json(), indent=1) + "\n")
     write_text_atomic(root / "sweep.csv", report.csv_text())
     return report
 
