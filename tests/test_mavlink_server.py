@@ -767,6 +767,39 @@ def test_eleven_vehicles_and_a_ground_station_each_get_their_own_streams():
     assert set(seen["gcs"]) == set(range(1, 12))
 
 
+def test_a_fleet_beyond_px4s_ports_never_talks_to_itself():
+    """48 vehicles (PX4's layout would send vehicle 40's stream to vehicle 0's own socket):
+    every client port gets its own vehicle's telemetry and nothing else, and the server, which
+    no client has spoken to, decodes nothing."""
+    n = 48
+    with served(n, speed=1.0) as (server, cfg):
+        socks = []
+        for i in range(n):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            sock.bind(("127.0.0.1", cfg.api_ports(i)[1]))
+            sock.setblocking(False)
+            socks.append(sock)
+        seen = [dict[int, int]() for _ in range(n)]
+        parsers = [mavlink.MAVLink(None) for _ in range(n)]
+        end = time.perf_counter() + 3.0
+        while time.perf_counter() < end:
+            for i, sock in enumerate(socks):
+                try:
+                    data = sock.recv(65535)
+                except BlockingIOError:
+                    continue
+                for m in parsers[i].parse_buffer(data) or []:
+                    seen[i][m.get_srcSystem()] = seen[i].get(m.get_srcSystem(), 0) + 1
+            time.sleep(0.001)
+        received = server.stats().rx.messages
+        for sock in socks:
+            sock.close()
+    assert [sorted(s) for s in seen] == [[i + 1] for i in range(n)]
+    assert min(s[i + 1] for i, s in enumerate(seen)) > 20
+    assert received == 0
+
+
 def test_the_codec_drops_garbage_but_not_ctrl_c(monkeypatch):
     from lpac_physics.mavlink.codec import Codec
 
