@@ -98,7 +98,9 @@ class ChannelParams:
         return self.latency_steps + self.send_period_steps(message_floats) - 1
 
     @property
-    def lossless(self) -> bool:
+    def perfect(self) -> bool:
+        """The paper's channel: nothing lost, nothing late, no bandwidth limit, so lossless for
+        messages of any size (``Channel.lossless`` asks it for one message size)."""
         return self.packet_loss == 0.0 and self.latency_steps == 0 and self.bandwidth_floats == 0
 
 

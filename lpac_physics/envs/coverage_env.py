@@ -49,7 +49,7 @@ class CoverageParallelEnv(ParallelEnv):
     }  # fmt: skip
 
     def __init__(self, scenario: Scenario) -> None:
-        if not scenario.comm.channel().lossless:
+        if not scenario.comm.channel().perfect:
             raise ConfigError(
                 "the environment's agents observe their neighbours over the perfect channel; "
                 "set comm.packet_loss, comm.latency_steps and comm.bandwidth_floats to 0 (run "

@@ -320,7 +320,7 @@ def generate(
             f"; set it to {' or '.join(POINT_BACKENDS)} (kinematic-gps: GPS-measured points, "
             "the [physics] GPS model)"
         )
-    if not scenario.comm.channel().lossless or scenario.faults:
+    if not scenario.comm.channel().perfect or scenario.faults:
         raise DatasetError(
             "expert data records the perfect channel and every robot: set comm.packet_loss, "
             "comm.latency_steps and comm.bandwidth_floats to 0 and remove [[faults]]"
