@@ -351,27 +351,26 @@ class MavlinkServer:
 
     # --- sending ---------------------------------------------------------------------------------
     def _send_due(self) -> None:
-        """The streams due now, each message type for all its vehicles at once (a signed link
-        signs frame by frame); each vehicle's frames go out in message-id order, as the
-        schedule lists them."""
+        """The streams due now, each message type built for all its vehicles at once and, on
+        an unsigned link, framed at once too (a signed link signs frame by frame); each
+        vehicle's frames go out in message-id order, as the schedule lists them."""
         snap, telemetry = self._snap, self.telemetry
         assert snap is not None
         for g in self.groups:
             rows, ids = g.schedule.due(self._time_s)
-            if g.endpoints and g.endpoints[0].codec.signed:
-                for k, msg_id in zip(rows.tolist(), ids.tolist(), strict=True):
-                    e = g.endpoints[k]
-                    e.pending.append(e.codec.encode(telemetry.message(msg_id, snap, k)))
-                continue
             if not len(ids):
                 continue
             order = np.lexsort((rows, ids))
             rows, ids = rows[order], ids[order]
             starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]]).tolist()
             for start, stop in zip(starts, [*starts[1:], len(ids)], strict=True):
-                ks = rows[start:stop]
+                ks, msg_id = rows[start:stop], int(ids[start])
                 endpoints = [g.endpoints[k] for k in ks.tolist()]
-                frames = telemetry.frames(int(ids[start]), snap, ks, [e.codec for e in endpoints])
+                if endpoints[0].codec.signed:
+                    frames = [e.codec.encode(m) for e, m in
+                              zip(endpoints, telemetry.messages(msg_id, snap, ks), strict=True)]
+                else:
+                    frames = telemetry.frames(msg_id, snap, ks, [e.codec for e in endpoints])
                 for e, frame in zip(endpoints, frames, strict=True):
                     e.pending.append(frame)
         self._flush_notices()

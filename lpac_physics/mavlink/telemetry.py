@@ -112,19 +112,21 @@ class Telemetry:
         message_class, build = self.builders[msg_id]
         return encode_batch(codecs, message_class, build(s, ks))
 
-    def message(self, msg_id: int, s: Snapshot, k: int) -> mavlink.MAVLink_message:
-        """Message ``msg_id`` of vehicle k as a pymavlink message (for a signed link or a reply)."""
+    def messages(self, msg_id: int, s: Snapshot, ks: np.ndarray) -> list[mavlink.MAVLink_message]:
+        """Message ``msg_id`` of each vehicle of ks as a pymavlink message (signed links)."""
         message_class, build = self.builders[msg_id]
-        columns = build(s, np.array([k]))
-        lengths = WireLayout.of(message_class).dtype
-        args = []
-        for name, column in zip(message_class.fieldnames, columns, strict=False):
-            array_field = lengths[name].shape != ()
+        dtype = WireLayout.of(message_class).dtype
+        columns = []
+        for name, column in zip(message_class.fieldnames, build(s, ks), strict=False):
+            array_field = dtype[name].shape != ()
+            values = np.asarray(column).tolist()
             per_vehicle = np.ndim(column) == (2 if array_field else 1)
-            value = np.asarray(column)[0] if per_vehicle else column
-            args.append([v.item() for v in np.asarray(value)] if array_field else
-                        np.asarray(value).item())  # fmt: skip
-        return message_class(*args)
+            columns.append(values if per_vehicle else [values] * len(ks))
+        return [message_class(*row) for row in zip(*columns, strict=True)]
+
+    def message(self, msg_id: int, s: Snapshot, k: int) -> mavlink.MAVLink_message:
+        """Message ``msg_id`` of vehicle k as a pymavlink message (a reply)."""
+        return self.messages(msg_id, s, np.array([k]))[0]
 
     def snapshot(self, time_s: float) -> Snapshot:
         sw, v = self.swarm, self.vehicles
