@@ -382,6 +382,14 @@ def test_stopping_a_process_map_with_queued_tasks_prints_nothing(tmp_path: Path)
     assert done.returncode == 0 and done.stderr == "", done.stderr
 
 
+def _running(pid: int) -> bool:
+    """``pid`` exists and is not a zombie."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def _children(pid: int) -> list[int]:
     """Processes whose parent is ``pid`` (from /proc)."""
     out = []
@@ -409,15 +417,16 @@ def test_workers_die_with_a_parent_killed_by_sigkill(tmp_path: Path) -> None:
         while not first.exists():  # both workers have started
             assert proc.poll() is None and time.monotonic() < deadline, "the pool did not start"
             time.sleep(0.05)
-        workers = [c for c in _children(proc.pid) if "spawn_main" in
-                   Path(f"/proc/{c}/cmdline").read_bytes().decode(errors="replace")]  # fmt: skip
-        assert len(workers) == 2, workers
+        children = _children(proc.pid)  # the workers and multiprocessing's resource tracker
+        lines = {c: Path(f"/proc/{c}/cmdline").read_bytes().decode(errors="replace")
+                 for c in children}  # fmt: skip
+        workers = [c for c in children if "spawn_main" in lines[c]]
+        assert len(workers) == 2, lines
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         deadline = time.monotonic() + 10
-        while any(Path(f"/proc/{w}").exists() and "Z" not in Path(f"/proc/{w}/stat").read_text()
-                  .rsplit(")", 1)[1].split()[0] for w in workers):  # fmt: skip
-            assert time.monotonic() < deadline, "workers outlived their parent"
+        while alive := [c for c in children if _running(c)]:
+            assert time.monotonic() < deadline, f"outlived the parent: {[lines[c] for c in alive]}"
             time.sleep(0.05)
     finally:
         try:
