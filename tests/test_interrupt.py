@@ -404,6 +404,19 @@ def _children(pid: int) -> list[int]:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+@pytest.mark.parametrize("after_s", [0.3, 0.8, 1.5, 3.0])
+def test_ctrl_c_at_any_moment_of_a_parallel_generate_is_one_line(
+    scenario: Path, tmp_path: Path, after_s: float
+) -> None:
+    """From the console script's first imports (PyTorch, MuJoCo: the first second or so) to
+    the workers' first worlds, Ctrl-C ends `generate --workers 2` with the one line."""
+    out = tmp_path / "data"
+    args = ["generate", str(scenario), "--out", str(out), "--worlds", "200", "--workers", "2",
+            "--quiet"]  # fmt: skip
+    ended = interrupt_when(args, lambda: True, settle_s=after_s)
+    assert_interrupted(ended)
+
+
 def test_workers_die_with_a_parent_killed_by_sigkill(tmp_path: Path) -> None:
     """kill -9 of a job (or the OOM killer) leaves no worker running on."""
     script = tmp_path / "pool.py"
