@@ -567,8 +567,8 @@ def _add_mavlink_parsers(sub: argparse._SubParsersAction) -> None:
     fly.set_defaults(func=cmd_fly)
 
 def _no_default(default: object) -> bool:
-    """None, a flag's False, an empty list or argparse's SUPPRESS (by identity: 0 is a default)."""
-    return default is None or default is False or default == [] or default is argparse.SUPPRESS
+    """None, a flag's False, an empty list or text, argparse's SUPPRESS (0 is a default)."""
+    return default is None or default is False or default in ([], "", argparse.SUPPRESS)
 
 
 class _HelpWithDefaults(argparse.HelpFormatter):

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from lpac_physics.atomic import write_text_atomic
+from lpac_physics.atomic import strict_json, write_text_atomic
 
 
 class JobFolderError(ValueError):
@@ -73,7 +73,7 @@ class JobFolder:
             raise self.error(f"{self.root} is a file; name a folder (it is created if missing)")
         stored = self.settings(f"delete it to start again, or use a new folder ({self.root})")
         if stored is None:
-            write_text_atomic(self.settings_path, json.dumps(settings, indent=1) + "\n")
+            write_text_atomic(self.settings_path, strict_json(settings, indent=1) + "\n")
         elif not same(stored):
             raise self.error(conflict)
         for folder in {self.root, self.item(0).parent}:

@@ -459,7 +459,7 @@ def test_schema_prints_every_key(capsys: pytest.CaptureFixture[str]) -> None:
 
 def _command() -> list[str]:
     script = Path(sys.executable).parent / "lpac-physics"
-    return [str(script)] if script.is_file() else [sys.executable, "-m", "lpac_physics.cli"]
+    return [str(script)] if script.is_file() else [sys.executable, "-m", "lpac_physics"]
 
 
 def test_console_script_in_a_subprocess(
@@ -568,7 +568,7 @@ def test_the_viewer_line_names_a_page_that_renders_on_the_cpu() -> None:
 def test_every_option_with_a_default_shows_it_in_its_help():
     import argparse
 
-    from lpac_physics.cli import build_parser
+    from lpac_physics.cli import _no_default, build_parser
 
     parser = build_parser()
     commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
@@ -576,9 +576,8 @@ def test_every_option_with_a_default_shows_it_in_its_help():
     for name, sub in commands.choices.items():
         text = " ".join(sub.format_help().split())
         for action in sub._actions:
-            d = action.default
-            if not action.option_strings or d is None or d is False or d in ([], argparse.SUPPRESS):
-                continue  # by identity: a default of 0 is shown too
+            if not action.option_strings or _no_default(action.default):
+                continue  # 0 is a default to show
             if action.help == argparse.SUPPRESS:
                 continue
             checked += 1

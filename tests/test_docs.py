@@ -71,10 +71,24 @@ def test_readme_has_a_picture():
 DOCUMENTS = [README, *sorted((ROOT / "docs").glob("*.md"))]
 
 
+def heading_anchors(markdown: str) -> set[str]:
+    """GitHub's anchors of a document's headings: lower case, punctuation dropped but - and _,
+    spaces as -."""
+    headings = re.findall(r"^#+ (.+)$", re.sub(r"```.*?```", "", markdown, flags=re.S), re.M)
+    return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-") for h in headings}
+
+
 @pytest.mark.parametrize("document", DOCUMENTS, ids=lambda p: p.name)
-def test_relative_links_point_at_files(document):
+def test_relative_links_point_at_files_and_headings(document):
     text = document.read_text(encoding="utf-8")
-    targets = re.findall(r"\]\(([^)\s]+)\)", text)
-    local = [t.split("#", 1)[0] for t in targets if not re.match(r"[a-z]+:|#", t)]
-    missing = [t for t in local if t and not (document.parent / t).exists()]
-    assert not missing, f"{document.name} links to missing files: {missing}"
+    targets = [t for t in re.findall(r"\]\(([^)\s]+)\)", text) if not re.match(r"[a-z]+:", t)]
+    broken = []
+    for target in targets:
+        path, _, anchor = target.partition("#")
+        file = document.parent / path if path else document
+        if not file.exists():
+            broken.append(target)
+        elif anchor and file.suffix == ".md":
+            if anchor not in heading_anchors(file.read_text(encoding="utf-8")):
+                broken.append(target)
+    assert not broken, f"{document.name} links to what does not exist: {broken}"

@@ -244,6 +244,27 @@ def test_resume_recomputes_only_a_deleted_world_identically(
         assert new["controllers"][n]["normalized_cost"] == old["controllers"][n]["normalized_cost"]
 
 
+def test_a_nan_is_written_as_null_and_read_back_as_nan(evaluated, scenario, tmp_path: Path):
+    """Strict JSON has no NaN: a world whose curve holds one is written with null there, and
+    the eval resumed from that file reports NaN for it and valid JSON again."""
+    root, _ = evaluated
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    path = copy / "worlds" / "world-000000.json"
+    world = json.loads(path.read_text())
+    name = scenario.run.controllers[0]
+    world["controllers"][name]["normalized_cost"][-1] = None
+    path.write_text(json.dumps(world))
+    (copy / "eval.json").unlink()
+    again = evaluate(copy, scenario, WORLDS, SEED, progress=False, paired_against=name)
+    stats = next(c for c in again.controllers if c.name == name)
+    assert np.isnan(stats.final_mean) and np.isnan(stats.mean_curve[-1])
+    text = (copy / "eval.json").read_text()
+    assert "NaN" not in text and "null" in text
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in eval.json"))
+    assert np.isnan(load_eval(copy).controllers[0].final_mean)
+
+
 @pytest.mark.parametrize(
     "change",
     [{"worlds": WORLDS + 1}, {"seed": SEED + 1}, {"steps": STEPS - 1}],

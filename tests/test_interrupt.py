@@ -40,7 +40,7 @@ INTERRUPTED = "lpac-physics: interrupted\n"
 
 def command() -> list[str]:
     script = Path(sys.executable).parent / "lpac-physics"
-    return [str(script)] if script.is_file() else [sys.executable, "-m", "lpac_physics.cli"]
+    return [str(script)] if script.is_file() else [sys.executable, "-m", "lpac_physics"]
 
 
 def interrupt_when(

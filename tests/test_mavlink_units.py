@@ -6,6 +6,7 @@ takeoff altitude rule, and the batched telemetry frames against pymavlink's own 
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -355,3 +356,24 @@ def test_batched_frames_trim_trailing_zeros_and_refuse_signed_links(tmp_path):
     signed = Codec(1, 1, key=bytes(range(32)))
     with pytest.raises(ValueError, match="signed"):
         encode_batch([signed], mavlink.MAVLink_timesync_message, (0, 0))
+
+
+@pytest.mark.parametrize(
+    ("message_class", "row", "error"),
+    [
+        (mavlink.MAVLink_vfr_hud_message, (1.0, 1.0, 90, -1, 20.0, 0.0), struct.error),
+        (mavlink.MAVLink_vfr_hud_message, (1.0, 1.0, 90, 70_000, 20.0, 0.0), struct.error),
+        (mavlink.MAVLink_vfr_hud_message, (1e39, 1.0, 90, 50, 20.0, 0.0), OverflowError),
+        (mavlink.MAVLink_vfr_hud_message, (1.0, 1.0, 90.5, 50, 20.0, 0.0), struct.error),
+    ],
+)
+def test_batched_frames_refuse_what_pymavlink_refuses(message_class, row, error):
+    """NumPy would wrap -1 into an unsigned field and overflow a float silently; the batch
+    raises as pymavlink's packer does."""
+    with pytest.raises(error):
+        _codecs([0])[0].encode(message_class(*row))
+    columns = tuple(np.array([v, v]) for v in row)
+    with pytest.raises(error):
+        encode_batch(_codecs([0, 0]), message_class, columns)
+    fine = tuple(np.array([v, v]) for v in (1.0, 1.0, 90, 50, 20.0, 0.0))
+    assert len(encode_batch(_codecs([0, 0]), message_class, fine)) == 2

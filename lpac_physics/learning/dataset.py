@@ -41,7 +41,7 @@ from typing import Literal
 
 import numpy as np
 
-from lpac_physics.atomic import atomic_file, write_text_atomic
+from lpac_physics.atomic import atomic_file, strict_json, write_text_atomic
 from lpac_physics.config import CONTROLLER_NAMES, POLICY_PREFIX, Scenario, same_scenario, to_toml
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.cvt import ClairvoyantCVT
@@ -598,7 +598,7 @@ def until_converged_dataset(src: str | Path, dst: str | Path) -> DatasetStats:
             _write_atomic_npz(chunk_path(dst, w), until_converged_chunk(load_chunk(path)))
     spec = {**manifest["spec"], "episode": UNTIL_CONVERGED, "converged_samples": 1}
     write_text_atomic(dst / MANIFEST,
-        json.dumps({**manifest, "spec": spec, FILTERED_FROM: str(src)}, indent=2)
+        strict_json({**manifest, "spec": spec, FILTERED_FROM: str(src)}, indent=2)
     )
     return dataset_stats(load_dataset(dst))
 

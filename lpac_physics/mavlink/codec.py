@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from fastcrc.crc16 import mcrf4xx
@@ -221,8 +222,28 @@ class WireLayout:
                              f"{len(names)} fields")  # fmt: skip
         table = np.zeros(count, dtype=self.dtype)
         for name, column in zip(names, columns, strict=False):
-            table[name] = column
+            table[name] = _checked(column, self.dtype[name].base, self.message_class, name)
         return table.view(np.uint8).reshape(count, self.dtype.itemsize)
+
+
+def _checked(column: Any, kind: np.dtype, message_class: type, name: str) -> Any:
+    """``column`` if every value fits the field as struct.pack would take it; else the error
+    pymavlink's packer raises (NumPy would wrap integers and overflow floats silently)."""
+    values = np.asarray(column)
+    if kind.kind in "iu":
+        if values.dtype.kind not in "iub":
+            raise struct.error(f"{message_class.msgname}.{name}: required argument is not an "
+                               f"integer ({values.dtype})")  # fmt: skip
+        info = np.iinfo(kind)
+        if values.size and (values.min() < info.min or values.max() > info.max):
+            raise struct.error(f"{message_class.msgname}.{name}: format requires {info.min} <= "
+                               f"number <= {info.max}")  # fmt: skip
+    elif kind.kind == "f" and kind.itemsize == 4:
+        finite = values[np.isfinite(values)] if values.dtype.kind == "f" else values
+        if finite.size and np.abs(finite).max() > np.finfo(np.float32).max:
+            raise OverflowError(f"{message_class.msgname}.{name}: float too large to pack "
+                                "with f format")  # fmt: skip
+    return column
 
 
 def encode_batch(codecs: Sequence[Codec], message_class: type, columns: Columns) -> list[bytes]:

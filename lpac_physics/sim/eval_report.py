@@ -197,6 +197,13 @@ def _float_or_nan(value: Any) -> float:
     return np.nan if value is None else float(value)
 
 
+def _paired(p: Mapping[str, Any]) -> Paired:
+    """``Paired`` of its JSON: a null difference (a NaN in strict JSON) reads as NaN; the
+    standard error and bound stay None where one world gives none."""
+    per_world = np.asarray(p["per_world"], dtype=np.float64).tolist()
+    return Paired(**{**p, "mean": _float_or_nan(p["mean"]), "per_world": per_world})
+
+
 def _controller(name: str, c: Any, where: str) -> ControllerStats:
     if not isinstance(c, Mapping):
         raise EvalOutputError(f"{where} is not a JSON object")
@@ -214,7 +221,7 @@ def _controller(name: str, c: Any, where: str) -> ControllerStats:
         observed_mean_curve=_curve(c, "observed_mean_curve", where, n),
         observed_std_curve=_optional_curve(c, "observed_std_curve", where, n),
         final_per_world=_optional_curve(c, "final_per_world", where, None),
-        paired=None if paired is None else Paired(**paired),
+        paired=None if paired is None else _paired(paired),
     )
 
 

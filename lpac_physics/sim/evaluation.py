@@ -165,10 +165,11 @@ def summarise(
 ) -> EvalReport:
     """The report of the worlds' curves (``evaluate_world``'s, in world order)."""
     names = list(scenario.run.controllers)
-    costs = {n: np.array([w["controllers"][n]["normalized_cost"] for w in per_world])
-             for n in names}  # fmt: skip
-    observed = {n: np.array([w["controllers"][n]["observed_fraction"] for w in per_world])
-                for n in names}  # fmt: skip
+    # float64: a world file read back holds null where strict JSON wrote a NaN
+    costs = {n: np.array([w["controllers"][n]["normalized_cost"] for w in per_world],
+                         dtype=np.float64) for n in names}  # fmt: skip
+    observed = {n: np.array([w["controllers"][n]["observed_fraction"] for w in per_world],
+                            dtype=np.float64) for n in names}  # fmt: skip
     rivals = [n for n in names if n != EXPERT]
     best = {}
     if rivals:

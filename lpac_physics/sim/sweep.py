@@ -318,4 +318,4 @@ def run_sweep(
 
 
 def _same_json(stored: Any, settings: dict[str, Any]) -> bool:
-    return json.loads(json.dumps(settings)) == stored
+    return json.loads(strict_json(settings)) == stored

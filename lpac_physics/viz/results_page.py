@@ -57,9 +57,9 @@ def read_cells(folder: Path) -> tuple[dict[str, Any], list[CellFinals]]:
         for world in worlds:
             for name, c in json.loads(world.read_text(encoding="utf-8"))["controllers"].items():
                 finals.setdefault(name, []).append(c["normalized_cost"][-1])
-                loop_s += c["wall_time_s"]
-        cells.append(CellFinals(cell["params"], {k: np.array(v) for k, v in finals.items()},
-                                loop_s))  # fmt: skip
+                loop_s += c["wall_time_s"] or 0.0
+        finals_array = {k: np.array(v, dtype=np.float64) for k, v in finals.items()}  # null: NaN
+        cells.append(CellFinals(cell["params"], finals_array, loop_s))
     return sweep, cells
 
 
