@@ -25,6 +25,14 @@ steps = 5
 seed = 4
 [grid]
 "comm.packet_loss" = [0.0, 0.5]
+[paper]
+reference = "Fig. 1"
+finding = "D-CVT ends at 3 times Clairvoyant's cost."
+worlds = 100
+steps = 900
+differs = "Its policy was trained longer."
+[paper.ratio_to_clairvoyant]
+decentralized-cvt = 3.0
 """
 
 
@@ -50,6 +58,9 @@ def test_the_page_has_a_row_per_cell_the_paired_column_and_the_figure(finished, 
     assert "## Robustness to something\n" in text
     assert "Second line of the header." in text and "Time:" not in text
     assert "3 worlds a cell (seed 4), 5 steps, 0 CPU-min in the run loops" in text
+    assert ("**The paper** (Fig. 1): D-CVT ends at 3 times Clairvoyant's cost. It ran 100 worlds "
+            "and 900 steps. Its policy was trained longer.\n") in text  # fmt: skip
+    assert "| the paper | 3.0 |  |  |\n" in text
     rows = [line for line in text.splitlines() if line.startswith("| 0")]
     assert [r.split(" | ")[0] for r in rows] == ["| 0", "| 0.5"]
     sweep = json.loads((finished / "sweep.json").read_text())

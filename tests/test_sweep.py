@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -13,7 +14,13 @@ import pytest
 from lpac_physics.cli import main
 from lpac_physics.parallel import SerialMap
 from lpac_physics.sim.evaluation import evaluate
-from lpac_physics.sim.sweep import SweepError, SweepFolderError, load_sweep, run_sweep
+from lpac_physics.sim.sweep import (
+    PaperClaim,
+    SweepError,
+    SweepFolderError,
+    load_sweep,
+    run_sweep,
+)
 from lpac_physics.viz.figures import write_sweep_figures
 
 BASE = """\
@@ -186,6 +193,44 @@ def test_bad_sweep_files_fail_in_one_line_before_anything_runs(tmp_path, capsys,
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(path) in err
     assert not (tmp_path / "out").exists()
+
+
+PAPER = """
+[paper]
+reference = "Fig. 9"
+finding = "better everywhere"
+worlds = 100
+[paper.ratio_to_clairvoyant]
+centralized-cvt = 2.5
+"""
+
+
+def test_a_paper_table_is_read_and_changes_nothing_that_runs(tmp_path):
+    plain = load_sweep(write_sweep(tmp_path, '"robots.count" = [3]'))
+    path = write_sweep(tmp_path, '"robots.count" = [3]')
+    path.write_text(path.read_text() + PAPER)
+    spec = load_sweep(path)
+    assert spec.paper == PaperClaim("Fig. 9", "better everywhere", worlds=100,
+                                    ratio_to_clairvoyant=(("centralized-cvt", 2.5),))  # fmt: skip
+    assert spec.settings() == plain.settings() and plain.paper is None
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (('finding = "better everywhere"', 'finding = "x"\nfig = 9'), "unknown key paper.fig"),
+        (('finding = "better everywhere"\n', ""), "paper.finding is missing"),
+        (("worlds = 100", 'worlds = "all"'), "paper.worlds = 'all': expected int"),
+        (("centralized-cvt = 2.5", "lpac = 2.0"), "paper.ratio_to_clairvoyant.lpac: not one of"),
+        (("centralized-cvt = 2.5", "centralized-cvt = 0"), "expected a number > 0"),
+        (("[paper]", "[papers]"), "unknown table [papers]"),
+    ],
+)
+def test_a_bad_paper_table_is_one_line(tmp_path, change, message):
+    path = write_sweep(tmp_path, '"robots.count" = [3]')
+    path.write_text(path.read_text() + PAPER.replace(*change))
+    with pytest.raises(SweepError, match=re.escape(message)):
+        load_sweep(path)
 
 
 def test_missing_required_key_and_missing_file(tmp_path):

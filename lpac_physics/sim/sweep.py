@@ -4,7 +4,9 @@ A sweep file has a ``[sweep]`` table (``SWEEP_KEYS``: an optional base scenario,
 controllers, worlds, steps, seed, an optional ``paired_against`` and ``zip``) and a ``[grid]``
 table of scenario keys, each with a list of values. The cells are the Cartesian product of the
 grid's axes; the keys of one ``zip`` group vary together (one axis), so their lists must have
-the same length. Every cell is validated as a scenario before anything runs.
+the same length. Every cell is validated as a scenario before anything runs. An optional
+``[paper]`` table (``PaperClaim``) says what the paper reports for the experiment, for the results
+page; it does not change what runs.
 
 Each cell is an evaluation (``sim.evaluation.EvalJob``) in ``DIR/cells/cell-NNNN/``, on the same
 worlds (``world_seed(seed, w)``) for every cell. All cells' worlds go through one parallel map,
@@ -60,6 +62,58 @@ class SweepFolderError(SweepError, JobFolderError):
 
 
 @dataclass(frozen=True)
+class PaperClaim:
+    """What the paper reports for a sweep's experiment (its ``[paper]`` table).
+
+    Attributes:
+      reference: which figure or table of the paper.
+      finding: its result, in words.
+      worlds, steps: the paper's evaluation, where the sweep's differs (0: not stated).
+      differs: other settings that differ from the paper's (training size, ...), in words.
+      ratio_to_clairvoyant: the paper's final cost over Clairvoyant's per controller, where it
+        gives one number for every cell (controller names as in ``[sweep] controllers``).
+    """
+
+    reference: str
+    finding: str
+    worlds: int = 0
+    steps: int = 0
+    differs: str = ""
+    ratio_to_clairvoyant: tuple[tuple[str, float], ...] = ()
+
+
+PAPER_KEYS: dict[str, type] = {"reference": str, "finding": str, "worlds": int, "steps": int,
+                               "differs": str, "ratio_to_clairvoyant": dict}  # fmt: skip
+
+
+def paper_claim(table: Any, controllers: Sequence[str]) -> PaperClaim:
+    """The ``[paper]`` table, checked; a ``SweepError`` names the key and the fix."""
+    if not isinstance(table, Mapping):
+        raise SweepError("[paper] must be a table (reference, finding, ...)")
+    unknown = sorted(set(table) - set(PAPER_KEYS))
+    if unknown:
+        raise SweepError(f"unknown key paper.{unknown[0]} (valid: {', '.join(PAPER_KEYS)})")
+    for key in ("reference", "finding"):
+        if key not in table:
+            raise SweepError(f"paper.{key} is missing; it is required in a [paper] table")
+    for key, kind in PAPER_KEYS.items():
+        value = table.get(key)
+        if value is not None and (not isinstance(value, kind) or isinstance(value, bool)):
+            raise SweepError(f"paper.{key} = {value!r}: expected {kind.__name__}")
+    ratios = table.get("ratio_to_clairvoyant", {})
+    for name, ratio in ratios.items():
+        if name not in controllers:
+            raise SweepError(f"paper.ratio_to_clairvoyant.{name}: not one of sweep.controllers "
+                             f"({', '.join(controllers)})")  # fmt: skip
+        if not isinstance(ratio, int | float) or isinstance(ratio, bool) or not ratio > 0:
+            raise SweepError(f"paper.ratio_to_clairvoyant.{name} = {ratio!r}: expected a "
+                             "number > 0")  # fmt: skip
+    return PaperClaim(table["reference"], table["finding"], table.get("worlds", 0),
+                      table.get("steps", 0), table.get("differs", ""),
+                      tuple((n, float(r)) for n, r in ratios.items()))  # fmt: skip
+
+
+@dataclass(frozen=True)
 class Axis:
     """One dimension of the grid: ``keys`` that vary together and their ``values``, one tuple
     (a value per key) per point."""
@@ -96,6 +150,7 @@ class SweepSpec:
       paired_against: a controller every other one is paired with (``eval --paired-against``).
       axes: the grid's dimensions, in file order.
       cells: every cell's scenario, validated.
+      paper: what the paper reports for this experiment (``[paper]``), or None.
     """
 
     base: Scenario
@@ -106,6 +161,7 @@ class SweepSpec:
     paired_against: str | None
     axes: tuple[Axis, ...]
     cells: tuple[SweepCell, ...]
+    paper: PaperClaim | None = None
 
     def settings(self) -> dict[str, Any]:
         """What identifies the sweep's results (stored in its folder to resume it)."""
@@ -134,9 +190,10 @@ def load_sweep(path: str | Path) -> SweepSpec:
 
 
 def _spec(data: Mapping[str, Any], base_dir: Path) -> SweepSpec:
-    unknown = sorted(set(data) - {"sweep", "grid"})
+    unknown = sorted(set(data) - {"sweep", "grid", "paper"})
     if unknown:
-        raise SweepError(f"unknown table [{unknown[0]}]; a sweep file has [sweep] and [grid]")
+        raise SweepError(f"unknown table [{unknown[0]}]; a sweep file has [sweep], [grid] and "
+                         "optionally [paper]")  # fmt: skip
     table = data.get("sweep")
     if not isinstance(table, Mapping):
         raise SweepError("no [sweep] table; it names the controllers, worlds and steps")
@@ -173,8 +230,9 @@ def _spec(data: Mapping[str, Any], base_dir: Path) -> SweepSpec:
         cells.append(SweepCell(index, params, scenario))
     if options["worlds"] < 1:
         raise SweepError(f"sweep.worlds = {options['worlds']}: must be >= 1")
+    paper = paper_claim(data["paper"], controllers) if "paper" in data else None
     return SweepSpec(base, controllers, options["worlds"], options["steps"], options["seed"],
-                     paired, axes, tuple(cells))  # fmt: skip
+                     paired, axes, tuple(cells), paper)  # fmt: skip
 
 
 def _options(table: Mapping[str, Any]) -> dict[str, Any]:

@@ -1,10 +1,11 @@
 """The results page: Markdown from finished sweep folders (``lpac-physics results``).
 
-For every sweep folder, in the order given: the sweep file's header (which of the paper's
-figures it reproduces, and the paper's finding), the settings it ran with, a table with one row
-per cell (each controller's final cost over Clairvoyant's, on the same worlds), every LPAC
-controller's paired difference with D-CVT world by world (mean, standard error, worlds where it
-is lower), and the sweep's figure, copied next to the page.
+For every sweep folder, in the order given: the sweep file's header, what the paper reports
+for it (the file's ``[paper]`` table: the figure, the finding, the settings that differ), the
+settings it ran with, a table with one row per cell (each controller's final cost over
+Clairvoyant's, on the same worlds; the paper's figures in a row of their own where it gives
+them), every LPAC controller's paired difference with D-CVT world by world (mean, standard error,
+worlds where it is lower), and the sweep's figure, copied next to the page.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import json
 import math
 import re
 import shutil
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from lpac_physics.atomic import write_text_atomic
+from lpac_physics.sim.sweep import PaperClaim, SweepError, paper_claim
 from lpac_physics.viz.figures import curve_styles, tick_label
 
 SWEEP_COPY = "sweep.toml"  # the sweep file, kept in its output folder by ``sweep``
@@ -76,6 +79,32 @@ def sweep_header(folder: Path) -> list[str]:
     return lines
 
 
+def sweep_paper(folder: Path, controllers: list[str]) -> PaperClaim | None:
+    """The ``[paper]`` table of the sweep file kept in ``folder``, or None."""
+    path = folder / SWEEP_COPY
+    if not path.is_file():
+        return None
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return paper_claim(data["paper"], controllers) if "paper" in data else None
+    except (tomllib.TOMLDecodeError, SweepError) as err:
+        raise ResultsError(f"{path}: {err}") from None
+
+
+def _paper_lines(paper: PaperClaim, sweep: dict[str, Any]) -> list[str]:
+    lines = [f"**The paper** ({paper.reference}): {paper.finding}"]
+    differ = []
+    if paper.worlds and paper.worlds != sweep["worlds"]:
+        differ.append(f"{paper.worlds} worlds")
+    if paper.steps and paper.steps != sweep["steps"]:
+        differ.append(f"{paper.steps} steps")
+    if differ:
+        lines.append(f"It ran {' and '.join(differ)}.")
+    if paper.differs:
+        lines.append(paper.differs)
+    return [" ".join(lines), ""]
+
+
 def _paired(a: np.ndarray, b: np.ndarray) -> str:
     d = a - b
     se = d.std(ddof=1) / math.sqrt(len(d)) if len(d) > 1 else math.nan
@@ -100,6 +129,9 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
         body.append(line)
     if body:
         out += [" ".join(body), ""]
+    paper = sweep_paper(folder, sweep["controllers"])
+    if paper is not None:
+        out += _paper_lines(paper, sweep)
     cpu_min = sum(c.loop_s for c in cells) / 60  # stable when a sweep was resumed
     out += [
         f"{sweep['worlds']} worlds a cell (seed {sweep['seed']}), {sweep['steps']} steps, "
@@ -109,6 +141,10 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
     head = [" / ".join(keys) or "cell"] + [f"{labels[n].label} / Clairvoyant" for n in names]
     head += [f"{labels[n].label} - {labels[PAIRED_WITH].label} (lower in)" for n in lpacs]
     out += ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    papers = dict(paper.ratio_to_clairvoyant) if paper is not None else {}
+    if papers:
+        row = ["the paper"] + [f"{papers[n]:.1f}" if n in papers else "" for n in names]
+        out.append("| " + " | ".join(row + [""] * len(lpacs)) + " |")
     for cell in cells:
         expert = cell.finals.get("clairvoyant")
         row = [" / ".join(tick_label(v) for v in cell.params.values()) or "-"]
