@@ -378,6 +378,35 @@ def cmd_results(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_points(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from lpac_physics.world.street_points import street_grid_points
+
+    low, high = args.counts
+    if not 1 <= low <= high:
+        raise ValueError(f"--counts {low} {high}: need 1 <= LOW <= HIGH")
+    if args.cities < 1:
+        raise ValueError(f"--cities {args.cities}: need at least 1")
+    out = Path(args.out)
+    paths = [out / f"city-{i:02d}.csv" for i in range(args.cities)]
+    taken = [p for p in paths if p.exists()]
+    if taken:
+        raise ValueError(f"{taken[0]} exists; delete the files or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    for i, path in enumerate(paths):
+        rng = np.random.default_rng([args.seed, i])
+        count = int(round(np.exp(rng.uniform(np.log(low), np.log(high)))))
+        points = street_grid_points(rng, count, args.size_m)
+        head = (f"# street-grid city {i} of `lpac-physics points --cities {args.cities} --seed "
+                f"{args.seed} --size-m {args.size_m:g} --counts {low} {high}`: {count} "
+                "signal positions in metres (lpac_physics/world/street_points.py)\nx,y\n")
+        rows = "".join(f"{x:.2f},{y:.2f}\n" for x, y in points)
+        write_text_atomic(path, head + rows)
+    print(f"wrote {len(paths)} cities to {out} ({low}-{high} points each, {args.size_m:g} m)")
+    return 0
+
+
 def cmd_figures(args: argparse.Namespace) -> int:
     from lpac_physics.sim.eval_report import load_eval
     from lpac_physics.viz.figures import write_eval_figures
@@ -799,6 +828,17 @@ def build_parser() -> argparse.ArgumentParser:
     res.add_argument("--intro", metavar="FILE.md", help="Markdown put above the sections")
     res.add_argument("--quiet", action="store_true", help="print nothing")
     res.set_defaults(func=cmd_results)
+
+    pts = sub.add_parser("points", help="traffic-light-like feature locations of synthetic "
+                         "street-grid cities, one points file each")  # fmt: skip
+    pts.add_argument("--out", required=True, help="folder for city-NN.csv")
+    pts.add_argument("--cities", type=int, default=20, help="how many cities")
+    pts.add_argument("--seed", type=int, default=0, help="city i draws from (seed, i)")
+    pts.add_argument("--size-m", type=float, default=1024.0, help="side of each city's square")
+    pts.add_argument("--counts", type=int, nargs=2, default=[8, 100], metavar=("LOW", "HIGH"),
+                     help="signals per city, log-uniform in [LOW, HIGH] (the paper's cities: "
+                     "9-86)")  # fmt: skip
+    pts.set_defaults(func=cmd_points)
 
     fig = sub.add_parser("figures", help="the paper's figures from an `eval` folder")
     fig.add_argument("eval_dir", metavar="EVAL_DIR", help="folder written by `eval` (eval.json)")
