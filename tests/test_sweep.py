@@ -265,4 +265,5 @@ EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 )
 def test_every_shipped_experiment_is_a_valid_sweep(path):
     spec = load_sweep(path)
-    assert spec.worlds == 100 and spec.steps == 900 and spec.cells
+    papers = spec.paper.worlds if spec.paper is not None and spec.paper.worlds else 100
+    assert spec.worlds == papers and spec.steps == 900 and spec.cells  # as the paper evaluates
