@@ -201,6 +201,7 @@ def main() -> None:
         "server_real_time_factor": stats["real_time_factor"],
         "server_late_slices": stats["late_slices"],
         "messages_received": received,
+        "least_vehicle_vs_mean": float(listen.per_vehicle.min() / listen.per_vehicle.mean()),
         "messages_per_s": received / wall,
         "messages_lost": int(listen.lost.sum()),
         "server_tx_errors": stats["tx_errors"],
