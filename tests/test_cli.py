@@ -360,6 +360,33 @@ def test_bad_input_exits_2_with_one_error_line(
     assert not (out / "summary.json").exists()
 
 
+def test_ctrl_c_in_the_only_controller_keeps_its_steps(
+    files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Ctrl-C (here raised at the 8th step, as the signal handler would) during a run of one
+    controller: exit 130 and the one line, and summary.json with the steps done, complete false."""
+    from lpac_physics.sim.runner import Episode
+
+    real, calls = Episode.step, []
+
+    def step(self, commands):
+        calls.append(1)
+        if len(calls) == 8:
+            raise KeyboardInterrupt
+        return real(self, commands)
+
+    monkeypatch.setattr(Episode, "step", step)
+    out = tmp_path / "o"
+    code = main(["run", str(files["small"]), "--controller", "clairvoyant", "--steps", "50",
+                 "--out", str(out), "--quiet"])  # fmt: skip
+    assert code == 130 and capsys.readouterr().err == "lpac-physics: interrupted\n"
+    data = summary(out)
+    assert data["complete"] is False
+    run = data["controllers"]["clairvoyant"]
+    assert run["interrupted"] and len(run["normalized_cost"]) == 8  # steps 0-7 done
+
+
 def test_run_never_overwrites_an_earlier_run_without_force(
     files: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
