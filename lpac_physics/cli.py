@@ -25,7 +25,7 @@ from lpac_physics.config import (
     use_field_file,
 )
 from lpac_physics.errors import MissingPackageError
-from lpac_physics.interrupts import is_interrupt
+from lpac_physics.interrupts import interrupted_exit, is_interrupt
 from lpac_physics.parallel import EXECUTORS, ParallelMap, make_parallel_map
 from lpac_physics.policy.threads import (
     request_thread_invariant_products,
@@ -550,8 +550,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(summary_table([result]))
         print(f"wrote {out}/summary.json, cost.csv, cost.png, scenario.toml")
     if driver.interrupted:
-        print("lpac-physics: interrupted", file=sys.stderr)
-        return 130
+        return interrupted_exit()
     return 0
 
 
@@ -893,8 +892,7 @@ def main(argv: list[str] | None = None) -> int:
         # Ctrl-C, also where it surfaces as another error it caused: a SystemError out of a
         # Numba kernel (``interrupts``), an ImportError out of an extension module's start
         if is_interrupt(err):
-            print("lpac-physics: interrupted", file=sys.stderr)
-            return 130
+            return interrupted_exit()
         if isinstance(err, (ConfigError, ValueError, OSError, MissingPackageError)):
             print(f"lpac-physics: error: {err}", file=sys.stderr)
             return 2

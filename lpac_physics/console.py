@@ -4,17 +4,14 @@ loading (PyTorch, MuJoCo, Numba: a second or more) ends as one during the comman
 
 from __future__ import annotations
 
-import sys
+from lpac_physics.interrupts import interrupted_exit, is_interrupt
 
 
 def main() -> int:
     try:
         from lpac_physics.cli import main as run_command
     except BaseException as err:
-        from lpac_physics.interrupts import is_interrupt
-
         if is_interrupt(err):
-            print("lpac-physics: interrupted", file=sys.stderr)
-            return 130
+            return interrupted_exit()
         raise
     return run_command()

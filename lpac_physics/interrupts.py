@@ -6,8 +6,17 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 from collections.abc import Iterator
+
+INTERRUPTED_STATUS = 130  # a command ended by Ctrl-C, as shells report SIGINT
+
+
+def interrupted_exit() -> int:
+    """Says that the command was interrupted, in its one line on stderr; its exit status."""
+    print("lpac-physics: interrupted", file=sys.stderr)
+    return INTERRUPTED_STATUS
 
 
 @contextlib.contextmanager
