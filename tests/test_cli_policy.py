@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import json
 import shutil
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from test_policy_file import flip_bits_inside_the_largest_member
 
 from lpac_physics.cli import main
 from lpac_physics.config import from_toml
@@ -281,17 +281,11 @@ def test_train_with_flipped_bits_inside_its_checkpoint_names_the_member(
     """torch.load does not check a zip's CRC-32s: the flipped weights would resume silently."""
     out = tmp_path / "t"
     shutil.copytree(pipeline["train"], out)
-    path = out / "checkpoint.pt"
-    with zipfile.ZipFile(path) as archive:
-        member = max(archive.infolist(), key=lambda i: i.file_size)
-    data = bytearray(path.read_bytes())
-    start = member.header_offset + 30 + len(member.filename) + len(member.extra) + 256
-    data[start : start + 64] = bytes(b ^ 0xFF for b in data[start : start + 64])
-    path.write_bytes(bytes(data))
+    member = flip_bits_inside_the_largest_member(out / "checkpoint.pt")
     args = ["train", str(pipeline["data"]), "--out", str(out), "--epochs", "2", "--max-samples",
             "4", "--precision", "fp32", "--batch", "2", "--quiet"]  # fmt: skip
     assert main(args) == 2
-    one_error_line(capsys, f"{member.filename} does not match its checksum")
+    one_error_line(capsys, f"{member} does not match its checksum")
 
 
 def test_generate_into_a_dataset_of_other_settings(pipeline, capsys: pytest.CaptureFixture[str]):

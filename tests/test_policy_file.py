@@ -145,17 +145,24 @@ def test_corrupted_bytes_name_the_path(saved):
     assert str(path) in str(err.value)
 
 
-def test_flipped_bits_inside_a_weight_are_refused_naming_the_member(saved):
-    """torch.load does not check the archive's CRC-32s: 64 bytes flipped inside a tensor's data
-    would load as 16 changed weights."""
-    _, path = saved
+def flip_bits_inside_the_largest_member(path: Path) -> str:
+    """Inverts 64 bytes 256 into the data of the zip archive's largest member (a weight
+    tensor), leaving its headers intact; the member's name."""
     with zipfile.ZipFile(path) as archive:
         member = max(archive.infolist(), key=lambda i: i.file_size)
     data = bytearray(path.read_bytes())
     start = member.header_offset + 30 + len(member.filename) + len(member.extra) + 256
     data[start : start + 64] = bytes(b ^ 0xFF for b in data[start : start + 64])
     path.write_bytes(bytes(data))
-    with pytest.raises(PolicyFileError, match=rf"is damaged: {member.filename} does not match"):
+    return member.filename
+
+
+def test_flipped_bits_inside_a_weight_are_refused_naming_the_member(saved):
+    """torch.load does not check the archive's CRC-32s: 64 bytes flipped inside a tensor's data
+    would load as 16 changed weights."""
+    _, path = saved
+    member = flip_bits_inside_the_largest_member(path)
+    with pytest.raises(PolicyFileError, match=rf"is damaged: {member} does not match"):
         load_policy(path)
 
 
