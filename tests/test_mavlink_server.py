@@ -15,8 +15,9 @@ import socket
 import struct
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 
 import numpy as np
 import pytest
@@ -740,6 +741,23 @@ def test_a_link_latches_its_client_and_never_its_own_sockets_or_an_autopilot(mon
         sock.close()
 
 
+def senders_heard(socks: list[socket.socket], seconds: float) -> list[Counter[int]]:
+    """For each bound socket, the messages it receives in ``seconds`` per sender system id."""
+    for sock in socks:
+        sock.setblocking(False)
+    seen = [Counter[int]() for _ in socks]
+    parsers = [mavlink.MAVLink(None) for _ in socks]
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        for sock, parser, counts in zip(socks, parsers, seen, strict=True):
+            with suppress(BlockingIOError):
+                while True:  # what has arrived
+                    data = sock.recv(65535)
+                    counts.update(m.get_srcSystem() for m in parser.parse_buffer(data) or [])
+        time.sleep(0.001)
+    return seen
+
+
 def test_eleven_vehicles_and_a_ground_station_each_get_their_own_streams():
     """Vehicle 11 (instance 10) sends its API link to 14610, not to QGroundControl's 14550,
     which gets every vehicle's GCS link and nothing else."""
@@ -749,22 +767,11 @@ def test_eleven_vehicles_and_a_ground_station_each_get_their_own_streams():
         api.bind(("127.0.0.1", cfg.api_ports(10)[1]))
         gcs.bind(("127.0.0.1", px4.GCS_REMOTE_PORT + cfg.port_offset))
         assert cfg.api_ports(10)[1] == 14610 + cfg.port_offset
-        seen: dict[str, dict[int, int]] = {"api": {}, "gcs": {}}
-        parser = {name: mavlink.MAVLink(None) for name in seen}
-        end = time.perf_counter() + 3.0
-        while time.perf_counter() < end:
-            for name, sock in (("api", api), ("gcs", gcs)):
-                sock.settimeout(0.01)
-                try:
-                    data = sock.recv(65535)
-                except TimeoutError:
-                    continue
-                for m in parser[name].parse_buffer(data) or []:
-                    seen[name][m.get_srcSystem()] = seen[name].get(m.get_srcSystem(), 0) + 1
+        seen_api, seen_gcs = senders_heard([api, gcs], 3.0)
         api.close()
         gcs.close()
-    assert set(seen["api"]) == {11} and seen["api"][11] > 20
-    assert set(seen["gcs"]) == set(range(1, 12))
+    assert set(seen_api) == {11} and seen_api[11] > 20
+    assert set(seen_gcs) == set(range(1, 12))
 
 
 def test_a_fleet_beyond_px4s_ports_never_talks_to_itself():
@@ -778,20 +785,8 @@ def test_a_fleet_beyond_px4s_ports_never_talks_to_itself():
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
             sock.bind(("127.0.0.1", cfg.api_ports(i)[1]))
-            sock.setblocking(False)
             socks.append(sock)
-        seen = [dict[int, int]() for _ in range(n)]
-        parsers = [mavlink.MAVLink(None) for _ in range(n)]
-        end = time.perf_counter() + 3.0
-        while time.perf_counter() < end:
-            for i, sock in enumerate(socks):
-                try:
-                    data = sock.recv(65535)
-                except BlockingIOError:
-                    continue
-                for m in parsers[i].parse_buffer(data) or []:
-                    seen[i][m.get_srcSystem()] = seen[i].get(m.get_srcSystem(), 0) + 1
-            time.sleep(0.001)
+        seen = senders_heard(socks, 3.0)
         received = server.stats().rx.messages
         for sock in socks:
             sock.close()
