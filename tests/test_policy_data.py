@@ -7,11 +7,11 @@ import dataclasses
 import json
 import math
 import shutil
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from test_policy_file import flip_bits_inside_the_largest_member
 
 from lpac_physics.comm.graph import disk_graph
 from lpac_physics.config import Scenario, from_toml, gps_params
@@ -304,14 +304,7 @@ def test_corrupted_chunk_is_named_on_load(copy: Path, damage: str):
     elif damage == "truncate":
         path.write_bytes(path.read_bytes()[:200])
     elif damage == "deflate":  # bytes flipped inside the biggest array's compressed stream
-        with zipfile.ZipFile(path) as archive:
-            member = max(archive.infolist(), key=lambda i: i.compress_size)
-        data = bytearray(path.read_bytes())
-        local = member.header_offset  # local header: name and extra lengths at 26 and 28
-        name, extra = (int.from_bytes(data[local + k : local + k + 2], "little") for k in (26, 28))
-        start = local + 30 + name + extra + 10  # a zlib.error, not a CRC mismatch
-        data[start : start + 16] = bytes(b ^ 0xFF for b in data[start : start + 16])
-        path.write_bytes(bytes(data))
+        flip_bits_inside_the_largest_member(path, skip=10, count=16)  # a zlib.error, not a CRC
     else:
         a = load_chunk(path)
         if damage == "nan":  # a well-formed file with NaN labels: named, not trained on

@@ -145,14 +145,16 @@ def test_corrupted_bytes_name_the_path(saved):
     assert str(path) in str(err.value)
 
 
-def flip_bits_inside_the_largest_member(path: Path) -> str:
-    """Inverts 64 bytes 256 into the data of the zip archive's largest member (a weight
-    tensor), leaving its headers intact; the member's name."""
+def flip_bits_inside_the_largest_member(path: Path, skip: int = 256, count: int = 64) -> str:
+    """Inverts ``count`` bytes, ``skip`` bytes into the stored data of the zip archive's largest
+    member (a weight tensor, an array), leaving every header intact; the member's name."""
     with zipfile.ZipFile(path) as archive:
-        member = max(archive.infolist(), key=lambda i: i.file_size)
+        member = max(archive.infolist(), key=lambda i: i.compress_size)
     data = bytearray(path.read_bytes())
-    start = member.header_offset + 30 + len(member.filename) + len(member.extra) + 256
-    data[start : start + 64] = bytes(b ^ 0xFF for b in data[start : start + 64])
+    local = member.header_offset  # the local header's name and extra lengths, at 26 and 28
+    name, extra = (int.from_bytes(data[local + k : local + k + 2], "little") for k in (26, 28))
+    start = local + 30 + name + extra + skip
+    data[start : start + count] = bytes(b ^ 0xFF for b in data[start : start + count])
     path.write_bytes(bytes(data))
     return member.filename
 
