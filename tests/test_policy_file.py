@@ -270,7 +270,7 @@ def test_the_shipped_policy_loads_in_the_reference_architecture():
 
     policy = load_policy(SHIPPED_POLICY)
     assert policy.model.config == LPACConfig() and policy.model.num_parameters() == 1_806_210
-    assert policy.stop_speed_mps == 1.5
+    assert policy.stop_speed_mps == 1.0
 
 
 @pytest.mark.parametrize("bad", [(1.0, 0.0), (1.0, float("nan")), (1.0, 2.0, 3.0), "x"])
