@@ -144,15 +144,22 @@ def cmd_data(args: argparse.Namespace) -> int:
 
     from lpac_physics.learning.dataset import (
         agreement_by_step,
+        at_comm_range_dataset,
         dataset_stats,
         load_dataset,
         until_converged_dataset,
     )
 
-    if args.until_converged != bool(args.out):
-        raise ValueError("--until-converged writes a filtered copy: give both it and --out DST")
+    copies = args.until_converged + (args.comm_range_m is not None)
+    if copies > 1:
+        raise ValueError("give one of --until-converged and --comm-range-m (one copy per call)")
+    if bool(copies) != bool(args.out):
+        raise ValueError("--until-converged and --comm-range-m write a copy: give one of them "
+                         "and --out DST")  # fmt: skip
     if args.until_converged:
         stats = until_converged_dataset(args.data, args.out)
+    elif args.comm_range_m is not None:
+        stats = at_comm_range_dataset(args.data, args.out, args.comm_range_m)
     else:
         stats = dataset_stats(load_dataset(args.data))
     agreement = agreement_by_step(args.out or args.data)
@@ -681,11 +688,15 @@ def build_parser() -> argparse.ArgumentParser:
     gen.set_defaults(func=cmd_generate, controller=None, seed=None, steps=None, idf=None,
                      positions=None)  # fmt: skip
 
-    data = sub.add_parser("data", help="what an expert dataset holds; cut it to until-converged")
+    data = sub.add_parser("data", help="what an expert dataset holds; copy it cut to "
+                          "until-converged or at another communication range")
     data.add_argument("data", metavar="DATA", help="dataset folder written by `generate`")
     data.add_argument("--until-converged", action="store_true",
                       help="write a copy whose episodes end at the expert's convergence, with no "
                       "state twice (needs --out)")  # fmt: skip
+    data.add_argument("--comm-range-m", type=float, metavar="M",
+                      help="write a copy of Clairvoyant-driven data as if generated with "
+                      "comm.range_m = M (its graphs and neighbour maps; needs --out)")  # fmt: skip
     data.add_argument("--out", metavar="DST", help="new folder for the copy")
     data.add_argument("--json", action="store_true", help="print one JSON object")
     data.set_defaults(func=cmd_data)

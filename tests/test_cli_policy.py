@@ -14,7 +14,7 @@ from test_policy_file import flip_bits_inside_the_largest_member
 
 from lpac_physics.cli import main
 from lpac_physics.config import from_toml
-from lpac_physics.learning.dataset import load_chunk, load_dataset
+from lpac_physics.learning.dataset import chunk_path, load_chunk, load_dataset
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import load_policy
 
@@ -109,6 +109,14 @@ def test_generate_episode_options_and_the_data_command(
     assert line.startswith(f"{cut}: ") and line.endswith("0 duplicated states\n")
     assert main(["data", str(fixed), "--out", str(tmp_path / "x")]) == 2
     one_error_line(capsys, "--until-converged")
+    wide = tmp_path / "wide"
+    assert main(["data", str(cut), "--comm-range-m", "300", "--out", str(wide)]) == 0
+    assert capsys.readouterr().out.startswith(f"{wide}: ")
+    assert float(load_chunk(chunk_path(wide, 0))["comm_range_m"]) == 300.0
+    assert main(["data", str(fixed), "--until-converged", "--comm-range-m", "300", "--out",
+                 str(tmp_path / "y")]) == 2  # fmt: skip
+    one_error_line(capsys, "one of --until-converged and --comm-range-m")
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
     assert main(["data", str(tmp_path / "none")]) == 2
     one_error_line(capsys, "manifest.json is missing")
 

@@ -14,7 +14,7 @@ import pytest
 from test_policy_file import flip_bits_inside_the_largest_member
 
 from lpac_physics.comm.graph import disk_graph
-from lpac_physics.config import Scenario, from_toml, gps_params
+from lpac_physics.config import Scenario, from_toml, gps_params, same_scenario
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.cvt import ClairvoyantCVT
 from lpac_physics.control.observation import Observation
@@ -22,6 +22,7 @@ from lpac_physics.learning.dataset import (
     MANIFEST,
     DatasetError,
     GenerationSpec,
+    at_comm_range_dataset,
     chunk_path,
     dataset_stats,
     expert_episode,
@@ -537,7 +538,7 @@ def test_cutting_fixed_chunks_gives_the_until_converged_shape(dataset: Path, tmp
     stats = until_converged_dataset(dataset, tmp_path / "cut")
     assert stats.duplicate_samples == 0
     assert dataset_stats(load_dataset(dataset)).duplicate_samples > 0  # the copies
-    with pytest.raises(DatasetError, match="filtered from"):
+    with pytest.raises(DatasetError, match="made from"):
         generate(tmp_path / "cut", SCENARIO, UNTIL, progress=False)
     with pytest.raises(DatasetError, match="not empty"):
         until_converged_dataset(dataset, tmp_path / "cut")
@@ -576,3 +577,39 @@ def test_an_old_manifest_without_episode_resumes_as_fixed(copy: Path):
     with pytest.raises(DatasetError, match="other settings"):
         generate(copy, SCENARIO, GenerationSpec(**{**SPEC.__dict__, "episode": "until-converged"}),
                  progress=False)  # fmt: skip
+
+
+# --------------------------------------------------------------------------- another comm range
+def test_data_at_another_comm_range_equals_data_generated_at_it(dataset: Path, tmp_path: Path):
+    wider = SCENARIO.replace(**{"comm.range_m": 100.0})
+    generated = tmp_path / "generated"
+    generate(generated, wider, SPEC, SerialMap(), progress=False)
+    stats = at_comm_range_dataset(dataset, tmp_path / "copied", 100.0)
+    assert stats == dataset_stats(load_dataset(generated))
+    for w in (0, 1):
+        copied = load_chunk(chunk_path(tmp_path / "copied", w))
+        assert chunks_equal(copied, load_chunk(chunk_path(generated, w)))
+        original = load_chunk(chunk_path(dataset, w))
+        assert not np.array_equal(copied["edge_ptr"], original["edge_ptr"])
+    manifest = json.loads((tmp_path / "copied" / MANIFEST).read_text())
+    assert same_scenario(manifest["scenario"], wider) and manifest["filtered_from"] == str(dataset)
+    a, b = load_dataset(tmp_path / "copied"), load_dataset(generated)
+    rows = np.arange(len(a))
+    np.testing.assert_array_equal(a.maps(rows), b.maps(rows))  # neighbour maps at 100 m
+    with pytest.raises(DatasetError, match="made from"):
+        generate(tmp_path / "copied", wider, SPEC, progress=False)
+
+
+def test_data_at_another_comm_range_refuses_learner_driven_data_and_bad_ranges(
+    copy: Path, tmp_path: Path
+):
+    with pytest.raises(DatasetError, match="positive number"):
+        at_comm_range_dataset(copy, tmp_path / "a", 0.0)
+    with pytest.raises(DatasetError, match="not empty"):
+        at_comm_range_dataset(copy, copy, 100.0)
+    m = json.loads((copy / MANIFEST).read_text())
+    m["spec"]["driver"] = "lpac:policy.pt"
+    (copy / MANIFEST).write_text(json.dumps(m))
+    with pytest.raises(DatasetError, match="depend on the communication range"):
+        at_comm_range_dataset(copy, tmp_path / "b", 100.0)
+    assert not (tmp_path / "b").exists()

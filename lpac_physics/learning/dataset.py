@@ -10,6 +10,8 @@ Two episode shapes (``GenerationSpec.episode``):
       of the state at which the expert has converged after ``run.steps``. Robots frozen at
       their goals repeat one state, so this shape stores many identical converged samples.
 ``until_converged_dataset`` turns a "fixed" dataset into the first shape.
+``at_comm_range_dataset`` makes Clairvoyant data at another communication range (the expert
+is centralised, so only the graphs change).
 
 On disk (``DIR``): ``manifest.json`` (the settings; a resumed run must match them) and one
 ``world-NNNNNN.npz`` chunk per world, written to a temporary name and renamed, so a chunk is
@@ -31,6 +33,7 @@ Arrays of a chunk (S samples, N robots):
 from __future__ import annotations
 
 import json
+import math
 import time
 import zipfile
 import zlib
@@ -42,7 +45,15 @@ from typing import Literal
 import numpy as np
 
 from lpac_physics.atomic import atomic_file, strict_json, write_text_atomic
-from lpac_physics.config import CONTROLLER_NAMES, POLICY_PREFIX, Scenario, same_scenario, to_toml
+from lpac_physics.comm.graph import disk_graph
+from lpac_physics.config import (
+    CONTROLLER_NAMES,
+    POLICY_PREFIX,
+    Scenario,
+    from_toml,
+    same_scenario,
+    to_toml,
+)
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.cvt import ClairvoyantCVT
 from lpac_physics.control.mixing import ExpertMix
@@ -64,7 +75,9 @@ FORMAT = "lpac-physics/expert-data"
 UNTIL_CONVERGED = "until-converged"
 FIXED = "fixed"
 EPISODES = (UNTIL_CONVERGED, FIXED)
-FILTERED_FROM = "filtered_from"  # manifest key of a dataset made by ``until_converged_dataset``
+# manifest key of a dataset made from another one (``until_converged_dataset``,
+# ``at_comm_range_dataset``)
+FILTERED_FROM = "filtered_from"
 Episode = Literal["until-converged", "fixed"]
 POINT_BACKENDS = ("kinematic", "kinematic-gps")
 
@@ -265,7 +278,7 @@ def _resumable(existing: dict, root: Path, scenario: Scenario, spec: GenerationS
     resolved settings, so keys added to the schema later do not break resuming)."""
     if FILTERED_FROM in existing:
         raise DatasetError(
-            f"{root} was filtered from {existing[FILTERED_FROM]}, not generated; generate into "
+            f"{root} was made from {existing[FILTERED_FROM]}, not generated; generate into "
             "a new folder"
         )
     # manifests written before ``episode`` existed describe "fixed" episodes
@@ -600,6 +613,47 @@ def until_converged_dataset(src: str | Path, dst: str | Path) -> DatasetStats:
     write_text_atomic(dst / MANIFEST,
         strict_json({**manifest, "spec": spec, FILTERED_FROM: str(src)}, indent=2)
     )
+    return dataset_stats(load_dataset(dst))
+
+
+def at_comm_range_chunk(arrays: dict[str, np.ndarray], range_m: float) -> dict[str, np.ndarray]:
+    """A chunk's samples with the communication graph of range ``range_m``: each sample's
+    edges rebuilt from its stored positions as the run loop builds them (``disk_graph``)."""
+    edges = [disk_graph(p, range_m).edges().astype(np.int32) for p in arrays["positions"]]
+    out = dict(arrays)
+    out["edges"] = np.concatenate(edges).reshape(-1, 2).astype(np.int32)
+    out["edge_ptr"] = np.concatenate([[0], np.cumsum([len(e) for e in edges])]).astype(np.int64)
+    out["comm_range_m"] = np.float64(range_m)
+    return out
+
+
+def at_comm_range_dataset(src: str | Path, dst: str | Path, range_m: float) -> DatasetStats:
+    """Writes dataset ``src`` as if generated with ``comm.range_m = range_m`` to a new folder
+    ``dst``: the Clairvoyant expert is centralised, so its episodes, states and labels do not
+    depend on the range; only the graphs, and the neighbour maps drawn from them on loading,
+    do. Equal, array for array, to generating at that range. Data driven by another controller
+    (DAgger) visited states that depend on the range, and is refused."""
+    src, dst = Path(src), Path(dst)
+    manifest = _read_manifest(src)
+    driver = manifest["spec"].get("driver", "clairvoyant")
+    if driver != "clairvoyant":
+        raise DatasetError(
+            f"{src} was driven by {driver}, whose states depend on the communication range; "
+            "generate that data again with comm.range_m set"
+        )
+    if not (math.isfinite(range_m) and range_m > 0):
+        raise DatasetError(f"range_m must be a positive number of metres, got {range_m}")
+    if dst.exists() and any(dst.iterdir()):
+        raise DatasetError(f"{dst} is not empty; give a new folder for the copy")
+    dst.mkdir(parents=True, exist_ok=True)
+    for w in range(int(manifest["spec"]["worlds"])):
+        path = chunk_path(src, w)
+        if path.exists():
+            _write_atomic_npz(chunk_path(dst, w), at_comm_range_chunk(load_chunk(path), range_m))
+    scenario = from_toml(manifest["scenario"]).replace(**{"comm.range_m": float(range_m)})
+    write_text_atomic(dst / MANIFEST, strict_json(
+        {**manifest, "scenario": to_toml(scenario), FILTERED_FROM: str(src)}, indent=2
+    ))  # fmt: skip
     return dataset_stats(load_dataset(dst))
 
 
