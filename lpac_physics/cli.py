@@ -730,7 +730,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="with cached-features: folder of per-world CNN features, shared by "
                             "trainings with the same CNN (default OUT/features)")
     train.add_argument("--init-cnn", metavar="POLICY",
-                       help="start the CNN (only) from this policy file's weights")
+                       help="start the CNN (only) from this policy file's weights (with "
+                       "--no-neighbour-maps, of its importance and boundary channels)")
     train.add_argument("--hops", type=int, default=3, help="K of the graph filters")
     train.add_argument("--head", choices=("reference", "relu"),
                        help="action head: reference (default; MLP with BatchNorm, as "

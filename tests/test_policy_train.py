@@ -20,6 +20,7 @@ from lpac_physics.learning.train import (
     Trainer,
     TrainSpec,
     action_normalisation,
+    check_same_cnn,
     epoch_policy_name,
     evaluate_loss,
     split_worlds,
@@ -673,6 +674,23 @@ def test_init_cnn_takes_only_the_cnn(data_dir: Path, tmp_path: Path, trained_cnn
                 init_cnn=trained_cnn)  # fmt: skip
     with pytest.raises(ValueError, match="give a trained one with --init"):
         Trainer(data_dir, tmp_path / "y", dataclasses.replace(SPEC, mode="frozen-cnn"), SMALL)
+
+
+def test_init_cnn_without_neighbour_maps_keeps_the_other_channels_weights(
+    data_dir: Path, tmp_path: Path, trained_cnn: Path
+):
+    ablated = dataclasses.replace(SMALL, neighbour_maps=False)
+    trainer = Trainer(data_dir, tmp_path / "run", dataclasses.replace(SPEC, epochs=1), ablated,
+                      init_cnn=trained_cnn)  # fmt: skip
+    source = load_policy(trained_cnn).model.eval()
+    cnn = trainer.model.cnn.eval()
+    maps = torch.rand(5, 4, SMALL.map_size_px, SMALL.map_size_px)
+    without = maps.clone()
+    without[:, 2:] = 0.0  # what the source's first convolution adds from the neighbour maps
+    with torch.no_grad():
+        torch.testing.assert_close(cnn(maps[:, :2]), source.cnn(without))
+    with pytest.raises(ValueError, match="neighbour_maps False vs True"):
+        check_same_cnn(ablated, SMALL, "two-channel.pt")
 
 
 @pytest.mark.parametrize("kwargs", [

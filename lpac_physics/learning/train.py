@@ -152,13 +152,26 @@ class TrainSpec:
 
 
 def check_same_cnn(source: LPACConfig, target: LPACConfig, name: str) -> None:
-    """Raises ValueError unless a CNN of ``source`` fits the architecture ``target``."""
-    fields = ("map_size_px", "neighbour_maps", "cnn_channels", "cnn_layers", "cnn_kernel",
-              "cnn_features")  # fmt: skip
+    """Raises ValueError unless a CNN of ``source`` fits the architecture ``target`` (one that
+    reads neighbour maps fits one that does not: ``cnn_state_for``)."""
+    fields = ("map_size_px", "cnn_channels", "cnn_layers", "cnn_kernel", "cnn_features")
     differ = [f"{f} {getattr(source, f)} vs {getattr(target, f)}" for f in fields
               if getattr(source, f) != getattr(target, f)]  # fmt: skip
+    if target.neighbour_maps and not source.neighbour_maps:
+        differ.append("neighbour_maps False vs True")
     if differ:
         raise ValueError(f"the CNN of {name} does not fit the architecture: {', '.join(differ)}")
+
+
+def cnn_state_for(source: LPAC, target: LPACConfig) -> dict[str, torch.Tensor]:
+    """The CNN weights of ``source`` for a CNN of ``target``: equal, except that for a target
+    without neighbour maps the first convolution keeps only its importance and boundary
+    channels' weights (the paper's ablation, started from a trained CNN)."""
+    state = dict(source.cnn.state_dict())
+    if source.config.neighbour_maps and not target.neighbour_maps:
+        first = "features.0.weight"
+        state[first] = state[first][:, : target.in_channels].clone()
+    return state
 
 
 def frozen_part(model: LPAC, mode: Mode) -> torch.nn.Module | None:
@@ -299,7 +312,7 @@ class Trainer:
         torch.manual_seed(spec.seed)
         self.model = LPAC(self.architecture)
         if cnn_source is not None:
-            self.model.cnn.load_state_dict(cnn_source.model.cnn.state_dict())
+            self.model.cnn.load_state_dict(cnn_state_for(cnn_source.model, self.architecture))
         if init is not None:
             self.model.load_state_dict(init.model.state_dict())
             self.action_mean = np.asarray(init.action_mean, dtype=np.float64)
