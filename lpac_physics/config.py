@@ -26,8 +26,11 @@ from lpac_physics.physics.gps import GpsParams
 from lpac_physics.physics.params import FOOTPRINT_SIDE_M, PhysicsConfig, check_rates, whole_ratio
 
 BASELINE_NAMES = ("clairvoyant", "centralized-cvt", "decentralized-cvt")
-CONTROLLER_NAMES = (*BASELINE_NAMES, "lpac")
-# "lpac:PATH" names a policy file other than the shipped one.
+# The shipped policy files: "lpac" (lpac_physics/assets/lpac-k3) and the policies of the paper's
+# ablations (lpac_physics/assets/NAME); each folder holds the file's card.
+POLICY_NAMES = ("lpac",)
+CONTROLLER_NAMES = (*BASELINE_NAMES, *POLICY_NAMES)
+# "lpac:PATH" names any other policy file.
 POLICY_PREFIX = "lpac:"
 BACKENDS = ("kinematic", "kinematic-gps", "mujoco")
 FAULT_KINDS = ("stop", "vanish", "sensor", "motor")
@@ -248,6 +251,10 @@ class RunConfig:
         BASELINE_NAMES, "controllers to run, in order ('lpac:PATH' = another policy file)",
         choices=CONTROLLER_NAMES,
     )
+    policy_file: str = _spec(
+        "", "the policy file the lpac controller flies ('' = the shipped one, "
+        "lpac_physics/assets/lpac-k3); a path relative to the scenario file",
+    )  # fmt: skip
     backend: str = _spec(
         "kinematic",
         "robots: points at the control rate; points whose positions come from [physics]'s GPS "
@@ -431,6 +438,11 @@ def _check_scenario(s: Scenario) -> None:
             CONTROLLER_NAMES))  # fmt: skip
     if len(set(s.run.controllers)) != len(s.run.controllers):
         raise ConfigError(f"run.controllers = {list(s.run.controllers)} lists one twice")
+    if s.run.policy_file and "lpac" not in s.run.controllers:
+        raise ConfigError(
+            f"run.policy_file = {s.run.policy_file!r} is what the lpac controller flies, but "
+            f"run.controllers = {list(s.run.controllers)} has no lpac; add it or drop the key"
+        )
     if s.control.reference_compat and s.run.backend != "kinematic":
         raise ConfigError(
             f'control.reference_compat needs run.backend = "kinematic" (got "{s.run.backend}"): '
@@ -595,7 +607,7 @@ def resolve_paths(scenario: Scenario, base: Path) -> Scenario:
     """Make relative file paths in the scenario absolute against ``base``."""
     changes = {}
     for key in ("world.idf_file", "world.features_file", "world.points_file",
-                "robots.positions_file"):  # fmt: skip
+                "robots.positions_file", "run.policy_file"):  # fmt: skip
         section, leaf = key.split(".")
         value = getattr(getattr(scenario, section), leaf)
         if value and not Path(value).is_absolute():

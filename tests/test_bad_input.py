@@ -88,6 +88,21 @@ def test_a_missing_policy_fails_before_any_controller_runs(
     assert not out.exists()
 
 
+def test_a_scenario_policy_file_is_checked_before_anything_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path, out = tmp_path / "s.toml", tmp_path / "o"
+    path.write_text('[run]\ncontrollers = ["clairvoyant", "lpac"]\npolicy_file = "nope.pt"\n',
+                    encoding="utf-8")  # fmt: skip
+    assert main(["run", str(path), "--steps", "1", "--out", str(out), "--quiet"]) == 2
+    err = one_error_line(capsys)
+    assert str(tmp_path / "nope.pt") in err and "not found" in err  # relative to the file
+    assert main(["run", str(path), "--controller", "clairvoyant", "--steps", "1", "--out",
+                 str(out), "--quiet"]) == 2  # fmt: skip
+    assert "run.policy_file" in one_error_line(capsys)  # a key with no effect
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("command", ["run", "eval", "generate"])
 def test_a_missing_scenario_file_is_named(
     command: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]

@@ -17,7 +17,13 @@ from lpac_physics.policy.lpac_controller import LPACController
 from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import Policy, PolicyFileError, save_policy
 from lpac_physics.sim.eval_report import EvalReport, load_eval
-from lpac_physics.sim.evaluation import eval_table, evaluate, paired_difference
+from lpac_physics.sim.evaluation import (
+    EvalTask,
+    eval_table,
+    evaluate,
+    evaluate_world,
+    paired_difference,
+)
 from lpac_physics.sim.experiment import run_scenario
 from lpac_physics.sim.registry import SHIPPED_POLICY, make_controller
 from lpac_physics.sim.worlds import world_seed
@@ -330,6 +336,15 @@ def test_make_controller_lpac_errors(tmp_path: Path, scenario: Scenario):
     if not SHIPPED_POLICY.is_file():
         with pytest.raises(FileNotFoundError, match="shipped policy is missing"):
             make_controller("lpac", scenario, field)
+
+
+def test_lpac_flies_the_scenario_policy_file_as_lpac_path_does(policy_path: Path, tmp_path: Path):
+    by_key = tiny(**{"run.controllers": ("lpac",), "run.policy_file": str(policy_path)})
+    by_name = tiny(**{"run.controllers": (f"lpac:{policy_path}",)})
+    runs = [evaluate_world(EvalTask(0, s.replace(seed=5), str(tmp_path / f"{k}.json")))
+            for k, s in enumerate((by_key, by_name))]  # fmt: skip
+    key, name = (next(iter(r["controllers"].values())) for r in runs)
+    assert key["normalized_cost"] == name["normalized_cost"]  # not the shipped policy's
 
 
 def test_lpac_controller_saturates_to_the_speed_limit(policy_path: Path):

@@ -5,14 +5,30 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from lpac_physics.config import CONTROLLER_NAMES, POLICY_PREFIX, Scenario, position_noise_m
+from lpac_physics.config import (
+    CONTROLLER_NAMES,
+    POLICY_NAMES,
+    POLICY_PREFIX,
+    Scenario,
+    position_noise_m,
+)
 from lpac_physics.control.control_law import GoalSeekingLaw
 from lpac_physics.control.controller import Controller
 from lpac_physics.control.cvt import CentralizedCVT, ClairvoyantCVT, DecentralizedCVT
 from lpac_physics.world.field import ImportanceField
 
-# The shipped policy (see lpac_physics/assets/lpac-k3/README.md).
-SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "assets" / "lpac-k3" / "policy.pt"
+ASSETS = Path(__file__).resolve().parents[1] / "assets"
+
+
+def shipped_policy(name: str) -> Path:
+    """The policy file of a name in ``POLICY_NAMES`` (its card is the folder's README.md)."""
+    if name not in POLICY_NAMES:
+        raise ValueError(f"{name!r} is not a shipped policy; choose from {', '.join(POLICY_NAMES)}")
+    return ASSETS / ("lpac-k3" if name == "lpac" else name) / "policy.pt"
+
+
+# The main shipped policy (lpac_physics/assets/lpac-k3/README.md).
+SHIPPED_POLICY = shipped_policy("lpac")
 
 
 def _law(s: Scenario, noisy_freeze: bool = False) -> GoalSeekingLaw:
@@ -35,7 +51,7 @@ def lpac_controller(path: str | Path, scenario: Scenario, name: str = "lpac") ->
         hint = (
             " (the shipped policy is missing from this checkout; train one with "
             "`lpac-physics train` and pass --controller lpac:PATH)"
-            if path == SHIPPED_POLICY
+            if path.parent.parent == ASSETS
             else ""
         )
         raise FileNotFoundError(f"policy file not found: {path}{hint}")
@@ -49,7 +65,9 @@ _FACTORIES: dict[str, Callable[[Scenario, ImportanceField], Controller]] = {
     "decentralized-cvt": lambda s, f: DecentralizedCVT(
         _law(s, True), s.control.local_window_m, s.control.reference_compat
     ),
-    "lpac": lambda s, f: lpac_controller(SHIPPED_POLICY, s),
+    "lpac": lambda s, f: lpac_controller(s.run.policy_file or SHIPPED_POLICY, s),
+    **{name: (lambda s, f, name=name: lpac_controller(shipped_policy(name), s, name))
+       for name in POLICY_NAMES[1:]},
 }
 assert tuple(_FACTORIES) == CONTROLLER_NAMES
 
