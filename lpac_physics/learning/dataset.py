@@ -37,7 +37,7 @@ import math
 import time
 import zipfile
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Literal
@@ -240,20 +240,26 @@ def expert_episode(scenario: Scenario, spec: GenerationSpec) -> dict[str, np.nda
     run_controller(mix, scenario, field, None, recorder.last + 1, observers=(recorder,),
                    backend=points, stop_when=lambda _: recorder.finished,
                    scored=False)  # fmt: skip
-    edges = recorder.edges
     driven = {} if learner is None else {"driver_actions": np.stack(recorder.driver_actions)}
     return {
         **driven,
         "importance": np.stack(recorder.importance),
         "positions": np.stack(recorder.positions),
         "actions": np.stack(recorder.actions),
-        "edge_ptr": np.concatenate([[0], np.cumsum([len(e) for e in edges])]).astype(np.int64),
-        "edges": np.concatenate(edges).reshape(-1, 2).astype(np.int32),
+        **edge_arrays(recorder.edges),
         "steps": np.asarray(recorder.steps, dtype=np.int32),
         "world_size": np.float64(max(field.size_m)),
         "resolution_m": np.float64(field.resolution_m),
         "grid_cells": np.asarray(field.shape, dtype=np.int64),
         "comm_range_m": np.float64(scenario.comm.range_m),
+    }
+
+
+def edge_arrays(edges: Sequence[np.ndarray], dtype: type = np.int32) -> dict[str, np.ndarray]:
+    """A chunk's ``edges`` and ``edge_ptr`` from each sample's (E_s, 2) directed edges."""
+    return {
+        "edges": np.concatenate(edges).reshape(-1, 2).astype(dtype),
+        "edge_ptr": np.concatenate([[0], np.cumsum([len(e) for e in edges])]).astype(np.int64),
     }
 
 
@@ -592,39 +598,42 @@ def until_converged_chunk(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray
     for name in ("importance", "positions", "actions", "steps", "driver_actions"):
         if name in arrays:
             out[name] = arrays[name][keep]
-    out["edges"] = np.concatenate(edges).reshape(-1, 2).astype(arrays["edges"].dtype)
-    out["edge_ptr"] = np.concatenate([[0], np.cumsum([len(e) for e in edges])]).astype(np.int64)
+    out.update(edge_arrays(edges, arrays["edges"].dtype))
     return out
 
 
 def until_converged_dataset(src: str | Path, dst: str | Path) -> DatasetStats:
     """Writes the chunks of dataset ``src`` cut by ``until_converged_chunk`` to a new folder
     ``dst`` (its manifest names ``src``); returns the new dataset's statistics."""
-    src, dst = Path(src), Path(dst)
+    src = Path(src)
     manifest = _read_manifest(src)
+    spec = {**manifest["spec"], "episode": UNTIL_CONVERGED, "converged_samples": 1}
+    return _write_copy(src, Path(dst), until_converged_chunk, {**manifest, "spec": spec})
+
+
+def _write_copy(
+    src: Path, dst: Path, chunk: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]],
+    manifest: dict,
+) -> DatasetStats:
+    """Writes ``chunk`` of each of ``src``'s chunks to the new folder ``dst``, with
+    ``manifest`` (naming ``src``); returns the copy's statistics."""
     if dst.exists() and any(dst.iterdir()):
-        raise DatasetError(f"{dst} is not empty; give a new folder for the filtered dataset")
+        raise DatasetError(f"{dst} is not empty; give a new folder for the copy")
     dst.mkdir(parents=True, exist_ok=True)
     for w in range(int(manifest["spec"]["worlds"])):
         path = chunk_path(src, w)
         if path.exists():
-            _write_atomic_npz(chunk_path(dst, w), until_converged_chunk(load_chunk(path)))
-    spec = {**manifest["spec"], "episode": UNTIL_CONVERGED, "converged_samples": 1}
+            _write_atomic_npz(chunk_path(dst, w), chunk(load_chunk(path)))
     write_text_atomic(dst / MANIFEST,
-        strict_json({**manifest, "spec": spec, FILTERED_FROM: str(src)}, indent=2)
-    )
+                      strict_json({**manifest, FILTERED_FROM: str(src)}, indent=2))  # fmt: skip
     return dataset_stats(load_dataset(dst))
 
 
 def at_comm_range_chunk(arrays: dict[str, np.ndarray], range_m: float) -> dict[str, np.ndarray]:
     """A chunk's samples with the communication graph of range ``range_m``: each sample's
     edges rebuilt from its stored positions as the run loop builds them (``disk_graph``)."""
-    edges = [disk_graph(p, range_m).edges().astype(np.int32) for p in arrays["positions"]]
-    out = dict(arrays)
-    out["edges"] = np.concatenate(edges).reshape(-1, 2).astype(np.int32)
-    out["edge_ptr"] = np.concatenate([[0], np.cumsum([len(e) for e in edges])]).astype(np.int64)
-    out["comm_range_m"] = np.float64(range_m)
-    return out
+    edges = [disk_graph(p, range_m).edges() for p in arrays["positions"]]
+    return {**arrays, **edge_arrays(edges), "comm_range_m": np.float64(range_m)}
 
 
 def at_comm_range_dataset(src: str | Path, dst: str | Path, range_m: float) -> DatasetStats:
@@ -633,7 +642,7 @@ def at_comm_range_dataset(src: str | Path, dst: str | Path, range_m: float) -> D
     depend on the range; only the graphs, and the neighbour maps drawn from them on loading,
     do. Equal, array for array, to generating at that range. Data driven by another controller
     (DAgger) visited states that depend on the range, and is refused."""
-    src, dst = Path(src), Path(dst)
+    src = Path(src)
     manifest = _read_manifest(src)
     driver = manifest["spec"].get("driver", "clairvoyant")
     if driver != "clairvoyant":
@@ -643,18 +652,9 @@ def at_comm_range_dataset(src: str | Path, dst: str | Path, range_m: float) -> D
         )
     if not (math.isfinite(range_m) and range_m > 0):
         raise DatasetError(f"range_m must be a positive number of metres, got {range_m}")
-    if dst.exists() and any(dst.iterdir()):
-        raise DatasetError(f"{dst} is not empty; give a new folder for the copy")
-    dst.mkdir(parents=True, exist_ok=True)
-    for w in range(int(manifest["spec"]["worlds"])):
-        path = chunk_path(src, w)
-        if path.exists():
-            _write_atomic_npz(chunk_path(dst, w), at_comm_range_chunk(load_chunk(path), range_m))
     scenario = from_toml(manifest["scenario"]).replace(**{"comm.range_m": float(range_m)})
-    write_text_atomic(dst / MANIFEST, strict_json(
-        {**manifest, "scenario": to_toml(scenario), FILTERED_FROM: str(src)}, indent=2
-    ))  # fmt: skip
-    return dataset_stats(load_dataset(dst))
+    return _write_copy(src, Path(dst), lambda arrays: at_comm_range_chunk(arrays, range_m),
+                       {**manifest, "scenario": to_toml(scenario)})  # fmt: skip
 
 
 @dataclass(frozen=True)
