@@ -273,6 +273,32 @@ def test_the_shipped_policy_loads_in_the_reference_architecture():
     assert policy.stop_speed_mps == 1.0
 
 
+STUDY_ARCHITECTURES = {
+    "lpac-k1": {"hops": 1},
+    "lpac-k2": {"hops": 2},
+    "lpac-k3-study": {},
+    "lpac-no-positions": {"positions": False},
+}
+
+
+def test_every_shipped_study_policy_is_checked():
+    from lpac_physics.config import POLICY_NAMES
+
+    assert tuple(STUDY_ARCHITECTURES) == POLICY_NAMES[1:]
+
+
+@pytest.mark.parametrize("name", STUDY_ARCHITECTURES)
+def test_each_study_policy_is_the_reference_architecture_but_for_its_ablation(name: str):
+    from lpac_physics.sim.registry import SHIPPED_POLICY, shipped_policy
+
+    policy = load_policy(shipped_policy(name))
+    assert policy.model.config == LPACConfig(**STUDY_ARCHITECTURES[name])
+    main_cnn = load_policy(SHIPPED_POLICY).model.cnn.state_dict()
+    for key, tensor in policy.model.cnn.state_dict().items():  # the shipped policy's CNN
+        torch.testing.assert_close(tensor, main_cnn[key], rtol=0, atol=0)
+    assert (shipped_policy(name).parent / "README.md").read_text().startswith(f"# {name}")
+
+
 @pytest.mark.parametrize("bad", [(1.0, 0.0), (1.0, float("nan")), (1.0, 2.0, 3.0), "x"])
 def test_a_bad_action_std_is_refused(bad):
     with pytest.raises(PolicyFileError, match="action_std"):

@@ -148,7 +148,10 @@ def test_figures_of_a_line_and_of_heatmaps(tmp_path):
     maps = write_sweep_figures(run_sweep(tmp_path / "b", spec, SerialMap(), False), tmp_path / "b")
     # one heatmap per controller but Clairvoyant (the ratios' reference) and the paired one
     assert [p.name for p in maps] == ["sweep-0.png"]
-    assert all(p.read_bytes().startswith(b"\x89PNG") for p in line + maps)
+    spec = load_sweep(write_sweep(tmp_path, '"robots.count" = [3]'))
+    one = write_sweep_figures(run_sweep(tmp_path / "c", spec, SerialMap(), False), tmp_path / "c")
+    assert [p.name for p in one] == ["sweep.png", "sweep-best-count.png"]  # cost over time
+    assert all(p.read_bytes().startswith(b"\x89PNG") for p in line + maps + one)
 
 
 def test_cli_runs_a_sweep(tmp_path, capsys):
@@ -265,5 +268,7 @@ EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 )
 def test_every_shipped_experiment_is_a_valid_sweep(path):
     spec = load_sweep(path)
-    papers = spec.paper.worlds if spec.paper is not None and spec.paper.worlds else 100
-    assert spec.worlds == papers and spec.steps == 900 and spec.cells  # as the paper evaluates
+    paper = spec.paper
+    worlds = paper.worlds if paper is not None and paper.worlds else 100
+    steps = paper.steps if paper is not None and paper.steps else 900  # 1500: the hop count
+    assert spec.worlds == worlds and spec.steps == steps and spec.cells  # as the paper evaluates

@@ -53,6 +53,11 @@ _PAPER_STYLES = {
     "centralized-cvt": CurveStyle("Centralized CVT", "#2e8540"),
     "decentralized-cvt": CurveStyle("Decentralized CVT", "#a31f1f"),
     "lpac": CurveStyle("LPAC-K3 (shipped)", "#1f3d8a"),  # lpac_physics/assets/lpac-k3
+    # the ablations' policies (lpac_physics/assets/NAME)
+    "lpac-k1": CurveStyle("LPAC-K1", "#d9822b"),
+    "lpac-k2": CurveStyle("LPAC-K2", "#7b3fa0"),
+    "lpac-k3-study": CurveStyle("LPAC-K3 (study)", "#169c9c"),
+    "lpac-no-positions": CurveStyle("LPAC-NoPos", "#c2185b"),
 }
 _MORE_COLORS = ("#1f3d8a", "#d9822b", "#7b3fa0", "#169c9c", "#b8860b", "#c2185b", "#4d4d4d")
 
@@ -292,11 +297,18 @@ def tick_label(value: Any) -> str:
 
 
 def write_sweep_figures(sweep: SweepReport, out_dir: Path) -> list[Path]:
-    """The sweep's figure into ``out_dir``: for a 1-D grid a line per controller with a band
+    """The sweep's figure into ``out_dir``: for one cell its cost over time (``sweep.png``) and
+    best count, as an ``eval`` draws them; for a 1-D grid a line per controller with a band
     (one std over worlds, or the paired standard error), for a 2-D grid a heatmap per
-    controller; none for a grid of 0 or more than 2 axes (axes of one value do not count).
-    Returns the files written."""
+    controller; none for more than 2 axes (axes of one value do not count). Returns the files
+    written."""
     axes = [a for a in sweep.spec.axes if len(a.values) > 1]
+    if not axes:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        cost, best = out_dir / "sweep.png", out_dir / "sweep-best-count.png"
+        plot_eval_cost(sweep.reports[0], cost)
+        return [cost, best] if plot_eval_best_count(sweep.reports[0], best) else [cost]
     names = _sweep_rivals(sweep)
     if len(axes) not in (1, 2) or not names:
         return []
