@@ -3,7 +3,8 @@
 A job (an evaluation, an expert dataset) writes its settings first, then every item (a world) to
 a file of its own as soon as it is done, atomically (``atomic``), so an interrupted job leaves
 only whole items and a rerun makes just the missing ones. A rerun with other settings is
-refused, never mixed in.
+refused, never mixed in; a job whose items do not depend on their number (world i of an
+evaluation is the same world for any number of worlds) may accept a rerun with more or fewer.
 """
 
 from __future__ import annotations
@@ -65,17 +66,20 @@ class JobFolder:
         return data
 
     def start(self, settings: dict[str, Any], same: Callable[[dict[str, Any]], bool],
-              conflict: str) -> None:  # fmt: skip
+              conflict: str, record_new: bool = False) -> None:  # fmt: skip
         """Opens the folder for ``settings``: writes them into a new folder, or checks a stored
-        one with ``same(stored)`` (raising ``conflict`` where it is false); removes the
-        temporary files of writes that were interrupted."""
+        one with ``same(stored)`` (raising ``conflict`` where it is false); with
+        ``record_new``, stored settings that ``same`` accepts but differ (another number of
+        worlds) are replaced by ``settings``. Removes the temporary files of writes that were
+        interrupted."""
         if self.root.exists() and not self.root.is_dir():
             raise self.error(f"{self.root} is a file; name a folder (it is created if missing)")
         stored = self.settings(f"delete it to start again, or use a new folder ({self.root})")
-        if stored is None:
-            write_text_atomic(self.settings_path, strict_json(settings, indent=1) + "\n")
-        elif not same(stored):
+        if stored is not None and not same(stored):
             raise self.error(conflict)
+        text = strict_json(settings, indent=1) + "\n"
+        if stored is None or (record_new and json.loads(text) != stored):
+            write_text_atomic(self.settings_path, text)
         for folder in {self.root, self.item(0).parent}:
             for stale in folder.glob("*.tmp"):
                 stale.unlink()

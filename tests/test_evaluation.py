@@ -272,9 +272,7 @@ def test_a_nan_is_written_as_null_and_read_back_as_nan(evaluated, scenario, tmp_
 
 
 @pytest.mark.parametrize(
-    "change",
-    [{"worlds": WORLDS + 1}, {"seed": SEED + 1}, {"steps": STEPS - 1}],
-    ids=["worlds", "seed", "steps"],
+    "change", [{"seed": SEED + 1}, {"steps": STEPS - 1}], ids=["seed", "steps"]
 )
 def test_other_settings_in_the_same_folder_raise(evaluated, scenario, tmp_path: Path, change):
     root, _ = evaluated
@@ -282,7 +280,30 @@ def test_other_settings_in_the_same_folder_raise(evaluated, scenario, tmp_path: 
     shutil.copytree(root, copy)
     s = scenario.replace(**{"run.steps": change["steps"]}) if "steps" in change else scenario
     with pytest.raises(ValueError, match="other settings"):
-        evaluate(copy, s, change.get("worlds", WORLDS), change.get("seed", SEED), progress=False)
+        evaluate(copy, s, WORLDS, change.get("seed", SEED), progress=False)
+
+
+def test_a_folder_grows_and_shrinks_with_the_number_of_worlds(
+    evaluated, scenario, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    """World w is the same world for any --worlds: a quick look grows into the full run."""
+    _, report = evaluated
+    import lpac_physics.sim.evaluation as evaluation
+
+    done = []
+    real = evaluation.evaluate_world
+    monkeypatch.setattr(
+        evaluation, "evaluate_world", lambda task: done.append(task.index) or real(task)
+    )
+    small = evaluate(tmp_path / "grown", scenario, WORLDS - 1, SEED, progress=False)
+    assert done == list(range(WORLDS - 1)) and small.worlds == WORLDS - 1
+    grown = evaluate(tmp_path / "grown", scenario, WORLDS, SEED, progress=False)
+    assert done == list(range(WORLDS))  # only the new world ran
+    assert grown.to_json()["controllers"] == report.to_json()["controllers"]
+    assert json.loads((tmp_path / "grown" / "settings.json").read_text())["worlds"] == WORLDS
+    shrunk = evaluate(tmp_path / "grown", scenario, 1, SEED, progress=False)
+    assert done == list(range(WORLDS)) and shrunk.worlds == 1  # nothing ran, nothing removed
+    assert len(list((tmp_path / "grown" / "worlds").glob("world-*.json"))) == WORLDS
 
 
 def test_zero_worlds_is_refused(tmp_path: Path):

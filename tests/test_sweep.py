@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from collections.abc import Callable, Iterator, Sequence
@@ -125,6 +126,20 @@ def test_interrupted_sweep_resumes_without_rerunning_or_losing_worlds(tmp_path):
     assert again.ran == 0  # a finished sweep is not rerun
     whole = run_sweep(tmp_path / "whole", spec, SerialMap(), progress=False)
     for a, b in zip(resumed.reports, whole.reports, strict=True):
+        for c in a.controllers:
+            np.testing.assert_array_equal(c.final_per_world, b.controller(c.name).final_per_world)
+
+
+def test_a_sweep_folder_grows_to_more_worlds_running_only_the_new_ones(tmp_path):
+    spec = load_sweep(write_sweep(tmp_path, '"robots.count" = [3, 5]'))
+    look = CountingMap()
+    run_sweep(tmp_path / "out", dataclasses.replace(spec, worlds=1), look, progress=False)
+    grow = CountingMap()
+    grown = run_sweep(tmp_path / "out", spec, grow, progress=False)
+    assert (look.ran, grow.ran) == (2, 2)  # a world a cell, then the second world of each
+    assert json.loads((tmp_path / "out" / "sweep.json").read_text())["worlds"] == 2
+    whole = run_sweep(tmp_path / "whole", spec, SerialMap(), progress=False)
+    for a, b in zip(grown.reports, whole.reports, strict=True):
         for c in a.controllers:
             np.testing.assert_array_equal(c.final_per_world, b.controller(c.name).final_per_world)
 

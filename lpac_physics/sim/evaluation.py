@@ -94,12 +94,14 @@ class EvalJob:
         self.seed = seed
         self.paired_against = paired_against
         folder = JobFolder(self.root, SETTINGS, WORLD_FILE)
+        # world w is the same for any number of worlds: a folder grows or shrinks (--worlds)
         folder.start(
             {"scenario": to_toml(scenario), "worlds": worlds, "seed": seed},
-            lambda stored: (stored.get("worlds"), stored.get("seed")) == (worlds, seed)
+            lambda stored: stored.get("seed") == seed
             and same_scenario(stored.get("scenario"), scenario),
             f"{self.root} holds an evaluation with other settings; use a new --out folder or "
-            "the same settings to resume it",
+            "the same settings (any number of worlds) to resume it",
+            record_new=True,
         )
         write_text_atomic(self.root / "scenario.toml", to_toml(scenario))
         missing = folder.missing(worlds)

@@ -349,9 +349,10 @@ def run_sweep(
     folder = JobFolder(root, SETTINGS, CELL_DIR + "/eval.json", SweepFolderError)
     settings = spec.settings()
     folder.start(
-        settings, lambda stored: _same_json(stored, settings),
+        settings, lambda stored: _same_but_worlds(stored, settings),
         f"{root} holds a sweep with other settings; use a new --out folder, or the same sweep "
-        "file to resume it",
+        "file (with any --worlds) to resume it",
+        record_new=True,
     )  # fmt: skip
     jobs = [EvalJob(root / cell.folder, cell.scenario, spec.worlds, spec.seed,
                     spec.paired_against) for cell in spec.cells]  # fmt: skip
@@ -375,5 +376,8 @@ def run_sweep(
     return report
 
 
-def _same_json(stored: Any, settings: dict[str, Any]) -> bool:
-    return json.loads(strict_json(settings)) == stored
+def _same_but_worlds(stored: Any, settings: dict[str, Any]) -> bool:
+    """The same sweep, perhaps with another number of worlds a cell (its cells' folders grow
+    or shrink as an ``eval``'s do)."""
+    new = json.loads(strict_json(settings))
+    return {**stored, "worlds": None} == {**new, "worlds": None}
