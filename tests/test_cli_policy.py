@@ -191,8 +191,8 @@ def test_eval_prints_the_table(pipeline, tmp_path: Path, capsys: pytest.CaptureF
     assert "controller" in text and "clairvoyant" in text and "decentralized-cvt" in text
     assert f"wrote {out}/eval.json" in text
     assert json.loads((out / "eval.json").read_text())["seed"] == 3
-    # the same folder with other settings: exit 2, one line
-    assert main([*args[:-2], "--worlds", "2", "--out", str(out), "--quiet"]) == 2
+    # the same folder with other settings (another seed; the number of worlds may differ): exit 2
+    assert main([*args[:-4], "--seed", "4", "--out", str(out), "--quiet"]) == 2
     one_error_line(capsys, "other settings")
 
 
