@@ -80,6 +80,21 @@ def test_the_page_has_a_row_per_cell_the_paired_column_and_the_figure(finished, 
     assert "](results/robust.png)" in text
 
 
+def test_a_folder_holding_more_worlds_reports_its_first(finished, tmp_path):
+    grown = tmp_path / "grown"
+    shutil.copytree(finished, grown)
+    for cell in (grown / "cells").iterdir():  # as if grown to 4 worlds, then run with --worlds 3
+        extra = json.loads((cell / "worlds" / "world-000000.json").read_text())
+        for c in extra["controllers"].values():
+            c["normalized_cost"][-1] = 99.0
+        (cell / "worlds" / "world-000003.json").write_text(json.dumps(extra))
+    pages = [tmp_path / "a.md", tmp_path / "b.md"]
+    for folder, page in zip((finished, grown), pages, strict=True):
+        assert main(["results", str(folder), "--out", str(page), "--quiet"]) == 0
+    table = [[line for line in p.read_text().splitlines() if line.startswith("| 0")] for p in pages]
+    assert table[0] == table[1] and len(table[0]) == 2
+
+
 def test_an_unfinished_sweep_is_named_in_one_line(finished, tmp_path, capsys):
     partial = tmp_path / "partial"
     shutil.copytree(finished, partial)

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from lpac_physics.atomic import write_text_atomic
+from lpac_physics.sim.evaluation import WORLD_FILE
 from lpac_physics.sim.sweep import PaperClaim, SweepError, paper_claim
 from lpac_physics.viz.figures import curve_styles, tick_label
 
@@ -43,7 +44,8 @@ class CellFinals:
 
 
 def read_cells(folder: Path) -> tuple[dict[str, Any], list[CellFinals]]:
-    """The sweep's ``sweep.json`` and, per cell, the final costs of its world files."""
+    """The sweep's ``sweep.json`` and, per cell, the final costs of its first ``worlds`` world
+    files."""
     path = folder / "sweep.json"
     if not path.is_file():
         raise ResultsError(f"{folder}: no sweep.json; run `lpac-physics sweep FILE --out "
@@ -51,10 +53,12 @@ def read_cells(folder: Path) -> tuple[dict[str, Any], list[CellFinals]]:
     sweep = json.loads(path.read_text(encoding="utf-8"))
     cells = []
     for cell in sweep["cells"]:
-        worlds = sorted((folder / cell["folder"] / "worlds").glob("*.json"))
-        if len(worlds) != sweep["worlds"]:
-            raise ResultsError(f"{folder / cell['folder']}: {len(worlds)} of {sweep['worlds']} "
-                               "worlds; finish the sweep first (it resumes)")  # fmt: skip
+        # a folder grown to more worlds and then reported for fewer holds more: take the first
+        worlds = [folder / cell["folder"] / WORLD_FILE.format(w) for w in range(sweep["worlds"])]
+        done = sum(w.is_file() for w in worlds)
+        if done != len(worlds):
+            raise ResultsError(f"{folder / cell['folder']}: {done} of {len(worlds)} worlds; "
+                               "finish the sweep first (it resumes)")  # fmt: skip
         finals: dict[str, list[float]] = {}
         loop_s = 0.0
         for world in worlds:
