@@ -159,7 +159,8 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
         out.append("| " + " | ".join(row) + " |")
     out.append("")
     if lpacs:
-        out += ["The last column: final J / J0 of LPAC minus D-CVT's, world by world (mean ± "
+        last = "The last column" if len(lpacs) == 1 else f"The last {len(lpacs)} columns"
+        out += [f"{last}: final J / J0 of LPAC minus D-CVT's, world by world (mean ± "
                 "standard error, and the worlds where LPAC's is lower).", ""]  # fmt: skip
     figure = folder / "sweep.png"
     if figure.is_file():
