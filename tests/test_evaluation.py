@@ -368,6 +368,16 @@ def test_lpac_flies_the_scenario_policy_file_as_lpac_path_does(policy_path: Path
     assert key["normalized_cost"] == name["normalized_cost"]  # not the shipped policy's
 
 
+def test_the_report_names_the_policy_file_lpac_flew(policy_path: Path, tmp_path: Path):
+    scenario = tiny(**{"run.controllers": ("lpac",), "run.policy_file": str(policy_path),
+                       "run.steps": 2})  # fmt: skip
+    report = evaluate(tmp_path / "eval", scenario, 1, 0, progress=False)
+    assert report.lpac_policy == str(policy_path)
+    assert load_eval(tmp_path / "eval").lpac_policy == str(policy_path)
+    shipped = evaluate(tmp_path / "shipped", tiny(**{"run.steps": 2}), 1, 0, progress=False)
+    assert shipped.lpac_policy == "" and load_eval(tmp_path / "shipped").lpac_policy == ""
+
+
 def test_lpac_controller_saturates_to_the_speed_limit(policy_path: Path):
     """A policy whose raw output is huge is capped at the speed limit, its direction kept."""
     from lpac_physics.comm.graph import disk_graph

@@ -16,7 +16,7 @@ from test_cli import SMALL_TOML
 from lpac_physics.cli import main
 from lpac_physics.config import BASELINE_NAMES
 from lpac_physics.sim.eval_report import EvalReport, load_eval
-from lpac_physics.viz.figures import curve_styles, write_eval_figures
+from lpac_physics.viz.figures import CurveStyle, curve_styles, lpac_policy_of, write_eval_figures
 
 WORLDS, STEPS = 3, 12
 FIGURES = ("cost", "best_count", "observed")
@@ -148,6 +148,16 @@ def test_styles_follow_the_paper_and_name_policy_files() -> None:
     # without the shipped policy, the first policy file gets LPAC's blue
     alone = curve_styles(["clairvoyant", "lpac:x/best.pt"])
     assert alone["lpac:x/best.pt"].color == curve_styles(["lpac"])["lpac"].color
+
+
+def test_lpac_is_labelled_with_the_scenarios_policy_file_where_one_is_set() -> None:
+    shipped = curve_styles(["lpac"])["lpac"]
+    flown = curve_styles(["lpac"], "/repo/assets/lpac-r512/policy.pt")["lpac"]
+    assert flown == CurveStyle("LPAC (lpac-r512/policy.pt)", shipped.color)
+    assert curve_styles(["lpac"], lpac_policy_of(["", ""]))["lpac"] == shipped
+    assert lpac_policy_of(["a/p.pt", "a/p.pt"]) == "a/p.pt"
+    varied = curve_styles(["lpac"], lpac_policy_of(["a/p.pt", "b/p.pt"]))["lpac"]
+    assert varied.label == "LPAC (run.policy_file)"
 
 
 # --------------------------------------------------------------------------- bad input

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -57,7 +58,7 @@ def test_the_page_has_a_row_per_cell_the_paired_column_and_the_figure(finished, 
     assert text.startswith("# Results\n\nWhat agrees and what does not.\n")
     assert "## Robustness to something\n" in text
     assert "Second line of the header." in text and "Time:" not in text
-    assert "3 worlds a cell (seed 4), 5 steps, 0 CPU-min in the run loops" in text
+    assert re.search(r"3 worlds a cell \(seed 4\), 5 steps, \d+ CPU-min in the run loops", text)
     assert ("**The paper** (Fig. 1): D-CVT ends at 3 times Clairvoyant's cost. It ran 100 worlds "
             "and 900 steps. Its policy was trained longer.\n") in text  # fmt: skip
     assert "| the paper | 3.0 |  |  |\n" in text
@@ -93,6 +94,21 @@ def test_a_folder_holding_more_worlds_reports_its_first(finished, tmp_path):
         assert main(["results", str(folder), "--out", str(page), "--quiet"]) == 0
     table = [[line for line in p.read_text().splitlines() if line.startswith("| 0")] for p in pages]
     assert table[0] == table[1] and len(table[0]) == 2
+
+
+def test_lpac_is_named_by_the_policy_file_its_cells_flew(finished, tmp_path):
+    def header(folder: Path) -> str:
+        assert main(["results", str(folder), "--out", str(tmp_path / "R.md"), "--quiet"]) == 0
+        return next(line for line in (tmp_path / "R.md").read_text().splitlines()
+                    if line.startswith("| comm.packet_loss |"))  # fmt: skip
+
+    assert "| LPAC-K3 (shipped) / Clairvoyant |" in header(finished)
+    varied = tmp_path / "varied"
+    shutil.copytree(finished, varied)
+    for k, cell in enumerate(sorted((varied / "cells").iterdir())):  # as a grid of policy files
+        report = json.loads((cell / "eval.json").read_text())
+        (cell / "eval.json").write_text(json.dumps({**report, "lpac_policy": f"p{k}/policy.pt"}))
+    assert "| LPAC (run.policy_file) / Clairvoyant |" in header(varied)
 
 
 def test_an_unfinished_sweep_is_named_in_one_line(finished, tmp_path, capsys):

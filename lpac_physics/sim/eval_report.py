@@ -104,6 +104,8 @@ class EvalReport:
       dt_s: control period, for time axes.
       controllers: in the order they ran.
       wall_time_s: the evaluation's wall time (None where not recorded).
+      lpac_policy: the policy file the ``lpac`` controller flew where the scenario's
+        ``run.policy_file`` named one; "" for the shipped file.
     """
 
     scenario: str
@@ -114,6 +116,7 @@ class EvalReport:
     dt_s: float
     controllers: tuple[ControllerStats, ...]
     wall_time_s: float | None = None
+    lpac_policy: str = ""
 
     @property
     def title(self) -> str:
@@ -136,6 +139,7 @@ class EvalReport:
             "dt_s": self.dt_s,
             "controllers": {c.name: c.to_json() for c in self.controllers},
             "wall_time_s": self.wall_time_s,
+            "lpac_policy": self.lpac_policy,
         }
 
     @classmethod
@@ -170,6 +174,7 @@ def _parse(report: Mapping[str, Any], source: str) -> EvalReport:
         dt_s=float(report["dt_s"]),
         controllers=parsed,
         wall_time_s=None if wall is None else float(wall),
+        lpac_policy=str(report.get("lpac_policy", "")),
     )
 
 

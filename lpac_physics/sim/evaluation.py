@@ -207,6 +207,7 @@ def summarise(
         world_seeds=tuple(int(w["seed"]) for w in per_world),
         dt_s=scenario.control.dt_s,
         controllers=tuple(controllers),
+        lpac_policy=scenario.run.policy_file,
     )
 
 

@@ -62,21 +62,36 @@ _PAPER_STYLES = {
 _MORE_COLORS = ("#1f3d8a", "#d9822b", "#7b3fa0", "#169c9c", "#b8860b", "#c2185b", "#4d4d4d")
 
 
-def curve_styles(names: Sequence[str]) -> dict[str, CurveStyle]:
+def _file_label(path: str) -> str:
+    return f"LPAC ({'/'.join(Path(path).parts[-2:])})"
+
+
+def curve_styles(names: Sequence[str], lpac_policy: str = "") -> dict[str, CurveStyle]:
     """The paper's style for its controllers; policy files and others get the next free colour
-    (LPAC's blue first) and a label that names the file."""
+    (LPAC's blue first) and a label that names the file. ``lpac_policy``: what the ``lpac``
+    controller flew where the scenario's ``run.policy_file`` set it (``lpac_policy_of``); its
+    label then names that instead of the shipped file."""
     used = {_PAPER_STYLES[n].color for n in names if n in _PAPER_STYLES}
     free = iter([c for c in _MORE_COLORS if c not in used] or _MORE_COLORS)
     styles = {}
     for name in names:
-        if name in _PAPER_STYLES:
+        if name == "lpac" and lpac_policy:
+            styles[name] = CurveStyle(_file_label(lpac_policy), _PAPER_STYLES[name].color)
+        elif name in _PAPER_STYLES:
             styles[name] = _PAPER_STYLES[name]
-            continue
-        label = name
-        if name.startswith(POLICY_PREFIX):
-            label = f"LPAC ({'/'.join(Path(name[len(POLICY_PREFIX) :]).parts[-2:])})"
-        styles[name] = CurveStyle(label, next(free, _MORE_COLORS[-1]))
+        elif name.startswith(POLICY_PREFIX):
+            styles[name] = CurveStyle(_file_label(name[len(POLICY_PREFIX) :]),
+                                      next(free, _MORE_COLORS[-1]))  # fmt: skip
+        else:
+            styles[name] = CurveStyle(name, next(free, _MORE_COLORS[-1]))
     return styles
+
+
+def lpac_policy_of(files: Sequence[str]) -> str:
+    """One ``lpac_policy`` for several evaluations (a sweep's cells): their file where they
+    share one, else the key that varies."""
+    distinct = set(files)
+    return distinct.pop() if len(distinct) == 1 else "run.policy_file"
 
 
 def _pyplot() -> Any:
@@ -135,9 +150,11 @@ def plot_curves(
     ylabel: str = "Normalized coverage cost",
     dt_s: float | None = None,
     title: str = "",
+    lpac_policy: str = "",
 ) -> None:
-    """One line per controller over control steps (a run's ``cost.png``)."""
-    styles = curve_styles(list(curves))
+    """One line per controller over control steps (a run's ``cost.png``); ``lpac_policy`` as
+    for ``curve_styles``."""
+    styles = curve_styles(list(curves), lpac_policy)
     with _figure(_step_label(dt_s), ylabel, title, path) as ax:
         for name, curve in curves.items():
             _line(ax, np.asarray(curve), styles[name])
@@ -148,12 +165,13 @@ def plot_run(out_dir: Path, scenario: Scenario, results: Sequence[ControllerResu
     """A run's ``cost.png``: each controller's normalised cost (a ``sim.outputs.RunFigure``)."""
     curves = {r.name: r.normalized_cost for r in results}
     title = f"{scenario.name} (seed {scenario.seed})"
-    plot_curves(curves, Path(out_dir) / "cost.png", dt_s=scenario.control.dt_s, title=title)
+    plot_curves(curves, Path(out_dir) / "cost.png", dt_s=scenario.control.dt_s, title=title,
+                lpac_policy=scenario.run.policy_file)  # fmt: skip
 
 
 def plot_eval_cost(ev: EvalReport, path: Path) -> None:
     """Mean normalised cost over the worlds, with a +-1 std band (the paper's cost figure)."""
-    styles = curve_styles([c.name for c in ev.controllers])
+    styles = curve_styles([c.name for c in ev.controllers], ev.lpac_policy)
     with _figure(_step_label(ev.dt_s), "Normalized coverage cost", ev.title, path) as ax:
         for c in ev.controllers:
             _line(ax, c.mean_curve, styles[c.name], c.std_curve)
@@ -167,7 +185,7 @@ def plot_eval_best_count(ev: EvalReport, path: Path) -> bool:
               if c.best_count_curve is not None]  # fmt: skip
     if not ranked:
         return False
-    styles = curve_styles([c.name for c in ev.controllers])
+    styles = curve_styles([c.name for c in ev.controllers], ev.lpac_policy)
     ylabel = "Worlds with the best performance"
     with _figure(_step_label(ev.dt_s), ylabel, ev.title, path) as ax:
         for name, counts in ranked:
@@ -180,7 +198,7 @@ def plot_eval_best_count(ev: EvalReport, path: Path) -> bool:
 
 def plot_eval_observed(ev: EvalReport, path: Path) -> None:
     """Mean observed area in % of the world, with a +-1 std band where it was recorded."""
-    styles = curve_styles([c.name for c in ev.controllers])
+    styles = curve_styles([c.name for c in ev.controllers], ev.lpac_policy)
     ylabel = "Observed area (% of the world)"
     with _figure(_step_label(ev.dt_s), ylabel, ev.title, path) as ax:
         for c in ev.controllers:
@@ -231,7 +249,7 @@ def _sweep_metric(report: EvalReport, name: str) -> tuple[float, float, str]:
     if c.paired is not None:
         ref = report.controller(c.paired.against).final_mean
         se = c.paired.standard_error or 0.0
-        against = curve_styles([c.paired.against])[c.paired.against].label
+        against = curve_styles([c.paired.against], report.lpac_policy)[c.paired.against].label
         return -100.0 * c.paired.mean / ref, 100.0 * se / ref, f"% lower final cost than {against}"
     if c.ratio_to_clairvoyant is not None:
         expert = c.final_mean / c.ratio_to_clairvoyant
@@ -314,7 +332,7 @@ def write_sweep_figures(sweep: SweepReport, out_dir: Path) -> list[Path]:
         return []
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    styles = curve_styles(names)
+    styles = curve_styles(names, lpac_policy_of([r.lpac_policy for r in sweep.reports]))
     if len(axes) == 1:
         path = out_dir / "sweep.png"
         x = np.arange(len(axes[0].values))

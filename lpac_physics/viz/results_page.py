@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 
 from lpac_physics.atomic import write_text_atomic
+from lpac_physics.sim.eval_report import EVAL_FILE
 from lpac_physics.sim.evaluation import WORLD_FILE
 from lpac_physics.sim.sweep import PaperClaim, SweepError, paper_claim
-from lpac_physics.viz.figures import curve_styles, tick_label
+from lpac_physics.viz.figures import curve_styles, lpac_policy_of, tick_label
 
 SWEEP_COPY = "sweep.toml"  # the sweep file, kept in its output folder by ``sweep``
 PAIRED_WITH = "decentralized-cvt"
@@ -41,6 +42,7 @@ class CellFinals:
     params: dict[str, Any]
     finals: dict[str, np.ndarray]
     loop_s: float  # the worlds' run-loop seconds, all controllers
+    lpac_policy: str  # its eval.json's: what ``lpac`` flew where run.policy_file was set
 
 
 def read_cells(folder: Path) -> tuple[dict[str, Any], list[CellFinals]]:
@@ -66,7 +68,9 @@ def read_cells(folder: Path) -> tuple[dict[str, Any], list[CellFinals]]:
                 finals.setdefault(name, []).append(c["normalized_cost"][-1])
                 loop_s += c["wall_time_s"] or 0.0
         finals_array = {k: np.array(v, dtype=np.float64) for k, v in finals.items()}  # null: NaN
-        cells.append(CellFinals(cell["params"], finals_array, loop_s))
+        report = folder / cell["folder"] / EVAL_FILE
+        lpac_policy = json.loads(report.read_text(encoding="utf-8")).get("lpac_policy", "")
+        cells.append(CellFinals(cell["params"], finals_array, loop_s, lpac_policy))
     return sweep, cells
 
 
@@ -122,7 +126,7 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
     # the title: the header's first words, up to its first parenthesis or colon
     title = re.split(r"[(:]", header[0])[0].strip().rstrip(".") if header else folder.name
     names = [n for n in sweep["controllers"] if n != "clairvoyant"]
-    labels = curve_styles(sweep["controllers"])
+    labels = curve_styles(sweep["controllers"], lpac_policy_of([c.lpac_policy for c in cells]))
     lpacs = [n for n in names if n.startswith("lpac")] if PAIRED_WITH in names else []
     keys = list(cells[0].params)
     out = [f"## {title}", ""]
