@@ -194,6 +194,8 @@ def test_eval_prints_the_table(pipeline, tmp_path: Path, capsys: pytest.CaptureF
     # the same folder with other settings (another seed; the number of worlds may differ): exit 2
     assert main([*args[:-4], "--seed", "4", "--out", str(out), "--quiet"]) == 2
     one_error_line(capsys, "other settings")
+    assert main([*args, "--worlds", "2", "--quiet"]) == 0  # the same folder, one world more
+    assert json.loads((out / "eval.json").read_text())["worlds"] == 2
 
 
 def test_run_with_the_trained_policy(pipeline, tmp_path: Path):

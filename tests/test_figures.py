@@ -124,6 +124,12 @@ def test_an_eval_from_before_observed_std_still_plots(eval_dir: Path, tmp_path: 
     assert [p.name for p in written] == [f"{s}.png" for s in FIGURES]
 
 
+def test_an_eval_from_before_lpac_policy_flew_the_shipped_file(eval_dir: Path) -> None:
+    data = report(eval_dir)
+    del data["lpac_policy"]
+    assert EvalReport.from_json(data).lpac_policy == ""
+
+
 def test_only_clairvoyant_gives_no_best_count_figure(eval_dir: Path, tmp_path: Path) -> None:
     data = report(eval_dir)
     data["controllers"] = {"clairvoyant": data["controllers"]["clairvoyant"]}

@@ -241,7 +241,7 @@ def plot_losses(
         ax.legend()
 
 
-def _sweep_metric(report: EvalReport, name: str) -> tuple[float, float, str]:
+def _sweep_metric(report: EvalReport, name: str, lpac_policy: str) -> tuple[float, float, str]:
     """A controller's figure in one cell: its % lower final cost than the paired controller
     (the paper's "improvement over D-CVT") where the sweep pairs, else its ratio to
     Clairvoyant, else its final J/J0; with its spread and the axis label."""
@@ -249,7 +249,7 @@ def _sweep_metric(report: EvalReport, name: str) -> tuple[float, float, str]:
     if c.paired is not None:
         ref = report.controller(c.paired.against).final_mean
         se = c.paired.standard_error or 0.0
-        against = curve_styles([c.paired.against], report.lpac_policy)[c.paired.against].label
+        against = curve_styles([c.paired.against], lpac_policy)[c.paired.against].label
         return -100.0 * c.paired.mean / ref, 100.0 * se / ref, f"% lower final cost than {against}"
     if c.ratio_to_clairvoyant is not None:
         expert = c.final_mean / c.ratio_to_clairvoyant
@@ -332,14 +332,15 @@ def write_sweep_figures(sweep: SweepReport, out_dir: Path) -> list[Path]:
         return []
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    styles = curve_styles(names, lpac_policy_of([r.lpac_policy for r in sweep.reports]))
+    lpac_policy = lpac_policy_of([r.lpac_policy for r in sweep.reports])
+    styles = curve_styles(names, lpac_policy)
     if len(axes) == 1:
         path = out_dir / "sweep.png"
         x = np.arange(len(axes[0].values))
-        ylabel = _sweep_metric(sweep.reports[0], names[0])[2]
+        ylabel = _sweep_metric(sweep.reports[0], names[0], lpac_policy)[2]
         with _figure(axes[0].label, ylabel, "", path) as ax:
             for name in names:
-                values = np.array([_sweep_metric(r, name)[:2] for r in sweep.reports])
+                values = np.array([_sweep_metric(r, name, lpac_policy)[:2] for r in sweep.reports])
                 s = styles[name]
                 ax.plot(x, values[:, 0], "o-", color=s.color, label=s.label)
                 ax.fill_between(x, values[:, 0] - values[:, 1], values[:, 0] + values[:, 1],
@@ -351,8 +352,9 @@ def write_sweep_figures(sweep: SweepReport, out_dir: Path) -> list[Path]:
     written = []
     plt = _pyplot()
     for k, name in enumerate(names):
-        grid = np.array([_sweep_metric(r, name)[0] for r in sweep.reports]).reshape(rows, cols)
-        label = _sweep_metric(sweep.reports[0], name)[2]
+        grid = np.array([_sweep_metric(r, name, lpac_policy)[0] for r in sweep.reports])
+        grid = grid.reshape(rows, cols)
+        label = _sweep_metric(sweep.reports[0], name, lpac_policy)[2]
         path = out_dir / f"sweep-{k}.png"
         with plt.rc_context(_PAPER_RC):
             fig, ax = plt.subplots(figsize=(1.2 * cols + 2.4, 1.0 * rows + 1.6))

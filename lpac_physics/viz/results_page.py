@@ -69,7 +69,11 @@ def read_cells(folder: Path) -> tuple[dict[str, Any], list[CellFinals]]:
                 loop_s += c["wall_time_s"] or 0.0
         finals_array = {k: np.array(v, dtype=np.float64) for k, v in finals.items()}  # null: NaN
         report = folder / cell["folder"] / EVAL_FILE
-        lpac_policy = json.loads(report.read_text(encoding="utf-8")).get("lpac_policy", "")
+        try:
+            lpac_policy = json.loads(report.read_text(encoding="utf-8")).get("lpac_policy", "")
+        except (OSError, ValueError) as err:
+            raise ResultsError(f"{report}: unreadable ({err}); run the sweep again with the same "
+                               "--out to rewrite it") from None  # fmt: skip
         cells.append(CellFinals(cell["params"], finals_array, loop_s, lpac_policy))
     return sweep, cells
 
