@@ -4,8 +4,8 @@ python scripts/average_policies.py OUT POLICY [POLICY ...] [--bn-data DATA --bn-
 
 The policies must share the architecture, map geometry and action normalisation (epochs of one
 run, or a run and the file it started from). Parameters are averaged; so are the BatchNorm
-running statistics unless ``--bn-data`` is given, in which case they are recomputed in one pass
-over that many random samples of an expert dataset (the averaged weights' own statistics).
+running statistics, unless ``--bn-data`` is given: then the CNN's are recomputed in one pass over
+that many random samples of an expert dataset (the averaged weights' own statistics).
 """
 
 from __future__ import annotations
@@ -15,9 +15,8 @@ import argparse
 import numpy as np
 import torch
 
-from lpac_physics.learning.batching import collate
 from lpac_physics.learning.dataset import load_dataset
-from lpac_physics.learning.train import training_forward
+from lpac_physics.learning.train import recompute_cnn_batchnorm
 from lpac_physics.policy.policy_file import Policy, load_policy, save_policy
 
 BATCH = 16
@@ -41,22 +40,12 @@ def average(policies: list[Policy]) -> Policy:
 
 def recompute_batchnorm(policy: Policy, data_dir: str, samples: int, seed: int) -> None:
     data = load_dataset(data_dir)
-    chosen = np.random.default_rng(seed).choice(len(data), size=samples, replace=False)
-    model = policy.model
-    norms = [m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)]
-    momenta = [m.momentum for m in norms]
-    for m in norms:
-        m.reset_running_stats()
-        m.momentum = None  # cumulative average over the pass
-    model.train()
-    with torch.no_grad():
-        for start in range(0, samples, BATCH):
-            batch = collate(data, chosen[start : start + BATCH], policy.action_mean,
-                            policy.action_std)  # fmt: skip
-            training_forward(model, batch, False)
-    for m, momentum in zip(norms, momenta, strict=True):
-        m.momentum = momentum
-    model.eval()
+    chosen = np.sort(np.random.default_rng(seed).choice(len(data), size=samples, replace=False))
+    recompute_cnn_batchnorm(policy.model, (
+        torch.from_numpy(data.maps(chosen[i : i + BATCH])).flatten(0, 1)
+        for i in range(0, samples, BATCH)
+    ))  # fmt: skip
+    policy.model.eval()
 
 
 def main() -> None:

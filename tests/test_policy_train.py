@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import itertools
@@ -15,6 +16,7 @@ from lpac_physics.config import Scenario
 from lpac_physics.learning.batching import collate
 from lpac_physics.learning.dataset import GenerationSpec, generate, load_dataset
 from lpac_physics.learning.train import (
+    BATCHNORM_SAMPLES,
     BEST,
     CHECKPOINT,
     Trainer,
@@ -23,10 +25,11 @@ from lpac_physics.learning.train import (
     check_same_cnn,
     epoch_policy_name,
     evaluate_loss,
+    recompute_cnn_batchnorm,
     split_worlds,
 )
 from lpac_physics.policy.graph_filter import shift_operator
-from lpac_physics.policy.model import LPACConfig
+from lpac_physics.policy.model import LPAC, LPACConfig
 from lpac_physics.policy.policy_file import PolicyFileError, load_policy
 
 SCENARIO = Scenario().replace(**{"world.size_m": 128.0, "robots.count": 4,
@@ -683,14 +686,45 @@ def test_init_cnn_without_neighbour_maps_keeps_the_other_channels_weights(
     trainer = Trainer(data_dir, tmp_path / "run", dataclasses.replace(SPEC, epochs=1), ablated,
                       init_cnn=trained_cnn)  # fmt: skip
     source = load_policy(trained_cnn).model.eval()
-    cnn = trainer.model.cnn.eval()
-    maps = torch.rand(5, 4, SMALL.map_size_px, SMALL.map_size_px)
-    without = maps.clone()
-    without[:, 2:] = 0.0  # what the source's first convolution adds from the neighbour maps
-    with torch.no_grad():
-        torch.testing.assert_close(cnn(maps[:, :2]), source.cnn(without))
+    weights = {k: v for k, v in trainer.model.cnn.state_dict().items() if "running" not in k
+               and "batches" not in k}  # fmt: skip
+    for name, value in weights.items():
+        want = source.cnn.state_dict()[name]
+        torch.testing.assert_close(value, want[:, :2] if name == "features.0.weight" else want)
+    # the BatchNorm statistics are the two-channel CNN's own on the training maps, not the
+    # source's: re-estimating them on the same maps again changes nothing
+    first = trainer.model.cnn.features[1]
+    assert not torch.equal(first.running_mean, source.cnn.features[1].running_mean)
+    chosen = np.sort(np.random.default_rng(SPEC.seed).choice(
+        trainer.train_samples, min(BATCHNORM_SAMPLES, len(trainer.train_samples)), False))
+    again = copy.deepcopy(trainer.model)
+    bs = SPEC.batch_samples
+    recompute_cnn_batchnorm(again, [torch.from_numpy(trainer.data.maps(chosen[i : i + bs]))
+                                    .flatten(0, 1) for i in range(0, len(chosen), bs)])
+    assert state_equal(again.cnn, trainer.model.cnn)
+    assert trainer.info()["cnn_batchnorm"] == (
+        f"re-estimated on the maps of {len(chosen)} training samples")
+    assert Trainer(data_dir, tmp_path / "same", dataclasses.replace(SPEC, epochs=1), SMALL,
+                   init_cnn=trained_cnn).info()["cnn_batchnorm"] is None  # fmt: skip
     with pytest.raises(ValueError, match="neighbour_maps False vs True"):
         check_same_cnn(ablated, SMALL, "two-channel.pt")
+
+
+def test_recompute_cnn_batchnorm_gives_the_maps_mean_and_unbiased_variance():
+    model = LPAC(dataclasses.replace(SMALL, neighbour_maps=False))
+    maps = torch.rand(40, 4, SMALL.map_size_px, SMALL.map_size_px) * 3.0 + 1.0
+    recompute_cnn_batchnorm(model, [maps[:20], maps[20:]])
+    conv, norm = model.cnn.features[0], model.cnn.features[1]
+    with torch.no_grad():
+        halves = [conv(m[:, :2]) for m in (maps[:20], maps[20:])]
+    mean = torch.stack([h.mean((0, 2, 3)) for h in halves]).mean(0)
+    var = torch.stack([h.transpose(0, 1).flatten(1).var(1) for h in halves]).mean(0)
+    torch.testing.assert_close(norm.running_mean, mean)
+    torch.testing.assert_close(norm.running_var, var)
+    assert norm.momentum == 0.1 and not model.cnn.training
+    with torch.no_grad():  # in eval mode the first layer's output over the maps is centred
+        centred = norm(conv(maps[:, :2])).mean((0, 2, 3))
+    torch.testing.assert_close(centred, torch.zeros_like(centred), atol=1e-4, rtol=0)
 
 
 @pytest.mark.parametrize("kwargs", [

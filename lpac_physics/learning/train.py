@@ -25,7 +25,7 @@ import csv
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
@@ -58,6 +58,9 @@ MODES: tuple[Mode, ...] = ("full", "frozen-conv", "frozen-cnn", "cached-features
 # Settings a run may resume with changed: they decide how long it runs and what it writes, not
 # what it learns.
 RESUMABLE_CHANGES = frozenset({"epochs", "checkpoint_minutes", "save_epochs", "device"})
+# Training samples whose maps re-estimate the BatchNorm statistics of a CNN that lost its
+# neighbour-map channels (``cnn_state_for``): 512 samples of 32 robots are 16,384 maps.
+BATCHNORM_SAMPLES = 512
 
 
 @dataclass(frozen=True)
@@ -166,12 +169,35 @@ def check_same_cnn(source: LPACConfig, target: LPACConfig, name: str) -> None:
 def cnn_state_for(source: LPAC, target: LPACConfig) -> dict[str, torch.Tensor]:
     """The CNN weights of ``source`` for a CNN of ``target``: equal, except that for a target
     without neighbour maps the first convolution keeps only its importance and boundary
-    channels' weights (the paper's ablation, started from a trained CNN)."""
+    channels' weights (the paper's ablation, started from a trained CNN; ``Trainer`` then
+    re-estimates its BatchNorm statistics, ``recompute_cnn_batchnorm``)."""
     state = dict(source.cnn.state_dict())
     if source.config.neighbour_maps and not target.neighbour_maps:
         first = "features.0.weight"
         state[first] = state[first][:, : target.in_channels].clone()
     return state
+
+
+def recompute_cnn_batchnorm(model: LPAC, maps: Iterable[torch.Tensor]) -> None:
+    """Sets the running mean and variance of every BatchNorm of ``model``'s CNN to their
+    average over batches of (N, 4, P, P) ``maps`` (each batch weighting equally, PyTorch's
+    cumulative average), its weights unchanged; the CNN is left in eval mode.
+
+    A CNN whose first convolution lost the neighbour maps' channels sees other activations than
+    its statistics were measured on; frozen, it would keep the stale ones.
+    """
+    norms = [m for m in model.cnn.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    momenta = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None
+    model.cnn.train()
+    with torch.no_grad():
+        for batch in maps:
+            model.cnn(model.select_channels(batch))
+    for m, momentum in zip(norms, momenta, strict=True):
+        m.momentum = momentum
+    model.cnn.eval()
 
 
 def frozen_part(model: LPAC, mode: Mode) -> torch.nn.Module | None:
@@ -251,7 +277,9 @@ class Trainer:
     ``best.pt`` (policy file), ``losses.csv`` (the CLI draws it as ``losses.png``). With
     ``init_policy`` the weights and the action normalisation start from that policy file (its
     architecture is used); with ``init_cnn`` only the CNN's weights come from that file, into
-    the given architecture (their CNNs must agree). ``features_dir`` holds the per-world CNN
+    the given architecture (their CNNs must agree; into one without neighbour maps, the other
+    channels' weights, with BatchNorm statistics re-estimated on ``BATCHNORM_SAMPLES`` training
+    samples' maps). ``features_dir`` holds the per-world CNN
     features of a "cached-features" run (``feature_cache.FeatureStore``; default ``out_dir /
     FEATURES``): give trainings that share a CNN one folder and each world's features are
     computed once.
@@ -311,8 +339,11 @@ class Trainer:
         )
         torch.manual_seed(spec.seed)
         self.model = LPAC(self.architecture)
+        self.cnn_batchnorm: str | None = None
         if cnn_source is not None:
             self.model.cnn.load_state_dict(cnn_state_for(cnn_source.model, self.architecture))
+            if cnn_source.model.config.neighbour_maps and not self.architecture.neighbour_maps:
+                self._recompute_cnn_batchnorm()
         if init is not None:
             self.model.load_state_dict(init.model.state_dict())
             self.action_mean = np.asarray(init.action_mean, dtype=np.float64)
@@ -343,6 +374,17 @@ class Trainer:
         self.best_val = math.inf
         self.history: list[EpochRecord] = []
         self._resume()
+
+    def _recompute_cnn_batchnorm(self) -> None:
+        count = min(BATCHNORM_SAMPLES, len(self.train_samples))
+        chosen = np.sort(np.random.default_rng(self.spec.seed).choice(
+            self.train_samples, count, replace=False))  # fmt: skip
+        bs = self.spec.batch_samples
+        recompute_cnn_batchnorm(self.model, (
+            torch.from_numpy(self.data.maps(chosen[i : i + bs])).flatten(0, 1)
+            for i in range(0, count, bs)
+        ))  # fmt: skip
+        self.cnn_batchnorm = f"re-estimated on the maps of {count} training samples"
 
     # ----------------------------------------------------------------- checkpoints
     def _state(self) -> dict:
@@ -479,6 +521,7 @@ class Trainer:
             "datasets": [str(d) for d in self.data_dirs],
             "init_policy": self.init_policy,
             "init_cnn": self.init_cnn,
+            "cnn_batchnorm": self.cnn_batchnorm,
             "train_worlds": len(self.train_worlds),
             "val_worlds": len(self.val_worlds),
             "train_samples": len(self.train_samples),
