@@ -277,13 +277,16 @@ class DrawingProcess:
             return
         if wait_s > 0 and self._put(None):
             self._process.join(wait_s)
-        if self._process.is_alive():
+        stopped = self._process.is_alive()
+        if stopped:
             self._process.terminate()
         self._process.join()
         # what the child left unread never will be: the outbox's thread, writing it to a
         # child that died (or was stopped) before reading it, stops on the broken pipe
         self._commands.close()
         self._drain(exiting=True)
+        if not stopped and self._process.exitcode != 0:
+            self._fail_exited()  # it died just before being told to stop: killed, not asked
         self._acks.close()
         self._process = None
 
