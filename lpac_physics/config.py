@@ -28,7 +28,8 @@ from lpac_physics.physics.params import FOOTPRINT_SIDE_M, PhysicsConfig, check_r
 BASELINE_NAMES = ("clairvoyant", "centralized-cvt", "decentralized-cvt")
 # The shipped policy files: "lpac" (lpac_physics/assets/lpac-k3) and the policies of the paper's
 # ablations (lpac_physics/assets/NAME); each folder holds the file's card.
-POLICY_NAMES = ("lpac", "lpac-k1", "lpac-k2", "lpac-k3-study", "lpac-no-positions")
+POLICY_NAMES = ("lpac", "lpac-k1", "lpac-k2", "lpac-k3-study", "lpac-no-positions",
+                "lpac-no-neighbour-maps")
 CONTROLLER_NAMES = (*BASELINE_NAMES, *POLICY_NAMES)
 # "lpac:PATH" names any other policy file.
 POLICY_PREFIX = "lpac:"

@@ -278,6 +278,7 @@ STUDY_ARCHITECTURES = {
     "lpac-k2": {"hops": 2},
     "lpac-k3-study": {},
     "lpac-no-positions": {"positions": False},
+    "lpac-no-neighbour-maps": {"neighbour_maps": False},
 }
 
 
@@ -294,8 +295,12 @@ def test_each_study_policy_is_the_reference_architecture_but_for_its_ablation(na
     policy = load_policy(shipped_policy(name))
     assert policy.model.config == LPACConfig(**STUDY_ARCHITECTURES[name])
     main_cnn = load_policy(SHIPPED_POLICY).model.cnn.state_dict()
+    ablated = not policy.model.config.neighbour_maps
     for key, tensor in policy.model.cnn.state_dict().items():  # the shipped policy's CNN
-        torch.testing.assert_close(tensor, main_cnn[key], rtol=0, atol=0)
+        if ablated and ("running" in key or "batches" in key):
+            continue  # statistics of its own two-channel input (train.recompute_cnn_batchnorm)
+        want = main_cnn[key][:, :2] if ablated and key == "features.0.weight" else main_cnn[key]
+        torch.testing.assert_close(tensor, want, rtol=0, atol=0)
     assert (shipped_policy(name).parent / "README.md").read_text().startswith(f"# {name}")
 
 

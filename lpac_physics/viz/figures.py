@@ -58,6 +58,7 @@ _PAPER_STYLES = {
     "lpac-k2": CurveStyle("LPAC-K2", "#7b3fa0"),
     "lpac-k3-study": CurveStyle("LPAC-K3 (study)", "#169c9c"),
     "lpac-no-positions": CurveStyle("LPAC-NoPos", "#c2185b"),
+    "lpac-no-neighbour-maps": CurveStyle("LPAC-NoNeighborMaps", "#b8860b"),
 }
 _MORE_COLORS = ("#1f3d8a", "#d9822b", "#7b3fa0", "#169c9c", "#b8860b", "#c2185b", "#4d4d4d")
 
