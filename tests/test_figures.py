@@ -16,7 +16,13 @@ from test_cli import SMALL_TOML
 from lpac_physics.cli import main
 from lpac_physics.config import BASELINE_NAMES
 from lpac_physics.sim.eval_report import EvalReport, load_eval
-from lpac_physics.viz.figures import CurveStyle, curve_styles, lpac_policy_of, write_eval_figures
+from lpac_physics.viz.figures import (
+    CurveStyle,
+    curve_styles,
+    lpac_policy_of,
+    tick_label,
+    write_eval_figures,
+)
 
 WORLDS, STEPS = 3, 12
 FIGURES = ("cost", "best_count", "observed")
@@ -225,3 +231,12 @@ def test_a_bad_eval_folder_is_one_clear_error_line(
     for fragment in fragments:
         assert fragment in err, (fragment, err)
     assert not (tmp_path / "figs").exists()  # nothing half made
+
+
+def test_a_grid_value_is_a_short_tick_label():
+    assert tick_label(512.0) == "512" and tick_label(32) == "32"
+    assert tick_label("../lpac_physics/assets/lpac-k3-study/policy.pt") == "lpac-k3-study/policy.pt"
+    assert tick_label("comm-range/r256.pt") == "comm-range/r256.pt"
+    assert tick_label([{"robot": 1, "kind": "stop"}, {"robot": 2, "kind": "stop"},
+                       {"robot": 3, "kind": "vanish"}]) == "2 stop + 1 vanish"  # fmt: skip
+    assert tick_label([]) == "none"

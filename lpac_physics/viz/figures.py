@@ -63,8 +63,13 @@ _PAPER_STYLES = {
 _MORE_COLORS = ("#1f3d8a", "#d9822b", "#7b3fa0", "#169c9c", "#b8860b", "#c2185b", "#4d4d4d")
 
 
+def _short_path(path: str) -> str:
+    """A policy file as its folder and name: what tells the files of a study apart."""
+    return "/".join(Path(path).parts[-2:])
+
+
 def _file_label(path: str) -> str:
-    return f"LPAC ({'/'.join(Path(path).parts[-2:])})"
+    return f"LPAC ({_short_path(path)})"
 
 
 def curve_styles(names: Sequence[str], lpac_policy: str = "") -> dict[str, CurveStyle]:
@@ -303,9 +308,12 @@ def _axis_ticks(axis: Any) -> list[str]:
 
 
 def tick_label(value: Any) -> str:
-    """A grid value as a tick label; a list of fault tables as its count by kind ("3 stop")."""
+    """A grid value as a tick label; a list of fault tables as its count by kind ("3 stop"), a
+    policy file as its folder and name."""
     if isinstance(value, float):
         return f"{value:g}"
+    if isinstance(value, str) and value.endswith(".pt"):
+        return _short_path(value)
     if isinstance(value, list | tuple) and all(isinstance(v, dict) and "kind" in v
                                                for v in value):  # fmt: skip
         if not value:
