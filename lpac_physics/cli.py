@@ -296,7 +296,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         **{k: v for k, v in given.items() if v is not None},
     )  # fmt: skip
     trainer = Trainer(args.data, args.out, spec, architecture, init_policy=args.init,
-                      init_cnn=args.init_cnn, features_dir=args.features_cache)  # fmt: skip
+                      init_cnn=args.init_cnn, features_dir=args.features_cache,
+                      recompute_batchnorm=args.recompute_cnn_batchnorm)  # fmt: skip
     for root in args.data:  # an interrupted generation trains, but not without a word
         if missing := missing_worlds(root):
             print(f"lpac-physics: warning: {root} lacks {len(missing)} of its worlds (e.g. "
@@ -732,6 +733,11 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--init-cnn", metavar="POLICY",
                        help="start the CNN (only) from this policy file's weights (with "
                        "--no-neighbour-maps, of its importance and boundary channels)")
+    train.add_argument("--recompute-cnn-batchnorm", action="store_true",
+                       help="re-estimate the CNN's BatchNorm statistics on these data's maps "
+                       "before training: for a CNN kept fixed and fed maps unlike its "
+                       "training's, e.g. at another --comm-range-m (implied by "
+                       "--no-neighbour-maps with --init-cnn)")
     train.add_argument("--hops", type=int, default=3, help="K of the graph filters")
     train.add_argument("--head", choices=("reference", "relu"),
                        help="action head: reference (default; MLP with BatchNorm, as "

@@ -706,6 +706,16 @@ def test_init_cnn_without_neighbour_maps_keeps_the_other_channels_weights(
         f"re-estimated on the maps of {len(chosen)} training samples")
     assert Trainer(data_dir, tmp_path / "same", dataclasses.replace(SPEC, epochs=1), SMALL,
                    init_cnn=trained_cnn).info()["cnn_batchnorm"] is None  # fmt: skip
+    # asked for (a CNN fed maps of another range): the same CNN, its statistics re-estimated
+    asked = Trainer(data_dir, tmp_path / "asked", dataclasses.replace(SPEC, epochs=1), SMALL,
+                    init_cnn=trained_cnn, recompute_batchnorm=True)  # fmt: skip
+    assert asked.info()["cnn_batchnorm"] == trainer.info()["cnn_batchnorm"]
+    four = copy.deepcopy(source)
+    recompute_cnn_batchnorm(four, [torch.from_numpy(trainer.data.maps(chosen[i : i + bs]))
+                                   .flatten(0, 1) for i in range(0, len(chosen), bs)])
+    assert state_equal(asked.model.cnn, four.cnn)
+    assert not torch.equal(asked.model.cnn.features[1].running_var,
+                           source.cnn.features[1].running_var)  # fmt: skip
     with pytest.raises(ValueError, match="neighbour_maps False vs True"):
         check_same_cnn(ablated, SMALL, "two-channel.pt")
 

@@ -278,8 +278,10 @@ class Trainer:
     ``init_policy`` the weights and the action normalisation start from that policy file (its
     architecture is used); with ``init_cnn`` only the CNN's weights come from that file, into
     the given architecture (their CNNs must agree; into one without neighbour maps, the other
-    channels' weights, with BatchNorm statistics re-estimated on ``BATCHNORM_SAMPLES`` training
-    samples' maps). ``features_dir`` holds the per-world CNN
+    channels' weights). ``recompute_batchnorm`` re-estimates the CNN's BatchNorm statistics on
+    ``BATCHNORM_SAMPLES`` training samples' maps before training, for a CNN that stays fixed
+    and is fed maps unlike those it was trained on (another communication range); a CNN that
+    lost its neighbour channels always is. ``features_dir`` holds the per-world CNN
     features of a "cached-features" run (``feature_cache.FeatureStore``; default ``out_dir /
     FEATURES``): give trainings that share a CNN one folder and each world's features are
     computed once.
@@ -294,6 +296,7 @@ class Trainer:
         init_policy: str | Path | None = None,
         init_cnn: str | Path | None = None,
         features_dir: str | Path | None = None,
+        recompute_batchnorm: bool = False,
     ) -> None:
         dirs = [data_dir] if isinstance(data_dir, str | Path) else list(data_dir)
         self.data_dirs = [Path(d) for d in dirs]
@@ -342,8 +345,6 @@ class Trainer:
         self.cnn_batchnorm: str | None = None
         if cnn_source is not None:
             self.model.cnn.load_state_dict(cnn_state_for(cnn_source.model, self.architecture))
-            if cnn_source.model.config.neighbour_maps and not self.architecture.neighbour_maps:
-                self._recompute_cnn_batchnorm()
         if init is not None:
             self.model.load_state_dict(init.model.state_dict())
             self.action_mean = np.asarray(init.action_mean, dtype=np.float64)
@@ -353,6 +354,10 @@ class Trainer:
                     f"{init_policy} normalises x and y by different stds {init.action_std}, "
                     "which the square's symmetries do not preserve; train with --no-symmetries"
                 )
+        truncated = cnn_source is not None and (
+            cnn_source.model.config.neighbour_maps and not self.architecture.neighbour_maps)
+        if recompute_batchnorm or truncated:
+            self._recompute_cnn_batchnorm()
         self.init_policy = None if init_policy is None else str(init_policy)
         self.init_cnn = None if init_cnn is None else str(init_cnn)
         self.out_dir.mkdir(parents=True, exist_ok=True)  # only once the inputs are known good
