@@ -145,6 +145,22 @@ def test_train_writes_a_loadable_policy_and_curves(pipeline):
     assert torch.load(pipeline["best"], weights_only=True)["format"] == "lpac-physics/policy"
 
 
+def test_train_from_a_cnn_with_its_batchnorm_re_estimated(pipeline, tmp_path: Path):
+    args = ["train", str(pipeline["data"]), "--mode", "frozen-cnn", "--init-cnn",
+            str(pipeline["best"]), "--epochs", "1", "--max-samples", "2", "--precision", "fp32",
+            "--batch", "2", "--quiet"]  # fmt: skip
+    assert main([*args, "--out", str(tmp_path / "as-is")]) == 0
+    assert main([*args, "--recompute-cnn-batchnorm", "--out", str(tmp_path / "re")]) == 0
+    source = load_policy(pipeline["best"]).model.cnn.features[1]
+    as_is = load_policy(tmp_path / "as-is" / "best.pt")
+    re = load_policy(tmp_path / "re" / "best.pt")
+    assert as_is.info["cnn_batchnorm"] is None
+    assert re.info["cnn_batchnorm"].startswith("re-estimated on the maps of")
+    assert torch.equal(as_is.model.cnn.features[1].running_mean, source.running_mean)
+    assert not torch.equal(re.model.cnn.features[1].running_mean, source.running_mean)
+    assert torch.equal(re.model.cnn.features[0].weight, as_is.model.cnn.features[0].weight)
+
+
 def test_train_reports_what_it_does(pipeline, tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     args = ["train", str(pipeline["data"]), "--out", str(tmp_path / "t"), "--epochs", "1"]
     args += ["--max-samples", "2", "--precision", "fp32", "--hops", "1", "--no-positions"]
