@@ -58,8 +58,8 @@ MODES: tuple[Mode, ...] = ("full", "frozen-conv", "frozen-cnn", "cached-features
 # Settings a run may resume with changed: they decide how long it runs and what it writes, not
 # what it learns.
 RESUMABLE_CHANGES = frozenset({"epochs", "checkpoint_minutes", "save_epochs", "device"})
-# Training samples whose maps re-estimate the BatchNorm statistics of a CNN that lost its
-# neighbour-map channels (``cnn_state_for``): 512 samples of 32 robots are 16,384 maps.
+# Training samples whose maps re-estimate a CNN's BatchNorm statistics (``Trainer``'s
+# ``recompute_batchnorm``): 512 samples of 32 robots are 16,384 maps.
 BATCHNORM_SAMPLES = 512
 
 
@@ -183,8 +183,9 @@ def recompute_cnn_batchnorm(model: LPAC, maps: Iterable[torch.Tensor]) -> None:
     average over batches of (N, 4, P, P) ``maps`` (each batch weighting equally, PyTorch's
     cumulative average), its weights unchanged; the CNN is left in eval mode.
 
-    A CNN whose first convolution lost the neighbour maps' channels sees other activations than
-    its statistics were measured on; frozen, it would keep the stale ones.
+    A CNN whose first convolution lost the neighbour maps' channels, or that is fed neighbour
+    maps of another communication range, sees other activations than its statistics were
+    measured on; frozen, it would keep the stale ones.
     """
     norms = [m for m in model.cnn.modules() if isinstance(m, torch.nn.BatchNorm2d)]
     momenta = [m.momentum for m in norms]
