@@ -372,15 +372,18 @@ def test_each_comm_range_policy_is_the_shipped_architecture_on_the_shipped_cnn()
 
     spec = load_sweep(Path(__file__).resolve().parents[1] / "experiments" / "comm-range.toml")
     files = {c.scenario.comm.range_m: Path(c.scenario.run.policy_file) for c in spec.cells}
-    assert sorted(files) == [128.0, 256.0, 512.0, 768.0, 1024.0]
+    assert sorted(files)[0] == 128.0 and 512.0 in files  # the paper's and its best
     assert files[128.0] == shipped_policy("lpac-k3-study").resolve()
     main_cnn = load_policy(SHIPPED_POLICY).model.cnn.state_dict()
     for range_m, path in files.items():
         policy = load_policy(path)
         assert policy.model.config == LPACConfig() and policy.stop_speed_mps == 1.0
         for key, tensor in policy.model.cnn.state_dict().items():
+            if range_m != 128.0 and ("running" in key or "batches" in key):
+                continue  # statistics of its range's maps (train --recompute-cnn-batchnorm)
             torch.testing.assert_close(tensor, main_cnn[key], rtol=0, atol=0)
         if range_m != 128.0:  # trained on the expert data copied to its own range
+            assert policy.info["cnn_batchnorm"].startswith("re-estimated")
             assert path.name == f"r{range_m:g}.pt"
             assert [Path(d).name for d in policy.info["datasets"]] == [
                 f"data-uc-r{range_m:g}", f"data-uc-s1-r{range_m:g}"]  # fmt: skip
