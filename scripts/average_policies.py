@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from lpac_physics.learning.dataset import load_dataset
-from lpac_physics.learning.train import recompute_cnn_batchnorm
+from lpac_physics.learning.train import cnn_map_batches, recompute_cnn_batchnorm
 from lpac_physics.policy.policy_file import Policy, load_policy, save_policy
 
 BATCH = 16
@@ -41,10 +41,7 @@ def average(policies: list[Policy]) -> Policy:
 def recompute_batchnorm(policy: Policy, data_dir: str, samples: int, seed: int) -> None:
     data = load_dataset(data_dir)
     chosen = np.sort(np.random.default_rng(seed).choice(len(data), size=samples, replace=False))
-    recompute_cnn_batchnorm(policy.model, (
-        torch.from_numpy(data.maps(chosen[i : i + BATCH])).flatten(0, 1)
-        for i in range(0, samples, BATCH)
-    ))  # fmt: skip
+    recompute_cnn_batchnorm(policy.model, cnn_map_batches(data, chosen, BATCH))
     policy.model.eval()
 
 

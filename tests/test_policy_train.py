@@ -23,6 +23,7 @@ from lpac_physics.learning.train import (
     TrainSpec,
     action_normalisation,
     check_same_cnn,
+    cnn_map_batches,
     epoch_policy_name,
     evaluate_loss,
     recompute_cnn_batchnorm,
@@ -698,9 +699,7 @@ def test_init_cnn_without_neighbour_maps_keeps_the_other_channels_weights(
     chosen = np.sort(np.random.default_rng(SPEC.seed).choice(
         trainer.train_samples, min(BATCHNORM_SAMPLES, len(trainer.train_samples)), False))
     again = copy.deepcopy(trainer.model)
-    bs = SPEC.batch_samples
-    recompute_cnn_batchnorm(again, [torch.from_numpy(trainer.data.maps(chosen[i : i + bs]))
-                                    .flatten(0, 1) for i in range(0, len(chosen), bs)])
+    recompute_cnn_batchnorm(again, cnn_map_batches(trainer.data, chosen, SPEC.batch_samples))
     assert state_equal(again.cnn, trainer.model.cnn)
     assert trainer.info()["cnn_batchnorm"] == (
         f"re-estimated on the maps of {len(chosen)} training samples")
@@ -711,8 +710,7 @@ def test_init_cnn_without_neighbour_maps_keeps_the_other_channels_weights(
                     init_cnn=trained_cnn, recompute_batchnorm=True)  # fmt: skip
     assert asked.info()["cnn_batchnorm"] == trainer.info()["cnn_batchnorm"]
     four = copy.deepcopy(source)
-    recompute_cnn_batchnorm(four, [torch.from_numpy(trainer.data.maps(chosen[i : i + bs]))
-                                   .flatten(0, 1) for i in range(0, len(chosen), bs)])
+    recompute_cnn_batchnorm(four, cnn_map_batches(trainer.data, chosen, SPEC.batch_samples))
     assert state_equal(asked.model.cnn, four.cnn)
     assert not torch.equal(asked.model.cnn.features[1].running_var,
                            source.cnn.features[1].running_var)  # fmt: skip

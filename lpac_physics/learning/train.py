@@ -25,7 +25,7 @@ import csv
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
@@ -176,6 +176,13 @@ def cnn_state_for(source: LPAC, target: LPACConfig) -> dict[str, torch.Tensor]:
         first = "features.0.weight"
         state[first] = state[first][:, : target.in_channels].clone()
     return state
+
+
+def cnn_map_batches(data: ExpertData, samples: np.ndarray, batch_samples: int
+                    ) -> Iterator[torch.Tensor]:  # fmt: skip
+    """The (B N, 4, P, P) CNN maps of ``samples``, ``batch_samples`` samples at a time."""
+    for start in range(0, len(samples), batch_samples):
+        yield torch.from_numpy(data.maps(samples[start : start + batch_samples])).flatten(0, 1)
 
 
 def recompute_cnn_batchnorm(model: LPAC, maps: Iterable[torch.Tensor]) -> None:
@@ -385,11 +392,8 @@ class Trainer:
         count = min(BATCHNORM_SAMPLES, len(self.train_samples))
         chosen = np.sort(np.random.default_rng(self.spec.seed).choice(
             self.train_samples, count, replace=False))  # fmt: skip
-        bs = self.spec.batch_samples
-        recompute_cnn_batchnorm(self.model, (
-            torch.from_numpy(self.data.maps(chosen[i : i + bs])).flatten(0, 1)
-            for i in range(0, count, bs)
-        ))  # fmt: skip
+        recompute_cnn_batchnorm(self.model,
+                                cnn_map_batches(self.data, chosen, self.spec.batch_samples))
         self.cnn_batchnorm = f"re-estimated on the maps of {count} training samples"
 
     # ----------------------------------------------------------------- checkpoints
