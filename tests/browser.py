@@ -72,12 +72,14 @@ def dump_dom(url: str, extra: tuple[str, ...] = ()) -> str:
 
 
 @contextlib.contextmanager
-def watching(url: str, size: tuple[int, int] = (900, 600)) -> Iterator[subprocess.Popen]:
+def watching(
+    url: str, size: tuple[int, int] = (900, 600), extra: tuple[str, ...] = ()
+) -> Iterator[subprocess.Popen]:
     """Headless Chromium with ``url`` open (in real time) until the block ends."""
     cmd = [
         str(ensure_chromium()), "--headless", "--no-sandbox", "--disable-gpu-sandbox",
         *GL_FLAGS, "--hide-scrollbars", "--no-first-run", "--disable-extensions",
-        f"--window-size={size[0]},{size[1]}", url,
+        f"--window-size={size[0]},{size[1]}", *extra, url,
     ]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

@@ -293,9 +293,7 @@ class NoInternet:
 
     Each connection is answered on a thread of its own with a 403, at once, so that a browser's
     idle connections cannot hold up the requests behind them and a refused request fails with
-    an answer. (When connections were read one at a time and closed unanswered, headless
-    Chromium's screenshot of a page fetching an image hung until its 120 s timeout, once in 12
-    runs on a loaded machine.)
+    an answer.
     """
 
     # Chromium's own background services (time, updates, sign-in, optimisation hints) live
@@ -338,6 +336,9 @@ class NoInternet:
                 if not any(host(r) == d or host(r).endswith("." + d)
                            for d in self.BROWSER_DOMAINS)]  # fmt: skip
 
+    def saw(self, host: str) -> bool:
+        return any(host in r for r in self.page_requests())
+
     def flags(self) -> tuple[str, ...]:
         return (f"--proxy-server=http://127.0.0.1:{self.port}", "--proxy-bypass-list=<-loopback>")
 
@@ -369,8 +370,13 @@ def test_replay_opens_offline_and_shows_the_drones(
         # the check can fail: a page that loads a remote image is seen by the proxy
         fetching = tmp_path / "fetching.html"
         fetching.write_text('<html><body><img src="http://example.com/a.png"></body></html>')
-        screenshot(fetching.as_uri(), tmp_path / "fetching.png", (200, 200), 1000, proxy.flags())
-        assert any("example.com" in r for r in proxy.page_requests())
+        # opened in real time and watched from the proxy's side: a headless screenshot of a
+        # page whose image is refused has hung past its timeout (CI, once in many runs)
+        with watching(fetching.as_uri(), (200, 200), proxy.flags()):
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline and not proxy.saw("example.com"):
+                time.sleep(0.2)
+        assert proxy.saw("example.com"), f"the proxy saw only {proxy.requests}"
     finally:
         proxy.close()
     where = np.column_stack([result.final_positions_m, np.full(8, 20.0)])
