@@ -121,3 +121,10 @@ def test_an_unfinished_sweep_is_named_in_one_line(finished, tmp_path, capsys):
     assert main(["results", str(tmp_path), "--out", str(tmp_path / "R.md")]) == 2
     assert "no sweep.json" in capsys.readouterr().err
     assert not (tmp_path / "R.md").exists()
+
+
+def test_a_paired_difference_of_one_world_has_no_standard_error():
+    from lpac_physics.viz.results_page import _paired
+
+    assert _paired(np.array([0.5]), np.array([0.75])) == "-0.250 (1/1)"
+    assert _paired(np.array([0.5, 0.7]), np.array([0.75, 0.6])) == "-0.075 ± 0.175 (1/2)"

@@ -119,8 +119,10 @@ def _paper_lines(paper: PaperClaim, sweep: dict[str, Any]) -> list[str]:
 
 def _paired(a: np.ndarray, b: np.ndarray) -> str:
     d = a - b
-    se = d.std(ddof=1) / math.sqrt(len(d)) if len(d) > 1 else math.nan
-    return f"{d.mean():+.3f} ± {se:.3f} ({int((d < 0).sum())}/{len(d)})"
+    wins = f"({int((d < 0).sum())}/{len(d)})"
+    if len(d) < 2:  # one world has no standard error
+        return f"{d.mean():+.3f} {wins}"
+    return f"{d.mean():+.3f} ± {d.std(ddof=1) / math.sqrt(len(d)):.3f} {wins}"
 
 
 def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
