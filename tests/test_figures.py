@@ -240,3 +240,16 @@ def test_a_grid_value_is_a_short_tick_label():
     assert tick_label([{"robot": 1, "kind": "stop"}, {"robot": 2, "kind": "stop"},
                        {"robot": 3, "kind": "vanish"}]) == "2 stop + 1 vanish"  # fmt: skip
     assert tick_label([]) == "none"
+
+
+def test_an_axis_of_files_of_one_folder_is_labelled_by_their_names():
+    from lpac_physics.sim.sweep import Axis
+    from lpac_physics.viz.figures import _axis_ticks
+
+    cities = Axis(("world.points_file",), (("traffic-lights/city-00.csv",),
+                                           ("traffic-lights/city-01.csv",)))  # fmt: skip
+    assert _axis_ticks(cities) == ["city-00", "city-01"]
+    ranges = Axis(("comm.range_m", "run.policy_file"),
+                  ((128.0, "../lpac_physics/assets/lpac-k3-study/policy.pt"),
+                   (256.0, "comm-range/r256.pt")))  # fmt: skip
+    assert _axis_ticks(ranges) == ["128 / lpac-k3-study/policy.pt", "256 / comm-range/r256.pt"]

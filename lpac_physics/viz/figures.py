@@ -289,7 +289,7 @@ def _sweep_violins(sweep: SweepReport, axis: Any, names: list[str],
             for key in ("cmedians", "cmins", "cmaxes", "cbars"):
                 parts[key].set_color(color)
             ax.plot([], [], color=color, label=styles[name].label)
-        ax.set_xticks(np.arange(len(sweep.reports)), _axis_ticks(axis))
+        _set_xticks(ax, np.arange(len(sweep.reports)), _axis_ticks(axis))
         ax.legend()
     return path
 
@@ -303,8 +303,31 @@ def _sweep_rivals(sweep: SweepReport) -> list[str]:
     return [c.name for c in first.controllers if c.name not in skip]
 
 
+# past this many ticks on an axis their labels stand on end, in a smaller font
+_MANY_TICKS = 10
+
+
 def _axis_ticks(axis: Any) -> list[str]:
-    return [" / ".join(tick_label(v) for v in point) for point in axis.values]
+    """An axis' tick labels: each point's values joined by " / "; a key whose values are all
+    files of one folder shows their names without it and their suffix ("city-07")."""
+    columns = [[tick_label(v) for v in column] for column in zip(*axis.values, strict=True)]
+    columns = [[Path(v).stem for v in c] if _files_of_one_folder(c) else c for c in columns]
+    return [" / ".join(point) for point in zip(*columns, strict=True)]
+
+
+def _files_of_one_folder(labels: list[str]) -> bool:
+    paths = [Path(v) for v in labels]
+    return (
+        len(paths) > 1
+        and all(p.suffix for p in paths)
+        and len({p.parent for p in paths}) == 1
+        and len({p.stem for p in paths}) == len(paths)
+    )
+
+
+def _set_xticks(ax: Any, where: Any, labels: list[str]) -> None:
+    ax.set_xticks(where, labels, **({"rotation": 90, "fontsize": 7}
+                                    if len(labels) > _MANY_TICKS else {}))  # fmt: skip
 
 
 def tick_label(value: Any) -> str:
@@ -354,7 +377,7 @@ def write_sweep_figures(sweep: SweepReport, out_dir: Path) -> list[Path]:
                 ax.plot(x, values[:, 0], "o-", color=s.color, label=s.label)
                 ax.fill_between(x, values[:, 0] - values[:, 1], values[:, 0] + values[:, 1],
                                 color=s.color, alpha=0.2, linewidth=0)  # fmt: skip
-            ax.set_xticks(x, _axis_ticks(axes[0]))
+            _set_xticks(ax, x, _axis_ticks(axes[0]))
             ax.legend()
         return [path, _sweep_violins(sweep, axes[0], names, styles, out_dir)]
     rows, cols = (len(a.values) for a in axes)
