@@ -253,3 +253,5 @@ def test_an_axis_of_files_of_one_folder_is_labelled_by_their_names():
                   ((128.0, "../lpac_physics/assets/lpac-k3-study/policy.pt"),
                    (256.0, "comm-range/r256.pt")))  # fmt: skip
     assert _axis_ticks(ranges) == ["128 / lpac-k3-study/policy.pt", "256 / comm-range/r256.pt"]
+    noise = Axis(("physics.gps_noise_sigma_m",), ((0.5,), (1.5,), (2.5,)))
+    assert _axis_ticks(noise) == ["0.5", "1.5", "2.5"]

@@ -310,16 +310,18 @@ _MANY_TICKS = 10
 def _axis_ticks(axis: Any) -> list[str]:
     """An axis' tick labels: each point's values joined by " / "; a key whose values are all
     files of one folder shows their names without it and their suffix ("city-07")."""
-    columns = [[tick_label(v) for v in column] for column in zip(*axis.values, strict=True)]
-    columns = [[Path(v).stem for v in c] if _files_of_one_folder(c) else c for c in columns]
+    columns = [[Path(v).stem for v in column] if _files_of_one_folder(column)
+               else [tick_label(v) for v in column]
+               for column in zip(*axis.values, strict=True)]  # fmt: skip
     return [" / ".join(point) for point in zip(*columns, strict=True)]
 
 
-def _files_of_one_folder(labels: list[str]) -> bool:
-    paths = [Path(v) for v in labels]
+def _files_of_one_folder(values: Sequence[Any]) -> bool:
+    if len(values) < 2 or not all(isinstance(v, str) for v in values):
+        return False  # numbers such as 0.5 and 1.5 are not files
+    paths = [Path(_short_path(v)) for v in values]
     return (
-        len(paths) > 1
-        and all(p.suffix for p in paths)
+        all(p.suffix for p in paths)
         and len({p.parent for p in paths}) == 1
         and len({p.stem for p in paths}) == len(paths)
     )
