@@ -25,7 +25,7 @@ from lpac_physics.config import (
     use_field_file,
 )
 from lpac_physics.errors import MissingPackageError
-from lpac_physics.interrupts import interrupted_exit, is_interrupt
+from lpac_physics.interrupts import interrupted_exit, interrupts_outside_imports, is_interrupt
 from lpac_physics.parallel import EXECUTORS, ParallelMap, make_parallel_map
 from lpac_physics.policy.threads import (
     request_thread_invariant_products,
@@ -900,7 +900,8 @@ def main(argv: list[str] | None = None) -> int:
         argv = [POLICY_ACTIONS[argv[1]], *argv[2:]]
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        with interrupts_outside_imports():
+            return args.func(args)
     except BrokenPipeError:
         # the reader went away (`lpac-physics ... | head`): stop quietly, as Unix tools do;
         # stdout goes to /dev/null so that flushing it at exit does not raise again

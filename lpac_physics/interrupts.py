@@ -1,6 +1,7 @@
 """Ctrl-C: held back while a group of files is written, so an interrupted command leaves them
-all from the same moment; and recognised in the form it takes when it lands inside a Numba
-kernel, a SystemError ("returned a result with an exception set") caused by it."""
+all from the same moment; held back while a module is being imported, where a KeyboardInterrupt
+is lost; and recognised in the form it takes when it lands inside a Numba kernel, a SystemError
+("returned a result with an exception set") caused by it."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import signal
 import sys
 import threading
 from collections.abc import Iterator
+from types import FrameType
 
 INTERRUPTED_STATUS = 130  # a command ended by Ctrl-C, as shells report SIGINT
 
@@ -33,6 +35,54 @@ def deferred_interrupt() -> Iterator[None]:
     finally:
         signal.signal(signal.SIGINT, previous)
     if caught:
+        raise KeyboardInterrupt
+
+
+class _HeldSigint:
+    """Whether a SIGINT that landed inside an import is waiting to be raised."""
+
+    waiting = False
+
+
+def _inside_import(frame: FrameType | None) -> bool:
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+@contextlib.contextmanager
+def interrupts_outside_imports() -> Iterator[None]:
+    """A command's SIGINT handler: KeyboardInterrupt as Python's own handler raises it, except
+    while a module is being imported. There it is held until ``raise_held_interrupt`` (called at
+    each step of the long loops) or the end of the block: raised inside the import machinery, it
+    can land in a weak-reference callback of a module lock, where Python prints "Exception
+    ignored" and drops it (a ``train`` then ran on through its epochs), or leave a module half
+    imported. A no-op outside the main thread (where Python delivers signals)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handle(signum: int, frame: FrameType | None) -> None:
+        if _inside_import(frame):
+            _HeldSigint.waiting = True
+            return
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, handle)
+    try:
+        yield
+        raise_held_interrupt()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        _HeldSigint.waiting = False
+
+
+def raise_held_interrupt() -> None:
+    """Raises the KeyboardInterrupt of a SIGINT held back during an import, if one was."""
+    if _HeldSigint.waiting:
+        _HeldSigint.waiting = False
         raise KeyboardInterrupt
 
 

@@ -267,6 +267,62 @@ def test_ctrl_c_inside_an_extension_module_import_ends_as_an_interrupt(monkeypat
     assert capsys.readouterr().err == INTERRUPTED
 
 
+MODULE_THAT_GETS_CTRL_C = """\
+import os, signal
+os.kill(os.getpid(), signal.SIGINT)
+FINISHED = True
+"""
+
+
+def test_ctrl_c_during_an_import_waits_for_the_next_step(tmp_path, monkeypatch) -> None:
+    """A SIGINT while a module's code runs does not break the import (nor land in the import
+    machinery, where Python can drop it): the import finishes and the KeyboardInterrupt comes
+    at the loop's next step."""
+    from lpac_physics.interrupts import interrupts_outside_imports, raise_held_interrupt
+
+    (tmp_path / "gets_ctrl_c.py").write_text(MODULE_THAT_GETS_CTRL_C, encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    steps, imported = [], []
+    with pytest.raises(KeyboardInterrupt), interrupts_outside_imports():
+        for step in range(3):
+            raise_held_interrupt()
+            steps.append(step)
+            if step == 0:
+                import gets_ctrl_c
+
+                imported.append(gets_ctrl_c.FINISHED)
+    assert steps == [0] and imported == [True]
+    raise_held_interrupt()  # nothing is left held for the next command
+
+
+def test_ctrl_c_held_during_an_import_ends_the_command(tmp_path, monkeypatch, capsys) -> None:
+    """A command with no loop step after the import still ends as interrupted."""
+    from lpac_physics import cli
+
+    (tmp_path / "gets_ctrl_c_too.py").write_text(MODULE_THAT_GETS_CTRL_C, encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+
+    def imports(args) -> int:
+        import gets_ctrl_c_too  # noqa: F401
+
+        return 0
+
+    monkeypatch.setattr(cli, "cmd_schema", imports)
+    assert main(["schema"]) == 130
+    assert capsys.readouterr().err == INTERRUPTED
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_ctrl_c_outside_an_import_is_raised_at_once() -> None:
+    from lpac_physics.interrupts import interrupts_outside_imports
+
+    done = []
+    with pytest.raises(KeyboardInterrupt), interrupts_outside_imports():
+        os.kill(os.getpid(), signal.SIGINT)
+        done.append("after the signal")
+    assert done == []
+
+
 def test_errors_not_caused_by_ctrl_c_are_reported_as_before(monkeypatch, capsys) -> None:
     from lpac_physics import cli
 

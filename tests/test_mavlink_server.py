@@ -535,8 +535,14 @@ def test_signing_ignores_and_counts_unsigned_and_foreign_commands():
         try:
             wait([good], lambda: "HEARTBEAT" in good.last, "signed heartbeat", 10)
             assert good.conn.mav.signing.goodsig_count > 0  # the vehicle signs what it sends
-            hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
-            assert hb is not None and hb.get_srcSystem() == 1  # the GCS link is up too
+            # the GCS link is up too; both vehicles' GCS links send to the one GCS port, as
+            # PX4's do, so vehicle 2's heartbeat may come first
+            deadline, sources = time.monotonic() + 5, set()
+            while 1 not in sources and time.monotonic() < deadline:
+                hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+                if hb is not None:
+                    sources.add(hb.get_srcSystem())
+            assert 1 in sources and sources <= {1, 2}, sources
             target = ("127.0.0.1", cfg.api_ports(0)[0])
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             arm = mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
