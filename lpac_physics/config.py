@@ -214,7 +214,8 @@ class PhysicsSection:
     camera_mapped_at: str = _spec(
         _CAMERA.mapped_at,
         "mujoco, kinematic-gps: each image is mapped at the robot's GPS fix, as a real vehicle "
-        "georeferences it, or at its true position (an ideal map: the paper's noise study)",
+        "georeferences it, or at its true position (an ideal map: the paper's noise study); "
+        "LPAC's map windows are centred there",
         choices=MAPPED_AT,
     )  # fmt: skip
     gps_rate_hz: float = _spec(

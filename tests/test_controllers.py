@@ -97,8 +97,10 @@ def test_gps_points_measure_by_the_gps_and_map_at_the_fix():
     assert 0.1 < np.abs(fix - points.true_positions_m).max() < 15.0
     for robot in (0, 1):  # squares on the fix (to the cell), or on the truth
         np.testing.assert_allclose(sensed_centre(points, robot), fix[robot], atol=1.0)
+    np.testing.assert_array_equal(points.mapped_positions_m, fix)
     at_truth = swarm("true")
     np.testing.assert_allclose(sensed_centre(at_truth, 1), starts[1], atol=0.5)
+    np.testing.assert_array_equal(at_truth.mapped_positions_m, at_truth.true_positions_m)
     exact = swarm(noise=0.0)  # no bias, no noise: the fix is the position
     np.testing.assert_array_equal(exact.measured_positions_m, exact.true_positions_m)
     with pytest.raises(ValueError, match="mapped_at must be one of gps, true"):
@@ -165,6 +167,25 @@ def test_initial_positions_outside_the_world_are_rejected():
         run_controller(
             make_controller("clairvoyant", s, field), s, field, np.array([[1, 1], [200, 5]]), 5
         )
+
+
+@pytest.mark.parametrize("mapped_at", ["gps", "true"])
+def test_observations_say_where_the_images_were_mapped(mapped_at: str):
+    s = small(**{"run.backend": "kinematic-gps", "physics.gps_noise_sigma_m": 5.0,
+                 "physics.camera_mapped_at": mapped_at})  # fmt: skip
+    field, starts = small_world(s)
+    seen = []
+
+    class Check(Recorder):
+        def on_step(self, state) -> None:
+            obs, backend = state.observation, state.backend
+            where = backend.measured_positions_m if mapped_at == "gps" else backend.true_positions_m
+            np.testing.assert_array_equal(obs.mapped_positions_m, np.clip(where, 0.0, 128.0))
+            seen.append(np.abs(obs.map_centres_m - obs.positions_m).max())
+
+    run_controller(make_controller("decentralized-cvt", s, field), s, field, starts, 5,
+                   observers=(Check(),))  # fmt: skip
+    assert len(seen) == 6 and (max(seen) > 0) == (mapped_at == "true")
 
 
 class Recorder:

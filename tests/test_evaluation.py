@@ -448,3 +448,39 @@ def test_evaluate_a_scenario_with_a_grid_file(tmp_path: Path):
     report = evaluate(tmp_path / "e", use_field_file(base, "idf_file", str(grid)), 1, 0,
                       progress=False)  # fmt: skip
     assert report.controller("clairvoyant").ratio_to_clairvoyant == 1.0
+
+
+def test_lpac_centres_its_map_windows_where_the_images_were_mapped(policy_path: Path):
+    """With a noisy fix, the importance and boundary windows sit where each robot's images went
+    (``Observation.mapped_positions_m``: the true position in the reference's noise model), the
+    neighbour offsets and the position input are the fixes'."""
+    from lpac_physics.comm.graph import disk_graph
+    from lpac_physics.control.observation import Observation
+    from lpac_physics.policy.maps import MapBuilder, MapSpec
+    from lpac_physics.policy.policy_file import load_policy
+    from lpac_physics.sensing.sensed import SensedMaps
+    from lpac_physics.world.field import ImportanceField
+
+    rng = np.random.default_rng(5)
+    field = ImportanceField(rng.random((128, 128)))
+    true = rng.uniform(10, 118, (6, 2))
+    fix = np.clip(true + rng.normal(0.0, 10.0, true.shape), 0.0, 128.0)
+    sensed = SensedMaps(field, 6)
+    sensed.sense_square(true, 16.0)
+    graph = disk_graph(fix, 192.0)
+    noisy = Observation(0, fix, sensed, graph, mapped_positions_m=true)
+    np.testing.assert_array_equal(noisy.map_centres_m, true)
+    np.testing.assert_array_equal(Observation(0, fix, sensed, graph).map_centres_m, fix)
+
+    policy = load_policy(policy_path)
+    spec = MapSpec(policy.window_cells, policy.model.config.map_size_px, comm_range_m=192.0)
+    builder = MapBuilder(spec, field.shape, field.resolution_m)
+    maps = builder.build(sensed, fix, graph, centres_m=true)
+    at_true, at_fix = builder.build(sensed, true, graph), builder.build(sensed, fix, graph)
+    np.testing.assert_array_equal(maps[:, :2], at_true[:, :2])
+    np.testing.assert_array_equal(maps[:, 2:], at_fix[:, 2:])
+    assert not np.array_equal(at_true[:, 0], at_fix[:, 0])  # the noise moves the windows
+
+    c = LPACController(policy, 192.0, 5.0)
+    expected = c.velocities(maps, fix, graph, float(max(field.size_m)))
+    np.testing.assert_array_equal(LPACController(policy, 192.0, 5.0).actions(noisy), expected)

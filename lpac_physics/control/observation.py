@@ -25,6 +25,12 @@ class Observation:
         range heard at this step.
       present: (N,) bool, the robots the team knows to be in the run (a removed robot's
         cells go to the others); None: all of them.
+      mapped_positions_m: (N, 2) where each robot's images are mapped
+        (``Backend.mapped_positions_m``): its fix, or its true position where images are
+        mapped there (``physics.camera_mapped_at = "true"``, the reference's noise model,
+        which crops its local and obstacle maps at the true position too). A robot's own
+        map window is centred there, so it sits on its map as its images did. None:
+        ``positions_m``. Only map windows use it, never a controller's geometry.
     """
 
     step: int
@@ -33,6 +39,12 @@ class Observation:
     graph: Graph
     inbox: Inbox | None = None
     present: np.ndarray | None = None
+    mapped_positions_m: np.ndarray | None = None
+
+    @property
+    def map_centres_m(self) -> np.ndarray:
+        """(N, 2) where each robot's own map window is centred (``mapped_positions_m``)."""
+        return self.positions_m if self.mapped_positions_m is None else self.mapped_positions_m
 
     @property
     def num_robots(self) -> int:

@@ -163,7 +163,7 @@ class CoverageParallelEnv(ParallelEnv):
         assert self.episode is not None and self._builder is not None
         obs = self.episode.observation
         p = obs.positions_m
-        maps = self._builder.build(obs.sensed, p, obs.graph)
+        maps = self._builder.build(obs.sensed, p, obs.graph, centres_m=obs.map_centres_m)
         adjacency = obs.graph.adjacency().astype(np.int8)
         offsets = (p[None, :, :] - p[:, None, :]) * adjacency[:, :, None]
         out = {}

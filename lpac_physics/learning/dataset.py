@@ -199,7 +199,7 @@ class _EpisodeRecorder:
     def _record(self, state: StepState, copies: int = 1) -> None:
         obs = state.observation
         assert self.mix.expert_actions is not None
-        importance = self.builder.importance(state.sensed, obs.positions_m).astype(np.float16)
+        importance = self.builder.importance(state.sensed, obs.map_centres_m).astype(np.float16)
         driver = self.mix.learner_actions
         for _ in range(copies):
             self.importance.append(importance)

@@ -446,6 +446,10 @@ class OffboardDriver:
         return self.true_positions_m
 
     @property
+    def mapped_positions_m(self) -> np.ndarray:
+        return self.true_positions_m
+
+    @property
     def active(self) -> np.ndarray:
         """(N,) the vehicles the controller flies (heard and still in offboard)."""
         return np.array([link.view.flown for link in self.links])

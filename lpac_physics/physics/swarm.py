@@ -209,6 +209,13 @@ class MujocoSwarm:
         p[out] = self._frozen_measured[out]
         return p
 
+    @property
+    def mapped_positions_m(self) -> np.ndarray:
+        """(N, 2) where each drone's images are mapped (``camera.mapped_at``): its latest fix,
+        or its true position."""
+        gps = self.config.camera.mapped_at == "gps"
+        return self.measured_positions_m if gps else self.true_positions_m
+
     def step(self, velocities_mps: np.ndarray) -> None:
         """One control period: horizontal velocity commands (N, 2) m/s for the covering drones.
 

@@ -91,13 +91,15 @@ class LPACController:
         p = observation.positions_m
         inbox = observation.inbox
         if inbox is None:
-            maps = self._builder.build(observation.sensed, p, observation.graph)
+            maps = self._builder.build(observation.sensed, p, observation.graph,
+                                       centres_m=observation.map_centres_m)  # fmt: skip
             return self.velocities(maps, p, observation.graph, self._world_size)
         if self._channel is None:
             raise ValueError("the run began on the perfect channel and now has an inbox; "
                              "reset the controller with the run's first observation")
         seen = self._channel.neighbour_positions(inbox, p)
-        maps = self._builder.build(observation.sensed, p, inbox.heard, seen)
+        maps = self._builder.build(observation.sensed, p, inbox.heard, seen,
+                                   observation.map_centres_m)  # fmt: skip
         positions = torch.from_numpy((p / self._world_size).astype(np.float32))
         normalised = self._channel(inbox, torch.from_numpy(maps), positions)
         return self._commands(self.policy.to_velocity(normalised).double().numpy())

@@ -119,14 +119,19 @@ class MapBuilder:
     def build(
         self, sensed: SensedMaps, positions_m: np.ndarray, graph: Graph,
         neighbour_positions_m: np.ndarray | None = None,
+        centres_m: np.ndarray | None = None,
     ) -> np.ndarray:  # fmt: skip
         """All four channels for every robot. ``neighbour_positions_m`` (E, 2), aligned with
         ``graph.idx``: where each robot believes each neighbour is (a received message); default
-        their positions in ``positions_m``. ``graph`` may then be directed."""
+        their positions in ``positions_m``. ``graph`` may then be directed. ``centres_m``
+        (N, 2): where the importance and boundary windows are centred (``Observation``'s
+        ``map_centres_m``); default ``positions_m``. The neighbour offsets are always taken
+        from ``positions_m``."""
         p = np.asarray(positions_m, dtype=np.float64)
+        centres = p if centres_m is None else np.asarray(centres_m, dtype=np.float64)
         maps = np.zeros((len(p), NUM_CHANNELS, self.spec.size_px, self.spec.size_px), np.float32)
-        maps[:, IMPORTANCE] = self.importance(sensed, p)
-        self.add_context(maps, p, graph.edges(), neighbour_positions_m)
+        maps[:, IMPORTANCE] = self.importance(sensed, centres)
+        self.add_context(maps, p, graph.edges(), neighbour_positions_m, centres)
         return maps
 
     def importance(self, sensed: SensedMaps, positions_m: np.ndarray) -> np.ndarray:
@@ -151,11 +156,13 @@ class MapBuilder:
 
     def add_context(
         self, maps: np.ndarray, positions_m: np.ndarray, pairs: np.ndarray,
-        neighbour_positions_m: np.ndarray | None = None,
+        neighbour_positions_m: np.ndarray | None = None, centres_m: np.ndarray | None = None,
     ) -> None:  # fmt: skip
         """Fills channels 1-3 of ``maps`` (N, 4, S, S) in place from positions and the directed
-        neighbour pairs (E, 2) (i, j) (``add_neighbours``); channel 0 is left alone."""
-        maps[:, BOUNDARY] = self.boundary(self.crop_origins(positions_m))
+        neighbour pairs (E, 2) (i, j) (``add_neighbours``); channel 0 is left alone. The
+        boundary window is centred on ``centres_m`` (default ``positions_m``)."""
+        maps[:, BOUNDARY] = self.boundary(
+            self.crop_origins(positions_m if centres_m is None else centres_m))
         maps[:, NEIGHBOUR_X:] = 0.0
         self.add_neighbours(maps, positions_m, pairs, neighbour_positions_m)
 

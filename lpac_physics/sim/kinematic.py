@@ -77,6 +77,11 @@ class KinematicSwarm:
         return self._measured.copy()
 
     @property
+    def mapped_positions_m(self) -> np.ndarray:
+        """(N, 2) where ``sense`` centres each robot's square: its fix or its true position."""
+        return self._mapping_positions().copy()
+
+    @property
     def active(self) -> np.ndarray:
         """(N,) which robots are still in the run: all but the removed."""
         return self._active.copy()
@@ -93,14 +98,17 @@ class KinematicSwarm:
 
     def sense(self, sensed: SensedMaps, fov_m: float) -> None:
         """Every robot senses the ``fov_m`` square centred on it (on its fix: see the class)."""
-        at_fix = self.gps is not None and self.mapped_at == "gps"
-        p = self._measured if at_fix else self._positions
+        p = self._mapping_positions()
         if self._active.all():
             sensed.sense_square(p, fov_m)
             return
         robots, cols, lo, hi = square_footprints(p, fov_m, sensed.field.resolution_m)
         keep = self._active[robots]
         sensed.add_footprints(robots[keep], cols[keep], lo[keep], hi[keep])
+
+    def _mapping_positions(self) -> np.ndarray:
+        at_fix = self.gps is not None and self.mapped_at == "gps"
+        return self._measured if at_fix else self._positions
 
     def _clamp(self, p: np.ndarray) -> np.ndarray:
         sx, sy = self.world_size_m

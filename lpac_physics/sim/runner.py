@@ -284,7 +284,8 @@ class Episode:
         graph = disk_graph(p, self._comm_range_m).without(self.silent)
         inbox = None if self.channel is None else self.channel.exchange(step, graph)
         present = ~self.vanished if self.vanished.any() else None
-        return Observation(step, p, self.sensed, graph, inbox, present)
+        mapped = np.clip(self.backend.mapped_positions_m, 0.0, self._size_m)
+        return Observation(step, p, self.sensed, graph, inbox, present, mapped)
 
     def _fail(self, step: int) -> None:
         """The faults of ``step``."""
