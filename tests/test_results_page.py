@@ -20,7 +20,7 @@ SWEEP = """\
 #   lpac-physics sweep robust.toml
 [sweep]
 scenario = "base.toml"
-controllers = ["clairvoyant", "decentralized-cvt", "lpac"]
+controllers = ["clairvoyant", "centralized-cvt", "decentralized-cvt", "lpac"]
 worlds = 3
 steps = 5
 seed = 4
@@ -61,24 +61,47 @@ def test_the_page_has_a_row_per_cell_the_paired_column_and_the_figure(finished, 
     assert re.search(r"3 worlds a cell \(seed 4\), 5 steps, \d+ CPU-min in the run loops", text)
     assert ("**The paper** (Fig. 1): D-CVT ends at 3 times Clairvoyant's cost. It ran 100 worlds "
             "and 900 steps. Its policy was trained longer.\n") in text  # fmt: skip
-    assert "| the paper | 3.0 |  |  |\n" in text
+    assert "| the paper |  | 3.0 |  |  |\n" in text
     rows = [line for line in text.splitlines() if line.startswith("| 0")]
     assert [r.split(" | ")[0] for r in rows] == ["| 0", "| 0.5"]
     sweep = json.loads((finished / "sweep.json").read_text())
     for row, cell in zip(rows, sweep["cells"], strict=True):
         c = cell["controllers"]
         ratio = c["decentralized-cvt"]["ratio_to_clairvoyant"]
-        assert row.split(" | ")[1] == f"{ratio:.3f}"
+        assert row.split(" | ")[2] == f"{ratio:.3f}"
         finals = {n: [] for n in ("decentralized-cvt", "lpac")}
         for world in sorted((finished / cell["folder"] / "worlds").glob("*.json")):
             for n in finals:
                 finals[n].append(json.loads(world.read_text())["controllers"][n]
                                  ["normalized_cost"][-1])  # fmt: skip
         d = np.subtract(finals["lpac"], finals["decentralized-cvt"])
-        assert row.split(" | ")[3].startswith(f"{d.mean():+.3f} ± ")
+        assert row.split(" | ")[4].startswith(f"{d.mean():+.3f} ± ")
         assert row.endswith(f"({int((d < 0).sum())}/3) |")
     assert (page.parent / "results" / "robust.png").is_file()
     assert "](results/robust.png)" in text
+
+
+def test_lpac_is_paired_with_the_controller_the_sweep_names(finished, tmp_path):
+    """A sweep's ``paired_against`` picks the paired column's baseline (D-CVT by default)."""
+    named = tmp_path / "named"
+    shutil.copytree(finished, named)
+    sweep = json.loads((named / "sweep.json").read_text())
+    assert sweep["paired_against"] is None
+    (named / "sweep.json").write_text(json.dumps({**sweep, "paired_against": "centralized-cvt"}))
+    pages = {}
+    for folder in (finished, named):
+        assert main(["results", str(folder), "--out", str(tmp_path / "R.md"), "--quiet"]) == 0
+        pages[folder] = (tmp_path / "R.md").read_text()
+    assert "| LPAC-K3 (shipped) - Decentralized CVT (lower in) |" in pages[finished]
+    assert "| LPAC-K3 (shipped) - Centralized CVT (lower in) |" in pages[named]
+    assert "final J / J0 of LPAC minus Centralized CVT's" in pages[named]
+    row = next(line for line in pages[named].splitlines() if line.startswith("| 0 |"))
+    finals = {n: [] for n in ("centralized-cvt", "lpac")}
+    for world in sorted((named / sweep["cells"][0]["folder"] / "worlds").glob("*.json")):
+        for n in finals:
+            finals[n].append(json.loads(world.read_text())["controllers"][n]["normalized_cost"][-1])
+    d = np.subtract(finals["lpac"], finals["centralized-cvt"])
+    assert row.split(" | ")[4].startswith(f"{d.mean():+.3f} ± ")
 
 
 def test_a_folder_holding_more_worlds_reports_its_first(finished, tmp_path):

@@ -4,8 +4,9 @@ For every sweep folder, in the order given: the sweep file's header, what the pa
 for it (the file's ``[paper]`` table: the figure, the finding, the settings that differ), the
 settings it ran with, a table with one row per cell (each controller's final cost over
 Clairvoyant's, on the same worlds; the paper's figures in a row of their own where it gives
-them), every LPAC controller's paired difference with D-CVT world by world (mean, standard error,
-worlds where it is lower), and the sweep's figure, copied next to the page.
+them), every LPAC controller's paired difference world by world (mean, standard error, worlds
+where it is lower) with the sweep's ``paired_against`` controller (D-CVT where it names none),
+and the sweep's figure, copied next to the page.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from lpac_physics.sim.sweep import PaperClaim, SweepError, paper_claim
 from lpac_physics.viz.figures import curve_styles, lpac_policy_of, tick_label
 
 SWEEP_COPY = "sweep.toml"  # the sweep file, kept in its output folder by ``sweep``
-PAIRED_WITH = "decentralized-cvt"
+PAIRED_BY_DEFAULT = "decentralized-cvt"  # the paper's decentralised baseline
 
 
 class ResultsError(ValueError):
@@ -133,7 +134,8 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
     title = re.split(r"[(:]", header[0])[0].strip().rstrip(".") if header else folder.name
     names = [n for n in sweep["controllers"] if n != "clairvoyant"]
     labels = curve_styles(sweep["controllers"], lpac_policy_of([c.lpac_policy for c in cells]))
-    lpacs = [n for n in names if n.startswith("lpac")] if PAIRED_WITH in names else []
+    against = sweep.get("paired_against") or PAIRED_BY_DEFAULT
+    lpacs = [n for n in names if n.startswith("lpac") and n != against] if against in names else []
     keys = list(cells[0].params)
     out = [f"## {title}", ""]
     body = []  # the header up to its "Time:" line (the time and the command follow it)
@@ -153,7 +155,7 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
         "",
     ]
     head = [" / ".join(keys) or "cell"] + [f"{labels[n].label} / Clairvoyant" for n in names]
-    head += [f"{labels[n].label} - {labels[PAIRED_WITH].label} (lower in)" for n in lpacs]
+    head += [f"{labels[n].label} - {labels[against].label} (lower in)" for n in lpacs]
     out += ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     papers = dict(paper.ratio_to_clairvoyant) if paper is not None else {}
     if papers:
@@ -165,13 +167,13 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
         for n in names:
             mean = cell.finals[n].mean()
             row.append(f"{mean / expert.mean():.3f}" if expert is not None else f"{mean:.3f}")
-        row += [_paired(cell.finals[n], cell.finals[PAIRED_WITH]) for n in lpacs]
+        row += [_paired(cell.finals[n], cell.finals[against]) for n in lpacs]
         out.append("| " + " | ".join(row) + " |")
     out.append("")
     if lpacs:
         last = "The last column" if len(lpacs) == 1 else f"The last {len(lpacs)} columns"
-        out += [f"{last}: final J / J0 of LPAC minus D-CVT's, world by world (mean ± "
-                "standard error, and the worlds where LPAC's is lower).", ""]  # fmt: skip
+        out += [f"{last}: final J / J0 of LPAC minus {labels[against].label}'s, world by world "
+                "(mean ± standard error, and the worlds where LPAC's is lower).", ""]  # fmt: skip
     figure = folder / "sweep.png"
     if figure.is_file():
         figures_dir.mkdir(parents=True, exist_ok=True)
