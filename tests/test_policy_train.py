@@ -178,6 +178,7 @@ def test_trainer_writes_history_best_policy_and_curves(trained):
     assert policy.action_mean == (0.0, 0.0)  # symmetric augmentation
     assert policy.info["best_val_loss"] == trainer.best_val
     assert policy.info["train_worlds"] + policy.info["val_worlds"] == 4
+    assert policy.info["comm_range_m"] == 64.0  # the data's
     # the kept weights reproduce the best validation loss
     loss = evaluate_loss(policy.model, trainer.data, trainer.val_samples, trainer.action_mean,
                          trainer.action_std, 4, False)  # fmt: skip

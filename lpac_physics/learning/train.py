@@ -529,6 +529,7 @@ class Trainer:
     def info(self) -> dict:
         return {
             "datasets": [str(d) for d in self.data_dirs],
+            "comm_range_m": self.data.builder.spec.comm_range_m,  # of its neighbour maps and graphs
             "init_policy": self.init_policy,
             "init_cnn": self.init_cnn,
             "cnn_batchnorm": self.cnn_batchnorm,
