@@ -104,6 +104,19 @@ def test_lpac_is_paired_with_the_controller_the_sweep_names(finished, tmp_path):
     assert row.split(" | ")[4].startswith(f"{d.mean():+.3f} ± ")
 
 
+def test_a_2d_sweep_shows_its_heatmaps(finished, tmp_path):
+    grid = tmp_path / "grid"
+    shutil.copytree(finished, grid)
+    (grid / "sweep.png").rename(grid / "sweep-0.png")
+    shutil.copyfile(grid / "sweep-0.png", grid / "sweep-1.png")
+    page = tmp_path / "docs" / "R.md"
+    assert main(["results", str(grid), "--out", str(page), "--quiet"]) == 0
+    text = page.read_text()
+    assert "](results/grid-0.png)" in text and "](results/grid-1.png)" in text
+    assert "sweep-violins" not in text and "grid-violins" not in text
+    assert (page.parent / "results" / "grid-1.png").is_file()
+
+
 def test_a_folder_holding_more_worlds_reports_its_first(finished, tmp_path):
     grown = tmp_path / "grown"
     shutil.copytree(finished, grown)

@@ -6,7 +6,7 @@ settings it ran with, a table with one row per cell (each controller's final cos
 Clairvoyant's, on the same worlds; the paper's figures in a row of their own where it gives
 them), every LPAC controller's paired difference world by world (mean, standard error, worlds
 where it is lower) with the sweep's ``paired_against`` controller (D-CVT where it names none),
-and the sweep's figure, copied next to the page.
+and the sweep's figure (a 2-D grid's heatmaps), copied next to the page.
 """
 
 from __future__ import annotations
@@ -174,13 +174,22 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
         last = "The last column" if len(lpacs) == 1 else f"The last {len(lpacs)} columns"
         out += [f"{last}: final J / J0 of LPAC minus {labels[against].label}'s, world by world "
                 "(mean ± standard error, and the worlds where LPAC's is lower).", ""]  # fmt: skip
-    figure = folder / "sweep.png"
-    if figure.is_file():
+    for figure in sweep_figures(folder):
         figures_dir.mkdir(parents=True, exist_ok=True)
-        copy = figures_dir / f"{folder.name}.png"
+        copy = figures_dir / (folder.name + figure.name.removeprefix("sweep"))
         shutil.copyfile(figure, copy)
         out += [f"![{title}]({copy.relative_to(page_dir).as_posix()})", ""]
     return "\n".join(out)
+
+
+def sweep_figures(folder: Path) -> list[Path]:
+    """The sweep's figure (``sweep.png``), or its heatmaps (``sweep-K.png``, one per
+    controller, of a 2-D grid)."""
+    one = folder / "sweep.png"
+    if one.is_file():
+        return [one]
+    heatmaps = [p for p in folder.glob("sweep-*.png") if p.stem.removeprefix("sweep-").isdigit()]
+    return sorted(heatmaps, key=lambda p: int(p.stem.removeprefix("sweep-")))
 
 
 def write_results_page(folders: list[Path], page: Path, intro: str = "") -> Path:
