@@ -6,6 +6,7 @@ is lost; and recognised in the form it takes when it lands inside a Numba kernel
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -38,10 +39,7 @@ def deferred_interrupt() -> Iterator[None]:
         raise KeyboardInterrupt
 
 
-class _HeldSigint:
-    """Whether a SIGINT that landed inside an import is waiting to be raised."""
-
-    waiting = False
+RESEND_S = 0.05  # how soon a SIGINT held back during an import is sent again
 
 
 def _inside_import(frame: FrameType | None) -> bool:
@@ -55,34 +53,40 @@ def _inside_import(frame: FrameType | None) -> bool:
 @contextlib.contextmanager
 def interrupts_outside_imports() -> Iterator[None]:
     """A command's SIGINT handler: KeyboardInterrupt as Python's own handler raises it, except
-    while a module is being imported. There it is held until ``raise_held_interrupt`` (called at
-    each step of the long loops) or the end of the block: raised inside the import machinery, it
-    can land in a weak-reference callback of a module lock, where Python prints "Exception
-    ignored" and drops it (a ``train`` then ran on through its epochs), or leave a module half
-    imported. A no-op outside the main thread (where Python delivers signals)."""
+    while a module is being imported. Raised inside the import machinery it can land in a
+    weak-reference callback of a module lock, where Python prints "Exception ignored" and drops
+    it (a ``train`` then ran on through its epochs), or leave a module half imported; so there
+    the SIGINT is held back and sent again ``RESEND_S`` later, until it lands outside the import.
+    One still held when the block ends is raised then. A no-op outside the main thread (where
+    Python delivers signals)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    resends: list[threading.Timer] = []
 
     def handle(signum: int, frame: FrameType | None) -> None:
         if _inside_import(frame):
-            _HeldSigint.waiting = True
+            resend = threading.Timer(RESEND_S, os.kill, (os.getpid(), signal.SIGINT))
+            resend.daemon = True
+            resends.append(resend)
+            resend.start()
             return
+        for resend in resends:
+            resend.cancel()
+        resends.clear()
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGINT, handle)
     try:
         yield
-        raise_held_interrupt()
     finally:
-        signal.signal(signal.SIGINT, previous)
-        _HeldSigint.waiting = False
-
-
-def raise_held_interrupt() -> None:
-    """Raises the KeyboardInterrupt of a SIGINT held back during an import, if one was."""
-    if _HeldSigint.waiting:
-        _HeldSigint.waiting = False
+        try:
+            for resend in list(resends):
+                resend.cancel()
+                resend.join()
+        finally:
+            signal.signal(signal.SIGINT, previous)
+    if resends:  # held, and the block ended before it was sent again
         raise KeyboardInterrupt
 
 

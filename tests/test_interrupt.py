@@ -274,25 +274,25 @@ FINISHED = True
 """
 
 
-def test_ctrl_c_during_an_import_waits_for_the_next_step(tmp_path, monkeypatch) -> None:
+def test_ctrl_c_during_an_import_comes_once_the_import_is_done(tmp_path, monkeypatch) -> None:
     """A SIGINT while a module's code runs does not break the import (nor land in the import
     machinery, where Python can drop it): the import finishes and the KeyboardInterrupt comes
-    at the loop's next step."""
-    from lpac_physics.interrupts import interrupts_outside_imports, raise_held_interrupt
+    right after, once."""
+    from lpac_physics.interrupts import RESEND_S, interrupts_outside_imports
 
     (tmp_path / "gets_ctrl_c.py").write_text(MODULE_THAT_GETS_CTRL_C, encoding="utf-8")
     monkeypatch.syspath_prepend(str(tmp_path))
-    steps, imported = [], []
+    imported, waited = [], []
     with pytest.raises(KeyboardInterrupt), interrupts_outside_imports():
-        for step in range(3):
-            raise_held_interrupt()
-            steps.append(step)
-            if step == 0:
-                import gets_ctrl_c
+        import gets_ctrl_c
 
-                imported.append(gets_ctrl_c.FINISHED)
-    assert steps == [0] and imported == [True]
-    raise_held_interrupt()  # nothing is left held for the next command
+        imported.append(gets_ctrl_c.FINISHED)
+        for _ in range(int(10.0 / RESEND_S)):  # far longer than it takes
+            time.sleep(RESEND_S)
+            waited.append(RESEND_S)
+    assert imported == [True] and sum(waited) < 5.0
+    time.sleep(5 * RESEND_S)  # no second one follows (it would fail this test)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_ctrl_c_held_during_an_import_ends_the_command(tmp_path, monkeypatch, capsys) -> None:

@@ -33,7 +33,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from lpac_physics.interrupts import deferred_interrupt, is_interrupt, raise_held_interrupt
+from lpac_physics.interrupts import deferred_interrupt, is_interrupt
 from lpac_physics.learning.batching import Batch, collate
 from lpac_physics.learning.dataset import ExpertData, load_datasets
 from lpac_physics.learning.feature_cache import CachedFeatures, FeatureStore
@@ -578,7 +578,6 @@ class Trainer:
             with Progress(batches, label, unit="batch", enabled=progress) as bar:
                 bar.advance(self.batch_in_epoch)
                 for b in range(self.batch_in_epoch, batches):
-                    raise_held_interrupt()
                     idx = slice(b * bs, (b + 1) * bs)
                     sym = None if symmetries is None else symmetries[idx]
                     cached = None

@@ -25,7 +25,7 @@ from lpac_physics.control.backend import Backend
 from lpac_physics.control.controller import Controller
 from lpac_physics.control.observation import Observation
 from lpac_physics.coverage.voronoi import voronoi_cells
-from lpac_physics.interrupts import is_interrupt, raise_held_interrupt
+from lpac_physics.interrupts import is_interrupt
 from lpac_physics.progress import Progress
 from lpac_physics.sensing.sensed import SensedMaps
 from lpac_physics.sim.swarms import make_backend
@@ -176,7 +176,6 @@ def run_controller(
     with Progress(steps, controller.name, enabled=progress) as bar:
         try:
             for t in range(steps + 1):
-                raise_held_interrupt()
                 commands = controller.actions(obs) if t < steps else None
                 if commands is not None and converged_step is None and controller.converged:
                     converged_step = t
