@@ -104,6 +104,26 @@ def test_lpac_is_paired_with_the_controller_the_sweep_names(finished, tmp_path):
     assert row.split(" | ")[4].startswith(f"{d.mean():+.3f} ± ")
 
 
+def test_without_clairvoyant_the_table_gives_final_costs(finished, tmp_path):
+    bare = tmp_path / "bare"
+    shutil.copytree(finished, bare)
+    sweep = json.loads((bare / "sweep.json").read_text())
+    sweep["controllers"].remove("clairvoyant")
+    (bare / "sweep.json").write_text(json.dumps(sweep))
+    for world in bare.glob("cells/*/worlds/*.json"):
+        run = json.loads(world.read_text())
+        del run["controllers"]["clairvoyant"]
+        world.write_text(json.dumps(run))
+    assert main(["results", str(bare), "--out", str(tmp_path / "R.md"), "--quiet"]) == 0
+    text = (tmp_path / "R.md").read_text()
+    assert "| Decentralized CVT (final J / J0) | LPAC-K3 (shipped) (final J / J0) |" in text
+    assert "/ Clairvoyant" not in text
+    row = next(line for line in text.splitlines() if line.startswith("| 0 |"))
+    finals = [json.loads(w.read_text())["controllers"]["lpac"]["normalized_cost"][-1]
+              for w in sorted((bare / sweep["cells"][0]["folder"] / "worlds").glob("*.json"))]
+    assert row.split(" | ")[3] == f"{np.mean(finals):.3f}"
+
+
 def test_a_2d_sweep_shows_its_heatmaps(finished, tmp_path):
     grid = tmp_path / "grid"
     shutil.copytree(finished, grid)

@@ -154,7 +154,8 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
         f"{cpu_min:.0f} CPU-min in the run loops; folder `{folder.name}`.",
         "",
     ]
-    head = [" / ".join(keys) or "cell"] + [f"{labels[n].label} / Clairvoyant" for n in names]
+    per = " / Clairvoyant" if "clairvoyant" in sweep["controllers"] else " (final J / J0)"
+    head = [" / ".join(keys) or "cell"] + [labels[n].label + per for n in names]
     head += [f"{labels[n].label} - {labels[against].label} (lower in)" for n in lpacs]
     out += ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     papers = dict(paper.ratio_to_clairvoyant) if paper is not None else {}
