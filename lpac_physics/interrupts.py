@@ -50,6 +50,38 @@ def _inside_import(frame: FrameType | None) -> bool:
     return False
 
 
+class _HeldSigint:
+    """A SIGINT held back during an import, and the timer that sends it again."""
+
+    def __init__(self) -> None:
+        self.held = False
+        self.closing = False  # the block is ending: only record
+        self.timer: threading.Timer | None = None
+
+    def resend(self) -> None:  # on the timer's thread
+        self.timer = None
+        if self.held:
+            self.held = False  # the handler holds it again if the import is still running
+            os.kill(os.getpid(), signal.SIGINT)
+
+    def hold(self) -> None:
+        self.held = True
+        if self.timer is None:  # one resend at a time, however many SIGINTs come meanwhile
+            timer = threading.Timer(RESEND_S, self.resend)
+            timer.daemon = True
+            try:
+                timer.start()
+            except RuntimeError:  # no thread to be had: it is raised when the block ends
+                return
+            self.timer = timer
+
+    def stop(self) -> None:
+        timer = self.timer
+        if timer is not None:
+            timer.cancel()
+            timer.join()
+
+
 @contextlib.contextmanager
 def interrupts_outside_imports() -> Iterator[None]:
     """A command's SIGINT handler: KeyboardInterrupt as Python's own handler raises it, except
@@ -57,36 +89,34 @@ def interrupts_outside_imports() -> Iterator[None]:
     weak-reference callback of a module lock, where Python prints "Exception ignored" and drops
     it (a ``train`` then ran on through its epochs), or leave a module half imported; so there
     the SIGINT is held back and sent again ``RESEND_S`` later, until it lands outside the import.
-    One still held when the block ends is raised then. A no-op outside the main thread (where
-    Python delivers signals)."""
-    if threading.current_thread() is not threading.main_thread():
+    One still held when the block ends is raised then. A no-op where SIGINT is not Python's
+    default handler (ignored, as for a shell's background job, or handled by the embedding
+    program) and outside the main thread (where Python delivers signals)."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):  # fmt: skip
         yield
         return
-    resends: list[threading.Timer] = []
+    state = _HeldSigint()
 
     def handle(signum: int, frame: FrameType | None) -> None:
-        if _inside_import(frame):
-            resend = threading.Timer(RESEND_S, os.kill, (os.getpid(), signal.SIGINT))
-            resend.daemon = True
-            resends.append(resend)
-            resend.start()
-            return
-        for resend in resends:
-            resend.cancel()
-        resends.clear()
-        raise KeyboardInterrupt
+        if state.closing:
+            state.held = True
+        elif _inside_import(frame):
+            state.hold()
+        else:
+            state.held = False
+            state.stop()
+            raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGINT, handle)
+    signal.signal(signal.SIGINT, handle)
     try:
         yield
     finally:
-        try:
-            for resend in list(resends):
-                resend.cancel()
-                resend.join()
-        finally:
-            signal.signal(signal.SIGINT, previous)
-    if resends:  # held, and the block ended before it was sent again
+        state.closing = True
+        state.stop()
+        # a SIGINT the timer sent before it stopped is handled here, while still closing
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if state.held:
         raise KeyboardInterrupt
 
 

@@ -75,7 +75,9 @@ def fly(task: Task) -> Flight:
         if observation.step == 0:
             assert controller._builder is not None
             p = observation.positions_m
-            first.append((controller._builder.build(observation.sensed, p, observation.graph), u))
+            maps = controller._builder.build(observation.sensed, p, observation.graph,
+                                             centres_m=observation.map_centres_m)  # fmt: skip
+            first.append((maps, u))
         return u
 
     controller.actions = actions  # type: ignore[method-assign]

@@ -268,20 +268,31 @@ def test_ctrl_c_inside_an_extension_module_import_ends_as_an_interrupt(monkeypat
 
 
 MODULE_THAT_GETS_CTRL_C = """\
-import os, signal
-os.kill(os.getpid(), signal.SIGINT)
+import os, signal, time
+for _ in range({times}):
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(0.12)  # past a resend of the SIGINT held back
 FINISHED = True
 """
 
 
-def test_ctrl_c_during_an_import_comes_once_the_import_is_done(tmp_path, monkeypatch) -> None:
-    """A SIGINT while a module's code runs does not break the import (nor land in the import
-    machinery, where Python can drop it): the import finishes and the KeyboardInterrupt comes
-    right after, once."""
+def module_that_gets_ctrl_c(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str,
+                            times: int = 1) -> None:  # fmt: skip
+    """``name``, importable (and not yet imported), sends itself ``times`` SIGINTs."""
+    (tmp_path / f"{name}.py").write_text(MODULE_THAT_GETS_CTRL_C.format(times=times))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, name, raising=False)
+
+
+@pytest.mark.parametrize("times", [1, 3])
+def test_ctrl_c_during_an_import_comes_once_the_import_is_done(tmp_path, monkeypatch,
+                                                               times) -> None:  # fmt: skip
+    """SIGINTs while a module's code runs do not break the import (nor land in the import
+    machinery, where Python can drop them): the import finishes and one KeyboardInterrupt
+    comes right after."""
     from lpac_physics.interrupts import RESEND_S, interrupts_outside_imports
 
-    (tmp_path / "gets_ctrl_c.py").write_text(MODULE_THAT_GETS_CTRL_C, encoding="utf-8")
-    monkeypatch.syspath_prepend(str(tmp_path))
+    module_that_gets_ctrl_c(tmp_path, monkeypatch, "gets_ctrl_c", times)
     imported, waited = [], []
     with pytest.raises(KeyboardInterrupt), interrupts_outside_imports():
         import gets_ctrl_c
@@ -299,8 +310,7 @@ def test_ctrl_c_held_during_an_import_ends_the_command(tmp_path, monkeypatch, ca
     """A command with no loop step after the import still ends as interrupted."""
     from lpac_physics import cli
 
-    (tmp_path / "gets_ctrl_c_too.py").write_text(MODULE_THAT_GETS_CTRL_C, encoding="utf-8")
-    monkeypatch.syspath_prepend(str(tmp_path))
+    module_that_gets_ctrl_c(tmp_path, monkeypatch, "gets_ctrl_c_too")
 
     def imports(args) -> int:
         import gets_ctrl_c_too  # noqa: F401
@@ -311,6 +321,23 @@ def test_ctrl_c_held_during_an_import_ends_the_command(tmp_path, monkeypatch, ca
     assert main(["schema"]) == 130
     assert capsys.readouterr().err == INTERRUPTED
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_an_ignored_ctrl_c_stays_ignored(tmp_path, monkeypatch) -> None:
+    """A command started with SIGINT ignored (a shell script's background job) ignores it."""
+    from lpac_physics.interrupts import interrupts_outside_imports
+
+    module_that_gets_ctrl_c(tmp_path, monkeypatch, "ignores_ctrl_c")
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a background job inherits it
+    try:
+        with interrupts_outside_imports():
+            os.kill(os.getpid(), signal.SIGINT)
+            import ignores_ctrl_c
+
+            time.sleep(0.2)
+        assert ignores_ctrl_c.FINISHED
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_ctrl_c_outside_an_import_is_raised_at_once() -> None:

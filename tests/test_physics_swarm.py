@@ -28,8 +28,8 @@ def flying(**config) -> MujocoSwarm:
 def test_has_the_kinematic_backend_interface():
     physics = MujocoSwarm(STARTS, WORLD, 0.2, 5.0)
     kinematic = KinematicSwarm(STARTS, WORLD, 0.2, 5.0)
-    for name in ("num_robots", "true_positions_m", "measured_positions_m", "time_s", "steps",
-                 "dt_s", "max_speed_mps", "world_size_m"):  # fmt: skip
+    for name in ("num_robots", "true_positions_m", "measured_positions_m", "mapped_positions_m",
+                 "time_s", "steps", "dt_s", "max_speed_mps", "world_size_m"):  # fmt: skip
         assert np.shape(getattr(physics, name)) == np.shape(getattr(kinematic, name)), name
     physics.step(np.zeros((4, 2)))
     assert physics.steps == 1 and physics.time_s == pytest.approx(0.2)
@@ -218,6 +218,7 @@ def test_camera_square_is_mapped_at_the_gps_position_when_level_at_cruise():
     ref = square_footprints(swarm.measured_positions_m, 64.0, 1.0)
     assert len(robots) == len(ref[0]) and (hi - lo == 64).all()
     np.testing.assert_array_equal(cols, ref[1])
+    np.testing.assert_array_equal(swarm.mapped_positions_m, swarm.measured_positions_m)
 
 
 def test_an_ideal_map_places_the_camera_square_at_the_true_position():
@@ -226,6 +227,7 @@ def test_an_ideal_map_places_the_camera_square_at_the_true_position():
         swarm.step(np.zeros((4, 2)))
     _, cols, _, _ = swarm.footprints(1.0)
     np.testing.assert_array_equal(cols, square_footprints(swarm.true_positions_m, 64.0, 1.0)[1])
+    np.testing.assert_array_equal(swarm.mapped_positions_m, swarm.true_positions_m)
     with pytest.raises(ValueError, match="mapped_at must be one of gps, true"):
         CameraParams.for_footprint(64.0, 20.0, mapped_at="estimate")
 

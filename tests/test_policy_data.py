@@ -223,6 +223,16 @@ def test_a_file_given_as_the_dataset_folder_is_named(tmp_path: Path):
     assert a_file.read_text() == "x"
 
 
+def test_gps_points_map_at_the_fix_for_expert_data(tmp_path: Path):
+    """The stored positions are the fixes, and the boundary maps are rebuilt from them: images
+    mapped at the truth would not sit where the crops are."""
+    at_truth = SCENARIO.replace(**{"run.backend": "kinematic-gps",
+                                   "physics.camera_mapped_at": "true"})  # fmt: skip
+    with pytest.raises(DatasetError, match=r'camera_mapped_at = "gps"'):
+        generate(tmp_path / "d", at_truth, SPEC, SerialMap(), progress=False)
+    assert not (tmp_path / "d").exists()
+
+
 def test_expert_data_is_made_on_points_only(tmp_path: Path):
     mujoco = SCENARIO.replace(**{"run.backend": "mujoco"})
     with pytest.raises(DatasetError, match=r"generated on points.*kinematic or kinematic-gps"):

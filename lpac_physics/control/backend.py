@@ -26,7 +26,7 @@ class Backend(Protocol):
     ``true_positions_m`` (N, 2) drive the cost; ``measured_positions_m`` (N, 2) are what
     controllers get (GPS on the physics backend). ``sense`` adds what the robots see to their
     sensed maps (the physics backend maps each camera image at the GPS fix by default), and
-    ``mapped_positions_m`` (N, 2) says where each robot's latest image was mapped.
+    ``mapped_positions_m`` (N, 2) says where the backend maps each robot's images now.
     ``active`` (N,) marks robots still in the run; a robot lost to an event (``events``) keeps
     its last position and ignores commands.
     ``time_s`` is simulated time, takeoff included; ``collisions`` counts robot-robot contacts.

@@ -29,8 +29,9 @@ class Observation:
         (``Backend.mapped_positions_m``): its fix, or its true position where images are
         mapped there (``physics.camera_mapped_at = "true"``, the reference's noise model,
         which crops its local and obstacle maps at the true position too). A robot's own
-        map window is centred there, so it sits on its map as its images did. None:
-        ``positions_m``. Only map windows use it, never a controller's geometry.
+        map window is centred there (clipped to the world, as ``positions_m`` is), so it sits
+        on its map as its images did. None: ``positions_m``. Only map windows use it, never a
+        controller's geometry.
     """
 
     step: int

@@ -199,7 +199,7 @@ class _EpisodeRecorder:
     def _record(self, state: StepState, copies: int = 1) -> None:
         obs = state.observation
         assert self.mix.expert_actions is not None
-        importance = self.builder.importance(state.sensed, obs.map_centres_m).astype(np.float16)
+        importance = self.builder.importance(state.sensed, obs.positions_m).astype(np.float16)
         driver = self.mix.learner_actions
         for _ in range(copies):
             self.importance.append(importance)
@@ -338,6 +338,12 @@ def generate(
             f'expert data is generated on points, not on run.backend = "{scenario.run.backend}"'
             f"; set it to {' or '.join(POINT_BACKENDS)} (kinematic-gps: GPS-measured points, "
             "the [physics] GPS model)"
+        )
+    if scenario.run.backend == "kinematic-gps" and scenario.physics.camera_mapped_at != "gps":
+        raise DatasetError(
+            'expert data on kinematic-gps maps each image at the fix (the positions it stores, '
+            'from which the boundary maps are rebuilt); set physics.camera_mapped_at = "gps", '
+            'or use run.backend = "kinematic" for exact positions'
         )
     if not scenario.comm.channel().perfect or scenario.faults:
         raise DatasetError(

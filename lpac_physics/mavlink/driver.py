@@ -447,6 +447,7 @@ class OffboardDriver:
 
     @property
     def mapped_positions_m(self) -> np.ndarray:
+        """(N, 2) the reported positions: the vehicles' own estimates are all the driver has."""
         return self.true_positions_m
 
     @property

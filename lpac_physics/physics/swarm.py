@@ -211,8 +211,8 @@ class MujocoSwarm:
 
     @property
     def mapped_positions_m(self) -> np.ndarray:
-        """(N, 2) where each drone's images are mapped (``camera.mapped_at``): its latest fix,
-        or its true position."""
+        """(N, 2) where each drone's images are mapped (``camera.mapped_at``, ``footprints``):
+        its latest fix, or its true position; an excluded drone's are frozen with them."""
         gps = self.config.camera.mapped_at == "gps"
         return self.measured_positions_m if gps else self.true_positions_m
 
@@ -276,7 +276,7 @@ class MujocoSwarm:
         idx = np.flatnonzero(self.active)
         pose = self._qpos[idx]
         rot = camera_rotations(rotations_from_quaternions(pose[:, 3:7]), self.config.camera)
-        xy = self._measured[idx] if self.config.camera.mapped_at == "gps" else pose[:, 0:2]
+        xy = self.mapped_positions_m[idx]
         robots, cols, lo, hi = camera_footprints(np.column_stack([xy, pose[:, 2]]), rot,
                                                  self.config.camera, resolution_m)  # fmt: skip
         return idx[robots], cols, lo, hi

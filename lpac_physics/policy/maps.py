@@ -161,6 +161,9 @@ class MapBuilder:
         """Fills channels 1-3 of ``maps`` (N, 4, S, S) in place from positions and the directed
         neighbour pairs (E, 2) (i, j) (``add_neighbours``); channel 0 is left alone. The
         boundary window is centred on ``centres_m`` (default ``positions_m``)."""
+        if centres_m is not None and np.shape(centres_m) != np.shape(positions_m):
+            raise ValueError(f"centres_m must have the positions' shape {np.shape(positions_m)}, "
+                             f"got {np.shape(centres_m)}")  # fmt: skip
         maps[:, BOUNDARY] = self.boundary(
             self.crop_origins(positions_m if centres_m is None else centres_m))
         maps[:, NEIGHBOUR_X:] = 0.0

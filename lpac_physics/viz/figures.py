@@ -61,6 +61,8 @@ _PAPER_STYLES = {
     "lpac-no-neighbour-maps": CurveStyle("LPAC-NoNeighborMaps", "#b8860b"),
 }
 _MORE_COLORS = ("#1f3d8a", "#d9822b", "#7b3fa0", "#169c9c", "#b8860b", "#c2185b", "#4d4d4d")
+SWEEP_FIGURE = "sweep.png"  # one cell's cost over time, or a 1-D grid's lines
+SWEEP_HEATMAP = "sweep-{}.png"  # a 2-D grid's heatmap of its K-th compared controller
 
 
 def _short_path(path: str) -> str:
@@ -358,7 +360,7 @@ def write_sweep_figures(sweep: SweepReport, out_dir: Path) -> list[Path]:
     if not axes:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        cost, best = out_dir / "sweep.png", out_dir / "sweep-best-count.png"
+        cost, best = out_dir / SWEEP_FIGURE, out_dir / "sweep-best-count.png"
         plot_eval_cost(sweep.reports[0], cost)
         return [cost, best] if plot_eval_best_count(sweep.reports[0], best) else [cost]
     names = _sweep_rivals(sweep)
@@ -369,7 +371,7 @@ def write_sweep_figures(sweep: SweepReport, out_dir: Path) -> list[Path]:
     lpac_policy = lpac_policy_of([r.lpac_policy for r in sweep.reports])
     styles = curve_styles(names, lpac_policy)
     if len(axes) == 1:
-        path = out_dir / "sweep.png"
+        path = out_dir / SWEEP_FIGURE
         x = np.arange(len(axes[0].values))
         ylabel = _sweep_metric(sweep.reports[0], names[0], lpac_policy)[2]
         with _figure(axes[0].label, ylabel, "", path) as ax:
@@ -389,7 +391,7 @@ def write_sweep_figures(sweep: SweepReport, out_dir: Path) -> list[Path]:
         grid = np.array([_sweep_metric(r, name, lpac_policy)[0] for r in sweep.reports])
         grid = grid.reshape(rows, cols)
         label = _sweep_metric(sweep.reports[0], name, lpac_policy)[2]
-        path = out_dir / f"sweep-{k}.png"
+        path = out_dir / SWEEP_HEATMAP.format(k)
         with plt.rc_context(_PAPER_RC):
             fig, ax = plt.subplots(figsize=(1.2 * cols + 2.4, 1.0 * rows + 1.6))
             try:

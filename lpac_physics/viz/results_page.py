@@ -25,8 +25,14 @@ import numpy as np
 from lpac_physics.atomic import write_text_atomic
 from lpac_physics.sim.eval_report import EVAL_FILE
 from lpac_physics.sim.evaluation import WORLD_FILE
-from lpac_physics.sim.sweep import PaperClaim, SweepError, paper_claim
-from lpac_physics.viz.figures import curve_styles, lpac_policy_of, tick_label
+from lpac_physics.sim.sweep import SWEEP_FILE, PaperClaim, SweepError, paper_claim
+from lpac_physics.viz.figures import (
+    SWEEP_FIGURE,
+    SWEEP_HEATMAP,
+    curve_styles,
+    lpac_policy_of,
+    tick_label,
+)
 
 SWEEP_COPY = "sweep.toml"  # the sweep file, kept in its output folder by ``sweep``
 PAIRED_BY_DEFAULT = "decentralized-cvt"  # the paper's decentralised baseline
@@ -49,7 +55,7 @@ class CellFinals:
 def read_cells(folder: Path) -> tuple[dict[str, Any], list[CellFinals]]:
     """The sweep's ``sweep.json`` and, per cell, the final costs of its first ``worlds`` world
     files."""
-    path = folder / "sweep.json"
+    path = folder / SWEEP_FILE
     if not path.is_file():
         raise ResultsError(f"{folder}: no sweep.json; run `lpac-physics sweep FILE --out "
                            f"{folder}` to the end first")  # fmt: skip
@@ -135,7 +141,8 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
     names = [n for n in sweep["controllers"] if n != "clairvoyant"]
     labels = curve_styles(sweep["controllers"], lpac_policy_of([c.lpac_policy for c in cells]))
     against = sweep.get("paired_against") or PAIRED_BY_DEFAULT
-    lpacs = [n for n in names if n.startswith("lpac") and n != against] if against in names else []
+    ran = sweep["controllers"]
+    lpacs = [n for n in names if n.startswith("lpac") and n != against] if against in ran else []
     keys = list(cells[0].params)
     out = [f"## {title}", ""]
     body = []  # the header up to its "Time:" line (the time and the command follow it)
@@ -154,11 +161,12 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
         f"{cpu_min:.0f} CPU-min in the run loops; folder `{folder.name}`.",
         "",
     ]
-    per = " / Clairvoyant" if "clairvoyant" in sweep["controllers"] else " (final J / J0)"
+    expert_ran = "clairvoyant" in sweep["controllers"]
+    per = " / Clairvoyant" if expert_ran else " (final J / J0)"
     head = [" / ".join(keys) or "cell"] + [labels[n].label + per for n in names]
     head += [f"{labels[n].label} - {labels[against].label} (lower in)" for n in lpacs]
     out += ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    papers = dict(paper.ratio_to_clairvoyant) if paper is not None else {}
+    papers = dict(paper.ratio_to_clairvoyant) if paper is not None and expert_ran else {}
     if papers:
         row = ["the paper"] + [f"{papers[n]:.1f}" if n in papers else "" for n in names]
         out.append("| " + " | ".join(row + [""] * len(lpacs)) + " |")
@@ -179,18 +187,20 @@ def section(folder: Path, figures_dir: Path, page_dir: Path) -> str:
         figures_dir.mkdir(parents=True, exist_ok=True)
         copy = figures_dir / (folder.name + figure.name.removeprefix("sweep"))
         shutil.copyfile(figure, copy)
-        out += [f"![{title}]({copy.relative_to(page_dir).as_posix()})", ""]
+        alt = title if figure.name == SWEEP_FIGURE else f"{title}: {copy.stem}"
+        out += [f"![{alt}]({copy.relative_to(page_dir).as_posix()})", ""]
     return "\n".join(out)
 
 
 def sweep_figures(folder: Path) -> list[Path]:
     """The sweep's figure (``sweep.png``), or its heatmaps (``sweep-K.png``, one per
     controller, of a 2-D grid)."""
-    one = folder / "sweep.png"
-    if one.is_file():
-        return [one]
-    heatmaps = [p for p in folder.glob("sweep-*.png") if p.stem.removeprefix("sweep-").isdigit()]
-    return sorted(heatmaps, key=lambda p: int(p.stem.removeprefix("sweep-")))
+    if (folder / SWEEP_FIGURE).is_file():
+        return [folder / SWEEP_FIGURE]
+    heatmaps = []
+    while (folder / SWEEP_HEATMAP.format(len(heatmaps))).is_file():
+        heatmaps.append(folder / SWEEP_HEATMAP.format(len(heatmaps)))
+    return heatmaps
 
 
 def write_results_page(folders: list[Path], page: Path, intro: str = "") -> Path:
