@@ -82,8 +82,16 @@ def test_cost_shares_add_up_and_observations_fit_their_spaces():
         assert (o["offsets_m"][~mask] == 0).all()
 
 
-def test_shipped_policy_acts_from_the_observations_alone():
-    env = parallel_env(**{**SMALL, "robots.count": 8, "world.size_m": 256.0, "run.steps": 3})
+NOISY_FIXES_IDEAL_MAP = {"run.backend": "kinematic-gps", "physics.gps_noise_sigma_m": 10.0,
+                         "physics.camera_mapped_at": "true"}  # fmt: skip
+
+
+@pytest.mark.parametrize("noise", [{}, NOISY_FIXES_IDEAL_MAP], ids=["exact", "noisy-fixes"])
+def test_shipped_policy_acts_from_the_observations_alone(noise: dict):
+    """Also with noisy fixes and images mapped at the truth, where the maps are centred on the
+    truth and the positions are the fixes: the observations carry what the controller uses."""
+    env = parallel_env(**{**SMALL, "robots.count": 8, "world.size_m": 256.0, "run.steps": 3,
+                          **noise})  # fmt: skip
     agents = LPACAgents(env)
     obs, _ = env.reset(seed=0)
     from_obs = agents(obs)
