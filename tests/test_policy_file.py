@@ -372,7 +372,7 @@ def test_each_comm_range_policy_is_the_shipped_architecture_on_the_shipped_cnn()
 
     spec = load_sweep(Path(__file__).resolve().parents[1] / "experiments" / "comm-range.toml")
     files = {c.scenario.comm.range_m: Path(c.scenario.run.policy_file) for c in spec.cells}
-    assert sorted(files) == [128.0, 256.0, 512.0]  # of the paper's 128-1024 m so far
+    assert sorted(files) == [128.0, 256.0, 512.0, 768.0]  # of the paper's 128-1024 m so far
     assert files[128.0] == shipped_policy("lpac-k3-study").resolve()
     main_cnn = load_policy(SHIPPED_POLICY).model.cnn.state_dict()
     for range_m, path in files.items():
