@@ -310,6 +310,16 @@ def test_lpac_hearing_nothing_is_lpac_without_neighbours(lpac_runs):
     assert delayed.comm is not None and delayed.comm.messages_dropped == 0
 
 
+def test_lpac_hearing_nothing_centres_its_maps_as_without_a_channel(lpac_runs):
+    """With noisy fixes and images mapped at the truth, LPAC over a channel (its robots' own
+    maps and messages) centres the maps where the plain form does."""
+    noisy = {"run.backend": "kinematic-gps", "physics.gps_noise_sigma_m": 5.0,
+             "physics.camera_mapped_at": "true"}  # fmt: skip
+    deaf = lpac_runs(**{"comm.packet_loss": 1.0, **noisy})
+    alone = lpac_runs(**{"comm.range_m": 1e-3, **noisy})
+    np.testing.assert_allclose(deaf.normalized_cost, alone.normalized_cost, rtol=0, atol=1e-6)
+
+
 def test_summary_json_reports_each_controllers_messages(tmp_path):
     from lpac_physics.cli import main
 
